@@ -1,0 +1,10 @@
+# Vision 60 (Ghost Robotics), the paper's robot: see assets/vision60/vision60.xml.
+name: vision60
+asset: ../../assets/vision60/vision60.xml
+scene: ../../assets/vision60/scene.xml
+trunk: body
+legs:
+  FL: {joints: [fl_hip_roll, fl_hip_pitch, fl_knee], toe: toe0, end: front, side: left}
+  RL: {joints: [rl_hip_roll, rl_hip_pitch, rl_knee], toe: toe1, end: rear, side: left}
+  FR: {joints: [fr_hip_roll, fr_hip_pitch, fr_knee], toe: toe2, end: front, side: right}
+  RR: {joints: [rr_hip_roll, rr_hip_pitch, rr_knee], toe: toe3, end: rear, side: right}

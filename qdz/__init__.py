@@ -1,0 +1,29 @@
+"""qdz: rapid quadruped gait generation by exact decomposition into two bipeds.
+
+Implements, in JAX and MuJoCo MJX, Ma & Ames, "From Bipedal Walking to Quadrupedal Locomotion:
+Full-Body Dynamics Decomposition for Rapid Gait Generation" (ICRA 2020).
+
+qdz computes in float64; call :func:`enable_float64` (the CLI does) before building dynamics.
+"""
+
+from __future__ import annotations
+
+__version__ = "0.1.0"
+
+from .config import RobotConfig, load_robot_config, load_yaml
+from .errors import InputError
+from .model import Mechanism, Robot, load_robot
+from .runtime import enable_compilation_cache, enable_float64
+
+__all__ = [
+    "InputError",
+    "Mechanism",
+    "Robot",
+    "RobotConfig",
+    "__version__",
+    "enable_compilation_cache",
+    "enable_float64",
+    "load_robot",
+    "load_robot_config",
+    "load_yaml",
+]

@@ -1,0 +1,154 @@
+"""YAML configuration files: safe loading and strict validation.
+
+Files are read with ``yaml.safe_load``.  Every check runs before any compute, and each failure is
+one :class:`qdz.errors.InputError` naming the file, the key and the value.  Unknown keys are
+refused (a typo must never be silently ignored).
+
+Robot config (``configs/robots/*.yaml``)::
+
+    name: vision60                  # optional, defaults to the file's stem
+    asset: ../../assets/vision60/vision60.xml   # MJCF of the robot alone; relative to this file
+    scene: ../../assets/vision60/scene.xml      # optional: robot plus floor, for simulation
+    trunk: body                     # optional: the trunk body; default: the world's only child
+    legs:                           # exactly four legs, in any order, under any labels
+      FL: {joints: [fl_hip_roll, fl_hip_pitch, fl_knee], toe: toe0, end: front, side: left}
+      ...
+
+Leg indices follow the paper, whatever the order in the file: 0 = front-left, 1 = rear-left,
+2 = front-right, 3 = rear-right.  ``joints`` lists hip roll, hip pitch and knee, in that order.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from pathlib import Path
+from typing import Any, Mapping
+
+import yaml
+
+from .errors import InputError
+
+#: (end, side) -> paper leg index (DESIGN.md section 1).
+LEG_INDEX = {("front", "left"): 0, ("rear", "left"): 1, ("front", "right"): 2, ("rear", "right"): 3}
+
+
+def load_yaml(path: str | os.PathLike) -> dict:
+    """Read a YAML mapping with ``yaml.safe_load``; a missing, unparsable or non-mapping file is an
+    :class:`InputError`."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(path, None, None, "file not found" if not path.exists() else "not a file")
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+        raise InputError(path, None, None, f"YAML does not parse{where}: {problem}") from None
+    except UnicodeDecodeError:
+        raise InputError(path, None, None, "not a text file") from None
+    if not isinstance(data, dict):
+        raise InputError(path, None, type(data).__name__, "the top level must be a mapping of keys")
+    return data
+
+
+def check_keys(file, mapping: Mapping, prefix: str, required: set[str], optional: set[str]) -> None:
+    """Refuse unknown and missing keys of one mapping; ``prefix`` is its dotted path."""
+    for key in mapping:
+        if key not in required | optional:
+            known = ", ".join(sorted(required | optional))
+            raise InputError(file, _join(prefix, key), mapping[key], f"unknown key (known keys: {known})")
+    for key in sorted(required):
+        if key not in mapping:
+            raise InputError(file, _join(prefix, key), None, "required key is missing")
+
+
+def expect(file, key: str, value: Any, types: type | tuple, what: str) -> Any:
+    """Check a value's type; ``bool`` passes only where ``bool`` is asked for."""
+    allowed = types if isinstance(types, tuple) else (types,)
+    if (isinstance(value, bool) and bool not in allowed) or not isinstance(value, allowed):
+        raise InputError(file, key, value, f"must be {what}")
+    return value
+
+
+def _join(prefix: str, key: Any) -> str:
+    return f"{prefix}.{key}" if prefix else str(key)
+
+
+@dataclasses.dataclass(frozen=True)
+class LegConfig:
+    """One leg of the leg map: its label in the file, its paper index, joint names (hip roll, hip
+    pitch, knee), toe site name, and end/side."""
+
+    label: str
+    index: int
+    joints: tuple[str, str, str]
+    toe: str
+    end: str
+    side: str
+
+
+@dataclasses.dataclass(frozen=True)
+class RobotConfig:
+    """A validated robot config.  ``legs`` is in the paper's order (index 0..3)."""
+
+    file: Path
+    name: str
+    asset: Path
+    scene: Path | None
+    trunk: str | None
+    legs: tuple[LegConfig, LegConfig, LegConfig, LegConfig]
+
+
+def load_robot_config(path: str | os.PathLike) -> RobotConfig:
+    """Parse and validate a robot config file (see the module docstring)."""
+    path = Path(path)
+    data = load_yaml(path)
+    check_keys(path, data, "", {"asset", "legs"}, {"name", "scene", "trunk"})
+    name = expect(path, "name", data.get("name", path.stem), str, "a string")
+    asset = _asset_path(path, "asset", data["asset"])
+    scene = _asset_path(path, "scene", data["scene"]) if "scene" in data else None
+    trunk = expect(path, "trunk", data["trunk"], str, "a body name") if "trunk" in data else None
+
+    legs_raw = data["legs"]
+    if not isinstance(legs_raw, dict) or len(legs_raw) != 4:
+        raise InputError(path, "legs", legs_raw, "must map exactly four leg labels to leg entries")
+    legs: dict[int, LegConfig] = {}
+    for label, entry in legs_raw.items():
+        key = f"legs.{label}"
+        if not isinstance(entry, dict):
+            raise InputError(path, key, entry, "must be a mapping with joints, toe, end, side")
+        check_keys(path, entry, key, {"joints", "toe", "end", "side"}, set())
+        joints = entry["joints"]
+        if not (isinstance(joints, list) and len(joints) == 3 and all(isinstance(j, str) for j in joints)):
+            raise InputError(path, f"{key}.joints", joints, "must list three joint names: hip roll, hip pitch, knee")
+        toe = expect(path, f"{key}.toe", entry["toe"], str, "a site name")
+        end = entry["end"]
+        if end not in ("front", "rear"):
+            raise InputError(path, f"{key}.end", end, "must be 'front' or 'rear'")
+        side = entry["side"]
+        if side not in ("left", "right"):
+            raise InputError(path, f"{key}.side", side, "must be 'left' or 'right'")
+        index = LEG_INDEX[(end, side)]
+        if index in legs:
+            raise InputError(path, f"{key}.end", end, f"two legs are {end}-{side} ({legs[index].label} and {label})")
+        legs[index] = LegConfig(str(label), index, tuple(joints), toe, end, side)
+    names = [j for leg in legs.values() for j in leg.joints]
+    for leg in legs.values():
+        for j in leg.joints:
+            if names.count(j) > 1:
+                raise InputError(path, f"legs.{leg.label}.joints", j, "joint named by more than one leg entry")
+    toes = [leg.toe for leg in legs.values()]
+    for leg in legs.values():
+        if toes.count(leg.toe) > 1:
+            raise InputError(path, f"legs.{leg.label}.toe", leg.toe, "toe site named by more than one leg")
+    return RobotConfig(path, name, asset, scene, trunk, tuple(legs[i] for i in range(4)))
+
+
+def _asset_path(config: Path, key: str, value: Any) -> Path:
+    value = expect(config, key, value, str, "a path to an MJCF file")
+    asset = (config.parent / value).resolve() if not os.path.isabs(value) else Path(value)
+    if not asset.is_file():
+        raise InputError(config, key, value, f"asset file not found ({asset})")
+    return asset

@@ -1,0 +1,151 @@
+"""Rigid-body terms and constrained dynamics in pure JAX on MJX (paper Sec. II-A).
+
+Everything here is a pure function of arrays, jit- and vmap-able, in float64; the MuJoCo model is
+data (the :class:`~qdz.model.Mechanism`), not code.  Terms are in the mechanism's coordinate order
+(for the quadruped: the paper's q of DESIGN.md section 1), whatever the MJCF's joint order.
+
+The equations, with D the mass matrix, H the bias, B the actuation matrix and J the toe
+Jacobians:
+
+* constrained dynamics, eq. (1):  D q'' + H = B u + J_s^T lambda,   J_s q'' + J_s' q' = 0
+* impact map, eq. (2):            D (q'+ - q'-) = J_I^T Lambda,      J_I q'+ = 0
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+from ._mjx import mjx
+
+from .model import Mechanism
+
+
+@struct.dataclass
+class Terms:
+    """The rigid-body terms of a mechanism at one state (n coordinates, k contact points).
+
+    Attributes:
+      D: (n, n) mass matrix, armature included.
+      H: (n,) bias: Coriolis, centrifugal and gravity forces minus passive forces (joint springs
+        and dampers), so that D q'' + H = B u + J^T lambda.
+      p: (k, 3) world positions of the contact points (toe sites).
+      J: (k, 3, n) translational Jacobians of the contact points, dp/dq.
+      Jdot_dq: (k, 3) the velocity-product term J'(q, q') q'.
+    """
+
+    D: jax.Array
+    H: jax.Array
+    p: jax.Array
+    J: jax.Array
+    Jdot_dq: jax.Array
+
+
+def _kinematics(mech: Mechanism, q: jax.Array, dq: jax.Array | None = None):
+    m = mech.mjx
+    d = mjx.make_data(m)
+    qpos = jnp.zeros(m.nq, q.dtype).at[mech.qpos_of].set(q)
+    d = d.replace(qpos=qpos)
+    if dq is not None:
+        d = d.replace(qvel=jnp.zeros(m.nv, dq.dtype).at[mech.qpos_of].set(dq))
+    d = mjx.kinematics(m, d)
+    return m, mjx.com_pos(m, d)
+
+
+def points(mech: Mechanism, q: jax.Array) -> jax.Array:
+    """(k, 3) world positions of the mechanism's contact points at q (n,)."""
+    _, d = _kinematics(mech, q)
+    return d.site_xpos[mech.point_sites]
+
+
+def point_jacobians(mech: Mechanism, q: jax.Array) -> jax.Array:
+    """(k, 3, n) translational Jacobians dp/dq of the contact points (MJX's ``jac``)."""
+    m, d = _kinematics(mech, q)
+    return _jacobians(mech, m, d)
+
+
+def _jacobians(mech, m, d):
+    sites = mech.point_sites
+    jacp = jax.vmap(lambda pt, body: mjx.jac(m, d, pt, body)[0])(d.site_xpos[sites], m.site_bodyid[sites])
+    return jnp.swapaxes(jacp, 1, 2)[..., mech.qpos_of]
+
+
+def terms(mech: Mechanism, q: jax.Array, dq: jax.Array) -> Terms:
+    """All rigid-body terms of ``mech`` at (q, dq), each (n,) in the mechanism's coordinates.
+
+    Since every coordinate is a slide or hinge joint angle, dq/dt = q' exactly, and J'q' is the
+    second directional derivative of the toe positions along q' (computed with forward-mode AD).
+    """
+    m, d = _kinematics(mech, q, dq)
+    D, H = _inertia_and_bias(mech, m, d)
+    p = d.site_xpos[mech.point_sites]
+    J = _jacobians(mech, m, d)
+
+    def velocity(qq):
+        return jax.jvp(lambda x: points(mech, x), (qq,), (dq,))[1]
+
+    Jdot_dq = jax.jvp(velocity, (q,), (dq,))[1]
+    return Terms(D=D, H=H, p=p, J=J, Jdot_dq=Jdot_dq)
+
+
+def inertia_and_bias(mech: Mechanism, q: jax.Array, dq: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """D(q) (n, n) and H(q, dq) (n,) alone (see :class:`Terms`)."""
+    return _inertia_and_bias(mech, *_kinematics(mech, q, dq))
+
+
+def _inertia_and_bias(mech, m, d):
+    d = mjx.crb(m, d)
+    idx = mech.qpos_of
+    D = mjx.full_m(m, d)[idx][:, idx]
+    d = mjx.com_vel(m, d)
+    d = mjx.passive(m, d)
+    d = mjx.rne(m, d)
+    return D, (d.qfrc_bias - d.qfrc_passive)[idx]
+
+
+def _stack(t: Terms, contacts: Sequence[int]):
+    c = list(contacts)
+    return t.J[jnp.array(c, int)].reshape(3 * len(c), -1), t.Jdot_dq[jnp.array(c, int)].reshape(-1)
+
+
+def constrained_dynamics(mech: Mechanism, q, dq, u, contacts: Sequence[int]):
+    """Solve eq. (1) for the accelerations and contact forces.
+
+    Args:
+      mech: the mechanism.
+      q, dq: (n,) state.
+      u: (m,) joint torques.
+      contacts: static indices of the contact points in stance (e.g. toes (1, 2) of the step).
+
+    Returns:
+      ddq (n,), lam (len(contacts), 3): world-frame contact forces on the stance toes.
+    """
+    t = terms(mech, q, dq)
+    return constrained_dynamics_from_terms(t, jnp.asarray(mech.B) @ u, contacts)
+
+
+def constrained_dynamics_from_terms(t: Terms, tau, contacts: Sequence[int]):
+    """eq. (1) from precomputed :class:`Terms` and generalized actuation forces tau = B u (n,)."""
+    n = t.D.shape[0]
+    Js, bias = _stack(t, contacts)
+    k = Js.shape[0]
+    K = jnp.block([[t.D, -Js.T], [Js, jnp.zeros((k, k))]])
+    sol = jnp.linalg.solve(K, jnp.concatenate([tau - t.H, -bias]))
+    return sol[:n], sol[n:].reshape(len(contacts), 3)
+
+
+def impact_map(mech: Mechanism, q, dq_minus, impacting: Sequence[int]):
+    """Solve the perfectly inelastic impact, eq. (2).
+
+    Returns dq_plus (n,) and the impulses Lambda (len(impacting), 3) on the impacting toes, so
+    that D (dq_plus - dq_minus) = J_I^T Lambda and J_I dq_plus = 0.
+    """
+    t = terms(mech, q, dq_minus)
+    n = t.D.shape[0]
+    JI, _ = _stack(t, impacting)
+    k = JI.shape[0]
+    K = jnp.block([[t.D, -JI.T], [JI, jnp.zeros((k, k))]])
+    sol = jnp.linalg.solve(K, jnp.concatenate([t.D @ dq_minus, jnp.zeros(k)]))
+    return sol[:n], sol[n:].reshape(len(impacting), 3)
