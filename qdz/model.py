@@ -100,7 +100,8 @@ class Mechanism:
             raise RuntimeError(
                 "qdz computes in float64: call qdz.enable_float64() (or "
                 "jax.config.update('jax_enable_x64', True)) before building dynamics")
-        return mjx.put_model(self.mj_model)
+        with jax.ensure_compile_time_eval():  # concrete arrays, even when first used under a trace
+            return mjx.put_model(self.mj_model)
 
     def to_qpos(self, q: np.ndarray) -> np.ndarray:
         """Coordinates (n,) -> MuJoCo qpos (nq,) (numpy)."""
@@ -121,6 +122,12 @@ class Mechanism:
         m = mj_model
         if m.nq != m.nv:
             raise InputError(file, "joints", None, "only slide and hinge joints are supported (nq != nv)")
+        for field in ("dof_dampingpoly", "jnt_stiffnesspoly"):
+            poly = getattr(m, field, None)
+            if poly is not None and np.any(poly != 0):
+                raise InputError(file, field, np.flatnonzero(np.any(poly != 0, axis=-1)).tolist(),
+                                 "nonlinear joint damping/stiffness (polynomial terms) is not supported by "
+                                 "MJX 3.17, so qdz's dynamics would not match MuJoCo's: use linear terms")
         coord_joints = list(coords if coord_joints is None else coord_joints)
         if len(coord_joints) != m.njnt:
             raise InputError(file, "joints", m.njnt, f"the model has {m.njnt} joints, expected {len(coord_joints)}")

@@ -1,0 +1,59 @@
+"""Shared fixtures.  float64 is enabled here, at the test entry point, never on import of qdz."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+jax.config.update("jax_enable_x64", True)
+
+import qdz  # noqa: E402
+from qdz import decomposition as dc  # noqa: E402
+from qdz import dynamics as dyn  # noqa: E402
+from qdz.checks import random_states  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
+VISION60 = ROOT / "configs" / "robots" / "vision60.yaml"
+#: Random states per comparison with MuJoCo C (the foundation issue asks for 20 or more).
+N_STATES = 20
+SEED = 20200531
+
+
+@pytest.fixture(scope="session")
+def robot():
+    return qdz.load_robot(VISION60)
+
+
+@pytest.fixture(scope="session")
+def states(robot):
+    """Seeded random states: q (N, 18), dq (N, 18), u (N, 12)."""
+    return random_states(robot, N_STATES, SEED)
+
+
+@pytest.fixture(scope="session")
+def evaluated(robot, states):
+    """Everything qdz computes at the random states, in one compiled, vmapped call (compiling each
+    function once keeps the suite fast).  A dict of numpy pytrees, leading axis N_STATES."""
+
+    @jax.jit
+    @jax.vmap
+    def evaluate(q, dq, u):
+        t = dyn.terms(robot.quad, q, dq)
+        bt = dc.biped_terms(robot, q, dq)
+        tau = jnp.asarray(robot.quad.B) @ u
+        return {
+            "terms": t,
+            "biped": bt,
+            "recomposed": dc.recompose(robot, bt),
+            "full": dyn.constrained_dynamics_from_terms(t, tau, (1, 2)),
+            "decomposed": dc.decomposed_dynamics(robot, q, dq, u, (1, 2)),
+            "impact": dyn.impact_map(robot.quad, q, dq, (0, 3)),
+            "decomposed_impact": dc.decomposed_impact(robot, q, dq, (0, 3)),
+            "relabeled_toes": dyn.points(robot.quad, jnp.asarray(robot.relabel) @ q),
+        }
+
+    return jax.device_get(evaluate(*[jnp.asarray(x) for x in states]))
