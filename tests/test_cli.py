@@ -1,0 +1,57 @@
+"""The qdz command line: help, check-model, and bad input (exit 2, one message, no traceback)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from qdz.cli import build_parser, main
+
+from conftest import ROOT, VISION60
+
+
+def test_help_lists_subcommands(capsys):
+    with pytest.raises(SystemExit) as info:
+        main(["--help"])
+    assert info.value.code == 0
+    out = capsys.readouterr().out
+    for name in build_parser()._subparsers._group_actions[0].choices:
+        assert name in out
+    assert "check-model" in out
+
+
+def test_check_model_passes_on_vision60(capsys):
+    assert main(["check-model", str(VISION60), "--states", "2", "--json", "--no-cache"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["passed"] and report["robot"] == "vision60"
+    names = " ".join(c["name"] for c in report["checks"])
+    for piece in ("MJX vs MuJoCo C", "Proposition 1", "OL-Dyn", "impact (19)", "relabeling"):
+        assert piece in names
+    assert all(c["error"] <= c["tol"] for c in report["checks"])
+
+
+@pytest.mark.parametrize("yaml_text, expect", [
+    ("name: x\nasset: [1, 2\n", "does not parse"),
+    ("name: x\nasset: nowhere.xml\nlegs: {}\n", "asset file not found"),
+    ("asset: ../x.xml\nlegs: {}\nspeed: 3\n", "key 'speed'"),
+])
+def test_bad_input_exits_2_with_one_message(tmp_path, capsys, yaml_text, expect):
+    cfg = tmp_path / "bad.yaml"
+    cfg.write_text(yaml_text)
+    assert main(["check-model", str(cfg), "--no-cache"]) == 2
+    err = capsys.readouterr().err
+    assert str(cfg) in err and expect in err, err
+    assert len(err.strip().splitlines()) == 1, err
+
+
+def test_missing_config_file_from_the_shell(tmp_path):
+    """The installed console script: exit status 2, the message, and no traceback."""
+    missing = tmp_path / "nope.yaml"
+    out = subprocess.run([sys.executable, "-m", "qdz.cli", "check-model", str(missing), "--no-cache"],
+                         capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert out.returncode == 2, out.stderr
+    assert f"{missing}: file not found" in out.stderr
+    assert "Traceback" not in out.stderr and out.stdout == ""

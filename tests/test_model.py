@@ -1,0 +1,187 @@
+"""Robot configs and MJCF loading: any 12-joint quadruped loads from its config alone."""
+
+from __future__ import annotations
+
+import re
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+import qdz
+from qdz import dynamics as dyn
+from qdz.checks import MJX_VS_C_RTOL, c_terms, rel_err
+
+from conftest import ROOT, VISION60
+
+ASSET = ROOT / "assets" / "vision60" / "vision60.xml"
+
+
+def test_vision60_asset(robot):
+    m = robot.quad.mj_model
+    assert (m.nq, m.nv, m.nu) == (18, 18, 12)
+    np.testing.assert_allclose(robot.mass, 26.3, rtol=1e-12)
+    assert robot.joint_names == tuple(robot.quad.mj_model.joint(i).name for i in range(6, 18)), \
+        "the Vision 60 asset declares its joints in the paper's order, so qpos is q"
+    assert robot.actuator_names == tuple(m.actuator(i).name for i in range(12)), "actuators in paper order"
+    np.testing.assert_array_equal(robot.quad.qpos_of, np.arange(18))
+    np.testing.assert_allclose(robot.torque_limit, 87.5)
+    np.testing.assert_allclose(robot.joint_range[0::3], [[-0.43, 0.43]] * 4)
+    np.testing.assert_allclose(robot.joint_range[2::3], [[0.0, np.pi]] * 4)
+    for leg, (end, side) in enumerate([("front", "left"), ("rear", "left"), ("front", "right"), ("rear", "right")]):
+        assert (robot.config.legs[leg].end, robot.config.legs[leg].side) == (end, side)
+
+
+def test_scene_loads_with_floor_below_toe_sites():
+    import mujoco
+
+    m = mujoco.MjModel.from_xml_path(str(ROOT / "assets" / "vision60" / "scene.xml"))
+    floor = m.geom("floor")
+    toe = m.geom("fl_toe")
+    assert m.nq == 18
+    np.testing.assert_allclose(floor.pos[2], -toe.size[0], err_msg="toe site height 0 = sphere touching the floor")
+
+
+def test_no_robot_names_hard_coded_in_the_package(robot):
+    """No joint, body, site or actuator name of the Vision 60 asset appears in qdz/'s code."""
+    m = robot.quad.mj_model
+    names = {m.joint(i).name for i in range(m.njnt)} | {m.body(i).name for i in range(1, m.nbody)}
+    names |= {m.site(i).name for i in range(m.nsite)} | {m.actuator(i).name for i in range(m.nu)}
+    names |= {"vision60"}
+    pkg = Path(qdz.__file__).parent
+    for path in pkg.glob("*.py"):
+        code = path.read_text()
+        for name in names:
+            assert not re.search(rf"['\"]{re.escape(name)}['\"]", code), f"{path.name} hard-codes {name!r}"
+
+
+# --------------------------------------------------------------------------------------------
+# A foreign quadruped: free-joint trunk, legs declared in another order, actuators shuffled,
+# everything renamed.
+
+
+def _foreign_asset(tmp_path: Path) -> Path:
+    tree = ET.parse(ASSET)
+    root = tree.getroot()
+    trunk = root.find("worldbody/body")
+    for j in trunk.findall("joint"):
+        trunk.remove(j)
+    trunk.insert(0, ET.Element("freejoint", name="root"))
+    trunk.set("pos", "0 0 0.45")
+    legs = trunk.findall("body")
+    for b in legs:
+        trunk.remove(b)
+    for b in legs[::-1]:  # RR, FR, RL, FL
+        trunk.append(b)
+    act = root.find("actuator")
+    motors = act.findall("motor")
+    for mtr in motors:
+        act.remove(mtr)
+    order = np.random.default_rng(3).permutation(len(motors))
+    for k in order:
+        act.append(motors[k])
+    text = ET.tostring(root, encoding="unicode")
+    text = re.sub(r'(name|joint)="([a-z]{2})_', r'\1="leg_\2_', text)
+    text = re.sub(r'name="toe(\d)"', r'name="foot_\1"', text)
+    out = tmp_path / "foreign.xml"
+    out.write_text(text)
+    return out
+
+
+def _foreign_config(tmp_path: Path, asset: Path) -> Path:
+    legs = {"front_left": ("fl", 0, "front", "left"), "hind_left": ("rl", 1, "rear", "left"),
+            "front_right": ("fr", 2, "front", "right"), "hind_right": ("rr", 3, "rear", "right")}
+    lines = [f"asset: {asset.name}", "legs:"]
+    for label, (p, i, end, side) in reversed(list(legs.items())):
+        lines.append(f"  {label}: {{joints: [leg_{p}_hip_roll, leg_{p}_hip_pitch, leg_{p}_knee], "
+                     f"toe: foot_{i}, end: {end}, side: {side}}}")
+    path = tmp_path / "foreign.yaml"
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def test_foreign_quadruped_loads_and_matches(tmp_path, robot):
+    """Free joint converted, qpos order differs from q, actuators out of order: same dynamics."""
+    foreign = qdz.load_robot(_foreign_config(tmp_path, _foreign_asset(tmp_path)))
+    m = foreign.quad.mj_model
+    assert m.nq == 18 and m.njnt == 18
+    assert not np.array_equal(foreign.quad.qpos_of, np.arange(18)), "the legs are declared in another order"
+    assert foreign.actuator_names != tuple(m.actuator(i).name for i in range(12))
+    assert foreign.joint_names[0] == "leg_fl_hip_roll" and foreign.actuator_names[0] == "leg_fl_hip_roll"
+    np.testing.assert_array_equal(foreign.mirror, robot.mirror)
+    np.testing.assert_array_equal(foreign.relabel, robot.relabel)
+    rng = np.random.default_rng(11)
+    q, dq = rng.uniform(-0.5, 0.5, 18), rng.uniform(-1, 1, 18)
+    for mech_a, mech_b in ((foreign.quad, robot.quad), (foreign.front, robot.front), (foreign.rear, robot.rear)):
+        idx = slice(None) if mech_a is foreign.quad else getattr(robot, f"{mech_b.name.split()[0]}_coords")
+        a, b = c_terms(mech_a, q[idx], dq[idx]), c_terms(mech_b, q[idx], dq[idx])
+        for key in a:
+            assert rel_err(a[key], b[key]) <= MJX_VS_C_RTOL, f"{mech_a.name} {key} (C engine)"
+    D, H = jax.jit(lambda x, v: dyn.inertia_and_bias(foreign.quad, x, v))(q, dq)
+    ref = c_terms(robot.quad, q, dq)
+    assert rel_err(D, ref["D"]) <= MJX_VS_C_RTOL and rel_err(H, ref["H"]) <= MJX_VS_C_RTOL, "MJX, permuted"
+    # u in paper order drives the same joints, whatever the actuator order.
+    import mujoco
+
+    d = mujoco.MjData(m)
+    u = np.arange(1.0, 13.0)
+    d.ctrl[foreign.quad.actuator_of] = u / foreign.quad.gear
+    d.qpos[:] = foreign.quad.to_qpos(q)
+    mujoco.mj_forward(m, d)
+    np.testing.assert_allclose(foreign.quad.from_qpos(d.qfrc_actuator), foreign.quad.B @ u, atol=1e-12)
+
+
+# --------------------------------------------------------------------------------------------
+# Bad input: one InputError naming the file, key and value.
+
+
+def _write(tmp_path, text, name="robot.yaml"):
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+def _vision60_text(**replace) -> str:
+    text = VISION60.read_text().replace("../../assets/", str(ROOT / "assets") + "/")
+    for old, new in replace.items():
+        text = text.replace(old, new)
+    return text
+
+
+@pytest.mark.parametrize("text, key, words", [
+    ("asset: [unclosed\n", None, "does not parse"),
+    (_vision60_text(**{"trunk: body": "trunk: body\ncolour: red"}), "colour", "unknown key"),
+    (_vision60_text(**{"toe: toe2,": "toe: toe9,"}), "legs.FR.toe", "no site"),
+    (_vision60_text(**{"fl_knee]": "fl_kneee]"}), "legs.FL.joints", "no joint"),
+    (_vision60_text(**{"vision60/vision60.xml": "vision60/missing.xml"}), "asset", "not found"),
+    (_vision60_text(**{"end: rear, side: right": "end: back, side: right"}), "legs.RR.end", "front"),
+    (_vision60_text(**{"end: rear, side: right": "end: rear, side: left"}), "legs.RR.end", "two legs"),
+    ("- a\n- b\n", None, "mapping"),
+])
+def test_bad_robot_configs(tmp_path, text, key, words):
+    path = _write(tmp_path, text)
+    with pytest.raises(qdz.InputError) as info:
+        qdz.load_robot(path)
+    err = info.value
+    assert str(path) in str(err) and words in str(err), str(err)
+    assert err.key == key, str(err)
+
+
+def test_mjcf_that_is_not_a_quadruped(tmp_path):
+    xml = ASSET.read_text()
+    extra = '<body name="tail" pos="-0.5 0 0"><joint name="tail_joint" axis="0 1 0"/>' \
+            '<geom type="sphere" size="0.02" mass="0.1"/></body>\n    </body>\n  </worldbody>'
+    tree_end = xml.rindex("    </body>\n  </worldbody>")
+    asset = _write(tmp_path, xml[:tree_end] + extra + xml[tree_end + len("    </body>\n  </worldbody>"):], "tail.xml")
+    cfg = _write(tmp_path, _vision60_text(**{str(ROOT / "assets") + "/vision60/vision60.xml": str(asset)}))
+    with pytest.raises(qdz.InputError, match=r"tail\.xml.*tail_joint.*not a 12-joint quadruped"):
+        qdz.load_robot(cfg)
+
+
+def test_mjcf_that_does_not_parse(tmp_path):
+    asset = _write(tmp_path, "<mujoco><worldbody><body></mujoco>", "broken.xml")
+    cfg = _write(tmp_path, _vision60_text(**{str(ROOT / "assets") + "/vision60/vision60.xml": str(asset)}))
+    with pytest.raises(qdz.InputError, match=r"broken\.xml.*MuJoCo cannot parse"):
+        qdz.load_robot(cfg)
