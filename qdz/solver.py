@@ -1,0 +1,432 @@
+"""A jitted, vmappable augmented-Lagrangian / Levenberg–Marquardt solver (DESIGN.md section 4).
+
+Problem::
+
+    minimize f(z, p)   subject to   c(z, p) = 0,   g(z, p) <= 0,   lower <= z <= upper
+
+with f either a scalar ``objective`` (exact Hessian from JAX) or ``0.5 * ||r(z, p)||^2`` given by a
+``residual`` r (Gauss–Newton curvature, which is what the gait NLP uses).
+
+Algorithm (Powell–Hestenes–Rockafellar augmented Lagrangian around Levenberg–Marquardt):
+
+* Bounds are inequalities like any other (only finite ones count).  With multipliers lambda (for
+  c) and nu >= 0 (for g and the bounds) and penalty mu, the inner merit function is
+  ``Phi(z) = f + mu/2 ||c + lambda/mu||^2 + mu/2 ||max(0, g + nu/mu)||^2``: the PHR augmented
+  Lagrangian up to a constant.  In least-squares form Phi = 0.5 ||R||^2 with
+  R = [r; sqrt(mu) (c + lambda/mu); sqrt(mu) max(0, g + nu/mu)], so the inner problem is itself a
+  nonlinear least-squares problem and Gauss–Newton applies to all of it.
+* Inner solve: Levenberg–Marquardt steps (H + delta diag(max(|H_ii|, 1))) dz = -grad Phi, with
+  H = J_R^T J_R (least squares) or the exact Hessian of Phi (scalar objective; an indefinite H
+  makes the Cholesky factorization fail and the step is retried with a larger delta).  A step is
+  accepted when the ratio rho of actual to predicted decrease exceeds 1e-4; delta then shrinks by
+  max(1/3, 1 - (2 rho - 1)^3), else grows by a factor that doubles on each consecutive rejection
+  (Nielsen's rule).  The inner solve ends when ||grad Phi||_inf <= omega_k, after
+  ``max_inner`` steps, or when delta exceeds ``delta_max`` (no acceptable step).
+* Outer update: lambda += mu c, nu = max(0, nu + mu g); if the violation did not fall below
+  ``eta`` times the last one, mu *= ``mu_growth`` (capped at ``mu_max``).  omega_k tightens by a
+  factor 10 per outer iteration down to ``tol_stationarity``.
+* Termination: SUCCESS when max violation <= ``tol_violation`` and either the stationarity
+  ||grad_z L||_inf / max(1, ||grad f||_inf) <= ``tol_stationarity`` or the objective changed by
+  less than ``tol_objective`` (1 + |f|) over the last outer iteration; INFEASIBLE when mu is at its
+  cap and an outer iteration reduced the violation by less than ``infeasible_progress`` (1 %);
+  STALLED when an outer iteration's inner solve found no acceptable step at all; NONFINITE when f,
+  c, g or a Jacobian is not finite at the current iterate; MAX_ITERATIONS after ``max_iter`` LM
+  iterations or ``max_outer`` outer iterations.
+
+Everything is one ``lax.while_loop`` over :func:`step`, which under ``vmap`` runs until every lane
+is done; a lane that is done is frozen (its state no longer changes), so a NaN in one lane changes
+no other lane's result.  Iteration caps are static Python ints (part of the compiled program);
+tolerances and all problem data are traced, so a sweep over them compiles once.
+"""
+
+from __future__ import annotations
+
+import enum
+import time
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+
+class Status(enum.IntEnum):
+    """Per-lane solver status (the ``status`` field of :class:`Result`)."""
+
+    SUCCESS = 0
+    MAX_ITERATIONS = 1
+    INFEASIBLE = 2
+    NONFINITE = 3
+    STALLED = 4
+    RUNNING = 5
+
+
+def status_name(status) -> str:
+    """The readable name of a status code (an int or a 0-d array)."""
+    return Status(int(status)).name
+
+
+@struct.dataclass
+class Options:
+    """Solver options.  Tolerances and penalties are traced (a sweep over them compiles once); the
+    iteration caps are static (``pytree_node=False``).
+
+    Attributes:
+      tol_violation: max |c|, max(g, 0) and bound violation at a solution.
+      tol_stationarity: ||grad_z L||_inf / max(1, ||grad f||_inf) at a solution.
+      tol_objective: relative objective change over one outer iteration that counts as converged.
+      mu0: initial penalty.
+      mu_growth: penalty factor when the violation does not shrink fast enough.
+      mu_max: penalty cap (INFEASIBLE is declared only at the cap).
+      eta: required violation reduction per outer iteration to keep mu.
+      infeasible_progress: relative violation reduction at the cap below which INFEASIBLE.
+      delta0: initial LM damping.
+      delta_max: LM damping at which the inner solve gives up.
+      omega0: initial inner stationarity tolerance (on ||grad Phi||_inf).
+      max_iter: cap on LM iterations in total (static).
+      max_inner: cap on LM iterations per outer iteration (static).
+      max_outer: cap on outer iterations (static).
+    """
+
+    tol_violation: float = 1e-8
+    tol_stationarity: float = 1e-6
+    tol_objective: float = 1e-12
+    mu0: float = 10.0
+    mu_growth: float = 10.0
+    mu_max: float = 1e10
+    eta: float = 0.25
+    infeasible_progress: float = 1e-2
+    delta0: float = 1e-3
+    delta_max: float = 1e12
+    omega0: float = 1e-2
+    max_iter: int = struct.field(pytree_node=False, default=500)
+    max_inner: int = struct.field(pytree_node=False, default=100)
+    max_outer: int = struct.field(pytree_node=False, default=40)
+
+
+@struct.dataclass
+class State:
+    """Solver state of one problem (n variables, m_e equalities, m_i inequalities + bounds).
+
+    Attributes:
+      z: (n,) current iterate.
+      lam: (m_e,) equality multipliers.
+      nu: (m_i,) inequality and bound multipliers (>= 0).
+      mu: () penalty.
+      delta: () LM damping.
+      delta_factor: () growth factor for the next rejection (Nielsen's rule).
+      omega: () current inner tolerance.
+      violation: () max violation at z.
+      violation_ref: () violation at the last outer update.
+      objective: () f(z).
+      objective_ref: () f at the last outer update.
+      stationarity: () scaled ||grad_z L||_inf at z.
+      accepted: () bool, whether the current inner solve accepted any step.
+      inner: () int, LM iterations in the current outer iteration.
+      outer: () int, outer iterations done.
+      iterations: () int, LM iterations done in total.
+      status: () int, a :class:`Status` code (RUNNING until done).
+    """
+
+    z: jax.Array
+    lam: jax.Array
+    nu: jax.Array
+    mu: jax.Array
+    delta: jax.Array
+    delta_factor: jax.Array
+    omega: jax.Array
+    violation: jax.Array
+    violation_ref: jax.Array
+    objective: jax.Array
+    objective_ref: jax.Array
+    stationarity: jax.Array
+    accepted: jax.Array
+    inner: jax.Array
+    outer: jax.Array
+    iterations: jax.Array
+    status: jax.Array
+
+
+@struct.dataclass
+class Result:
+    """Solver result (under vmap every field gains a leading batch axis).
+
+    Attributes:
+      z: (n,) solution.
+      objective: () f(z).
+      max_violation: () largest equality, inequality or bound violation.
+      stationarity: () scaled ||grad_z L||_inf.
+      multipliers_eq: (m_e,) lambda.
+      multipliers_ineq: (m_i + 2 n,) nu for the inequalities, then the lower and upper bounds
+        (zero where a bound is infinite).
+      iterations: () int, LM (inner) iterations in total.
+      outer_iterations: () int.
+      penalty: () final mu.
+      status: () int :class:`Status` code; :func:`status_name` gives its name.
+      converged: () bool, status == SUCCESS.
+      wall_time: () seconds for the whole call (the batch, under vmap); NaN inside jit.
+    """
+
+    z: jax.Array
+    objective: jax.Array
+    max_violation: jax.Array
+    stationarity: jax.Array
+    multipliers_eq: jax.Array
+    multipliers_ineq: jax.Array
+    iterations: jax.Array
+    outer_iterations: jax.Array
+    penalty: jax.Array
+    status: jax.Array
+    converged: jax.Array
+    wall_time: jax.Array
+
+    def status_name(self) -> str:
+        return status_name(self.status)
+
+
+@struct.dataclass
+class _Problem:
+    """The problem's functions (static) and data (traced)."""
+
+    params: Any
+    lower: jax.Array
+    upper: jax.Array
+    objective: Callable | None = struct.field(pytree_node=False, default=None)
+    residual: Callable | None = struct.field(pytree_node=False, default=None)
+    eq: Callable | None = struct.field(pytree_node=False, default=None)
+    ineq: Callable | None = struct.field(pytree_node=False, default=None)
+    residual_jac: Callable | None = struct.field(pytree_node=False, default=None)
+    eq_jac: Callable | None = struct.field(pytree_node=False, default=None)
+    ineq_jac: Callable | None = struct.field(pytree_node=False, default=None)
+
+    # -- pieces -------------------------------------------------------------------------------
+    def f(self, z):
+        if self.residual is not None:
+            r = self.residual(z, self.params)
+            return 0.5 * r @ r
+        return self.objective(z, self.params)
+
+    def c(self, z):
+        return self.eq(z, self.params) if self.eq is not None else jnp.zeros(0, z.dtype)
+
+    def g(self, z):
+        """Inequalities then finite bounds (infinite bounds give -1, masked out by ``gmask``)."""
+        parts = [self.ineq(z, self.params)] if self.ineq is not None else []
+        lo_ok, hi_ok = jnp.isfinite(self.lower), jnp.isfinite(self.upper)
+        parts.append(jnp.where(lo_ok, self.lower - z, -1.0))
+        parts.append(jnp.where(hi_ok, z - self.upper, -1.0))
+        return jnp.concatenate(parts)
+
+    def gmask(self, z):
+        m = self.ineq(z, self.params).shape[0] if self.ineq is not None else 0
+        return jnp.concatenate([jnp.ones(m, bool), jnp.isfinite(self.lower), jnp.isfinite(self.upper)])
+
+    def jac(self, fn_jac, fn, z):
+        return fn_jac(z, self.params) if fn_jac is not None else jax.jacfwd(fn)(z)
+
+    # -- the augmented merit ------------------------------------------------------------------
+    def penalty_residual(self, z, lam, nu, mu, mask):
+        sq = jnp.sqrt(mu)
+        return jnp.concatenate([sq * (self.c(z) + lam / mu), sq * jnp.where(mask, jnp.maximum(0.0, self.g(z) + nu / mu), 0.0)])
+
+    def merit(self, z, lam, nu, mu, mask):
+        pr = self.penalty_residual(z, lam, nu, mu, mask)
+        return self.f(z) + 0.5 * pr @ pr
+
+    def linearize(self, z, lam, nu, mu, mask):
+        """Merit, its gradient and curvature, and the pieces for termination at z."""
+        c, g = self.c(z), self.g(z)
+        Jc = self.jac(self.eq_jac, self.c, z) if self.eq is not None else jnp.zeros((0, z.size))
+        Jg = self.jac(self.ineq_jac, self._ineq_only, z) if self.ineq is not None else jnp.zeros((0, z.size))
+        Jg = jnp.concatenate([Jg, -jnp.eye(z.size), jnp.eye(z.size)])
+        active = mask & (g + nu / mu > 0)
+        lam_new = lam + mu * c
+        nu_new = jnp.where(active, nu + mu * g, 0.0)
+        if self.residual is not None:
+            r = self.residual(z, self.params)
+            Jr = self.jac(self.residual_jac, lambda x: self.residual(x, self.params), z)
+            f = 0.5 * r @ r
+            grad_f = Jr.T @ r
+            H = Jr.T @ Jr
+            finite = jnp.all(jnp.isfinite(r)) & jnp.all(jnp.isfinite(Jr))
+        else:
+            f, grad_f = jax.value_and_grad(self.f)(z)
+            H = jax.hessian(lambda x: self.f(x) + lam_new @ self.c(x) + nu_new @ jnp.where(mask, self.g(x), 0.0))(z)
+            finite = jnp.isfinite(f) & jnp.all(jnp.isfinite(grad_f)) & jnp.all(jnp.isfinite(H))
+        Ja = jnp.where(active[:, None], Jg, 0.0)
+        H = H + mu * (Jc.T @ Jc + Ja.T @ Ja)
+        grad = grad_f + Jc.T @ lam_new + Jg.T @ nu_new
+        viol = jnp.maximum(jnp.max(jnp.abs(c), initial=0.0), jnp.max(jnp.where(mask, g, 0.0), initial=0.0))
+        finite = finite & jnp.all(jnp.isfinite(c)) & jnp.all(jnp.isfinite(g)) & jnp.all(jnp.isfinite(Jc)) \
+            & jnp.all(jnp.isfinite(Jg))
+        stationarity = jnp.max(jnp.abs(grad), initial=0.0) / jnp.maximum(1.0, jnp.max(jnp.abs(grad_f), initial=0.0))
+        merit = f + 0.5 * (mu * jnp.sum((c + lam / mu) ** 2)
+                           + mu * jnp.sum(jnp.where(mask, jnp.maximum(0.0, g + nu / mu), 0.0) ** 2))
+        return dict(f=f, c=c, g=g, grad=grad, H=H, viol=viol, finite=finite, merit=merit,
+                    stationarity=stationarity, lam_new=lam_new, nu_new=jnp.maximum(0.0, nu + mu * g) * mask)
+
+    def _ineq_only(self, z):
+        return self.ineq(z, self.params)
+
+
+def init(problem: _Problem, z0, options: Options) -> State:
+    """The initial state at z0 (multipliers zero, penalty mu0)."""
+    z0 = jnp.asarray(z0, dtype=jnp.result_type(float))
+    mask = problem.gmask(z0)
+    lam = jnp.zeros_like(problem.c(z0))
+    nu = jnp.zeros_like(problem.g(z0))
+    mu = jnp.asarray(options.mu0, z0.dtype)
+    lin = problem.linearize(z0, lam, nu, mu, mask)
+    status = jnp.where(lin["finite"], Status.RUNNING, Status.NONFINITE)
+    zero = jnp.zeros((), jnp.int32)
+    f = lin["f"]
+    return State(z=z0, lam=lam, nu=nu, mu=mu, delta=jnp.asarray(options.delta0, z0.dtype),
+                 delta_factor=jnp.asarray(2.0, z0.dtype), omega=jnp.asarray(options.omega0, z0.dtype),
+                 violation=lin["viol"], violation_ref=jnp.asarray(jnp.inf, z0.dtype), objective=f,
+                 objective_ref=jnp.asarray(jnp.inf, z0.dtype), stationarity=lin["stationarity"],
+                 accepted=jnp.asarray(False), inner=zero, outer=zero, iterations=zero,
+                 status=jnp.asarray(status, jnp.int32))
+
+
+def step(problem: _Problem, state: State, options: Options) -> State:
+    """One iteration: an LM step on the merit, or, when the inner solve is done, an outer update."""
+    s = state
+    mask = problem.gmask(s.z)
+    lin = problem.linearize(s.z, s.lam, s.nu, s.mu, mask)
+    grad, H = lin["grad"], lin["H"]
+    n = s.z.size
+
+    # ---- LM step ------------------------------------------------------------------------------
+    scale = jnp.maximum(jnp.abs(jnp.diag(H)), 1.0)
+    L, _ = jax.scipy.linalg.cho_factor(H + s.delta * jnp.diag(scale), lower=True)
+    dz = -jax.scipy.linalg.cho_solve((L, True), grad)
+    factor_ok = jnp.all(jnp.isfinite(dz))
+    dz = jnp.where(factor_ok, dz, 0.0)
+    z_trial = s.z + dz
+    merit_trial = problem.merit(z_trial, s.lam, s.nu, s.mu, mask)
+    predicted = -(grad @ dz + 0.5 * dz @ H @ dz)
+    actual = lin["merit"] - merit_trial
+    rho = actual / jnp.where(predicted > 0, predicted, jnp.inf)
+    accept = factor_ok & jnp.isfinite(merit_trial) & (predicted > 0) & (rho > 1e-4)
+    tiny = jnp.max(jnp.abs(dz), initial=0.0) <= 1e-15 * (1.0 + jnp.max(jnp.abs(s.z), initial=0.0))
+    delta_acc = s.delta * jnp.maximum(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
+    new_delta = jnp.where(accept, jnp.maximum(delta_acc, 1e-12), s.delta * s.delta_factor)
+    new_factor = jnp.where(accept, 2.0, s.delta_factor * 2.0)
+    lm = s.replace(z=jnp.where(accept, z_trial, s.z), delta=new_delta, delta_factor=new_factor,
+                   accepted=s.accepted | accept, inner=s.inner + 1, iterations=s.iterations + 1)
+
+    # ---- outer update -------------------------------------------------------------------------
+    viol = lin["viol"]
+    f = lin["f"]
+    small_change = jnp.abs(f - s.objective_ref) <= options.tol_objective * (1.0 + jnp.abs(f))
+    converged = (viol <= options.tol_violation) & ((lin["stationarity"] <= options.tol_stationarity) | small_change)
+    at_cap = s.mu >= options.mu_max
+    stagnant = viol > (1.0 - options.infeasible_progress) * s.violation_ref
+    infeasible = at_cap & stagnant & (viol > options.tol_violation)
+    stalled = (s.delta >= options.delta_max) & ~s.accepted & ~converged
+    grow = viol > options.eta * s.violation_ref
+    outer = s.replace(
+        lam=lin["lam_new"], nu=lin["nu_new"],
+        mu=jnp.where(grow, jnp.minimum(s.mu * options.mu_growth, options.mu_max), s.mu),
+        omega=jnp.maximum(s.omega * 0.1, options.tol_stationarity),
+        violation_ref=jnp.where(grow, jnp.minimum(viol, s.violation_ref), viol),
+        objective_ref=f, accepted=jnp.asarray(False), inner=jnp.zeros((), jnp.int32), outer=s.outer + 1,
+        delta=jnp.minimum(s.delta, options.delta0),
+        delta_factor=jnp.asarray(2.0, s.delta.dtype))
+    outer_status = jnp.select([converged, infeasible, stalled], [Status.SUCCESS, Status.INFEASIBLE, Status.STALLED],
+                              Status.RUNNING)
+    outer = outer.replace(status=jnp.asarray(outer_status, jnp.int32))
+
+    inner_done = (lin["stationarity"] <= s.omega) | (s.inner >= options.max_inner) \
+        | (s.delta >= options.delta_max) | (tiny & factor_ok)
+    new = jax.tree.map(lambda a, b: jnp.where(inner_done, a, b), outer, lm)
+    new = new.replace(violation=viol, objective=f, stationarity=lin["stationarity"])
+    capped = (new.iterations >= options.max_iter) | (new.outer >= options.max_outer)
+    status = jnp.where(~lin["finite"], Status.NONFINITE,
+                       jnp.where((new.status == Status.RUNNING) & capped, Status.MAX_ITERATIONS, new.status))
+    new = new.replace(status=jnp.asarray(status, jnp.int32))
+    # A lane that is done stays frozen.
+    return jax.tree.map(lambda old, nw: jnp.where(s.status == Status.RUNNING, nw, old), s, new)
+
+
+def terminate(state: State) -> jax.Array:
+    """True when the lane is done."""
+    return state.status != Status.RUNNING
+
+
+def _result(problem: _Problem, s: State, wall_time) -> Result:
+    mask = problem.gmask(s.z)
+    c, g = problem.c(s.z), problem.g(s.z)
+    viol = jnp.maximum(jnp.max(jnp.abs(c), initial=0.0), jnp.max(jnp.where(mask, g, 0.0), initial=0.0))
+    return Result(z=s.z, objective=problem.f(s.z), max_violation=viol, stationarity=s.stationarity,
+                  multipliers_eq=s.lam, multipliers_ineq=s.nu, iterations=s.iterations, outer_iterations=s.outer,
+                  penalty=s.mu, status=s.status, converged=s.status == Status.SUCCESS,
+                  wall_time=jnp.asarray(wall_time, s.z.dtype))
+
+
+def _problem(objective, residual, eq, ineq, lower, upper, params, z0, jac):
+    if (objective is None) == (residual is None):
+        raise ValueError("give exactly one of objective (a scalar) and residual (least squares)")
+    n = jnp.shape(z0)[-1]
+    lower = jnp.full(n, -jnp.inf) if lower is None else jnp.broadcast_to(jnp.asarray(lower, float), (n,))
+    upper = jnp.full(n, jnp.inf) if upper is None else jnp.broadcast_to(jnp.asarray(upper, float), (n,))
+    jac = jac or {}
+    unknown = set(jac) - {"residual", "eq", "ineq"}
+    if unknown:
+        raise ValueError(f"jac keys must be residual, eq, ineq; got {sorted(unknown)}")
+    return _Problem(params=params, lower=lower, upper=upper, objective=objective, residual=residual, eq=eq,
+                    ineq=ineq, residual_jac=jac.get("residual"), eq_jac=jac.get("eq"), ineq_jac=jac.get("ineq"))
+
+
+def solve(objective: Callable | None, z0, *, residual: Callable | None = None, eq: Callable | None = None,
+          ineq: Callable | None = None, lower=None, upper=None, params=None, options: Options | None = None,
+          jac: dict[str, Callable] | None = None) -> Result:
+    """Solve one problem (see the module docstring); works under ``jax.jit`` and ``jax.vmap``.
+
+    Args:
+      objective: ``f(z, params) -> ()``, or None when ``residual`` is given.
+      z0: (n,) starting point.
+      residual: ``r(z, params) -> (m_r,)``; the objective is then 0.5 ||r||^2 (Gauss–Newton).
+      eq: ``c(z, params) -> (m_e,)``, constraints c = 0.
+      ineq: ``g(z, params) -> (m_i,)``, constraints g <= 0.
+      lower, upper: (n,) bounds or scalars; +-inf (the default) means none.
+      params: any pytree passed to the functions (traced: vmap over it for a sweep).
+      options: :class:`Options`.
+      jac: optional Jacobian functions ``{'residual'|'eq'|'ineq': J(z, params) -> (m, n)}``, for
+        structured (node-wise) Jacobians; default ``jax.jacfwd``.
+
+    Returns:
+      :class:`Result`.  ``wall_time`` is measured only for an eager (un-jitted) call.
+    """
+    options = options or Options()
+    problem = _problem(objective, residual, eq, ineq, lower, upper, params, z0, jac)
+    traced = isinstance(jnp.asarray(z0), jax.core.Tracer)
+    t0 = time.perf_counter()
+    state = init(problem, z0, options)
+    state = jax.lax.while_loop(lambda s: ~terminate(s), lambda s: step(problem, s, options), state)
+    if traced:
+        return _result(problem, state, jnp.nan)
+    jax.block_until_ready(state)
+    return _result(problem, state, time.perf_counter() - t0)
+
+
+def solve_with_history(objective, z0, **kwargs) -> tuple[Result, list[dict[str, float]]]:
+    """:func:`solve` for one problem outside jit, recording each iteration: violation,
+    objective, stationarity, penalty, damping, outer and inner counts and status."""
+    options = kwargs.pop("options", None) or Options()
+    problem = _problem(objective, kwargs.pop("residual", None), kwargs.pop("eq", None), kwargs.pop("ineq", None),
+                       kwargs.pop("lower", None), kwargs.pop("upper", None), kwargs.pop("params", None), z0,
+                       kwargs.pop("jac", None))
+    if kwargs:
+        raise TypeError(f"unexpected arguments {sorted(kwargs)}")
+    t0 = time.perf_counter()
+    step_fn = jax.jit(lambda s: step(problem, s, options))
+    state = init(problem, z0, options)
+    history = []
+    while not bool(terminate(state)):
+        state = step_fn(state)
+        history.append({"iteration": int(state.iterations), "outer": int(state.outer),
+                        "violation": float(state.violation), "objective": float(state.objective),
+                        "stationarity": float(state.stationarity), "penalty": float(state.mu),
+                        "damping": float(state.delta), "status": status_name(state.status)})
+    return _result(problem, state, time.perf_counter() - t0), history

@@ -1,0 +1,144 @@
+"""The AL/LM solver on problems with known optima, under jit and vmap, and its failure statuses."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from qdz.solver import Options, Status, solve, solve_with_history, status_name
+
+#: The solver stops at max violation <= tol_violation = 1e-8 (the default); near a regular
+#: solution the distance to the optimum is of the same order (the KKT matrix is well conditioned
+#: for these small problems), so optima are checked to 1e-6, a hundred times that.
+Z_TOL = 1e-6
+OPTS = Options()
+#: A lane solved inside a vmapped batch against the same problem alone: the same iterations, but
+#: batched kernels may round differently, by a few ulps per iteration over tens of iterations.
+BATCH_ATOL = 1e-12
+
+
+def _hs071_f(x, p):
+    return x[0] * x[3] * (x[0] + x[1] + x[2]) + x[2]
+
+
+PROBLEMS = {
+    # name: (kwargs for solve, z0, known optimum)
+    "equality": (dict(objective=lambda z, p: (z[0] - 1) ** 2 + (z[1] - 2) ** 2,
+                      eq=lambda z, p: jnp.array([z[0] + z[1] - 1])), [0.0, 0.0], [0.0, 1.0]),
+    "active inequality (least squares)": (dict(objective=None, residual=lambda z, p: z - jnp.array([0.0, 0.0]),
+                                               ineq=lambda z, p: jnp.array([1 - z[0] - z[1]])),
+                                          [3.0, -1.0], [0.5, 0.5]),
+    "active bound": (dict(objective=lambda z, p: (z[0] - 2) ** 2 + (z[1] + 1) ** 2, upper=jnp.array([1.0, jnp.inf]),
+                          lower=jnp.array([-jnp.inf, 0.0])), [0.0, 0.5], [1.0, 0.0]),
+    # Degenerate: two copies of the same active constraint (linearly dependent gradients, LICQ
+    # fails), so the multipliers are not unique but the solution is.
+    "degenerate": (dict(objective=lambda z, p: z @ z,
+                        eq=lambda z, p: jnp.array([z[0] + z[1] - 2, 2 * z[0] + 2 * z[1] - 4])), [3.0, -2.0], [1.0, 1.0]),
+    "hs071": (dict(objective=_hs071_f, eq=lambda x, p: jnp.array([x @ x - 40]),
+                   ineq=lambda x, p: jnp.array([25 - x[0] * x[1] * x[2] * x[3]]), lower=1.0, upper=5.0),
+              [1.0, 5.0, 5.0, 1.0], [1.0, 4.74299963, 3.82114998, 1.37940829]),
+    "rosenbrock on a disc": (dict(objective=lambda z, p: (1 - z[0]) ** 2 + 100 * (z[1] - z[0] ** 2) ** 2,
+                                  ineq=lambda z, p: jnp.array([z @ z - 1.0])),
+                             [0.0, 0.0], [0.7864151541684718, 0.6176983125233887]),
+}
+
+
+def _solve(name, jit=False):
+    kwargs, z0, _ = PROBLEMS[name]
+    kwargs = dict(kwargs)
+    objective = kwargs.pop("objective")
+    fn = lambda z: solve(objective, z, **kwargs)
+    return (jax.jit(fn) if jit else fn)(jnp.asarray(z0))
+
+
+@pytest.mark.parametrize("name", list(PROBLEMS))
+@pytest.mark.parametrize("jit", [False, True])
+def test_known_optima(name, jit):
+    res = _solve(name, jit)
+    assert res.status_name() == "SUCCESS", f"{name}: {res.status_name()}"
+    assert bool(res.converged)
+    assert float(res.max_violation) <= OPTS.tol_violation
+    np.testing.assert_allclose(res.z, PROBLEMS[name][2], atol=Z_TOL, err_msg=name)
+
+
+def test_vmapped_batch_equals_lanes_alone():
+    def one(z0, target):
+        return solve(lambda z, p: jnp.sum((z - p) ** 2), z0, params=target,
+                     eq=lambda z, p: jnp.array([z[0] ** 2 + z[1] ** 2 - 1.0]), lower=jnp.array([-jnp.inf, 0.0]))
+
+    targets = jnp.array([[2.0, 1.0], [0.3, 0.1], [-1.0, -0.5], [0.0, 3.0]])
+    z0 = jnp.tile(jnp.array([0.5, 0.5]), (4, 1))
+    batch = jax.jit(jax.vmap(one))(z0, targets)
+    single = jax.jit(one)
+    for i in range(4):
+        lane = single(z0[i], targets[i])
+        # Batched and unbatched XLA kernels may sum in another order: equal to round-off.
+        np.testing.assert_allclose(batch.z[i], lane.z, rtol=0, atol=BATCH_ATOL, err_msg=f"lane {i}")
+        assert int(batch.iterations[i]) == int(lane.iterations) and int(batch.status[i]) == int(lane.status)
+    assert np.all(np.asarray(batch.status) == Status.SUCCESS)
+    # Known optima: the projection of the target onto the upper unit half-circle.
+    np.testing.assert_allclose(batch.z[0], np.array([2.0, 1.0]) / np.sqrt(5.0), atol=Z_TOL)
+    np.testing.assert_allclose(batch.z[2], [-1.0, 0.0], atol=Z_TOL, err_msg="the bound y >= 0 is active")
+
+
+def test_infeasible_problem_ends_infeasible():
+    res = jax.jit(lambda z: solve(lambda z, p: z @ z, z, eq=lambda z, p: jnp.array([z[0], z[0] - 1.0])))(jnp.zeros(1))
+    assert res.status_name() == "INFEASIBLE" and not bool(res.converged)
+    np.testing.assert_allclose(res.max_violation, 0.5, atol=1e-6, err_msg="least violation of x = 0, x = 1")
+
+
+def test_infeasible_bounds_against_inequality():
+    res = solve(lambda z, p: z[0], jnp.zeros(1), ineq=lambda z, p: jnp.array([2.0 - z[0]]), upper=1.0)
+    assert res.status_name() == "INFEASIBLE"
+
+
+def test_nan_lane_is_nonfinite_and_other_lanes_unchanged():
+    def one(z0, p):
+        return solve(lambda z, p: jnp.sum((z - p) ** 2) + jnp.log(p[0] + 10.0), z0, params=p,
+                     eq=lambda z, p: jnp.array([z[0] + z[1] - 1.0]))
+
+    good = jnp.array([[0.0, 0.0], [2.0, -1.0], [0.5, 3.0]])
+    bad = good.at[1, 0].set(jnp.nan)
+    fn = jax.jit(jax.vmap(one))
+    ref, res = fn(jnp.zeros((3, 2)), good), fn(jnp.zeros((3, 2)), bad)
+    assert int(res.status[1]) == Status.NONFINITE
+    for i in (0, 2):
+        np.testing.assert_array_equal(res.z[i], ref.z[i])
+        assert int(res.iterations[i]) == int(ref.iterations[i]) and int(res.status[i]) == Status.SUCCESS
+
+
+def test_nonfinite_jacobian_is_detected():
+    # f is finite at z0 = 0 but its gradient is not (sqrt at 0).
+    res = solve(lambda z, p: jnp.sqrt(jnp.abs(z[0])) + z[1] ** 2, jnp.zeros(2))
+    assert res.status_name() == "NONFINITE"
+
+
+def test_iteration_cap():
+    res = solve(lambda z, p: (1 - z[0]) ** 2 + 100 * (z[1] - z[0] ** 2) ** 2, jnp.array([-1.2, 1.0]),
+                eq=lambda z, p: jnp.array([z[0] - z[1] ** 3 + 0.1]), options=Options(max_iter=3))
+    assert res.status_name() == "MAX_ITERATIONS" and int(res.iterations) == 3
+
+
+def test_history_outside_jit():
+    kwargs, z0, opt = PROBLEMS["hs071"]
+    kwargs = dict(kwargs)
+    res, history = solve_with_history(kwargs.pop("objective"), jnp.asarray(z0), **kwargs)
+    assert res.status_name() == "SUCCESS" and len(history) >= int(res.iterations)
+    assert {"violation", "objective", "penalty", "damping"} <= set(history[0])
+    assert history[-1]["violation"] <= OPTS.tol_violation and history[-1]["status"] == "SUCCESS"
+    penalties = [h["penalty"] for h in history]
+    assert all(b >= a for a, b in zip(penalties, penalties[1:])), "the penalty never decreases"
+
+
+def test_tolerances_are_traced_and_caps_static():
+    """A sweep over tolerances compiles once; the caps are part of the compiled program."""
+    fn = jax.jit(lambda z, o: solve(lambda z, p: (z[0] - 3.0) ** 2, z, eq=lambda z, p: z[1:] - 1.0, options=o))
+    fn(jnp.zeros(2), Options(tol_violation=1e-6))
+    n = fn._cache_size()
+    res = fn(jnp.zeros(2), Options(tol_violation=1e-10, mu0=100.0))
+    assert fn._cache_size() == n, "changing tolerances must not recompile"
+    assert status_name(res.status) == "SUCCESS"
+    fn(jnp.zeros(2), Options(max_iter=7))
+    assert fn._cache_size() == n + 1, "a new iteration cap is a new program"
