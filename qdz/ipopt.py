@@ -1,0 +1,139 @@
+"""IPOPT baseline (through cyipopt) for the same problems as :func:`qdz.solver.solve`.
+
+Install with Debian's ``coinor-libipopt-dev liblapack-dev libblas-dev pkg-config`` and then
+``pip install -e ".[ipopt]"``.  Derivatives are exact, from JAX: the constraint Jacobian and the
+Hessian of the Lagrangian are jitted, and handed to IPOPT in sparse (coordinate) form.  Their
+sparsity pattern is the union of the nonzeros at z0 and at two random perturbations of it (an
+entry that vanishes at all three points by coincidence, rather than structurally, would be lost;
+with continuous random perturbations that has probability zero).
+
+The same tolerances are used as in :class:`qdz.solver.Options`: IPOPT's ``constr_viol_tol`` is
+``tol_violation``, and its (scaled) overall ``tol`` is ``tol_stationarity``.
+"""
+
+from __future__ import annotations
+
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .solver import Options
+
+#: IPOPT's return codes that count as success (Solve_Succeeded, Solved_To_Acceptable_Level).
+IPOPT_SUCCESS = (0, 1)
+
+
+def available() -> bool:
+    try:
+        import cyipopt  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def solve_ipopt(objective, z0, *, residual=None, eq=None, ineq=None, lower=None, upper=None, params=None,
+                options: Options | None = None, max_iter: int = 3000, print_level: int = 0) -> dict:
+    """Solve with IPOPT.  Arguments as :func:`qdz.solver.solve`.
+
+    Returns a dict: z, objective, max_violation, iterations, status ('SUCCESS' or IPOPT's
+    message), ipopt_status (its code), converged, wall_time (s, derivatives compiled beforehand),
+    compile_time (s).
+    """
+    try:
+        import cyipopt
+    except ImportError:
+        raise RuntimeError("IPOPT is not installed: apt-get install coinor-libipopt-dev liblapack-dev "
+                           "libblas-dev pkg-config, then pip install -e '.[ipopt]'") from None
+    options = options or Options()
+    if (objective is None) == (residual is None):
+        raise ValueError("give exactly one of objective and residual")
+    z0 = np.asarray(z0, float)
+    n = z0.size
+    f = (lambda z: 0.5 * jnp.sum(residual(z, params) ** 2)) if residual is not None else (lambda z: objective(z, params))
+    parts = ([lambda z: eq(z, params)] if eq is not None else []) + ([lambda z: ineq(z, params)] if ineq is not None else [])
+    m_e = int(np.size(eq(z0, params))) if eq is not None else 0
+    m_i = int(np.size(ineq(z0, params))) if ineq is not None else 0
+    m = m_e + m_i
+
+    def cons(z):
+        return jnp.concatenate([p(z) for p in parts]) if parts else jnp.zeros(0)
+
+    def lagrangian(z, sigma, lam):
+        return sigma * f(z) + (lam @ cons(z) if m else 0.0)
+
+    t0 = time.perf_counter()
+    f_j = jax.jit(f)
+    grad_j = jax.jit(jax.grad(f))
+    cons_j = jax.jit(cons)
+    jac_j = jax.jit(jax.jacfwd(cons))
+    hess_j = jax.jit(jax.hessian(lagrangian))
+    rng = np.random.default_rng(0)
+    probes = [z0] + [z0 + rng.normal(scale=0.1, size=n) * (1 + np.abs(z0)) for _ in range(2)]
+    lam_probe = rng.normal(size=m)
+    jac_nz = np.zeros((m, n), bool)
+    hess_nz = np.zeros((n, n), bool)
+    for z in probes:
+        jac_nz |= np.asarray(jac_j(z)) != 0
+        hess_nz |= np.asarray(hess_j(z, 1.0, lam_probe)) != 0
+    jr, jc = np.nonzero(jac_nz)
+    hr, hc = np.nonzero(np.tril(hess_nz | hess_nz.T))
+    compile_time = time.perf_counter() - t0
+
+    class _NLP:
+        iterations = 0
+
+        def intermediate(self, alg_mod, iter_count, *args):
+            self.iterations = int(iter_count)
+            return True
+
+        def objective(self, z):
+            return float(f_j(z))
+
+        def gradient(self, z):
+            return np.asarray(grad_j(z))
+
+        def constraints(self, z):
+            return np.asarray(cons_j(z))
+
+        def jacobian(self, z):
+            return np.asarray(jac_j(z))[jr, jc]
+
+        def jacobianstructure(self):
+            return jr, jc
+
+        def hessian(self, z, lam, sigma):
+            return np.asarray(hess_j(z, sigma, np.asarray(lam)))[hr, hc]
+
+        def hessianstructure(self):
+            return hr, hc
+
+    lb = np.full(n, -np.inf) if lower is None else np.broadcast_to(np.asarray(lower, float), (n,)).copy()
+    ub = np.full(n, np.inf) if upper is None else np.broadcast_to(np.asarray(upper, float), (n,)).copy()
+    cl = np.r_[np.zeros(m_e), np.full(m_i, -np.inf)]
+    cu = np.zeros(m)
+    problem = _NLP()
+    nlp = cyipopt.Problem(n=n, m=m, problem_obj=problem, lb=np.nan_to_num(lb, neginf=-1e20, posinf=1e20),
+                          ub=np.nan_to_num(ub, neginf=-1e20, posinf=1e20),
+                          cl=np.nan_to_num(cl, neginf=-1e20), cu=cu)
+    nlp.add_option("tol", float(options.tol_stationarity))
+    nlp.add_option("constr_viol_tol", float(options.tol_violation))
+    nlp.add_option("max_iter", int(max_iter))
+    nlp.add_option("print_level", int(print_level))
+    nlp.add_option("sb", "yes")
+    t1 = time.perf_counter()
+    z, info = nlp.solve(z0)
+    wall = time.perf_counter() - t1
+    c = np.asarray(cons_j(z))
+    viol = max(np.max(np.abs(c[:m_e]), initial=0.0), np.max(c[m_e:], initial=0.0),
+               np.max(lb - z, initial=0.0), np.max(z - ub, initial=0.0))
+    ok = info["status"] in IPOPT_SUCCESS
+    return {"z": z, "objective": float(info["obj_val"]), "max_violation": float(viol),
+            "iterations": problem.iterations,
+            "status": "SUCCESS" if ok else _text(info["status_msg"]), "ipopt_status": int(info["status"]), "converged": ok,
+            "wall_time": wall, "compile_time": compile_time}
+
+
+def _text(msg) -> str:
+    return msg.decode() if isinstance(msg, bytes) else str(msg)
