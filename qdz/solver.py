@@ -410,9 +410,10 @@ def solve(objective: Callable | None, z0, *, residual: Callable | None = None, e
     return _result(problem, state, time.perf_counter() - t0)
 
 
-def solve_with_history(objective, z0, **kwargs) -> tuple[Result, list[dict[str, float]]]:
+def solve_with_history(objective, z0, *, verbose: bool = False, **kwargs) -> tuple[Result, list[dict[str, float]]]:
     """:func:`solve` for one problem outside jit, recording each iteration: violation,
-    objective, stationarity, penalty, damping, outer and inner counts and status."""
+    objective, stationarity, penalty, damping, outer and inner counts and status.  With
+    ``verbose`` each iteration is also printed, one line each."""
     options = kwargs.pop("options", None) or Options()
     problem = _problem(objective, kwargs.pop("residual", None), kwargs.pop("eq", None), kwargs.pop("ineq", None),
                        kwargs.pop("lower", None), kwargs.pop("upper", None), kwargs.pop("params", None), z0,
@@ -429,4 +430,8 @@ def solve_with_history(objective, z0, **kwargs) -> tuple[Result, list[dict[str, 
                         "violation": float(state.violation), "objective": float(state.objective),
                         "stationarity": float(state.stationarity), "penalty": float(state.mu),
                         "damping": float(state.delta), "status": status_name(state.status)})
+        if verbose:
+            h = history[-1]
+            print(f"{h['iteration']:5d} {h['outer']:3d}  viol {h['violation']:.3e}  f {h['objective']:+.6e}  "
+                  f"stat {h['stationarity']:.2e}  mu {h['penalty']:.1e}  delta {h['damping']:.1e}  {h['status']}")
     return _result(problem, state, time.perf_counter() - t0), history

@@ -45,18 +45,22 @@ PROBLEMS = {
 }
 
 
-def _solve(name, jit=False):
+def _solve(name, mode):
     kwargs, z0, _ = PROBLEMS[name]
     kwargs = dict(kwargs)
     objective = kwargs.pop("objective")
     fn = lambda z: solve(objective, z, **kwargs)
-    return (jax.jit(fn) if jit else fn)(jnp.asarray(z0))
+    if mode == "vmap":  # a batch of three copies; every lane must solve
+        res = jax.jit(jax.vmap(fn))(jnp.tile(jnp.asarray(z0), (3, 1)))
+        assert np.all(np.asarray(res.status) == res.status[0])
+        return jax.tree.map(lambda x: x[1], res)
+    return (jax.jit(fn) if mode == "jit" else fn)(jnp.asarray(z0))
 
 
 @pytest.mark.parametrize("name", list(PROBLEMS))
-@pytest.mark.parametrize("jit", [False, True])
-def test_known_optima(name, jit):
-    res = _solve(name, jit)
+@pytest.mark.parametrize("mode", ["eager", "jit", "vmap"])
+def test_known_optima(name, mode):
+    res = _solve(name, mode)
     assert res.status_name() == "SUCCESS", f"{name}: {res.status_name()}"
     assert bool(res.converged)
     assert float(res.max_violation) <= OPTS.tol_violation
@@ -121,15 +125,16 @@ def test_iteration_cap():
     assert res.status_name() == "MAX_ITERATIONS" and int(res.iterations) == 3
 
 
-def test_history_outside_jit():
+def test_history_outside_jit(capsys):
     kwargs, z0, opt = PROBLEMS["hs071"]
     kwargs = dict(kwargs)
-    res, history = solve_with_history(kwargs.pop("objective"), jnp.asarray(z0), **kwargs)
+    res, history = solve_with_history(kwargs.pop("objective"), jnp.asarray(z0), verbose=True, **kwargs)
     assert res.status_name() == "SUCCESS" and len(history) >= int(res.iterations)
     assert {"violation", "objective", "penalty", "damping"} <= set(history[0])
     assert history[-1]["violation"] <= OPTS.tol_violation and history[-1]["status"] == "SUCCESS"
     penalties = [h["penalty"] for h in history]
     assert all(b >= a for a, b in zip(penalties, penalties[1:])), "the penalty never decreases"
+    assert len(capsys.readouterr().out.strip().splitlines()) == len(history), "verbose: one line per iteration"
 
 
 def test_tolerances_are_traced_and_caps_static():
