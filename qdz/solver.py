@@ -294,7 +294,6 @@ def step(problem: _Problem, state: State, options: Options) -> State:
     mask = problem.gmask(s.z)
     lin = problem.linearize(s.z, s.lam, s.nu, s.mu, mask)
     grad, H = lin["grad"], lin["H"]
-    n = s.z.size
 
     # ---- LM step ------------------------------------------------------------------------------
     scale = jnp.maximum(jnp.abs(jnp.diag(H)), 1.0)

@@ -99,7 +99,6 @@ def test_scalar_dynamics_gradient_matches_finite_differences(robot, states):
 def test_passive_terms_and_armature(tmp_path, robot):
     """A robot with joint armature, damping and springs: D includes armature and H the passive
     forces, as in MuJoCo C (qdz must not assume a bare rigid-body model)."""
-    import mujoco
 
     spec = robot.spec.copy()
     for leg in robot.config.legs:
