@@ -211,9 +211,15 @@ def symmetric_impact_residual(robot: Robot, q_f, dq_f_minus, dq_f_plus, Lambda_0
     symmetric one.
     """
     A = jnp.asarray(robot.ansatz)
-    q_r = A @ q_f
     tf = terms(robot.front, q_f, dq_f_minus)
-    tr = terms(robot.rear, q_r, A @ dq_f_minus)
+    tr = terms(robot.rear, A @ q_f, A @ dq_f_minus)
+    return symmetric_impact_residual_from_terms(tf, tr, A, dq_f_minus, dq_f_plus, Lambda_0, Lambda_3, Lambda_c)
+
+
+def symmetric_impact_residual_from_terms(tf: Terms, tr: Terms, A, dq_f_minus, dq_f_plus, Lambda_0, Lambda_3,
+                                         Lambda_c):
+    """:func:`symmetric_impact_residual` from the front biped's terms at q_f and the rear biped's at
+    A q_f (only D and J are used)."""
     Jc = connection_matrix()
     i0, i3 = FRONT_LEGS.index(0), REAR_LEGS.index(3)
     dv = dq_f_plus - dq_f_minus

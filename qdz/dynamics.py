@@ -17,6 +17,7 @@ from typing import Sequence
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 from ._mjx import mjx
 
@@ -75,24 +76,45 @@ def _jacobians(mech, m, d):
 def terms(mech: Mechanism, q: jax.Array, dq: jax.Array) -> Terms:
     """All rigid-body terms of ``mech`` at (q, dq), each (n,) in the mechanism's coordinates.
 
-    Since every coordinate is a slide or hinge joint angle, dq/dt = q' exactly, and J'q' is the
-    second directional derivative of the toe positions along q' (computed with forward-mode AD).
+    J'q' is the acceleration of each contact point at q'' = 0, computed from MJX's body
+    velocities (``cvel``) and the dof velocity derivatives (``cdof_dot``) as MuJoCo's
+    ``mj_objectAcceleration`` does: the body's com-based spatial bias acceleration
+    a_b = sum over the dofs j supporting b of cdof_dot_j q'_j, moved to the point at offset r from
+    the com of the body's root, plus the convective term w x v_point.  (A second-order forward-mode
+    derivative of the point positions gives the same numbers, at several times the compile time.)
     """
     m, d = _kinematics(mech, q, dq)
-    D, H = _inertia_and_bias(mech, m, d)
-    p = d.site_xpos[mech.point_sites]
+    D, H, d = _inertia_and_bias(mech, m, d)
+    sites = mech.point_sites
+    p = d.site_xpos[sites]
     J = _jacobians(mech, m, d)
-
-    def velocity(qq):
-        return jax.jvp(lambda x: points(mech, x), (qq,), (dq,))[1]
-
-    Jdot_dq = jax.jvp(velocity, (q,), (dq,))[1]
+    body = m.site_bodyid[sites]
+    qvel = d.qvel
+    support = jnp.asarray(_dof_support(mech))[body]                   # (k, nv)
+    acc = support @ (d.cdof_dot * qvel[:, None])                      # (k, 6): angular, linear
+    vel = d.cvel[body]
+    r = p - d.subtree_com[m.body_rootid[body]]
+    w = vel[:, :3]
+    v_point = vel[:, 3:] + jnp.cross(w, r)
+    Jdot_dq = acc[:, 3:] + jnp.cross(acc[:, :3], r) + jnp.cross(w, v_point)
     return Terms(D=D, H=H, p=p, J=J, Jdot_dq=Jdot_dq)
+
+
+def _dof_support(mech: Mechanism) -> np.ndarray:
+    """(nbody, nv) 0/1: dof j moves body b (j's body is b or one of its ancestors)."""
+    m = mech.mj_model
+    out = np.zeros((m.nbody, m.nv))
+    for b in range(m.nbody):
+        a = b
+        while a > 0:
+            out[b, m.dof_bodyid == a] = 1.0
+            a = m.body_parentid[a]
+    return out
 
 
 def inertia_and_bias(mech: Mechanism, q: jax.Array, dq: jax.Array) -> tuple[jax.Array, jax.Array]:
     """D(q) (n, n) and H(q, dq) (n,) alone (see :class:`Terms`)."""
-    return _inertia_and_bias(mech, *_kinematics(mech, q, dq))
+    return _inertia_and_bias(mech, *_kinematics(mech, q, dq))[:2]
 
 
 def _inertia_and_bias(mech, m, d):
@@ -102,7 +124,7 @@ def _inertia_and_bias(mech, m, d):
     d = mjx.com_vel(m, d)
     d = mjx.passive(m, d)
     d = mjx.rne(m, d)
-    return D, (d.qfrc_bias - d.qfrc_passive)[idx]
+    return D, (d.qfrc_bias - d.qfrc_passive)[idx], d
 
 
 def _stack(t: Terms, contacts: Sequence[int]):

@@ -1,0 +1,11 @@
+# Ma & Ames (ICRA 2020), Table I: the diagonal amble at 0.35 m/s, 2.83 Hz, 13 cm clearance.
+description: "Table I: diagonal amble"
+robot: ../robots/vision60.yaml
+formulation: decomposed
+nodes: 11
+frequency: 2.83        # steps per second (f = 1 / T)
+clearance: 0.13        # swing-toe height at mid-step, m
+speed: 0.35            # m/s forward
+torque_limit: 50.0
+friction: 0.6
+bezier_degree: 5

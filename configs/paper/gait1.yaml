@@ -1,0 +1,11 @@
+# Ma & Ames (ICRA 2020), Table I, gait 1: stepping in place at 2.5 Hz with 11 cm clearance.
+description: "Table I, gait 1: stepping in place"
+robot: ../robots/vision60.yaml
+formulation: decomposed
+nodes: 11
+frequency: 2.5          # steps per second (f = 1 / T)
+clearance: 0.11         # swing-toe height at mid-step, m
+speed: 0.0
+torque_limit: 50.0
+friction: 0.6
+bezier_degree: 5

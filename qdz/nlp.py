@@ -1,0 +1,662 @@
+"""The HZD gait NLP of eq. (21): decomposed front biped or full-body quadruped (DESIGN.md section 3).
+
+One step of duration T (toes 1 and 2 in stance, toes 0 and 3 swinging and striking at t = T) is
+transcribed by Hermite–Simpson collocation on K = 2N + 1 nodes (:mod:`qdz.collocation`), with
+Bezier virtual constraints (:mod:`qdz.bezier`).  Two formulations share everything but the model:
+
+* ``decomposed`` (the paper's method): the decision trajectory is the front biped's q_f (12,);
+  the rear biped follows the symmetric-gait ansatz q_r = A q_f (eqs. 12-13).  Both bipeds'
+  equations (14) and (5) are imposed, coupled by the connection wrench lambda_c, and the impact is
+  the overdetermined eq. (20).  A solution is an exact solution of the full quadruped's dynamics.
+* ``full`` (the paper's baseline, its ref. [22]): q (18,) of the whole quadruped with its own EOM
+  (1) and impact (2); 12 Bezier outputs.
+
+Decision variables are the named fields of :class:`Variables`; :class:`Layout` maps them to and
+from the flat vector z the solver sees, and gives each field's indices in z (so no index
+arithmetic is written by hand).  Constraints are named blocks (:attr:`GaitNLP.eq_names`,
+:attr:`GaitNLP.ineq_names`) so that a report can say which constraint is violated at which node.
+
+Constraints (eq. 21, FROST's formulation), with s_j = j / (K - 1) the phase of node j:
+
+equalities (residual = 0)
+  ``dynamics``              every node: eq. (14) and (5) (decomposed, 24 rows) or (1) (full, 18),
+                            divided by the robot's weight m g (the force scale)
+  ``stance_acceleration``   every node: J q'' + J' q' = 0 for stance toes 1, 2 (eqs. 16-17), m/s^2
+  ``virtual_acceleration``  every node: y'' = theta'' - B''(s) / T^2 = 0 (eq. 15), rad/s^2
+  ``defect_q_*``, ``defect_dq_*``  every interval: Hermite–Simpson integration and interpolation
+                            defects of (q, q') and of (q', q'')
+  ``initial_stance_height`` node 0: stance toes on the ground (z = 0)
+  ``initial_stance_velocity`` node 0: stance toe velocities zero
+  ``initial_virtual``       node 0: y = 0 and y' = 0
+  ``impact_height``         node K-1: swing toes 0, 3 on the ground
+  ``impact``                node K-1: eq. (20) (decomposed, 30 rows) or (2) (full, 24); momentum
+                            rows divided by the momentum scale m sqrt(g l) (l: the leg's reach)
+  ``periodic_q``            R q(T) - v T e_x = q(0)   (R: the relabeling, v: the forward speed)
+  ``periodic_dq``           R q'+ = q'(0)
+  ``origin``                x(0) = 0 (the problem is invariant to a shift in x)
+
+inequalities (g <= 0)
+  ``friction``              every node: |lambda_x|, |lambda_y| <= mu lambda_z for the stance toes
+  ``swing_height``          interior nodes 1..K-2: swing-toe height >= 0 (node 0 is on the ground
+                            by periodicity, node K-1 by ``impact_height``)
+  ``clearance``             mid-step node N: clearance_min <= swing-toe height <= clearance_max
+  ``impact_friction``       impulses Lambda_0, Lambda_3 inside the friction pyramid
+  ``liftoff_velocity``      post-impact vertical velocity of the lifting toes 1, 2 >= 0
+
+bounds: joint limits (in the decomposed formulation intersected with the rear joints' limits mapped
+through A), |u| <= torque limit (the spec's, capped by the actuators'), lambda_z >= 0,
+Lambda_z >= 0, T_min <= T <= T_max.
+
+cost: sum over nodes of ||q_b'||^2 (the base velocity, eq. 21), as the least-squares residual
+sqrt(2) q_b' (the solver minimizes 0.5 ||r||^2).
+
+Jacobians are assembled node by node (DESIGN.md section 4): ``jax.jacfwd`` of the per-node
+constraint function, vmapped over the nodes, and of the small boundary functions, scattered into
+the dense matrix through the layout's index arrays.  :meth:`GaitNLP.eq_jac` equals
+``jax.jacfwd(nlp.eq)`` to round-off (tested).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from . import bezier
+from .collocation import hermite_simpson_defects
+from .decomposition import biped_eom_residual, symmetric_impact_residual_from_terms
+from .dynamics import terms
+from .model import FRONT_LEGS, REAR_LEGS, Robot
+from .spec import GaitParams, GaitSpec
+
+#: Toes in stance during the step, and the toes that swing and strike at t = T (DESIGN.md 1).
+STANCE = (1, 2)
+SWING = (0, 3)
+GRAVITY = 9.81
+#: Constraint blocks in the order of the rows of :meth:`GaitNLP.eq` and :meth:`GaitNLP.ineq`.
+NODE_EQ = ("dynamics", "stance_acceleration", "virtual_acceleration")
+DEFECTS = ("defect_q_integration", "defect_q_interpolation", "defect_dq_integration", "defect_dq_interpolation")
+BOUNDARY_EQ = ("initial_stance_height", "initial_stance_velocity", "initial_virtual", "impact_height", "impact",
+               "periodic_q", "periodic_dq", "origin")
+EQ_BLOCKS = NODE_EQ + DEFECTS + BOUNDARY_EQ
+BOUNDARY_INEQ = ("impact_friction", "liftoff_velocity")
+INEQ_BLOCKS = ("friction", "swing_height", "clearance") + BOUNDARY_INEQ
+
+
+# --------------------------------------------------------------------------------------------
+# Decision variables and their layout
+# --------------------------------------------------------------------------------------------
+@struct.dataclass
+class Variables:
+    """The decision variables of one gait NLP (K nodes, n coordinates, n_out virtual outputs).
+
+    Attributes:
+      q, dq, ddq: (K, n) coordinates and their time derivatives at the nodes (n = 12 for the front
+        biped, 18 for the quadruped).
+      u: (K, 12) joint torques, paper order (legs 0, 1, 2, 3; decomposed: u_f for legs 0, 2 and
+        u_r for legs 1, 3).
+      lam: (K, 2, 3) world-frame ground forces on the stance toes 1 and 2.
+      lam_c: (K, c) connection wrench (c = 6 decomposed, 0 full).
+      alpha: (n_out, M + 1) Bezier coefficients of the virtual outputs (the joints of q).
+      T: () step duration.
+      dq_plus: (n,) post-impact velocity.
+      Lambda: (2, 3) impact impulses on the striking toes 0 and 3.
+      Lambda_c: (c,) connection impulse (decomposed only).
+    """
+
+    q: Any
+    dq: Any
+    ddq: Any
+    u: Any
+    lam: Any
+    lam_c: Any
+    alpha: Any
+    T: Any
+    dq_plus: Any
+    Lambda: Any
+    Lambda_c: Any
+
+
+@struct.dataclass
+class NodeVars:
+    """The variables of one node (a slice of :class:`Variables` along K)."""
+
+    q: Any
+    dq: Any
+    ddq: Any
+    u: Any
+    lam: Any
+    lam_c: Any
+
+
+def node_vars(v: Variables) -> NodeVars:
+    return NodeVars(q=v.q, dq=v.dq, ddq=v.ddq, u=v.u, lam=v.lam, lam_c=v.lam_c)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Layout:
+    """Flat-vector layout of :class:`Variables`: ``ravel``/``unravel`` and the index of each entry.
+
+    Attributes:
+      shapes: a Variables of shape tuples.
+      size: length of z.
+      index: a Variables of int arrays: ``index.q[k]`` are the positions of q at node k in z.
+    """
+
+    shapes: Variables
+    size: int
+    index: Variables
+
+    @classmethod
+    def create(cls, n_nodes: int, n: int, n_out: int, degree: int, n_connection: int) -> "Layout":
+        K, c = n_nodes, n_connection
+        shapes = Variables(q=(K, n), dq=(K, n), ddq=(K, n), u=(K, 12), lam=(K, 2, 3), lam_c=(K, c),
+                           alpha=(n_out, degree + 1), T=(), dq_plus=(n,), Lambda=(2, 3), Lambda_c=(c,))
+        leaves, treedef = jax.tree.flatten(shapes, is_leaf=lambda x: isinstance(x, tuple))
+        sizes = [int(np.prod(s)) for s in leaves]
+        offsets = np.concatenate([[0], np.cumsum(sizes)])
+        index = jax.tree.unflatten(treedef, [np.arange(o, o + m).reshape(s)
+                                             for o, m, s in zip(offsets[:-1], sizes, leaves)])
+        return cls(shapes=shapes, size=int(offsets[-1]), index=index)
+
+    def unravel(self, z) -> Variables:
+        """z (..., size) -> Variables (leading batch axes kept)."""
+        z = jnp.asarray(z)
+        batch = z.shape[:-1]
+        return jax.tree.map(lambda idx: z[..., idx.reshape(-1)].reshape(batch + idx.shape), self.index)
+
+    def ravel(self, v: Variables):
+        """Variables -> z (..., size); the inverse of :meth:`unravel`."""
+        leaves = jax.tree.leaves(v)
+        idx = jax.tree.leaves(self.index)
+        batch = jnp.shape(leaves[0])[: jnp.ndim(leaves[0]) - idx[0].ndim]
+        return jnp.concatenate([jnp.reshape(a, batch + (-1,)) for a in leaves], axis=-1)
+
+    def full(self, value: float, **fields) -> Variables:
+        """A Variables filled with ``value`` except the given fields (broadcast to shape)."""
+        return jax.tree.map(lambda s: np.full(s, value, float), self.shapes,
+                            is_leaf=lambda x: isinstance(x, tuple)).replace(
+            **{k: np.broadcast_to(np.asarray(v, float), getattr(self.shapes, k)).copy() for k, v in fields.items()})
+
+
+# --------------------------------------------------------------------------------------------
+# The two models: decomposed front biped, full quadruped
+# --------------------------------------------------------------------------------------------
+class Formulation:
+    """What the NLP needs from a model (see :class:`Decomposed` and :class:`Full`).
+
+    A model is split in two: :meth:`terms`, the MJX rigid-body terms at (q, q') (the expensive part,
+    evaluated once per node), and :meth:`algebra`, everything else at a node as cheap algebra on
+    those terms.  The NLP differentiates through :meth:`terms` only along q and q'.
+
+    Attributes:
+      name: 'decomposed' or 'full'.
+      n: coordinates of the decision trajectory.  n_connection: size of lambda_c (6 or 0).
+      joints: (n_out,) indices of the virtual outputs (the joints) in q.
+      compose_matrix: (18, n) C with q_quad = C q.
+      relabel: (n, n) the relabeling R in the decision coordinates.
+      dynamics_rows, impact_rows: residual sizes; impact_momentum: bool mask of the momentum rows.
+    """
+
+    name: str
+    n: int
+    n_connection: int
+
+    def __init__(self, robot: Robot):
+        self.robot = robot
+        self.joints = np.arange(6, self.n)
+
+    @property
+    def n_out(self) -> int:
+        return len(self.joints)
+
+    def terms(self, q, dq):
+        raise NotImplementedError
+
+    def algebra(self, t, q, dq, ddq, u, lam, lam_c, dq_plus, Lambda, Lambda_c) -> dict[str, jax.Array]:
+        """At one node, from the terms t at (q, dq), unscaled:
+
+        dynamics (dynamics_rows,): EOM residual (N, N m); toe_p, toe_vel (J dq), toe_acc
+        (J ddq + J' dq), post_vel (J dq_plus): each (4, 3), toes 0..3; impact (impact_rows,):
+        the impact residual with (q, dq) as the pre-impact state."""
+        raise NotImplementedError
+
+    def joint_bounds(self) -> np.ndarray:
+        """(n_out, 2) bounds on the output joints."""
+        return self.robot.joint_range.copy()
+
+    def compose_alpha(self, alpha) -> jax.Array:
+        """(12, M + 1) quadruped Bezier coefficients from the formulation's ``alpha``."""
+        return jnp.asarray(self.compose_matrix[6:, 6:]) @ alpha
+
+
+class Full(Formulation):
+    """The quadruped's own 18-DOF dynamics (1) and impact (2): the paper's baseline."""
+
+    name = "full"
+    n = 18
+    n_connection = 0
+
+    def __init__(self, robot: Robot):
+        super().__init__(robot)
+        self.compose_matrix = np.eye(18)
+        self.relabel = np.asarray(robot.relabel, float)
+        self.dynamics_rows = 18
+        self.impact_rows = 24
+        self.impact_momentum = np.arange(24) < 18
+
+    def terms(self, q, dq):
+        return terms(self.robot.quad, q, dq)
+
+    def algebra(self, t, q, dq, ddq, u, lam, lam_c, dq_plus, Lambda, Lambda_c):
+        r = t.D @ ddq + t.H - jnp.asarray(self.robot.quad.B) @ u
+        for k, toe in enumerate(STANCE):
+            r = r - t.J[toe].T @ lam[k]
+        imp = t.D @ (dq_plus - dq)
+        for k, toe in enumerate(SWING):
+            imp = imp - t.J[toe].T @ Lambda[k]
+        imp = jnp.concatenate([imp] + [t.J[toe] @ dq_plus for toe in SWING])
+        return {"dynamics": r, "toe_p": t.p, "toe_vel": t.J @ dq, "toe_acc": t.J @ ddq + t.Jdot_dq,
+                "post_vel": t.J @ dq_plus, "impact": imp}
+
+
+class Decomposed(Formulation):
+    """The front biped with the rear biped on the symmetric-gait ansatz q_r = A q_f (eqs. 12-14).
+
+    Per node, 24 dynamics rows: the front biped's eq. (14), D_f q_f'' + H_f - B_f u_f - J_f2^T
+    lambda_2 + J_c^T lambda_c, and the rear biped's eq. (5) at (A q_f, A q_f', A q_f''),
+    D_r q_r'' + H_r - B_r u_r - J_r1^T lambda_1 - J_c^T lambda_c (as in
+    :func:`qdz.decomposition.biped_eom_residual`).  Their base rows summed are h_c of eq. (8).
+    The impact is eq. (20), 30 rows.
+    """
+
+    name = "decomposed"
+    n = 12
+    n_connection = 6
+
+    def __init__(self, robot: Robot):
+        super().__init__(robot)
+        A = np.asarray(robot.ansatz, float)
+        self.A = A
+        C = np.zeros((18, 12))
+        C[robot.front_coords, np.arange(12)] = 1.0
+        C[robot.rear_coords[6:], :] = A[6:, :]
+        self.compose_matrix = C
+        # R_f = E_f R C: the next step's front-biped state from this step's.
+        self.relabel = np.asarray(robot.relabel, float)[robot.front_coords] @ C
+        self.dynamics_rows = 24
+        self.impact_rows = 30
+        self.impact_momentum = np.concatenate([np.ones(12), np.zeros(3), np.ones(12), np.zeros(3)]).astype(bool)
+        self._uf = np.concatenate([np.arange(3 * leg, 3 * leg + 3) for leg in FRONT_LEGS])
+        self._ur = np.concatenate([np.arange(3 * leg, 3 * leg + 3) for leg in REAR_LEGS])
+
+    def terms(self, q, dq):
+        A = jnp.asarray(self.A)
+        return terms(self.robot.front, q, dq), terms(self.robot.rear, A @ q, A @ dq)
+
+    def algebra(self, t, q, dq, ddq, u, lam, lam_c, dq_plus, Lambda, Lambda_c):
+        A = jnp.asarray(self.A)
+        r = self.robot
+        tf, tr = t
+        i2, i1 = FRONT_LEGS.index(2), REAR_LEGS.index(1)
+        front = biped_eom_residual(tf, jnp.asarray(r.front.B), ddq, u[self._uf], lam[1:2], lam_c, (i2,), -1.0)
+        rear = biped_eom_residual(tr, jnp.asarray(r.rear.B), A @ ddq, u[self._ur], lam[0:1], lam_c, (i1,), +1.0)
+        order = lambda f, b: jnp.stack([f[0], b[0], f[1], b[1]])  # noqa: E731  (toes 0, 1, 2, 3)
+        Jr = tr.J @ A
+        imp = symmetric_impact_residual_from_terms(tf, tr, A, dq, dq_plus, Lambda[0], Lambda[1], Lambda_c)
+        return {"dynamics": jnp.concatenate([front, rear]), "toe_p": order(tf.p, tr.p),
+                "toe_vel": order(tf.J @ dq, Jr @ dq), "toe_acc": order(tf.J @ ddq + tf.Jdot_dq, Jr @ ddq + tr.Jdot_dq),
+                "post_vel": order(tf.J @ dq_plus, Jr @ dq_plus), "impact": imp}
+
+    def joint_bounds(self):
+        """Front joints' limits intersected with the rear joints' limits pulled back through A."""
+        rng = self.robot.joint_range
+        lo, hi = rng[self.robot.front_coords[6:] - 6].copy().T
+        for i, rear in enumerate(self.robot.rear_coords[6:] - 6):
+            row = self.A[6 + i, 6:]
+            j = int(np.flatnonzero(row)[0])
+            a, b = rng[rear] if row[j] > 0 else -rng[rear][::-1]
+            lo[j], hi[j] = max(lo[j], a), min(hi[j], b)
+        return np.stack([lo, hi], axis=1)
+
+
+FORMULATIONS = {"decomposed": Decomposed, "full": Full}
+
+
+# --------------------------------------------------------------------------------------------
+# The NLP
+# --------------------------------------------------------------------------------------------
+@struct.dataclass
+class Shared:
+    """The variables every node's algebra sees (the impact's, used at the last node only)."""
+
+    alpha: Any
+    T: Any
+    dq_plus: Any
+    Lambda: Any
+    Lambda_c: Any
+
+
+def shared_vars(v: Variables) -> Shared:
+    return Shared(alpha=v.alpha, T=v.T, dq_plus=v.dq_plus, Lambda=v.Lambda, Lambda_c=v.Lambda_c)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class GaitNLP:
+    """The gait NLP for one robot, formulation, node count and Bezier degree (the static choices of
+    a :class:`~qdz.spec.GaitSpec`); the traced :class:`~qdz.spec.GaitParams` are arguments.
+
+    Functions follow :func:`qdz.solver.solve`'s conventions: ``f(z, params)``.  Everything jits
+    and vmaps over (z, params); one compilation serves every spec with these static choices.
+
+    Attributes:
+      robot, formulation, n_nodes (K), degree (M), layout.
+      force_scale: m g (N), divides the dynamics rows.
+      momentum_scale: m sqrt(g l) (N s), divides the impact's momentum rows (l: ``reach``).
+      reach: the leg's length from the hip-pitch joint to the toe (m).
+      eq_names, ineq_names: block names in the order of the rows of :meth:`eq` and :meth:`ineq`.
+    """
+
+    robot: Robot
+    formulation: Formulation
+    n_nodes: int
+    degree: int
+    layout: Layout
+    force_scale: float
+    momentum_scale: float
+    reach: float
+    eq_names = EQ_BLOCKS
+    ineq_names = INEQ_BLOCKS
+
+    @classmethod
+    def create(cls, robot: Robot, formulation: str = "decomposed", n_nodes: int = 11, degree: int = 5) -> "GaitNLP":
+        if n_nodes < 3 or n_nodes % 2 == 0:
+            raise ValueError(f"n_nodes must be odd and >= 3, got {n_nodes}")
+        if formulation not in FORMULATIONS:
+            raise ValueError(f"formulation must be one of {sorted(FORMULATIONS)}, got {formulation!r}")
+        form = FORMULATIONS[formulation](robot)
+        layout = Layout.create(n_nodes, form.n, form.n_out, degree, form.n_connection)
+        reach = leg_reach(robot)
+        weight = robot.mass * GRAVITY
+        return cls(robot=robot, formulation=form, n_nodes=n_nodes, degree=degree, layout=layout,
+                   force_scale=weight, momentum_scale=robot.mass * float(np.sqrt(GRAVITY * reach)), reach=reach)
+
+    @classmethod
+    def from_spec(cls, robot: Robot, spec: GaitSpec) -> "GaitNLP":
+        return cls.create(robot, spec.formulation, spec.nodes, spec.bezier_degree)
+
+    # ---- sizes and names ------------------------------------------------------------------
+    @property
+    def n_intervals(self) -> int:
+        return (self.n_nodes - 1) // 2
+
+    @property
+    def phases(self) -> np.ndarray:
+        """(K,) node phases s_j = t_j / T."""
+        return np.linspace(0.0, 1.0, self.n_nodes)
+
+    @functools.cached_property
+    def eq_shapes(self) -> dict[str, tuple[int, ...]]:
+        """Block name -> (entries, rows per entry): entries are nodes, intervals, or 1."""
+        out = jax.eval_shape(lambda z, p: self.eq_blocks(z, p), jax.ShapeDtypeStruct((self.layout.size,), float),
+                             _params_template())
+        return {k: out[k].shape for k in EQ_BLOCKS}
+
+    @functools.cached_property
+    def ineq_shapes(self) -> dict[str, tuple[int, ...]]:
+        out = jax.eval_shape(lambda z, p: self.ineq_blocks(z, p), jax.ShapeDtypeStruct((self.layout.size,), float),
+                             _params_template())
+        return {k: out[k].shape for k in INEQ_BLOCKS}
+
+    # ---- one node ----------------------------------------------------------------------------
+    def _node(self, t, nv: NodeVars, sh: Shared, s, mu) -> dict[str, jax.Array]:
+        """Every per-node quantity the constraints select from, scaled, from the terms t."""
+        f = self.formulation
+        a = f.algebra(t, nv.q, nv.dq, nv.ddq, nv.u, nv.lam, nv.lam_c, sh.dq_plus, sh.Lambda, sh.Lambda_c)
+        b, db, ddb = bezier.evaluate_with_derivatives(sh.alpha, s)
+        stance, swing = np.array(STANCE), np.array(SWING)
+        lam = nv.lam
+        L = sh.Lambda
+        imp = a["impact"]
+        return {
+            "dynamics": a["dynamics"] / self.force_scale,
+            "stance_acceleration": a["toe_acc"][stance].reshape(-1),
+            "virtual_acceleration": nv.ddq[f.joints] - ddb / sh.T ** 2,
+            "virtual": jnp.concatenate([nv.q[f.joints] - b, nv.dq[f.joints] - db / sh.T]),
+            "stance_height": a["toe_p"][stance, 2],
+            "stance_velocity": a["toe_vel"][stance].reshape(-1),
+            "swing_height": a["toe_p"][swing, 2],
+            "impact": jnp.where(f.impact_momentum, imp / self.momentum_scale, imp),
+            "friction": _pyramid(lam, mu),
+            "impact_friction": _pyramid(L, mu),
+            "liftoff_velocity": -a["post_vel"][stance, 2],
+        }
+
+    def _node_values(self, z, p):
+        v = self.layout.unravel(z)
+        s = jnp.asarray(self.phases)
+
+        def one(nv, sk):
+            return self._node(self.formulation.terms(nv.q, nv.dq), nv, shared_vars(v), sk, p.friction)
+
+        return jax.vmap(one)(node_vars(v), s)
+
+    def _node_jacobians(self, z, p):
+        """Per-node values and their dense Jacobian rows, each (K, rows, size), by name."""
+        lay = self.layout
+        v = lay.unravel(z)
+        sh = shared_vars(v)
+        s = jnp.asarray(self.phases)
+
+        def one(nv, sk):
+            def through_state(q, dq):
+                t = self.formulation.terms(q, dq)
+                out = self._node(t, nv.replace(q=q, dq=dq), sh, sk, p.friction)
+                return out, (out, t)
+
+            Js, (out, t) = jax.jacfwd(through_state, argnums=(0, 1), has_aux=True)(nv.q, nv.dq)
+
+            def rest(ddq, u, lam, lam_c, shared):
+                return self._node(t, nv.replace(ddq=ddq, u=u, lam=lam, lam_c=lam_c), shared, sk, p.friction)
+
+            Jr = jax.jacfwd(rest, argnums=(0, 1, 2, 3, 4))(nv.ddq, nv.u, nv.lam, nv.lam_c, sh)
+            return out, {k: tuple(Js[k]) + tuple(Jr[k]) for k in out}
+
+        out, jac = jax.vmap(one)(node_vars(v), s)
+        idx = lay.index
+        inputs = (idx.q, idx.dq, idx.ddq, idx.u, idx.lam, idx.lam_c, shared_vars(idx))
+        axes = (0, 0, 0, 0, 0, 0, None)
+        dense = {}
+        for name in out:
+            dense[name] = _scatter_nodes(jac[name], inputs, axes, lay.size)
+        return out, dense
+
+    # ---- blocks that are not per node ----------------------------------------------------------
+    def _global_eq(self, z, p):
+        v = self.layout.unravel(z)
+        f = self.formulation
+        iq, pq = hermite_simpson_defects(v.q, v.dq, v.T)
+        idq, pdq = hermite_simpson_defects(v.dq, v.ddq, v.T)
+        R = jnp.asarray(f.relabel)
+        shift = jnp.zeros(f.n).at[0].set(p.speed * v.T)
+        return {"defect_q_integration": iq, "defect_q_interpolation": pq, "defect_dq_integration": idq,
+                "defect_dq_interpolation": pdq,
+                "periodic_q": (R @ v.q[-1] - shift - v.q[0])[None],
+                "periodic_dq": (R @ v.dq_plus - v.dq[0])[None],
+                "origin": v.q[:1, :1]}
+
+    # ---- selections: which node rows make which block --------------------------------------
+    def _select_eq(self, node, glob):
+        K = self.n_nodes
+        out = {"dynamics": node["dynamics"], "stance_acceleration": node["stance_acceleration"],
+               "virtual_acceleration": node["virtual_acceleration"]}
+        out.update({k: glob[k] for k in DEFECTS})
+        out.update({"initial_stance_height": node["stance_height"][:1],
+                    "initial_stance_velocity": node["stance_velocity"][:1],
+                    "initial_virtual": node["virtual"][:1],
+                    "impact_height": node["swing_height"][K - 1:],
+                    "impact": node["impact"][K - 1:]})
+        out.update({k: glob[k] for k in ("periodic_q", "periodic_dq", "origin")})
+        return {k: out[k] for k in EQ_BLOCKS}
+
+    def _select_ineq(self, node, p, jacobian=False):
+        K, mid = self.n_nodes, self.n_intervals
+        h_mid = node["swing_height"][mid:mid + 1]
+        if jacobian:
+            clearance = jnp.concatenate([-h_mid, h_mid], axis=1)
+        else:
+            clearance = jnp.concatenate([p.clearance_min - h_mid, h_mid - p.clearance_max], axis=1)
+        out = {"friction": node["friction"], "swing_height": -node["swing_height"][1:K - 1],
+               "clearance": clearance, "impact_friction": node["impact_friction"][K - 1:],
+               "liftoff_velocity": node["liftoff_velocity"][K - 1:]}
+        return {k: out[k] for k in INEQ_BLOCKS}
+
+    # ---- residuals -----------------------------------------------------------------------------
+    def eq_blocks(self, z, p: GaitParams) -> dict[str, jax.Array]:
+        """Equality residuals by block name, each (entries, rows) (see the module docstring)."""
+        return self._select_eq(self._node_values(z, p), self._global_eq(z, p))
+
+    def ineq_blocks(self, z, p: GaitParams) -> dict[str, jax.Array]:
+        """Inequality residuals (g <= 0) by block name, each (entries, rows)."""
+        return self._select_ineq(self._node_values(z, p), p)
+
+    def eq(self, z, p: GaitParams):
+        """Equality residual vector (m_e,): the blocks of :meth:`eq_blocks`, flattened in order."""
+        b = self.eq_blocks(z, p)
+        return jnp.concatenate([b[k].reshape(-1) for k in EQ_BLOCKS])
+
+    def ineq(self, z, p: GaitParams):
+        """Inequality vector (m_i,), g <= 0."""
+        b = self.ineq_blocks(z, p)
+        return jnp.concatenate([b[k].reshape(-1) for k in INEQ_BLOCKS])
+
+    def residual(self, z, p: GaitParams):
+        """Cost residual: sqrt(2) q_b' at every node, so 0.5 ||r||^2 = sum_j ||q_b'^j||^2 (eq. 21)."""
+        v = self.layout.unravel(z)
+        return jnp.sqrt(2.0) * v.dq[:, :6].reshape(-1)
+
+    def cost(self, z, p: GaitParams):
+        r = self.residual(z, p)
+        return 0.5 * r @ r
+
+    # ---- Jacobians -----------------------------------------------------------------------------
+    def eq_jac(self, z, p: GaitParams):
+        """Jacobian of :meth:`eq` (m_e, size), assembled node by node."""
+        _, dense = self._node_jacobians(z, p)
+        glob = jax.jacfwd(self._global_eq)(z, p)
+        sel = self._select_eq(dense, glob)
+        return jnp.concatenate([sel[k].reshape(-1, self.layout.size) for k in EQ_BLOCKS])
+
+    def ineq_jac(self, z, p: GaitParams):
+        """Jacobian of :meth:`ineq` (m_i, size), assembled node by node."""
+        _, dense = self._node_jacobians(z, p)
+        sel = self._select_ineq(dense, p, jacobian=True)
+        return jnp.concatenate([sel[k].reshape(-1, self.layout.size) for k in INEQ_BLOCKS])
+
+    def residual_jac(self, z, p):
+        lay = self.layout
+        rows = self.n_nodes * 6
+        cols = lay.index.dq[:, :6].reshape(-1)
+        return jnp.zeros((rows, lay.size)).at[np.arange(rows), cols].set(jnp.sqrt(2.0))
+
+    def jacobians(self) -> dict[str, Callable]:
+        """The ``jac=`` argument of :func:`qdz.solver.solve`."""
+        return {"eq": self.eq_jac, "ineq": self.ineq_jac, "residual": self.residual_jac}
+
+    def bounds(self, p: GaitParams):
+        """(lower, upper), each (size,): see the module docstring."""
+        lay = self.layout
+        f = self.formulation
+        inf = np.inf
+        jb = f.joint_bounds()
+        qlo = np.full(lay.shapes.q, -inf)
+        qhi = np.full(lay.shapes.q, inf)
+        qlo[:, f.joints], qhi[:, f.joints] = jb[:, 0], jb[:, 1]
+        lam_lo = np.full(lay.shapes.lam, -inf)
+        lam_lo[..., 2] = 0.0
+        Lam_lo = np.full(lay.shapes.Lambda, -inf)
+        Lam_lo[..., 2] = 0.0
+        tau = jnp.minimum(p.torque_limit, jnp.asarray(self.robot.torque_limit))
+        lower = lay.full(-inf, q=qlo, lam=lam_lo, Lambda=Lam_lo).replace(
+            u=jnp.broadcast_to(-tau, lay.shapes.u), T=p.period_min)
+        upper = lay.full(inf, q=qhi).replace(u=jnp.broadcast_to(tau, lay.shapes.u), T=p.period_max)
+        return lay.ravel(lower), lay.ravel(upper)
+
+    # ---- reports -------------------------------------------------------------------------------
+    def violations(self, z, p: GaitParams) -> dict[str, np.ndarray]:
+        """Per block, the largest violation at each entry (node, interval or 1): |c| for equalities,
+        max(g, 0) for inequalities, as numpy arrays (entries,); bounds as 'bounds' (1,)."""
+        out = {k: np.max(np.abs(np.asarray(b)), axis=-1) for k, b in self.eq_blocks(z, p).items()}
+        out.update({k: np.max(np.maximum(np.asarray(b), 0.0), axis=-1) for k, b in self.ineq_blocks(z, p).items()})
+        lo, hi = (np.asarray(b) for b in self.bounds(p))
+        zz = np.asarray(z)
+        out["bounds"] = np.array([max(np.max(np.maximum(lo - zz, 0.0)), np.max(np.maximum(zz - hi, 0.0)))])
+        return out
+
+    # ---- composition --------------------------------------------------------------------------
+    def to_full(self, v: Variables) -> Variables:
+        """The same point as a full-body NLP's Variables (identity for the full formulation):
+        q = C q_f and likewise for the rates, alpha composed for all 12 joints; the connection
+        wrench and impulse are dropped (they are internal to the decomposition)."""
+        f = self.formulation
+        C = jnp.asarray(f.compose_matrix)
+        K = v.q.shape[-2]
+        return Variables(q=v.q @ C.T, dq=v.dq @ C.T, ddq=v.ddq @ C.T, u=v.u, lam=v.lam, lam_c=jnp.zeros((K, 0)),
+                         alpha=f.compose_alpha(v.alpha), T=v.T, dq_plus=C @ v.dq_plus, Lambda=v.Lambda,
+                         Lambda_c=jnp.zeros(0))
+
+
+def _pyramid(f, mu):
+    """The friction pyramid |f_x|, |f_y| <= mu f_z of forces f (k, 3) as g <= 0 rows (4 k,)."""
+    return jnp.concatenate([f[:, 0] - mu * f[:, 2], -f[:, 0] - mu * f[:, 2],
+                            f[:, 1] - mu * f[:, 2], -f[:, 1] - mu * f[:, 2]])
+
+
+def _params_template() -> GaitParams:
+    z = jax.ShapeDtypeStruct((), jnp.result_type(float))
+    return GaitParams(period_min=z, period_max=z, clearance_min=z, clearance_max=z, speed=z, torque_limit=z,
+                      friction=z)
+
+
+def leg_reach(robot: Robot) -> float:
+    """Distance from the hip-pitch joint of leg 0 to its toe with all joints at zero (m)."""
+    import mujoco
+
+    m = robot.quad.mj_model
+    d = mujoco.MjData(m)
+    mujoco.mj_kinematics(m, d)
+    jid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, robot.joint_names[1])
+    sid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, robot.config.legs[0].toe)
+    return float(np.linalg.norm(d.site_xpos[sid] - d.xanchor[jid]))
+
+
+def _scatter_nodes(J, idx, axes, size):
+    """Dense rows (K, r, size) from per-node Jacobians.
+
+    J is a tuple over inputs of pytrees whose leaves are (K, r, *input_shape); idx the matching
+    index pytrees; axes says per input whether it is per node (0: index leaves (K, *shape)) or
+    shared by all nodes (None: index leaves (*shape))."""
+    flat_j, flat_i, flat_a = [], [], []
+    for jt, it, ax in zip(J, idx, axes):
+        jl, il = jax.tree.leaves(jt), jax.tree.leaves(it)
+        flat_j += jl
+        flat_i += il
+        flat_a += [ax] * len(il)
+    K = flat_j[0].shape[0]
+    in_nd = np.ndim(flat_i[0]) - (1 if flat_a[0] == 0 else 0)
+    r = int(np.prod(flat_j[0].shape[1: flat_j[0].ndim - in_nd]))
+    out = jnp.zeros((K, r, size), flat_j[0].dtype)
+    kk = np.arange(K)[:, None, None]
+    rr = np.arange(r)[None, :, None]
+    for j, i, ax in zip(flat_j, flat_i, flat_a):
+        i = np.asarray(i)
+        if i.size == 0:
+            continue
+        cols = i.reshape(K, 1, -1) if ax == 0 else i.reshape(1, 1, -1)
+        out = out.at[kk, rr, cols].add(j.reshape(K, r, -1))
+    return out

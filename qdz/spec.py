@@ -1,0 +1,236 @@
+"""Gait specifications: YAML files that say which gait to generate (DESIGN.md section 3).
+
+A spec (``configs/paper/*.yaml``)::
+
+    name: gait1                     # optional, defaults to the file's stem
+    description: Table I, gait 1    # optional
+    robot: ../robots/vision60.yaml  # robot config, relative to this file
+    formulation: decomposed         # 'decomposed' (the paper's method) or 'full' (its baseline)
+    nodes: 11                       # collocation nodes K = 2N + 1 (odd, >= 3); default 11
+    frequency: 2.5                  # stepping frequency f = 1 / T in Hz (steps per second) ...
+    # period: {min: 0.3, max: 0.5}  # ... or bounds on the step duration T in s (exactly one of the two)
+    clearance: 0.11                 # swing-toe height at mid-step, m: a number or {min: .., max: ..}
+    speed: 0.0                      # average forward speed, m/s; default 0 (stepping in place)
+    torque_limit: 50.0              # |u| bound for every joint, N m; default 50 (the paper's)
+    friction: 0.6                   # friction coefficient of the pyramid; default 0.6
+    bezier_degree: 5                # degree M of the virtual-constraint polynomials; default 5
+    solver: {tol_violation: 1.0e-8} # optional overrides of qdz.solver.Options
+
+``frequency`` and ``clearance`` may each be a single number (the bound is then an equality) or a
+mapping ``{min: .., max: ..}``.  Everything is checked before any compute; each failure is one
+:class:`~qdz.errors.InputError` naming the file, the key and the value.
+
+The spec splits into static choices (robot, formulation, node count, Bezier degree, solver caps:
+they shape the compiled program) and traced numbers, :class:`GaitParams`, so that one compiled
+NLP serves every spec with the same static choices.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+from pathlib import Path
+from typing import Any
+
+import jax.numpy as jnp
+from flax import struct
+
+from .config import check_keys, expect, load_yaml
+from .errors import InputError
+from .solver import Options
+
+FORMULATIONS = ("decomposed", "full")
+DEFAULTS = {"nodes": 11, "speed": 0.0, "torque_limit": 50.0, "friction": 0.6, "bezier_degree": 5,
+            "formulation": "decomposed"}
+_REQUIRED = {"robot", "clearance"}
+_OPTIONAL = {"name", "description", "formulation", "nodes", "frequency", "period", "speed", "torque_limit",
+             "friction", "bezier_degree", "solver"}
+#: Options fields a spec may set, with their types.
+_SOLVER_FIELDS = {f.name: f.type for f in dataclasses.fields(Options)}
+
+
+@struct.dataclass
+class GaitParams:
+    """The traced numbers of a gait spec (each a 0-d float array; a batch adds a leading axis).
+
+    Attributes:
+      period_min, period_max: () bounds on the step duration T (s).
+      clearance_min, clearance_max: () bounds on the swing-toe height at mid-step (m).
+      speed: () average forward speed (m/s): x(T) - x(0) = speed * T.
+      torque_limit: () |u_i| bound (N m).
+      friction: () friction coefficient mu of the pyramid |f_x|, |f_y| <= mu f_z.
+    """
+
+    period_min: Any
+    period_max: Any
+    clearance_min: Any
+    clearance_max: Any
+    speed: Any
+    torque_limit: Any
+    friction: Any
+
+
+@dataclasses.dataclass(frozen=True)
+class GaitSpec:
+    """A validated gait spec (see the module docstring).
+
+    ``nodes``, ``bezier_degree``, ``formulation`` and ``robot`` are static; :meth:`params` gives
+    the traced numbers.  ``solver`` holds the Options overrides given in the file.
+    """
+
+    file: Path | None
+    name: str
+    robot: Path
+    formulation: str = DEFAULTS["formulation"]
+    nodes: int = DEFAULTS["nodes"]
+    period_min: float = 0.4
+    period_max: float = 0.4
+    clearance_min: float = 0.1
+    clearance_max: float = 0.1
+    speed: float = DEFAULTS["speed"]
+    torque_limit: float = DEFAULTS["torque_limit"]
+    friction: float = DEFAULTS["friction"]
+    bezier_degree: int = DEFAULTS["bezier_degree"]
+    description: str = ""
+    solver: tuple[tuple[str, Any], ...] = ()
+
+    def params(self) -> GaitParams:
+        f = lambda v: jnp.asarray(v, dtype=jnp.result_type(float))  # noqa: E731
+        return GaitParams(period_min=f(self.period_min), period_max=f(self.period_max),
+                          clearance_min=f(self.clearance_min), clearance_max=f(self.clearance_max),
+                          speed=f(self.speed), torque_limit=f(self.torque_limit), friction=f(self.friction))
+
+    def options(self, **overrides) -> Options:
+        """The solver options: defaults, then the spec's ``solver`` section, then ``overrides``."""
+        return Options(**{**dict(self.solver), **overrides})
+
+    @property
+    def frequency(self) -> tuple[float, float]:
+        """(min, max) stepping frequency in Hz."""
+        return 1.0 / self.period_max, 1.0 / self.period_min
+
+    def to_dict(self) -> dict:
+        """JSON-ready description (for gait.json)."""
+        d = dataclasses.asdict(self)
+        d["file"] = None if self.file is None else os.fspath(self.file)
+        d["robot"] = os.fspath(self.robot)
+        d["solver"] = dict(self.solver)
+        d["frequency_min"], d["frequency_max"] = self.frequency
+        return d
+
+    def replace(self, **changes) -> "GaitSpec":
+        """A copy with fields changed, validated again."""
+        new = dataclasses.replace(self, **changes)
+        _check_consistency(new)
+        return new
+
+
+def _number(file, key, value, *, positive=False, nonnegative=False) -> float:
+    expect(file, key, value, (int, float), "a number")
+    value = float(value)
+    if not math.isfinite(value):
+        raise InputError(file, key, value, "must be finite")
+    if positive and value <= 0:
+        raise InputError(file, key, value, "must be positive")
+    if nonnegative and value < 0:
+        raise InputError(file, key, value, "must not be negative")
+    return value
+
+
+def _range(file, key, value, **kw) -> tuple[float, float]:
+    """A number (min = max) or a mapping {min, max}."""
+    if isinstance(value, dict):
+        check_keys(file, value, key, {"min", "max"}, set())
+        lo = _number(file, f"{key}.min", value["min"], **kw)
+        hi = _number(file, f"{key}.max", value["max"], **kw)
+        if lo > hi:
+            raise InputError(file, f"{key}.min", lo, f"is greater than {key}.max = {hi}")
+        return lo, hi
+    v = _number(file, key, value, **kw)
+    return v, v
+
+
+def _integer(file, key, value) -> int:
+    expect(file, key, value, int, "an integer")
+    return int(value)
+
+
+def load_spec(path: str | os.PathLike) -> GaitSpec:
+    """Parse and validate a gait spec file (see the module docstring)."""
+    path = Path(path)
+    data = load_yaml(path)
+    check_keys(path, data, "", _REQUIRED, _OPTIONAL)
+    name = expect(path, "name", data.get("name", path.stem), str, "a string")
+    description = expect(path, "description", data.get("description", ""), str, "a string")
+
+    robot_value = expect(path, "robot", data["robot"], str, "a path to a robot config")
+    robot = (path.parent / robot_value).resolve() if not os.path.isabs(robot_value) else Path(robot_value)
+    if not robot.is_file():
+        raise InputError(path, "robot", robot_value, f"robot config not found ({robot})")
+
+    formulation = data.get("formulation", DEFAULTS["formulation"])
+    if formulation not in FORMULATIONS:
+        raise InputError(path, "formulation", formulation, f"must be one of {', '.join(FORMULATIONS)}")
+
+    nodes = _integer(path, "nodes", data.get("nodes", DEFAULTS["nodes"]))
+    if nodes < 3 or nodes % 2 == 0:
+        raise InputError(path, "nodes", nodes, "must be odd and at least 3 (K = 2N + 1 collocation nodes)")
+    degree = _integer(path, "bezier_degree", data.get("bezier_degree", DEFAULTS["bezier_degree"]))
+    if degree < 3:
+        raise InputError(path, "bezier_degree", degree, "must be at least 3")
+
+    if ("frequency" in data) == ("period" in data):
+        raise InputError(path, "frequency", data.get("frequency"),
+                         "give exactly one of 'frequency' (Hz) and 'period' (s)")
+    if "frequency" in data:
+        f_lo, f_hi = _range(path, "frequency", data["frequency"], positive=True)
+        period = (1.0 / f_hi, 1.0 / f_lo)
+    else:
+        period = _range(path, "period", data["period"], positive=True)
+    clearance = _range(path, "clearance", data["clearance"], nonnegative=True)
+    speed = _number(path, "speed", data.get("speed", DEFAULTS["speed"]))
+    torque = _number(path, "torque_limit", data.get("torque_limit", DEFAULTS["torque_limit"]), positive=True)
+    friction = _number(path, "friction", data.get("friction", DEFAULTS["friction"]), positive=True)
+    solver = _solver_options(path, data.get("solver", {}))
+
+    spec = GaitSpec(file=path, name=name, robot=robot, formulation=formulation, nodes=nodes,
+                    period_min=period[0], period_max=period[1], clearance_min=clearance[0],
+                    clearance_max=clearance[1], speed=speed, torque_limit=torque, friction=friction,
+                    bezier_degree=degree, description=description, solver=solver)
+    _check_consistency(spec)
+    return spec
+
+
+def _solver_options(path, section) -> tuple[tuple[str, Any], ...]:
+    if not isinstance(section, dict):
+        raise InputError(path, "solver", section, "must be a mapping of qdz.solver.Options fields")
+    check_keys(path, section, "solver", set(), set(_SOLVER_FIELDS))
+    out = []
+    for key, value in section.items():
+        default = getattr(Options(), key)
+        if isinstance(default, int):
+            value = _integer(path, f"solver.{key}", value)
+            if value < 1:
+                raise InputError(path, f"solver.{key}", value, "must be at least 1")
+        else:
+            value = _number(path, f"solver.{key}", value, positive=True)
+        out.append((key, value))
+    return tuple(sorted(out))
+
+
+def _check_consistency(spec: GaitSpec) -> None:
+    """Checks that hold for specs built in code too (``GaitSpec(...)``, :meth:`GaitSpec.replace`)."""
+    f = spec.file
+    if spec.formulation not in FORMULATIONS:
+        raise InputError(f, "formulation", spec.formulation, f"must be one of {', '.join(FORMULATIONS)}")
+    if spec.nodes < 3 or spec.nodes % 2 == 0:
+        raise InputError(f, "nodes", spec.nodes, "must be odd and at least 3 (K = 2N + 1 collocation nodes)")
+    if not 0 < spec.period_min <= spec.period_max:
+        raise InputError(f, "period", (spec.period_min, spec.period_max), "needs 0 < T_min <= T_max")
+    if not 0 <= spec.clearance_min <= spec.clearance_max:
+        raise InputError(f, "clearance", (spec.clearance_min, spec.clearance_max), "needs 0 <= min <= max")
+    if spec.friction <= 0:
+        raise InputError(f, "friction", spec.friction, "must be positive")
+    if spec.torque_limit <= 0:
+        raise InputError(f, "torque_limit", spec.torque_limit, "must be positive")
