@@ -527,13 +527,11 @@ class GaitNLP:
 
     def eq(self, z, p: GaitParams):
         """Equality residual vector (m_e,): the blocks of :meth:`eq_blocks`, flattened in order."""
-        b = self.eq_blocks(z, p)
-        return jnp.concatenate([b[k].reshape(-1) for k in EQ_BLOCKS])
+        return _flat(self.eq_blocks(z, p), EQ_BLOCKS)
 
     def ineq(self, z, p: GaitParams):
         """Inequality vector (m_i,), g <= 0."""
-        b = self.ineq_blocks(z, p)
-        return jnp.concatenate([b[k].reshape(-1) for k in INEQ_BLOCKS])
+        return _flat(self.ineq_blocks(z, p), INEQ_BLOCKS)
 
     def residual(self, z, p: GaitParams):
         """Cost residual: sqrt(2) q_b' at every node, so 0.5 ||r||^2 = sum_j ||q_b'^j||^2 (eq. 21)."""
@@ -564,9 +562,30 @@ class GaitNLP:
         cols = lay.index.dq[:, :6].reshape(-1)
         return jnp.zeros((rows, lay.size)).at[np.arange(rows), cols].set(jnp.sqrt(2.0))
 
+    def constraints(self, z, p: GaitParams):
+        """(eq(z), ineq(z)) from one evaluation of the node terms."""
+        node = self._node_values(z, p)
+        e = self._select_eq(node, self._global_eq(z, p))
+        i = self._select_ineq(node, p)
+        return _flat(e, EQ_BLOCKS), _flat(i, INEQ_BLOCKS)
+
+    def constraints_jac(self, z, p: GaitParams):
+        """(eq, ineq, eq_jac, ineq_jac) at z from one node-wise linearization."""
+        node, dense = self._node_jacobians(z, p)
+        glob = self._global_eq(z, p)
+        glob_jac = jax.jacfwd(self._global_eq)(z, p)
+        size = self.layout.size
+        Je = self._select_eq(dense, glob_jac)
+        Ji = self._select_ineq(dense, p, jacobian=True)
+        return (_flat(self._select_eq(node, glob), EQ_BLOCKS), _flat(self._select_ineq(node, p), INEQ_BLOCKS),
+                jnp.concatenate([Je[k].reshape(-1, size) for k in EQ_BLOCKS]),
+                jnp.concatenate([Ji[k].reshape(-1, size) for k in INEQ_BLOCKS]))
+
     def jacobians(self) -> dict[str, Callable]:
-        """The ``jac=`` argument of :func:`qdz.solver.solve`."""
-        return {"eq": self.eq_jac, "ineq": self.ineq_jac, "residual": self.residual_jac}
+        """The ``jac=`` argument of :func:`qdz.solver.solve`: node-wise Jacobians, and the combined
+        evaluations so that each iterate computes the MJX terms once."""
+        return {"eq": self.eq_jac, "ineq": self.ineq_jac, "residual": self.residual_jac,
+                "constraints": self.constraints, "constraints_jac": self.constraints_jac}
 
     def bounds(self, p: GaitParams):
         """(lower, upper), each (size,): see the module docstring."""
@@ -609,6 +628,10 @@ class GaitNLP:
         return Variables(q=v.q @ C.T, dq=v.dq @ C.T, ddq=v.ddq @ C.T, u=v.u, lam=v.lam, lam_c=jnp.zeros((K, 0)),
                          alpha=f.compose_alpha(v.alpha), T=v.T, dq_plus=C @ v.dq_plus, Lambda=v.Lambda,
                          Lambda_c=jnp.zeros(0))
+
+
+def _flat(blocks: dict, names) -> jax.Array:
+    return jnp.concatenate([blocks[k].reshape(-1) for k in names])
 
 
 def _pyramid(f, mu):

@@ -198,6 +198,8 @@ class _Problem:
     residual_jac: Callable | None = struct.field(pytree_node=False, default=None)
     eq_jac: Callable | None = struct.field(pytree_node=False, default=None)
     ineq_jac: Callable | None = struct.field(pytree_node=False, default=None)
+    constraints: Callable | None = struct.field(pytree_node=False, default=None)
+    constraints_jac: Callable | None = struct.field(pytree_node=False, default=None)
 
     # -- pieces -------------------------------------------------------------------------------
     def f(self, z):
@@ -209,39 +211,64 @@ class _Problem:
     def c(self, z):
         return self.eq(z, self.params) if self.eq is not None else jnp.zeros(0, z.dtype)
 
-    def g(self, z):
-        """Inequalities then finite bounds (infinite bounds give -1, masked out by ``gmask``)."""
-        parts = [self.ineq(z, self.params)] if self.ineq is not None else []
+    def _ineq(self, z):
+        return self.ineq(z, self.params) if self.ineq is not None else jnp.zeros(0, z.dtype)
+
+    def bound_g(self, z):
+        """Finite bounds as g <= 0: (lower - z, z - upper); infinite bounds give -1 (masked)."""
         lo_ok, hi_ok = jnp.isfinite(self.lower), jnp.isfinite(self.upper)
-        parts.append(jnp.where(lo_ok, self.lower - z, -1.0))
-        parts.append(jnp.where(hi_ok, z - self.upper, -1.0))
-        return jnp.concatenate(parts)
+        return jnp.concatenate([jnp.where(lo_ok, self.lower - z, -1.0), jnp.where(hi_ok, z - self.upper, -1.0)])
+
+    def cg(self, z):
+        """(c, g): equalities and the inequalities followed by the bounds."""
+        if self.constraints is not None:
+            c, gi = self.constraints(z, self.params)
+        else:
+            c, gi = self.c(z), self._ineq(z)
+        return c, jnp.concatenate([gi, self.bound_g(z)])
+
+    def g(self, z):
+        return self.cg(z)[1]
 
     def gmask(self, z):
-        m = self.ineq(z, self.params).shape[0] if self.ineq is not None else 0
+        m = jax.eval_shape(self._ineq, z).shape[0]
         return jnp.concatenate([jnp.ones(m, bool), jnp.isfinite(self.lower), jnp.isfinite(self.upper)])
 
     def jac(self, fn_jac, fn, z):
         return fn_jac(z, self.params) if fn_jac is not None else jax.jacfwd(fn)(z)
 
-    # -- the augmented merit ------------------------------------------------------------------
-    def penalty_residual(self, z, lam, nu, mu, mask):
-        sq = jnp.sqrt(mu)
-        return jnp.concatenate([sq * (self.c(z) + lam / mu), sq * jnp.where(mask, jnp.maximum(0.0, self.g(z) + nu / mu), 0.0)])
+    def linear_constraints(self, z):
+        """(c, g_ineq, J_c, J_g_ineq) at z; bounds are left out (their Jacobian is +-I)."""
+        if self.constraints_jac is not None:
+            return self.constraints_jac(z, self.params)
+        c, gi = self.c(z), self._ineq(z)
+        Jc = self.jac(self.eq_jac, self.c, z) if self.eq is not None else jnp.zeros((0, z.size))
+        Jg = self.jac(self.ineq_jac, self._ineq, z) if self.ineq is not None else jnp.zeros((0, z.size))
+        return c, gi, Jc, Jg
 
+    # -- the augmented merit ------------------------------------------------------------------
     def merit(self, z, lam, nu, mu, mask):
-        pr = self.penalty_residual(z, lam, nu, mu, mask)
-        return self.f(z) + 0.5 * pr @ pr
+        c, g = self.cg(z)
+        return self.f(z) + 0.5 * mu * (jnp.sum((c + lam / mu) ** 2)
+                                       + jnp.sum(jnp.where(mask, jnp.maximum(0.0, g + nu / mu), 0.0) ** 2))
 
     def linearize(self, z, lam, nu, mu, mask):
-        """Merit, its gradient and curvature, and the pieces for termination at z."""
-        c, g = self.c(z), self.g(z)
-        Jc = self.jac(self.eq_jac, self.c, z) if self.eq is not None else jnp.zeros((0, z.size))
-        Jg = self.jac(self.ineq_jac, self._ineq_only, z) if self.ineq is not None else jnp.zeros((0, z.size))
-        Jg = jnp.concatenate([Jg, -jnp.eye(z.size), jnp.eye(z.size)])
+        """Merit, its gradient and curvature, and the pieces for termination at z.
+
+        The bounds' rows of J_g are -I (lower) and +I (upper): their contributions to the gradient
+        and to J_g^T J_g (a diagonal) are added directly instead of through dense rows."""
+        n = z.size
+        c, gi, Jc, Jgi = self.linear_constraints(z)
+        g = jnp.concatenate([gi, self.bound_g(z)])
+        mi = gi.shape[0]
         active = mask & (g + nu / mu > 0)
         lam_new = lam + mu * c
         nu_new = jnp.where(active, nu + mu * g, 0.0)
+        bound_diag = active[mi:mi + n].astype(z.dtype) + active[mi + n:].astype(z.dtype)
+
+        def jg_t(w):  # J_g^T w for w over (ineq, lower, upper)
+            return Jgi.T @ w[:mi] - w[mi:mi + n] + w[mi + n:]
+
         if self.residual is not None:
             r = self.residual(z, self.params)
             Jr = self.jac(self.residual_jac, lambda x: self.residual(x, self.params), z)
@@ -253,37 +280,37 @@ class _Problem:
             f, grad_f = jax.value_and_grad(self.f)(z)
             H = jax.hessian(lambda x: self.f(x) + lam_new @ self.c(x) + nu_new @ jnp.where(mask, self.g(x), 0.0))(z)
             finite = jnp.isfinite(f) & jnp.all(jnp.isfinite(grad_f)) & jnp.all(jnp.isfinite(H))
-        Ja = jnp.where(active[:, None], Jg, 0.0)
-        H = H + mu * (Jc.T @ Jc + Ja.T @ Ja)
-        grad = grad_f + Jc.T @ lam_new + Jg.T @ nu_new
+        Ja = jnp.where(active[:mi, None], Jgi, 0.0)
+        H = H + mu * (Jc.T @ Jc + Ja.T @ Ja + jnp.diag(bound_diag))
+        grad = grad_f + Jc.T @ lam_new + jg_t(nu_new)
         viol = jnp.maximum(jnp.max(jnp.abs(c), initial=0.0), jnp.max(jnp.where(mask, g, 0.0), initial=0.0))
         finite = finite & jnp.all(jnp.isfinite(c)) & jnp.all(jnp.isfinite(g)) & jnp.all(jnp.isfinite(Jc)) \
-            & jnp.all(jnp.isfinite(Jg))
+            & jnp.all(jnp.isfinite(Jgi))
         stationarity = jnp.max(jnp.abs(grad), initial=0.0) / jnp.maximum(1.0, jnp.max(jnp.abs(grad_f), initial=0.0))
         merit = f + 0.5 * (mu * jnp.sum((c + lam / mu) ** 2)
                            + mu * jnp.sum(jnp.where(mask, jnp.maximum(0.0, g + nu / mu), 0.0) ** 2))
         return dict(f=f, c=c, g=g, grad=grad, H=H, viol=viol, finite=finite, merit=merit,
                     stationarity=stationarity, lam_new=lam_new, nu_new=jnp.maximum(0.0, nu + mu * g) * mask)
 
-    def _ineq_only(self, z):
-        return self.ineq(z, self.params)
-
 
 def init(problem: _Problem, z0, options: Options) -> State:
-    """The initial state at z0 (multipliers zero, penalty mu0)."""
+    """The initial state at z0 (multipliers zero, penalty mu0).  Only values are computed here;
+    the first :func:`step` linearizes."""
     z0 = jnp.asarray(z0, dtype=jnp.result_type(float))
     mask = problem.gmask(z0)
-    lam = jnp.zeros_like(problem.c(z0))
-    nu = jnp.zeros_like(problem.g(z0))
+    c, g = problem.cg(z0)
+    f = problem.f(z0)
+    lam = jnp.zeros_like(c)
+    nu = jnp.zeros_like(g)
     mu = jnp.asarray(options.mu0, z0.dtype)
-    lin = problem.linearize(z0, lam, nu, mu, mask)
-    status = jnp.where(lin["finite"], Status.RUNNING, Status.NONFINITE)
+    viol = jnp.maximum(jnp.max(jnp.abs(c), initial=0.0), jnp.max(jnp.where(mask, g, 0.0), initial=0.0))
+    finite = jnp.isfinite(f) & jnp.all(jnp.isfinite(c)) & jnp.all(jnp.isfinite(g))
+    status = jnp.where(finite, Status.RUNNING, Status.NONFINITE)
     zero = jnp.zeros((), jnp.int32)
-    f = lin["f"]
     return State(z=z0, lam=lam, nu=nu, mu=mu, delta=jnp.asarray(options.delta0, z0.dtype),
                  delta_factor=jnp.asarray(2.0, z0.dtype), omega=jnp.asarray(options.omega0, z0.dtype),
-                 violation=lin["viol"], violation_ref=jnp.asarray(jnp.inf, z0.dtype), objective=f,
-                 objective_ref=jnp.asarray(jnp.inf, z0.dtype), stationarity=lin["stationarity"],
+                 violation=viol, violation_ref=jnp.asarray(jnp.inf, z0.dtype), objective=f,
+                 objective_ref=jnp.asarray(jnp.inf, z0.dtype), stationarity=jnp.asarray(jnp.inf, z0.dtype),
                  accepted=jnp.asarray(False), inner=zero, outer=zero, iterations=zero,
                  status=jnp.asarray(status, jnp.int32))
 
@@ -355,7 +382,7 @@ def terminate(state: State) -> jax.Array:
 
 def _result(problem: _Problem, s: State, wall_time) -> Result:
     mask = problem.gmask(s.z)
-    c, g = problem.c(s.z), problem.g(s.z)
+    c, g = problem.cg(s.z)
     viol = jnp.maximum(jnp.max(jnp.abs(c), initial=0.0), jnp.max(jnp.where(mask, g, 0.0), initial=0.0))
     return Result(z=s.z, objective=problem.f(s.z), max_violation=viol, stationarity=s.stationarity,
                   multipliers_eq=s.lam, multipliers_ineq=s.nu, iterations=s.iterations, outer_iterations=s.outer,
@@ -370,11 +397,16 @@ def _problem(objective, residual, eq, ineq, lower, upper, params, z0, jac):
     lower = jnp.full(n, -jnp.inf) if lower is None else jnp.broadcast_to(jnp.asarray(lower, float), (n,))
     upper = jnp.full(n, jnp.inf) if upper is None else jnp.broadcast_to(jnp.asarray(upper, float), (n,))
     jac = jac or {}
-    unknown = set(jac) - {"residual", "eq", "ineq"}
+    unknown = set(jac) - set(JAC_KEYS)
     if unknown:
-        raise ValueError(f"jac keys must be residual, eq, ineq; got {sorted(unknown)}")
+        raise ValueError(f"jac keys must be among {', '.join(JAC_KEYS)}; got {sorted(unknown)}")
     return _Problem(params=params, lower=lower, upper=upper, objective=objective, residual=residual, eq=eq,
-                    ineq=ineq, residual_jac=jac.get("residual"), eq_jac=jac.get("eq"), ineq_jac=jac.get("ineq"))
+                    ineq=ineq, residual_jac=jac.get("residual"), eq_jac=jac.get("eq"), ineq_jac=jac.get("ineq"),
+                    constraints=jac.get("constraints"), constraints_jac=jac.get("constraints_jac"))
+
+
+#: The structured-derivative hooks ``solve(..., jac=)`` accepts.
+JAC_KEYS = ("residual", "eq", "ineq", "constraints", "constraints_jac")
 
 
 def solve(objective: Callable | None, z0, *, residual: Callable | None = None, eq: Callable | None = None,
@@ -391,8 +423,12 @@ def solve(objective: Callable | None, z0, *, residual: Callable | None = None, e
       lower, upper: (n,) bounds or scalars; +-inf (the default) means none.
       params: any pytree passed to the functions (traced: vmap over it for a sweep).
       options: :class:`Options`.
-      jac: optional Jacobian functions ``{'residual'|'eq'|'ineq': J(z, params) -> (m, n)}``, for
-        structured (node-wise) Jacobians; default ``jax.jacfwd``.
+      jac: optional structured derivatives, by key: ``'residual'``, ``'eq'``, ``'ineq'``:
+        ``J(z, params) -> (m, n)`` (default ``jax.jacfwd``); ``'constraints'``:
+        ``(z, params) -> (c, g)``, both constraint vectors from one evaluation; and
+        ``'constraints_jac'``: ``(z, params) -> (c, g, J_c, J_g)``, values and Jacobians from one
+        evaluation (an NLP whose equalities and inequalities share expensive terms gives these so
+        that the terms are computed once per iterate).
 
     Returns:
       :class:`Result`.  ``wall_time`` is measured only for an eager (un-jitted) call.

@@ -1,0 +1,257 @@
+"""The gait NLP: layout, node-wise Jacobians, exactness of the decomposition inside the NLP,
+residuals of a dynamically consistent trajectory, and one compilation for every spec."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from qdz.checks import c_terms
+from qdz.guess import initial_guess, standing_pose
+from qdz.nlp import EQ_BLOCKS, INEQ_BLOCKS, STANCE, GaitNLP
+from qdz.spec import load_spec
+
+from conftest import ROOT
+
+SPEC = load_spec(ROOT / "configs" / "paper" / "amble.yaml")
+#: Node-wise assembly against jacfwd of the whole vector: the same derivatives summed in another
+#: order, so round-off only (measured ~1e-16 relative); 1e-12 relative to the largest entry.
+JAC_RTOL = 1e-12
+#: Decomposed against full NLP on the symmetric manifold: Proposition 1 inside the residuals,
+#: round-off only (the terms agree to ~1e-16); 1e-12 relative to each block's largest entry.
+AGREE_RTOL = 1e-12
+#: A trajectory that satisfies eq. (1) exactly at its nodes (accelerations and forces from
+#: MuJoCo C): MJX against C differences only, ~1e-15 relative; 1e-10 in the NLP's scaled units.
+CONSISTENT_TOL = 1e-10
+#: Defects must fall by at least this factor each time the node spacing halves: the slowest
+#: Hermite–Simpson defect (interpolation) is O(h^4), a factor 16 asymptotically; 8 (order 3)
+#: leaves room for the pre-asymptotic range and still fails for any first- or second-order error.
+DEFECT_RATIO = 8.0
+SMALL_K = 3
+
+
+@pytest.fixture(scope="module")
+def nlps(robot):
+    return {f: GaitNLP.create(robot, f, SMALL_K, 5) for f in ("decomposed", "full")}
+
+
+@pytest.fixture(scope="module")
+def blocks(nlps):
+    """Jitted (eq_blocks, ineq_blocks) per formulation, compiled once for the module."""
+    return {f: (jax.jit(n.eq_blocks), jax.jit(n.ineq_blocks)) for f, n in nlps.items()}
+
+
+def _point(nlp, seed, scale=1e-2):
+    """A realistic point: the initial guess, perturbed."""
+    z = np.asarray(nlp.layout.ravel(initial_guess(nlp, SPEC.params())))
+    return jnp.asarray(z + scale * np.random.default_rng(seed).normal(size=z.size) * np.maximum(1.0, np.abs(z)))
+
+
+def test_layout_round_trip_and_index_coverage(nlps):
+    for nlp in nlps.values():
+        lay = nlp.layout
+        idx = np.concatenate([np.asarray(a).reshape(-1) for a in jax.tree.leaves(lay.index)])
+        np.testing.assert_array_equal(np.sort(idx), np.arange(lay.size))
+        z = jnp.asarray(np.random.default_rng(0).normal(size=lay.size))
+        np.testing.assert_array_equal(lay.ravel(lay.unravel(z)), z)
+        zb = jnp.stack([z, 2 * z])
+        np.testing.assert_array_equal(lay.ravel(lay.unravel(zb)), zb)
+        v = lay.unravel(z)
+        assert v.q.shape == (SMALL_K, nlp.formulation.n) and v.lam.shape == (SMALL_K, 2, 3)
+        assert v.alpha.shape == (nlp.formulation.n_out, 6) and v.T.shape == ()
+    assert nlps["decomposed"].layout.size == SMALL_K * (3 * 12 + 12 + 6 + 6) + 36 + 1 + 12 + 6 + 6
+    assert nlps["full"].layout.size == SMALL_K * (3 * 18 + 12 + 6) + 72 + 1 + 18 + 6
+
+
+def test_block_names_and_sizes(nlps):
+    d, f = nlps["decomposed"], nlps["full"]
+    assert tuple(d.eq_shapes) == EQ_BLOCKS and tuple(d.ineq_shapes) == INEQ_BLOCKS
+    assert d.eq_shapes["dynamics"] == (SMALL_K, 24) and f.eq_shapes["dynamics"] == (SMALL_K, 18)
+    assert d.eq_shapes["impact"] == (1, 30) and f.eq_shapes["impact"] == (1, 24)
+    assert d.eq_shapes["defect_q_integration"] == (d.n_intervals, 12)
+    assert d.ineq_shapes["swing_height"] == (SMALL_K - 2, 2) and d.ineq_shapes["clearance"] == (1, 4)
+
+
+@pytest.mark.parametrize("formulation", ["decomposed", "full"])
+def test_nodewise_jacobians_equal_jacfwd(nlps, formulation):
+    nlp = nlps[formulation]
+    z = _point(nlp, 1)
+    p = SPEC.params()
+    c, g, Jc, Jg = jax.jit(nlp.constraints_jac)(z, p)
+    Jc_ref, Jg_ref, (e_ref, i_ref) = jax.jit(
+        lambda z, p: (jax.jacfwd(nlp.eq)(z, p), jax.jacfwd(nlp.ineq)(z, p), nlp.constraints(z, p)))(z, p)
+    for name, a, b in (("eq", Jc, Jc_ref), ("ineq", Jg, Jg_ref)):
+        err = float(jnp.max(jnp.abs(a - b)) / jnp.max(jnp.abs(b)))
+        assert err < JAC_RTOL, f"{formulation} {name} Jacobian: relative error {err:.2e}"
+    np.testing.assert_allclose(c, e_ref, atol=1e-13 * float(jnp.max(jnp.abs(e_ref))))
+    np.testing.assert_allclose(g, i_ref, atol=1e-13 * float(jnp.max(jnp.abs(i_ref))))
+    np.testing.assert_array_equal(nlp.residual_jac(z, p), jax.jacfwd(nlp.residual)(z, p))
+
+
+def _close(name, a, b):
+    a, b = np.asarray(a), np.asarray(b)
+    err = np.max(np.abs(a - b)) / max(np.max(np.abs(b)), 1e-300)
+    assert err < AGREE_RTOL, f"block {name}: relative difference {err:.2e}"
+
+
+def test_decomposition_is_exact_inside_the_nlp(robot, nlps, blocks):
+    """At a point on the symmetric-gait manifold, the decomposed NLP's residuals map onto the full
+    NLP's: dynamics and impact momentum rows by Proposition 1 (lambda_c cancels in the sum), the
+    rest through the composition q = C q_f."""
+    d, f = nlps["decomposed"], nlps["full"]
+    p = SPEC.params()
+    zd = _point(d, 2)
+    zf = f.layout.ravel(d.to_full(d.layout.unravel(zd)))
+    ed, id_ = (jax.device_get(fn(zd, p)) for fn in blocks["decomposed"])
+    ef, if_ = (jax.device_get(fn(zf, p)) for fn in blocks["full"])
+    C = d.formulation.compose_matrix
+    Cj = C[6:, 6:]
+    Ef, Er = robot.front_coords, robot.rear_coords
+
+    def recompose(front, rear):  # E_f^T front + E_r^T rear, over leading axes
+        out = np.zeros(front.shape[:-1] + (18,))
+        out[..., Ef] += front
+        out[..., Er] += rear
+        return out
+
+    _close("dynamics", recompose(ed["dynamics"][:, :12], ed["dynamics"][:, 12:]), ef["dynamics"])
+    imp_d, imp_f = ed["impact"][0], ef["impact"][0]
+    _close("impact momentum", recompose(imp_d[:12], imp_d[15:27]), imp_f[:18])
+    _close("impact velocity", np.concatenate([imp_d[12:15], imp_d[27:30]]), imp_f[18:])
+    for name in ("stance_acceleration", "initial_stance_height", "initial_stance_velocity", "impact_height",
+                 "origin"):
+        _close(name, ed[name], ef[name])
+    _close("virtual_acceleration", ed["virtual_acceleration"] @ Cj.T, ef["virtual_acceleration"])
+    iv = ed["initial_virtual"][0]
+    _close("initial_virtual", np.concatenate([Cj @ iv[:6], Cj @ iv[6:]]), ef["initial_virtual"][0])
+    for name in ("defect_q_integration", "defect_q_interpolation", "defect_dq_integration",
+                 "defect_dq_interpolation", "periodic_q", "periodic_dq"):
+        _close(name, ed[name] @ C.T, ef[name])
+    for name in INEQ_BLOCKS:
+        _close(name, id_[name], if_[name])
+    # and the residual is not trivially zero: the point is not a solution
+    assert np.max(np.abs(ef["dynamics"])) > 1e-3
+
+
+def _simulate(robot, T, n_out, substeps):
+    """Integrate eq. (1) with MuJoCo C terms (RK4), toes 1 and 2 fixed, from the standing pose
+    under smooth open-loop torques (no stiff feedback, so the motion has no time scale shorter
+    than the node spacing); returns states, accelerations, forces and torques at n_out + 1
+    equally spaced times over [0, T]."""
+    mech = robot.quad
+    q_ref = standing_pose(robot, 0.53)
+    B = mech.B
+    stance = list(STANCE)
+    phase = np.linspace(0.0, 2 * np.pi, 12, endpoint=False)
+    c0 = c_terms(mech, q_ref, np.zeros(18))
+    G = np.concatenate([B, c0["J"][stance].reshape(-1, 18).T], axis=1)
+    u_static = np.linalg.lstsq(G, c0["H"], rcond=None)[0][:12]  # holds the pose (up to the tipping moment)
+
+    def torque(t, q, dq):
+        return u_static + 0.2 * np.sin(2 * np.pi * t / 0.4 + phase)
+
+    def accel(t, q, dq):
+        c = c_terms(mech, q, dq)
+        u = torque(t, q, dq)
+        Js = c["J"][stance].reshape(-1, 18)
+        K = np.block([[c["D"], -Js.T], [Js, np.zeros((6, 6))]])
+        sol = np.linalg.solve(K, np.concatenate([B @ u - c["H"], -c["Jdot_dq"][stance].reshape(-1)]))
+        return sol[:18], sol[18:].reshape(2, 3), u
+
+    dt = T / (n_out * substeps)
+    q, dq = q_ref.copy(), np.zeros(18)
+    out = []
+    for k in range(n_out + 1):
+        a, lam, u = accel(k * dt * substeps, q, dq)
+        out.append((q.copy(), dq.copy(), a, lam, u))
+        if k == n_out:
+            break
+        for j in range(substeps):
+            t = (k * substeps + j) * dt
+            k1 = (dq, accel(t, q, dq)[0])
+            k2 = (dq + 0.5 * dt * k1[1], accel(t + 0.5 * dt, q + 0.5 * dt * k1[0], dq + 0.5 * dt * k1[1])[0])
+            k3 = (dq + 0.5 * dt * k2[1], accel(t + 0.5 * dt, q + 0.5 * dt * k2[0], dq + 0.5 * dt * k2[1])[0])
+            k4 = (dq + dt * k3[1], accel(t + dt, q + dt * k3[0], dq + dt * k3[1])[0])
+            q = q + dt / 6 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0])
+            dq = dq + dt / 6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])
+    return [np.array(x) for x in zip(*out)]
+
+
+def test_dynamically_consistent_trajectory_has_small_shrinking_residuals(robot):
+    """A trajectory of eq. (1) simulated with MuJoCo C and sampled at the nodes satisfies the NLP's
+    dynamics and stance constraints to round-off at every node count, and its Hermite–Simpson
+    defects shrink at the scheme's order as nodes are added."""
+    T = 0.1
+    n_fine = 16
+    q, dq, ddq, lam, u = _simulate(robot, T, n_fine, substeps=20)
+    defects = []
+    for K in (5, 9, 17):
+        nlp = GaitNLP.create(robot, "full", K, 5)
+        every = n_fine // (K - 1)
+        v = nlp.layout.unravel(jnp.zeros(nlp.layout.size)).replace(
+            q=q[::every], dq=dq[::every], ddq=ddq[::every], u=u[::every], lam=lam[::every], T=jnp.asarray(T))
+        b = jax.device_get(jax.jit(nlp.eq_blocks)(nlp.layout.ravel(v), SPEC.params()))
+        for name in ("dynamics", "stance_acceleration", "initial_stance_velocity"):
+            assert np.max(np.abs(b[name])) < CONSISTENT_TOL, (K, name, np.max(np.abs(b[name])))
+        defects.append(max(np.max(np.abs(b[k])) for k in EQ_BLOCKS if k.startswith("defect")))
+    assert defects[0] / defects[1] > DEFECT_RATIO and defects[1] / defects[2] > DEFECT_RATIO, defects
+    assert defects[0] > 1e-6, f"the trajectory should not be a cubic: defects {defects}"
+
+
+def test_one_compilation_for_every_spec(nlps):
+    """Residuals jit and vmap over a batch of specs; other spec values do not recompile."""
+    nlp = nlps["decomposed"]
+    z = _point(nlp, 3)
+    fn = jax.jit(jax.vmap(lambda z, p: (nlp.constraints(z, p), nlp.bounds(p))))
+    specs_a = [SPEC, SPEC.replace(clearance_min=0.05, clearance_max=0.2, speed=0.0)]
+    specs_b = [SPEC.replace(period_min=0.3, period_max=0.5, friction=0.9), SPEC.replace(torque_limit=30.0)]
+
+    def batch(specs):
+        return jax.tree.map(lambda *a: jnp.stack(a), *[s.params() for s in specs])
+
+    zz = jnp.stack([z, z])
+    (ea, ia), (la, ua) = fn(zz, batch(specs_a))
+    (eb, ib), (lb, ub) = fn(zz, batch(specs_b))
+    assert fn._cache_size() == 1, "a second batch of spec values recompiled"
+    assert not np.allclose(ia[0], ia[1]) and not np.allclose(ea[0], ea[1])  # the specs reached the residuals
+    iu = nlp.layout.index.u.reshape(-1)
+    np.testing.assert_allclose(ua[1][iu], 50.0)  # the torque limit reached the bounds
+    np.testing.assert_allclose(ub[1][iu], 30.0)
+
+
+def test_bounds(robot, nlps):
+    d = nlps["decomposed"]
+    lo, hi = (np.asarray(b) for b in d.bounds(SPEC.params()))
+    idx = d.layout.index
+    np.testing.assert_allclose(hi[idx.u], 50.0)
+    np.testing.assert_allclose(lo[idx.u], -50.0)
+    assert lo[idx.T] == hi[idx.T] == pytest.approx(1 / 2.83)
+    np.testing.assert_array_equal(lo[idx.lam[..., 2]], 0.0)
+    np.testing.assert_array_equal(lo[idx.Lambda[..., 2]], 0.0)
+    # joints: roll +-0.43 is symmetric under S, knee [0, pi]: the intersection equals the range
+    jb = d.formulation.joint_bounds()
+    np.testing.assert_allclose(jb, robot.joint_range[[0, 1, 2, 6, 7, 8]])
+    assert np.all(np.isinf(lo[idx.q[:, :6]]))
+    big = np.asarray(d.bounds(SPEC.replace(torque_limit=200.0).params())[1])
+    np.testing.assert_allclose(big[idx.u], 87.5)  # capped by the actuators
+
+
+def test_standing_pose_and_initial_guess(robot, nlps, blocks):
+    q = standing_pose(robot, nlps["decomposed"].reach)
+    from qdz.checks import c_terms as ct
+
+    toes = ct(robot.quad, q, np.zeros(18))["p"]
+    np.testing.assert_allclose(toes[:, 2], 0.0, atol=1e-9)
+    assert np.all(q[8::3] > 0), "knees bent inside their range"
+    for name, nlp in nlps.items():
+        p = SPEC.params()
+        z = nlp.layout.ravel(initial_guess(nlp, p))
+        lo, hi = nlp.bounds(p)
+        assert np.all(np.isfinite(np.asarray(z)))
+        assert np.all(np.asarray(z) >= np.asarray(lo)) and np.all(np.asarray(z) <= np.asarray(hi)), name
+        e = jax.device_get(blocks[name][0](z, p))
+        # the joint trajectory is the Bezier polynomial itself, and q'+ is chosen periodic
+        for block in ("virtual_acceleration", "initial_virtual", "periodic_dq", "origin"):
+            assert np.max(np.abs(e[block])) < 1e-10, (name, block)

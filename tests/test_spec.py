@@ -1,0 +1,77 @@
+"""Gait specs: the paper's Table I configs, and strict validation of bad ones."""
+
+from __future__ import annotations
+
+import pytest
+
+import qdz
+from qdz.spec import load_spec
+
+from conftest import ROOT
+
+PAPER = ROOT / "configs" / "paper"
+#: Table I of the paper: stepping frequency (Hz), swing clearance (m), speed (m/s).
+TABLE_I = {"gait1": (2.5, 0.11, 0.0), "gait2": (2.3, 0.12, 0.0), "gait3": (2.2, 0.15, 0.0),
+           "gait4": (2.6, 0.13, 0.0), "amble": (2.83, 0.13, 0.35)}
+
+
+@pytest.mark.parametrize("name", sorted(TABLE_I))
+def test_paper_specs_hold_table_one(name):
+    spec = load_spec(PAPER / f"{name}.yaml")
+    f, c, v = TABLE_I[name]
+    assert spec.frequency == pytest.approx((f, f), rel=1e-15)
+    assert (spec.clearance_min, spec.clearance_max, spec.speed) == (c, c, v)
+    assert (spec.nodes, spec.torque_limit, spec.friction, spec.bezier_degree, spec.formulation) == \
+        (11, 50.0, 0.6, 5, "decomposed")
+    assert spec.robot == (ROOT / "configs" / "robots" / "vision60.yaml").resolve()
+
+
+BASE = "robot: {robot}\nfrequency: 2.5\nclearance: 0.1\n"
+
+
+def _spec(tmp_path, extra="", base=BASE):
+    path = tmp_path / "spec.yaml"
+    path.write_text(base.format(robot=ROOT / "configs" / "robots" / "vision60.yaml") + extra)
+    return path
+
+
+def test_defaults_and_ranges(tmp_path):
+    spec = load_spec(_spec(tmp_path))
+    assert (spec.nodes, spec.speed, spec.torque_limit, spec.friction, spec.bezier_degree) == (11, 0.0, 50.0, 0.6, 5)
+    spec = load_spec(_spec(tmp_path, "nodes: 21\nspeed: 0.2\nsolver: {max_iter: 50, tol_violation: 1.0e-9}\n",
+                           base="robot: {robot}\nperiod: {{min: 0.3, max: 0.5}}\nclearance: {{min: 0.05, max: 0.2}}\n"))
+    assert (spec.period_min, spec.period_max, spec.clearance_min, spec.clearance_max) == (0.3, 0.5, 0.05, 0.2)
+    assert spec.options().max_iter == 50 and spec.options().tol_violation == 1e-9
+    p = spec.params()
+    assert float(p.period_max) == 0.5 and float(p.speed) == 0.2
+
+
+@pytest.mark.parametrize("extra, base, key, words", [
+    ("colour: red\n", BASE, "colour", "unknown key"),
+    ("nodes: 10\n", BASE, "nodes", "odd"),
+    ("nodes: 11.0\n", BASE, "nodes", "integer"),
+    ("friction: 0\n", BASE, "friction", "positive"),
+    ("friction: -0.5\n", BASE, "friction", "positive"),
+    ("torque_limit: '50'\n", BASE, "torque_limit", "number"),
+    ("formulation: hybrid\n", BASE, "formulation", "one of"),
+    ("bezier_degree: 2\n", BASE, "bezier_degree", "at least 3"),
+    ("solver: {max_iters: 5}\n", BASE, "solver.max_iters", "unknown key"),
+    ("solver: {max_iter: 0}\n", BASE, "solver.max_iter", "at least 1"),
+    ("speed: .nan\n", BASE, "speed", "finite"),
+    ("", "robot: {robot}\nclearance: -0.1\nfrequency: 2\n", "clearance", "negative"),
+    ("", "robot: {robot}\nclearance: {{min: 0.2, max: 0.1}}\nfrequency: 2\n", "clearance.min", "greater"),
+    ("", "robot: {robot}\nclearance: 0.1\nperiod: {{min: 0.5, max: 0.3}}\n", "period.min", "greater"),
+    ("", "robot: {robot}\nclearance: 0.1\nperiod: {{min: 0.3}}\n", "period.max", "missing"),
+    ("", "robot: {robot}\nclearance: 0.1\nfrequency: 2\nperiod: 0.5\n", "frequency", "exactly one"),
+    ("", "robot: {robot}\nclearance: 0.1\n", "frequency", "exactly one"),
+    ("", "robot: {robot}\nfrequency: 2\n", "clearance", "missing"),
+    ("", "robot: {robot}.missing\nfrequency: 2\nclearance: 0.1\n", "robot", "not found"),
+    ("", "frequency: 2\nclearance: 0.1\n", "robot", "missing"),
+])
+def test_bad_specs_are_refused_naming_file_key_value(tmp_path, extra, base, key, words):
+    path = _spec(tmp_path, extra, base)
+    with pytest.raises(qdz.InputError) as info:
+        load_spec(path)
+    err = info.value
+    assert str(path) in str(err) and words in str(err), str(err)
+    assert err.key == key, str(err)
