@@ -12,10 +12,16 @@ __version__ = "0.1.0"
 
 from .config import RobotConfig, load_robot_config, load_yaml
 from .errors import InputError
+from .guess import initial_guess
 from .model import Mechanism, Robot, load_robot
+from .nlp import GaitNLP, Variables
 from .runtime import enable_compilation_cache, enable_float64
+from .spec import GaitParams, GaitSpec, load_spec
 
 __all__ = [
+    "GaitNLP",
+    "GaitParams",
+    "GaitSpec",
     "InputError",
     "Mechanism",
     "Robot",
@@ -23,7 +29,10 @@ __all__ = [
     "__version__",
     "enable_compilation_cache",
     "enable_float64",
+    "initial_guess",
     "load_robot",
     "load_robot_config",
+    "load_spec",
     "load_yaml",
+    "Variables",
 ]

@@ -35,24 +35,34 @@ def states(robot):
 
 @pytest.fixture(scope="session")
 def evaluated(robot, states):
-    """Everything qdz computes at the random states, in one compiled, vmapped call (compiling each
-    function once keeps the suite fast).  A dict of numpy pytrees, leading axis N_STATES."""
+    """Everything qdz computes at the random states, in two compiled, vmapped calls (compiling each
+    function once keeps the suite fast).  A dict of numpy pytrees, leading axis N_STATES.
+
+    Two calls, not one: with everything in one XLA program (eight MJX evaluations and four LU
+    solves per lane), XLA's CPU runtime on this 2-core machine deadlocked (a futex wait at 0 % CPU)
+    with jax 0.10.2; each half alone runs in seconds."""
 
     @jax.jit
     @jax.vmap
-    def evaluate(q, dq, u):
+    def terms_part(q, dq):
         t = dyn.terms(robot.quad, q, dq)
         bt = dc.biped_terms(robot, q, dq)
+        return {"terms": t, "biped": bt, "recomposed": dc.recompose(robot, bt),
+                "relabeled_toes": dyn.points(robot.quad, jnp.asarray(robot.relabel) @ q)}
+
+    @jax.jit
+    @jax.vmap
+    def solves_part(q, dq, u):
+        t = dyn.terms(robot.quad, q, dq)
         tau = jnp.asarray(robot.quad.B) @ u
         return {
-            "terms": t,
-            "biped": bt,
-            "recomposed": dc.recompose(robot, bt),
             "full": dyn.constrained_dynamics_from_terms(t, tau, (1, 2)),
             "decomposed": dc.decomposed_dynamics(robot, q, dq, u, (1, 2)),
             "impact": dyn.impact_map(robot.quad, q, dq, (0, 3)),
             "decomposed_impact": dc.decomposed_impact(robot, q, dq, (0, 3)),
-            "relabeled_toes": dyn.points(robot.quad, jnp.asarray(robot.relabel) @ q),
         }
 
-    return jax.device_get(evaluate(*[jnp.asarray(x) for x in states]))
+    q, dq, u = [jnp.asarray(x) for x in states]
+    out = jax.device_get(terms_part(q, dq))
+    out.update(jax.device_get(solves_part(q, dq, u)))
+    return out
