@@ -25,8 +25,11 @@ equalities (residual = 0)
   ``virtual_acceleration``  every node: y'' = theta'' - B''(s) / T^2 = 0 (eq. 15), rad/s^2
   ``defect_q_*``, ``defect_dq_*``  every interval: Hermite–Simpson integration and interpolation
                             defects of (q, q') and of (q', q'')
-  ``initial_stance_height`` node 0: stance toes on the ground (z = 0)
-  ``initial_stance_velocity`` node 0: stance toe velocities zero
+  (FROST also imposes the stance toes' height and velocity at node 0.  Here they are implied,
+  exactly, by ``impact_height``, the impact's zero post-impact velocity of toes 0 and 3, and the
+  periodicity, since R maps toes 0 and 3 onto toes 2 and 1: kept, they made 8 equality rows
+  linearly dependent (LICQ failed), and both qdz's solver and IPOPT stalled short of stationarity;
+  without them qdz's solver converges.  Their values remain in :meth:`GaitNLP.diagnostics`.)
   ``initial_virtual``       node 0: y = 0 and y' = 0
   ``impact_height``         node K-1: swing toes 0, 3 on the ground
   ``impact``                node K-1: eq. (20) (decomposed, 30 rows) or (2) (full, 24); momentum
@@ -81,7 +84,7 @@ GRAVITY = 9.81
 #: Constraint blocks in the order of the rows of :meth:`GaitNLP.eq` and :meth:`GaitNLP.ineq`.
 NODE_EQ = ("dynamics", "stance_acceleration", "virtual_acceleration")
 DEFECTS = ("defect_q_integration", "defect_q_interpolation", "defect_dq_integration", "defect_dq_interpolation")
-BOUNDARY_EQ = ("initial_stance_height", "initial_stance_velocity", "initial_virtual", "impact_height", "impact",
+BOUNDARY_EQ = ("initial_virtual", "impact_height", "impact",
                "periodic_q", "periodic_dq", "origin")
 EQ_BLOCKS = NODE_EQ + DEFECTS + BOUNDARY_EQ
 BOUNDARY_INEQ = ("impact_friction", "liftoff_velocity")
@@ -496,9 +499,7 @@ class GaitNLP:
         out = {"dynamics": node["dynamics"], "stance_acceleration": node["stance_acceleration"],
                "virtual_acceleration": node["virtual_acceleration"]}
         out.update({k: glob[k] for k in DEFECTS})
-        out.update({"initial_stance_height": node["stance_height"][:1],
-                    "initial_stance_velocity": node["stance_velocity"][:1],
-                    "initial_virtual": node["virtual"][:1],
+        out.update({"initial_virtual": node["virtual"][:1],
                     "impact_height": node["swing_height"][K - 1:],
                     "impact": node["impact"][K - 1:]})
         out.update({k: glob[k] for k in ("periodic_q", "periodic_dq", "origin")})
@@ -607,6 +608,12 @@ class GaitNLP:
         return lay.ravel(lower), lay.ravel(upper)
 
     # ---- reports -------------------------------------------------------------------------------
+    def diagnostics(self, z, p: GaitParams) -> dict[str, jax.Array]:
+        """Quantities implied by the constraints but not imposed as rows (see the module
+        docstring): the stance toes' height (2,) and velocity (6,) at node 0."""
+        node = self._node_values(z, p)
+        return {"initial_stance_height": node["stance_height"][0], "initial_stance_velocity": node["stance_velocity"][0]}
+
     def violations(self, z, p: GaitParams) -> dict[str, np.ndarray]:
         """Per block, the largest violation at each entry (node, interval or 1): |c| for equalities,
         max(g, 0) for inequalities, as numpy arrays (entries,); bounds as 'bounds' (1,)."""

@@ -120,8 +120,7 @@ def test_decomposition_is_exact_inside_the_nlp(robot, nlps, blocks):
     imp_d, imp_f = ed["impact"][0], ef["impact"][0]
     _close("impact momentum", recompose(imp_d[:12], imp_d[15:27]), imp_f[:18])
     _close("impact velocity", np.concatenate([imp_d[12:15], imp_d[27:30]]), imp_f[18:])
-    for name in ("stance_acceleration", "initial_stance_height", "initial_stance_velocity", "impact_height",
-                 "origin"):
+    for name in ("stance_acceleration", "impact_height", "origin"):
         _close(name, ed[name], ef[name])
     _close("virtual_acceleration", ed["virtual_acceleration"] @ Cj.T, ef["virtual_acceleration"])
     iv = ed["initial_virtual"][0]
@@ -193,8 +192,10 @@ def test_dynamically_consistent_trajectory_has_small_shrinking_residuals(robot):
         v = nlp.layout.unravel(jnp.zeros(nlp.layout.size)).replace(
             q=q[::every], dq=dq[::every], ddq=ddq[::every], u=u[::every], lam=lam[::every], T=jnp.asarray(T))
         b = jax.device_get(jax.jit(nlp.eq_blocks)(nlp.layout.ravel(v), SPEC.params()))
-        for name in ("dynamics", "stance_acceleration", "initial_stance_velocity"):
+        for name in ("dynamics", "stance_acceleration"):
             assert np.max(np.abs(b[name])) < CONSISTENT_TOL, (K, name, np.max(np.abs(b[name])))
+        diag = jax.device_get(nlp.diagnostics(nlp.layout.ravel(v), SPEC.params()))
+        assert np.max(np.abs(diag["initial_stance_velocity"])) < CONSISTENT_TOL
         defects.append(max(np.max(np.abs(b[k])) for k in EQ_BLOCKS if k.startswith("defect")))
     assert defects[0] / defects[1] > DEFECT_RATIO and defects[1] / defects[2] > DEFECT_RATIO, defects
     assert defects[0] > 1e-6, f"the trajectory should not be a cubic: defects {defects}"
