@@ -64,10 +64,6 @@ class _Kinematics:
         self.forward(q)
         return self.d.site_xpos[self.mech.point_sites[leg]].copy()
 
-    def hip(self, q, leg):
-        self.forward(q)
-        return self.d.xanchor[self.pitch_anchor[leg]].copy()
-
     def ik(self, q, leg, target_rel, knee0: float):
         """Hip pitch and knee of ``leg`` placing its toe at ``target_rel`` (x and z relative to the
         hip-pitch joint) with hip roll 0; q (18,) gives the base (level) and the other legs."""
