@@ -16,11 +16,6 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 
-def node_count(n_intervals: int) -> int:
-    """K = 2N + 1."""
-    return 2 * n_intervals + 1
-
-
 def node_times(T, n_nodes: int):
     """(K,) node times 0 .. T."""
     return jnp.linspace(0.0, 1.0, n_nodes) * T

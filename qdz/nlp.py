@@ -545,17 +545,12 @@ class GaitNLP:
 
     # ---- Jacobians -----------------------------------------------------------------------------
     def eq_jac(self, z, p: GaitParams):
-        """Jacobian of :meth:`eq` (m_e, size), assembled node by node."""
-        _, dense = self._node_jacobians(z, p)
-        glob = jax.jacfwd(self._global_eq)(z, p)
-        sel = self._select_eq(dense, glob)
-        return jnp.concatenate([sel[k].reshape(-1, self.layout.size) for k in EQ_BLOCKS])
+        """Jacobian of :meth:`eq` (m_e, size), assembled node by node (see :meth:`constraints_jac`)."""
+        return self.constraints_jac(z, p)[2]
 
     def ineq_jac(self, z, p: GaitParams):
-        """Jacobian of :meth:`ineq` (m_i, size), assembled node by node."""
-        _, dense = self._node_jacobians(z, p)
-        sel = self._select_ineq(dense, p, jacobian=True)
-        return jnp.concatenate([sel[k].reshape(-1, self.layout.size) for k in INEQ_BLOCKS])
+        """Jacobian of :meth:`ineq` (m_i, size), assembled node by node (see :meth:`constraints_jac`)."""
+        return self.constraints_jac(z, p)[3]
 
     def residual_jac(self, z, p):
         lay = self.layout
