@@ -12,27 +12,42 @@ __version__ = "0.1.0"
 
 from .config import RobotConfig, load_robot_config, load_yaml
 from .errors import InputError
+from .gait import Gait, compose, load_gait, save_gait
 from .guess import initial_guess
 from .model import Mechanism, Robot, load_robot
 from .nlp import GaitNLP, Variables
+from .pipeline import Solution, solve_spec, write_solution
+from .replay import Replay, replay
 from .runtime import enable_compilation_cache, enable_float64
 from .spec import GaitParams, GaitSpec, load_spec
+from .validate import Validation, validate
 
 __all__ = [
+    "Gait",
     "GaitNLP",
     "GaitParams",
     "GaitSpec",
     "InputError",
     "Mechanism",
+    "Replay",
     "Robot",
     "RobotConfig",
+    "Solution",
+    "Validation",
+    "Variables",
     "__version__",
+    "compose",
     "enable_compilation_cache",
     "enable_float64",
     "initial_guess",
+    "load_gait",
     "load_robot",
     "load_robot_config",
     "load_spec",
     "load_yaml",
-    "Variables",
+    "replay",
+    "save_gait",
+    "solve_spec",
+    "validate",
+    "write_solution",
 ]

@@ -1,7 +1,7 @@
 """The ``qdz`` command line.  Each subcommand is a thin layer over the Python API.
 
-Exit status: 0 success, 1 a check or solve that ran but failed, 2 bad input (one message naming
-the file, key and value; no traceback).
+Exit status: 0 success, 1 a check, solve or replay that ran but failed (not converged, a check
+failed, the robot fell), 2 bad input (one message naming the file, key and value; no traceback).
 """
 
 from __future__ import annotations
@@ -10,6 +10,9 @@ import argparse
 import json
 import sys
 import time
+from pathlib import Path
+
+import numpy as np
 
 from . import __version__
 from .errors import InputError
@@ -61,6 +64,94 @@ def cmd_check_model(args) -> int:
     return 0 if ok else 1
 
 
+def cmd_solve(args) -> int:
+    """Solve one gait spec and write its gait directory (gait.npz, gait.json, diagnostics.json)."""
+    from .gait import JSON
+    from .pipeline import solve_spec, write_solution
+    from .spec import load_spec
+
+    spec = load_spec(args.config)
+    out = Path(args.out)
+    if out.exists() and not args.force:
+        raise InputError(out, None, None, "already exists; pass --force to replace it")
+    if args.formulation:
+        spec = spec.replace(formulation=args.formulation)
+    print(f"solving {spec.name} ({spec.formulation}) with {args.solver}; the first solve in a process compiles "
+          f"(minutes without the compilation cache) ...", file=sys.stderr, flush=True)
+    sol = solve_spec(spec, solver=args.solver)
+    write_solution(sol, out, force=args.force)
+    if args.json:
+        meta = json.loads((out / JSON).read_text())
+        print(json.dumps({"out": str(out), "solver": meta["solver"], "timings": meta["timings"]}, indent=2))
+    else:
+        print(sol.summary())
+        print(f"wrote      {out}/")
+    return 0 if sol.converged else 1
+
+
+def cmd_validate(args) -> int:
+    """Check a gait in the full quadruped's equations (1) and (2) with MuJoCo's C engine."""
+    from .gait import load_gait
+    from .pipeline import robot_of_gait
+    from .validate import validate
+
+    gait = load_gait(args.gait)
+    robot = robot_of_gait(gait, args.gait)
+    val = validate(gait, robot)
+    if args.json:
+        print(json.dumps(val.to_dict(), indent=2))
+    else:
+        print(f"validating {args.gait} against the full quadruped (MuJoCo C)")
+        width = max(len(c.name) for c in val.checks)
+        for c in val.checks:
+            print(f"  {'ok  ' if c.passed else 'FAIL'}  {c.name:<{width}}  {c.value:10.3e}  (<= {c.tol:.3g} "
+                  f"{c.unit}){'  at ' + c.where if c.where and not c.passed else ''}")
+        tm = val.torque_mean
+        print(f"  planned mean |u|: hip roll {tm[0]:.2f}, hip pitch {tm[1]:.2f}, knee {tm[2]:.2f} N m")
+        print("all checks passed" if val.passed else "SOME CHECKS FAILED")
+    return 0 if val.passed else 1
+
+
+def cmd_replay(args) -> int:
+    """Simulate a gait in MuJoCo under the paper's PD law (22) and report, plot, or film it."""
+    from .gait import load_gait
+    from .pipeline import robot_of_gait
+    from .plots import plot_all
+    from .replay import JOINT_TYPES, replay
+
+    if not args.seconds > 0:
+        raise InputError(None, "--seconds", args.seconds, "must be positive")
+    gait = load_gait(args.gait)
+    robot = robot_of_gait(gait, args.gait)
+    rep = replay(gait, robot, args.seconds, video=args.video)
+    figures = {} if args.no_plots else plot_all(gait, rep, Path(args.plots or Path(args.gait) / "replay"))
+    if args.json:
+        print(json.dumps({**rep.to_dict(), "figures": figures, "video": args.video}, indent=2))
+    else:
+        print(f"replay     {args.gait}: {args.seconds:g} s, PD law (22), k_p 230/230/300, k_d 5")
+        print(f"survived   {rep.survived:.2f} s" + (f"  FELL: {rep.reason}" if rep.fell else "  (no fall)"))
+        print(f"base       height {rep.height_band[0]:.3f}..{rep.height_band[1]:.3f} m (planned mean "
+              f"{rep.nominal_height:.3f}), roll {rep.roll_band[0]:+.3f}..{rep.roll_band[1]:+.3f}, pitch "
+              f"{rep.pitch_band[0]:+.3f}..{rep.pitch_band[1]:+.3f} rad")
+        print(f"speed      {rep.speed:+.3f} m/s (planned {gait.speed:+.3f})")
+        print("mean |u|   " + ", ".join(f"{n} {v:.2f}" for n, v in zip(JOINT_TYPES, rep.torque_mean)) + " N m")
+        print(f"tracking   RMS {np.min(rep.tracking_rms):.4f}..{np.max(rep.tracking_rms):.4f} rad")
+        for name, path in figures.items():
+            print(f"figure     {path}")
+        if args.video:
+            print(f"video      {args.video}")
+    return 1 if rep.fell else 0
+
+
+def cmd_reproduce(args) -> int:
+    """Solve, validate and replay every gait spec in a directory and write a report (Tables I, II)."""
+    from .reproduce import reproduce
+
+    ok = reproduce(args.configs, args.out, force=args.force, seconds=args.seconds, solver=args.solver,
+                   formulations=args.formulations)
+    return 0 if ok else 1
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="qdz", description="Rapid quadruped gait generation by decomposition into two bipeds (Ma & Ames, ICRA 2020).")
@@ -75,6 +166,45 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     _cache_args(p)
     p.set_defaults(func=cmd_check_model)
+
+    p = sub.add_parser("solve", help="solve one gait spec and write its gait directory", description=cmd_solve.__doc__)
+    p.add_argument("config", help="gait spec YAML (e.g. configs/paper/gait4.yaml)")
+    p.add_argument("--out", required=True, help="gait directory to write (refused if it exists, unless --force)")
+    p.add_argument("--solver", choices=("qdz", "ipopt"), default="qdz", help="qdz's AL/LM solver (default) or IPOPT")
+    p.add_argument("--formulation", choices=("decomposed", "full"), default=None,
+                   help="override the spec's formulation")
+    p.add_argument("--force", action="store_true", help="replace an existing gait directory")
+    p.add_argument("--json", action="store_true", help="print the solver statistics as JSON")
+    _cache_args(p)
+    p.set_defaults(func=cmd_solve)
+
+    p = sub.add_parser("validate", help="check a gait against the full quadruped with MuJoCo C",
+                       description=cmd_validate.__doc__)
+    p.add_argument("gait", help="gait directory (written by qdz solve)")
+    p.add_argument("--json", action="store_true", help="print the checks as JSON")
+    p.set_defaults(func=cmd_validate)
+
+    p = sub.add_parser("replay", help="simulate a gait in MuJoCo under the PD law (22)", description=cmd_replay.__doc__)
+    p.add_argument("gait", help="gait directory (written by qdz solve)")
+    p.add_argument("--seconds", type=float, default=20.0, help="simulated time (default 20 s)")
+    p.add_argument("--video", default=None, help="write an MP4 (MUJOCO_GL=osmesa or egl when headless)")
+    p.add_argument("--plots", default=None, help="directory for the PNG figures (default GAIT/replay)")
+    p.add_argument("--no-plots", action="store_true", help="do not write figures")
+    p.add_argument("--json", action="store_true", help="print the report as JSON")
+    p.set_defaults(func=cmd_replay)
+
+    p = sub.add_parser("reproduce", help="the paper's Tables I and II: solve, validate and replay every spec",
+                       description=cmd_reproduce.__doc__)
+    p.add_argument("configs", help="directory of gait specs (e.g. configs/paper)")
+    p.add_argument("--out", required=True, help="output directory (one gait directory per spec, report.md)")
+    p.add_argument("--seconds", type=float, default=20.0, help="replay duration (default 20 s)")
+    p.add_argument("--solver", choices=("qdz", "ipopt"), default="qdz")
+    p.add_argument("--formulations", default="decomposed",
+                   help="comma-separated formulations to solve each spec with (default decomposed; "
+                        "'decomposed,full' adds the full-body baseline)")
+    p.add_argument("--force", action="store_true", help="replace existing results in --out")
+    _cache_args(p)
+    p.set_defaults(func=cmd_reproduce)
     return parser
 
 

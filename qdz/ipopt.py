@@ -34,8 +34,14 @@ def available() -> bool:
 
 
 def solve_ipopt(objective, z0, *, residual=None, eq=None, ineq=None, lower=None, upper=None, params=None,
-                options: Options | None = None, max_iter: int = 3000, print_level: int = 0) -> dict:
-    """Solve with IPOPT.  Arguments as :func:`qdz.solver.solve`.
+                options: Options | None = None, max_iter: int = 3000, print_level: int = 0,
+                jac: dict | None = None) -> dict:
+    """Solve with IPOPT.  Arguments as :func:`qdz.solver.solve`, including the structured
+    derivative hooks ``jac`` (``constraints``, ``constraints_jac``, ``lagrangian_hessian``,
+    ``residual``), so that IPOPT sees exactly the derivatives qdz's solver sees.
+
+    The Hessian handed to IPOPT is exact for a scalar objective; for a least-squares objective
+    0.5 ||r||^2 its part is J_r^T J_r (exact when r is linear, as the gait NLP's is).
 
     Returns a dict: z, objective, max_violation, iterations, status ('SUCCESS' or IPOPT's
     message), ipopt_status (its code), converged, wall_time (s, derivatives compiled beforehand),
@@ -47,28 +53,56 @@ def solve_ipopt(objective, z0, *, residual=None, eq=None, ineq=None, lower=None,
         raise RuntimeError("IPOPT is not installed: apt-get install coinor-libipopt-dev liblapack-dev "
                            "libblas-dev pkg-config, then pip install -e '.[ipopt]'") from None
     options = options or Options()
+    jac = jac or {}
     if (objective is None) == (residual is None):
         raise ValueError("give exactly one of objective and residual")
     z0 = np.asarray(z0, float)
     n = z0.size
     f = (lambda z: 0.5 * jnp.sum(residual(z, params) ** 2)) if residual is not None else (lambda z: objective(z, params))
-    parts = ([lambda z: eq(z, params)] if eq is not None else []) + ([lambda z: ineq(z, params)] if ineq is not None else [])
-    m_e = int(np.size(eq(z0, params))) if eq is not None else 0
-    m_i = int(np.size(ineq(z0, params))) if ineq is not None else 0
+    if "constraints" in jac:
+        def cons(z):
+            c, g = jac["constraints"](z, params)
+            return jnp.concatenate([c, g])
+        c0, g0 = jax.eval_shape(lambda z: jac["constraints"](z, params), z0)
+        m_e, m_i = c0.shape[0], g0.shape[0]
+    else:
+        parts = ([lambda z: eq(z, params)] if eq is not None else []) + \
+            ([lambda z: ineq(z, params)] if ineq is not None else [])
+        m_e = int(np.size(eq(z0, params))) if eq is not None else 0
+        m_i = int(np.size(ineq(z0, params))) if ineq is not None else 0
+
+        def cons(z):
+            return jnp.concatenate([p(z) for p in parts]) if parts else jnp.zeros(0)
     m = m_e + m_i
 
-    def cons(z):
-        return jnp.concatenate([p(z) for p in parts]) if parts else jnp.zeros(0)
+    if "constraints_jac" in jac:
+        def cons_jac(z):
+            _, _, Jc, Jg = jac["constraints_jac"](z, params)
+            return jnp.concatenate([Jc, Jg])
+    else:
+        cons_jac = jax.jacfwd(cons)
 
-    def lagrangian(z, sigma, lam):
-        return sigma * f(z) + (lam @ cons(z) if m else 0.0)
+    if residual is not None:
+        def hess_f(z):
+            Jr = jac["residual"](z, params) if "residual" in jac else jax.jacfwd(lambda x: residual(x, params))(z)
+            return Jr.T @ Jr
+    else:
+        hess_f = jax.hessian(f)
+
+    def hess_lagrangian(z, sigma, lam):
+        H = sigma * hess_f(z)
+        if m == 0:
+            return H
+        if "lagrangian_hessian" in jac:
+            return H + jac["lagrangian_hessian"](z, params, lam[:m_e], lam[m_e:])
+        return H + jax.hessian(lambda x: lam @ cons(x))(z)
 
     t0 = time.perf_counter()
     f_j = jax.jit(f)
     grad_j = jax.jit(jax.grad(f))
     cons_j = jax.jit(cons)
-    jac_j = jax.jit(jax.jacfwd(cons))
-    hess_j = jax.jit(jax.hessian(lagrangian))
+    jac_j = jax.jit(cons_jac)
+    hess_j = jax.jit(hess_lagrangian)
     rng = np.random.default_rng(0)
     probes = [z0] + [z0 + rng.normal(scale=0.1, size=n) * (1 + np.abs(z0)) for _ in range(2)]
     lam_probe = rng.normal(size=m)

@@ -479,6 +479,87 @@ class GaitNLP:
             dense[name] = _scatter_nodes(jac[name], inputs, axes, lay.size)
         return out, dense
 
+    # ---- second derivatives ------------------------------------------------------------------
+    def _weights(self, z, p, w_eq, w_ineq):
+        """Cotangents of the per-node quantities and of the global blocks whose weighted sum is
+        w_eq . eq + w_ineq . ineq (up to constants): the transpose of the row selection."""
+        node0 = jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), jax.eval_shape(self._node_values, z, p))
+        glob0 = jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), jax.eval_shape(self._global_eq, z, p))
+
+        def select(node, glob):
+            e = _flat(self._select_eq(node, glob), EQ_BLOCKS)
+            i = _flat(self._select_ineq(node, p, jacobian=True), INEQ_BLOCKS)  # the linear part
+            return e, i
+
+        _, vjp = jax.vjp(select, node0, glob0)
+        return vjp((w_eq, w_ineq))
+
+    def _node_local_index(self) -> np.ndarray:
+        """(K, n_local) positions in z of each node's variables followed by the shared ones."""
+        idx = self.layout.index
+        K = self.n_nodes
+        shared = np.concatenate([np.ravel(a) for a in jax.tree.leaves(shared_vars(idx))])
+        per = [np.concatenate([np.ravel(getattr(idx, f)[k]) for f in ("q", "dq", "ddq", "u", "lam", "lam_c")])
+               for k in range(K)]
+        return np.stack([np.concatenate([a, shared]) for a in per])
+
+    def lagrangian_hessian(self, z, p: GaitParams, w_eq, w_ineq):
+        """The Hessian (size, size) of w_eq . eq(z) + w_ineq . ineq(z): the constraint curvature of
+        the Lagrangian, which Gauss–Newton leaves out.
+
+        Node by node (DESIGN.md section 4): with x_s = (q, q') (through MJX) and x_r the node's other
+        variables and the shared ones (algebra on the terms), the blocks are d2/dx_s2 (forward over
+        reverse through MJX, 2n tangents), d2/dx_r dx_s (forward over the algebra's reverse) and
+        d2/dx_r2 (algebra only).  The global blocks (Hermite–Simpson defects, periodicity, origin)
+        are linear in every variable but T and bilinear in T, so their Hessian is the row and
+        column of T alone.  Equals ``jax.hessian`` of the weighted sum to round-off (tested)."""
+        lay = self.layout
+        v = lay.unravel(z)
+        n = self.formulation.n
+        W_node, W_glob = self._weights(z, p, w_eq, w_ineq)
+        phases = jnp.asarray(self.phases)
+        local = self._node_local_index()
+        x_all = jnp.asarray(z)[local]  # (K, n_local)
+        sh0 = shared_vars(v)
+        nv_shapes = NodeVars(q=(n,), dq=(n,), ddq=(n,), u=(12,), lam=(2, 3), lam_c=(self.formulation.n_connection,))
+        sizes = [int(np.prod(s)) for s in jax.tree.leaves(nv_shapes, is_leaf=lambda x: isinstance(x, tuple))]
+        sh_leaves, sh_def = jax.tree.flatten(sh0)
+        sh_sizes = [int(np.size(a)) for a in sh_leaves]
+        sh_shapes = [np.shape(a) for a in sh_leaves]
+
+        def split(xr):
+            parts = np.cumsum([0] + sizes[2:] + sh_sizes)
+            chunks = [xr[a:b] for a, b in zip(parts[:-1], parts[1:])]
+            ddq, u, lam, lam_c = chunks[0], chunks[1], chunks[2].reshape(2, 3), chunks[3]
+            shared = jax.tree.unflatten(sh_def, [c.reshape(s) for c, s in zip(chunks[4:], sh_shapes)])
+            return ddq, u, lam, lam_c, shared
+
+        def one(x, sk, Wk):
+            xs, xr = x[:2 * n], x[2 * n:]
+
+            def ell_t(t, xs, xr):
+                ddq, u, lam, lam_c, shared = split(xr)
+                nv = NodeVars(q=xs[:n], dq=xs[n:], ddq=ddq, u=u, lam=lam, lam_c=lam_c)
+                out = self._node(t, nv, shared, sk, p.friction)
+                return sum(jnp.vdot(Wk[k], out[k]) for k in out)
+
+            def ell(xs, xr):
+                return ell_t(self.formulation.terms(xs[:n], xs[n:]), xs, xr)
+
+            H_ss = jax.jacfwd(jax.grad(ell, 0), 0)(xs, xr)
+            H_rs = jax.jacfwd(jax.grad(ell, 1), 0)(xs, xr)
+            t = self.formulation.terms(xs[:n], xs[n:])
+            H_rr = jax.hessian(lambda xr: ell_t(t, xs, xr))(xr)
+            return jnp.block([[H_ss, H_rs.T], [H_rs, H_rr]])
+
+        blocks = jax.vmap(one)(x_all, phases, W_node)
+        H = jnp.zeros((lay.size, lay.size), blocks.dtype)
+        H = H.at[local[:, :, None], local[:, None, :]].add(blocks)
+        iT = int(lay.index.T)
+        ell_g = lambda zz: sum(jnp.vdot(W_glob[k], b) for k, b in self._global_eq(zz, p).items())  # noqa: E731
+        row = jax.grad(lambda zz: jax.grad(ell_g)(zz)[iT])(jnp.asarray(z))
+        return H.at[iT, :].add(row).at[:, iT].add(row).at[iT, iT].add(-row[iT])
+
     # ---- blocks that are not per node ----------------------------------------------------------
     def _global_eq(self, z, p):
         v = self.layout.unravel(z)
@@ -578,10 +659,11 @@ class GaitNLP:
                 jnp.concatenate([Ji[k].reshape(-1, size) for k in INEQ_BLOCKS]))
 
     def jacobians(self) -> dict[str, Callable]:
-        """The ``jac=`` argument of :func:`qdz.solver.solve`: node-wise Jacobians, and the combined
-        evaluations so that each iterate computes the MJX terms once."""
+        """The ``jac=`` argument of :func:`qdz.solver.solve`: node-wise Jacobians and Lagrangian
+        Hessian, and the combined evaluations so that each iterate computes the MJX terms once."""
         return {"eq": self.eq_jac, "ineq": self.ineq_jac, "residual": self.residual_jac,
-                "constraints": self.constraints, "constraints_jac": self.constraints_jac}
+                "constraints": self.constraints, "constraints_jac": self.constraints_jac,
+                "lagrangian_hessian": self.lagrangian_hessian}
 
     def bounds(self, p: GaitParams):
         """(lower, upper), each (size,): see the module docstring."""

@@ -15,19 +15,29 @@ Algorithm (Powell–Hestenes–Rockafellar augmented Lagrangian around Levenberg
   Lagrangian up to a constant.  In least-squares form Phi = 0.5 ||R||^2 with
   R = [r; sqrt(mu) (c + lambda/mu); sqrt(mu) max(0, g + nu/mu)], so the inner problem is itself a
   nonlinear least-squares problem and Gauss–Newton applies to all of it.
-* Inner solve: Levenberg–Marquardt steps (H + delta diag(max(|H_ii|, 1))) dz = -grad Phi, with
-  H = J_R^T J_R (least squares) or the exact Hessian of Phi (scalar objective; an indefinite H
-  makes the Cholesky factorization fail and the step is retried with a larger delta).  A step is
-  accepted when the ratio rho of actual to predicted decrease exceeds 1e-4; delta then shrinks by
-  max(1/3, 1 - (2 rho - 1)^3), else grows by a factor that doubles on each consecutive rejection
-  (Nielsen's rule).  The inner solve ends when ||grad Phi||_inf <= omega_k, after
-  ``max_inner`` steps, or when delta exceeds ``delta_max`` (no acceptable step).
+* Inner solve: Levenberg–Marquardt steps (H + delta diag(max(|H_ii|, 1))) dz = -grad Phi.  The
+  curvature H is, with ``curvature='exact'`` (the default), the Hessian of Phi:
+  H = H_f + sum_i (lambda + mu c)_i grad^2 c_i + sum_active (nu + mu g)_j grad^2 g_j
+      + mu (J_c^T J_c + J_A^T J_A),
+  where H_f is the objective's Hessian, or J_r^T J_r for a least-squares objective (Gauss–Newton
+  on the objective only), and the constraint curvature comes from the ``lagrangian_hessian`` hook
+  or from ``jax.hessian``.  ``curvature='gauss-newton'`` leaves the constraint curvature out
+  (cheaper per step, but only linear convergence where the multipliers are not small against the
+  objective's curvature: the gait NLP's cost has almost none along the feasible manifold, so
+  there it crawls).  H may be indefinite: a failed Cholesky factorization counts as a rejected
+  step.  Within one iteration the step is retried with a larger delta (up to ``max_tries``
+  times) until it is accepted, so every linearization is used until it yields a step.  A step
+  is accepted when the ratio rho of actual to predicted decrease exceeds 1e-4; delta then
+  shrinks by max(1/3, 1 - (2 rho - 1)^3), else grows by a factor that doubles on each
+  consecutive rejection (Nielsen's rule).  The inner solve ends when ||grad Phi||_inf <= omega_k,
+  after ``max_inner`` steps, or when delta exceeds ``delta_max`` (no acceptable step).
 * Outer update: lambda += mu c, nu = max(0, nu + mu g); if the violation did not fall below
   ``eta`` times the last one, mu *= ``mu_growth`` (capped at ``mu_max``).  omega_k tightens by a
   factor 10 per outer iteration down to ``tol_stationarity``.
-* Termination: SUCCESS when max violation <= ``tol_violation`` and either the stationarity
-  ||grad_z L||_inf / max(1, ||grad f||_inf) <= ``tol_stationarity`` or the objective changed by
-  less than ``tol_objective`` (1 + |f|) over the last outer iteration; INFEASIBLE when mu is at its
+* Termination: SUCCESS when max violation <= ``tol_violation`` and the stationarity
+  ||grad_z L||_inf / max(1, ||grad f||_inf) <= ``tol_stationarity`` (a small objective change
+  alone is not enough: on a flat cost it also happens far from a stationary point);
+  INFEASIBLE when mu is at its
   cap and an outer iteration reduced the violation by less than ``infeasible_progress`` (1 %);
   STALLED when an outer iteration's inner solve found no acceptable step at all; NONFINITE when f,
   c, g or a Jacobian is not finite at the current iterate; MAX_ITERATIONS after ``max_iter`` LM
@@ -74,7 +84,6 @@ class Options:
     Attributes:
       tol_violation: max |c|, max(g, 0) and bound violation at a solution.
       tol_stationarity: ||grad_z L||_inf / max(1, ||grad f||_inf) at a solution.
-      tol_objective: relative objective change over one outer iteration that counts as converged.
       mu0: initial penalty.
       mu_growth: penalty factor when the violation does not shrink fast enough.
       mu_max: penalty cap (INFEASIBLE is declared only at the cap).
@@ -86,11 +95,12 @@ class Options:
       max_iter: cap on LM iterations in total (static).
       max_inner: cap on LM iterations per outer iteration (static).
       max_outer: cap on outer iterations (static).
+      max_tries: cap on damping increases within one iteration (static).
+      curvature: 'exact' or 'gauss-newton' (static; see the module docstring).
     """
 
     tol_violation: float = 1e-8
     tol_stationarity: float = 1e-6
-    tol_objective: float = 1e-12
     mu0: float = 10.0
     mu_growth: float = 10.0
     mu_max: float = 1e10
@@ -102,6 +112,8 @@ class Options:
     max_iter: int = struct.field(pytree_node=False, default=500)
     max_inner: int = struct.field(pytree_node=False, default=100)
     max_outer: int = struct.field(pytree_node=False, default=40)
+    max_tries: int = struct.field(pytree_node=False, default=8)
+    curvature: str = struct.field(pytree_node=False, default="exact")
 
 
 @struct.dataclass
@@ -119,7 +131,6 @@ class State:
       violation: () max violation at z.
       violation_ref: () violation at the last outer update.
       objective: () f(z).
-      objective_ref: () f at the last outer update.
       stationarity: () scaled ||grad_z L||_inf at z.
       accepted: () bool, whether the current inner solve accepted any step.
       inner: () int, LM iterations in the current outer iteration.
@@ -138,7 +149,6 @@ class State:
     violation: jax.Array
     violation_ref: jax.Array
     objective: jax.Array
-    objective_ref: jax.Array
     stationarity: jax.Array
     accepted: jax.Array
     inner: jax.Array
@@ -200,6 +210,7 @@ class _Problem:
     ineq_jac: Callable | None = struct.field(pytree_node=False, default=None)
     constraints: Callable | None = struct.field(pytree_node=False, default=None)
     constraints_jac: Callable | None = struct.field(pytree_node=False, default=None)
+    lagrangian_hessian: Callable | None = struct.field(pytree_node=False, default=None)
 
     # -- pieces -------------------------------------------------------------------------------
     def f(self, z):
@@ -252,7 +263,13 @@ class _Problem:
         return self.f(z) + 0.5 * mu * (jnp.sum((c + lam / mu) ** 2)
                                        + jnp.sum(jnp.where(mask, jnp.maximum(0.0, g + nu / mu), 0.0) ** 2))
 
-    def linearize(self, z, lam, nu, mu, mask):
+    def constraint_curvature(self, z, w_eq, w_ineq):
+        """Hessian of w_eq . c(z) + w_ineq . g_ineq(z) (the bounds are linear)."""
+        if self.lagrangian_hessian is not None:
+            return self.lagrangian_hessian(z, self.params, w_eq, w_ineq)
+        return jax.hessian(lambda x: w_eq @ self.c(x) + w_ineq @ self._ineq(x))(z)
+
+    def linearize(self, z, lam, nu, mu, mask, curvature="exact"):
         """Merit, its gradient and curvature, and the pieces for termination at z.
 
         The bounds' rows of J_g are -I (lower) and +I (upper): their contributions to the gradient
@@ -278,8 +295,13 @@ class _Problem:
             finite = jnp.all(jnp.isfinite(r)) & jnp.all(jnp.isfinite(Jr))
         else:
             f, grad_f = jax.value_and_grad(self.f)(z)
-            H = jax.hessian(lambda x: self.f(x) + lam_new @ self.c(x) + nu_new @ jnp.where(mask, self.g(x), 0.0))(z)
-            finite = jnp.isfinite(f) & jnp.all(jnp.isfinite(grad_f)) & jnp.all(jnp.isfinite(H))
+            H = jax.hessian(self.f)(z)
+            finite = jnp.isfinite(f) & jnp.all(jnp.isfinite(grad_f))
+        if curvature == "exact":
+            H = H + self.constraint_curvature(z, lam_new, nu_new[:mi])
+        elif curvature != "gauss-newton":
+            raise ValueError(f"curvature must be 'exact' or 'gauss-newton', got {curvature!r}")
+        finite = finite & jnp.all(jnp.isfinite(H))
         Ja = jnp.where(active[:mi, None], Jgi, 0.0)
         H = H + mu * (Jc.T @ Jc + Ja.T @ Ja + jnp.diag(bound_diag))
         grad = grad_f + Jc.T @ lam_new + jg_t(nu_new)
@@ -310,7 +332,7 @@ def init(problem: _Problem, z0, options: Options) -> State:
     return State(z=z0, lam=lam, nu=nu, mu=mu, delta=jnp.asarray(options.delta0, z0.dtype),
                  delta_factor=jnp.asarray(2.0, z0.dtype), omega=jnp.asarray(options.omega0, z0.dtype),
                  violation=viol, violation_ref=jnp.asarray(jnp.inf, z0.dtype), objective=f,
-                 objective_ref=jnp.asarray(jnp.inf, z0.dtype), stationarity=jnp.asarray(jnp.inf, z0.dtype),
+                 stationarity=jnp.asarray(jnp.inf, z0.dtype),
                  accepted=jnp.asarray(False), inner=zero, outer=zero, iterations=zero,
                  status=jnp.asarray(status, jnp.int32))
 
@@ -319,33 +341,49 @@ def step(problem: _Problem, state: State, options: Options) -> State:
     """One iteration: an LM step on the merit, or, when the inner solve is done, an outer update."""
     s = state
     mask = problem.gmask(s.z)
-    lin = problem.linearize(s.z, s.lam, s.nu, s.mu, mask)
+    lin = problem.linearize(s.z, s.lam, s.nu, s.mu, mask, options.curvature)
     grad, H = lin["grad"], lin["H"]
 
-    # ---- LM step ------------------------------------------------------------------------------
+    # ---- LM step, retried with more damping until accepted (at most max_tries) ----------------
     scale = jnp.maximum(jnp.abs(jnp.diag(H)), 1.0)
-    L, _ = jax.scipy.linalg.cho_factor(H + s.delta * jnp.diag(scale), lower=True)
-    dz = -jax.scipy.linalg.cho_solve((L, True), grad)
-    factor_ok = jnp.all(jnp.isfinite(dz))
-    dz = jnp.where(factor_ok, dz, 0.0)
-    z_trial = s.z + dz
-    merit_trial = problem.merit(z_trial, s.lam, s.nu, s.mu, mask)
-    predicted = -(grad @ dz + 0.5 * dz @ H @ dz)
-    actual = lin["merit"] - merit_trial
-    rho = actual / jnp.where(predicted > 0, predicted, jnp.inf)
-    accept = factor_ok & jnp.isfinite(merit_trial) & (predicted > 0) & (rho > 1e-4)
+
+    def attempt(delta):
+        L, _ = jax.scipy.linalg.cho_factor(H + delta * jnp.diag(scale), lower=True)
+        dz = -jax.scipy.linalg.cho_solve((L, True), grad)
+        factor_ok = jnp.all(jnp.isfinite(dz))
+        dz = jnp.where(factor_ok, dz, 0.0)
+        merit_trial = problem.merit(s.z + dz, s.lam, s.nu, s.mu, mask)
+        predicted = -(grad @ dz + 0.5 * dz @ H @ dz)
+        rho = (lin["merit"] - merit_trial) / jnp.where(predicted > 0, predicted, jnp.inf)
+        accept = factor_ok & jnp.isfinite(merit_trial) & (predicted > 0) & (rho > 1e-4)
+        return dz, rho, accept, factor_ok
+
+    def retry(carry):
+        tries, delta, factor, _, _, _, _ = carry
+        dz, rho, accept, factor_ok = attempt(delta)
+        next_delta = jnp.where(accept, delta, delta * factor)
+        next_factor = jnp.where(accept, factor, factor * 2.0)
+        return tries + 1, next_delta, next_factor, dz, rho, accept, factor_ok
+
+    def again(carry):
+        tries, delta, _, _, _, accept, _ = carry
+        return ~accept & (tries < options.max_tries) & (delta < options.delta_max)
+
+    zero = jnp.zeros_like(s.z)
+    init_carry = (jnp.zeros((), jnp.int32), s.delta, s.delta_factor, zero, jnp.zeros_like(s.delta),
+                  jnp.asarray(False), jnp.asarray(False))
+    _, delta, factor, dz, rho, accept, factor_ok = jax.lax.while_loop(again, retry, init_carry)
     tiny = jnp.max(jnp.abs(dz), initial=0.0) <= 1e-15 * (1.0 + jnp.max(jnp.abs(s.z), initial=0.0))
-    delta_acc = s.delta * jnp.maximum(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
-    new_delta = jnp.where(accept, jnp.maximum(delta_acc, 1e-12), s.delta * s.delta_factor)
-    new_factor = jnp.where(accept, 2.0, s.delta_factor * 2.0)
-    lm = s.replace(z=jnp.where(accept, z_trial, s.z), delta=new_delta, delta_factor=new_factor,
+    delta_acc = delta * jnp.maximum(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
+    new_delta = jnp.where(accept, jnp.maximum(delta_acc, 1e-12), delta)
+    new_factor = jnp.where(accept, 2.0, factor)
+    lm = s.replace(z=jnp.where(accept, s.z + dz, s.z), delta=new_delta, delta_factor=new_factor,
                    accepted=s.accepted | accept, inner=s.inner + 1, iterations=s.iterations + 1)
 
     # ---- outer update -------------------------------------------------------------------------
     viol = lin["viol"]
     f = lin["f"]
-    small_change = jnp.abs(f - s.objective_ref) <= options.tol_objective * (1.0 + jnp.abs(f))
-    converged = (viol <= options.tol_violation) & ((lin["stationarity"] <= options.tol_stationarity) | small_change)
+    converged = (viol <= options.tol_violation) & (lin["stationarity"] <= options.tol_stationarity)
     at_cap = s.mu >= options.mu_max
     stagnant = viol > (1.0 - options.infeasible_progress) * s.violation_ref
     infeasible = at_cap & stagnant & (viol > options.tol_violation)
@@ -356,7 +394,7 @@ def step(problem: _Problem, state: State, options: Options) -> State:
         mu=jnp.where(grow, jnp.minimum(s.mu * options.mu_growth, options.mu_max), s.mu),
         omega=jnp.maximum(s.omega * 0.1, options.tol_stationarity),
         violation_ref=jnp.where(grow, jnp.minimum(viol, s.violation_ref), viol),
-        objective_ref=f, accepted=jnp.asarray(False), inner=jnp.zeros((), jnp.int32), outer=s.outer + 1,
+        accepted=jnp.asarray(False), inner=jnp.zeros((), jnp.int32), outer=s.outer + 1,
         delta=jnp.minimum(s.delta, options.delta0),
         delta_factor=jnp.asarray(2.0, s.delta.dtype))
     outer_status = jnp.select([converged, infeasible, stalled], [Status.SUCCESS, Status.INFEASIBLE, Status.STALLED],
@@ -402,11 +440,12 @@ def _problem(objective, residual, eq, ineq, lower, upper, params, z0, jac):
         raise ValueError(f"jac keys must be among {', '.join(JAC_KEYS)}; got {sorted(unknown)}")
     return _Problem(params=params, lower=lower, upper=upper, objective=objective, residual=residual, eq=eq,
                     ineq=ineq, residual_jac=jac.get("residual"), eq_jac=jac.get("eq"), ineq_jac=jac.get("ineq"),
-                    constraints=jac.get("constraints"), constraints_jac=jac.get("constraints_jac"))
+                    constraints=jac.get("constraints"), constraints_jac=jac.get("constraints_jac"),
+                    lagrangian_hessian=jac.get("lagrangian_hessian"))
 
 
 #: The structured-derivative hooks ``solve(..., jac=)`` accepts.
-JAC_KEYS = ("residual", "eq", "ineq", "constraints", "constraints_jac")
+JAC_KEYS = ("residual", "eq", "ineq", "constraints", "constraints_jac", "lagrangian_hessian")
 
 
 def solve(objective: Callable | None, z0, *, residual: Callable | None = None, eq: Callable | None = None,
@@ -428,7 +467,9 @@ def solve(objective: Callable | None, z0, *, residual: Callable | None = None, e
         ``(z, params) -> (c, g)``, both constraint vectors from one evaluation; and
         ``'constraints_jac'``: ``(z, params) -> (c, g, J_c, J_g)``, values and Jacobians from one
         evaluation (an NLP whose equalities and inequalities share expensive terms gives these so
-        that the terms are computed once per iterate).
+        that the terms are computed once per iterate); ``'lagrangian_hessian'``:
+        ``(z, params, w_eq, w_ineq) -> (n, n)``, the Hessian of w_eq . c + w_ineq . g (default
+        ``jax.hessian``; used with ``curvature='exact'``).
 
     Returns:
       :class:`Result`.  ``wall_time`` is measured only for an eager (un-jitted) call.

@@ -7,7 +7,7 @@ A spec (``configs/paper/*.yaml``)::
     robot: ../robots/vision60.yaml  # robot config, relative to this file
     formulation: decomposed         # 'decomposed' (the paper's method) or 'full' (its baseline)
     nodes: 11                       # collocation nodes K = 2N + 1 (odd, >= 3); default 11
-    frequency: 2.5                  # stepping frequency f = 1 / T in Hz (steps per second) ...
+    frequency: 2.5                  # gait-cycle frequency f in Hz: T = 1 / (2 f) ...
     # period: {min: 0.3, max: 0.5}  # ... or bounds on the step duration T in s (exactly one of the two)
     clearance: 0.11                 # swing-toe height at mid-step, m: a number or {min: .., max: ..}
     speed: 0.0                      # average forward speed, m/s; default 0 (stepping in place)
@@ -15,6 +15,12 @@ A spec (``configs/paper/*.yaml``)::
     friction: 0.6                   # friction coefficient of the pyramid; default 0.6
     bezier_degree: 5                # degree M of the virtual-constraint polynomials; default 5
     solver: {tol_violation: 1.0e-8} # optional overrides of qdz.solver.Options
+
+``frequency`` is the gait-cycle (stride) frequency: one cycle of the periodic gait is two steps, the
+step of the NLP and its relabeled mirror image, so the step duration is T = 1 / (2 f).  (Table I of
+the paper gives "frequency (Hz)" without defining it.  Read as steps per second, T = 1 / f, none of
+its gaits survives its own PD law (22) in MuJoCo for more than a few seconds, while with
+T = 1 / (2 f) they do; see the reproduction report.)
 
 ``frequency`` and ``clearance`` may each be a single number (the bound is then an equality) or a
 mapping ``{min: .., max: ..}``.  Everything is checked before any compute; each failure is one
@@ -41,6 +47,8 @@ from .errors import InputError
 from .solver import Options
 
 FORMULATIONS = ("decomposed", "full")
+#: Steps in one cycle of the gait: the NLP's step and its relabeled mirror (frequency = 1 / (2 T)).
+STEPS_PER_CYCLE = 2
 DEFAULTS = {"nodes": 11, "speed": 0.0, "torque_limit": 50.0, "friction": 0.6, "bezier_degree": 5,
             "formulation": "decomposed"}
 _REQUIRED = {"robot", "clearance"}
@@ -107,8 +115,8 @@ class GaitSpec:
 
     @property
     def frequency(self) -> tuple[float, float]:
-        """(min, max) stepping frequency in Hz."""
-        return 1.0 / self.period_max, 1.0 / self.period_min
+        """(min, max) gait-cycle frequency in Hz, 1 / (2 T)."""
+        return 1.0 / (STEPS_PER_CYCLE * self.period_max), 1.0 / (STEPS_PER_CYCLE * self.period_min)
 
     def to_dict(self) -> dict:
         """JSON-ready description (for gait.json)."""
@@ -185,7 +193,7 @@ def load_spec(path: str | os.PathLike) -> GaitSpec:
                          "give exactly one of 'frequency' (Hz) and 'period' (s)")
     if "frequency" in data:
         f_lo, f_hi = _range(path, "frequency", data["frequency"], positive=True)
-        period = (1.0 / f_hi, 1.0 / f_lo)
+        period = (1.0 / (STEPS_PER_CYCLE * f_hi), 1.0 / (STEPS_PER_CYCLE * f_lo))
     else:
         period = _range(path, "period", data["period"], positive=True)
     clearance = _range(path, "clearance", data["clearance"], nonnegative=True)

@@ -10,7 +10,7 @@ from qdz.spec import load_spec
 from conftest import ROOT
 
 PAPER = ROOT / "configs" / "paper"
-#: Table I of the paper: stepping frequency (Hz), swing clearance (m), speed (m/s).
+#: Table I of the paper: gait-cycle frequency (Hz), swing clearance (m), speed (m/s).
 TABLE_I = {"gait1": (2.5, 0.11, 0.0), "gait2": (2.3, 0.12, 0.0), "gait3": (2.2, 0.15, 0.0),
            "gait4": (2.6, 0.13, 0.0), "amble": (2.83, 0.13, 0.35)}
 
@@ -20,6 +20,8 @@ def test_paper_specs_hold_table_one(name):
     spec = load_spec(PAPER / f"{name}.yaml")
     f, c, v = TABLE_I[name]
     assert spec.frequency == pytest.approx((f, f), rel=1e-15)
+    # A cycle is two steps (qdz.spec): the step duration is T = 1 / (2 f).
+    assert (spec.period_min, spec.period_max) == pytest.approx((1 / (2 * f), 1 / (2 * f)), rel=1e-15)
     assert (spec.clearance_min, spec.clearance_max, spec.speed) == (c, c, v)
     assert (spec.nodes, spec.torque_limit, spec.friction, spec.bezier_degree, spec.formulation) == \
         (11, 50.0, 0.6, 5, "decomposed")

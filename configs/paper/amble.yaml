@@ -3,7 +3,7 @@ description: "Table I: diagonal amble"
 robot: ../robots/vision60.yaml
 formulation: decomposed
 nodes: 11
-frequency: 2.83        # steps per second (f = 1 / T)
+frequency: 2.83        # gait-cycle frequency, Hz: step duration T = 1 / (2 f)
 clearance: 0.13        # swing-toe height at mid-step, m
 speed: 0.35            # m/s forward
 torque_limit: 50.0

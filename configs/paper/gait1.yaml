@@ -3,7 +3,7 @@ description: "Table I, gait 1: stepping in place"
 robot: ../robots/vision60.yaml
 formulation: decomposed
 nodes: 11
-frequency: 2.5          # steps per second (f = 1 / T)
+frequency: 2.5          # gait-cycle frequency, Hz: step duration T = 1 / (2 f)
 clearance: 0.11         # swing-toe height at mid-step, m
 speed: 0.0
 torque_limit: 50.0

@@ -1,0 +1,257 @@
+"""The Python API under the CLI: solve a gait spec, write and read gait directories, validate and
+replay them.  Each ``qdz`` subcommand is a thin layer over one function here::
+
+    import qdz
+    qdz.enable_float64()
+    spec = qdz.load_spec("configs/paper/gait4.yaml")
+    sol = qdz.solve_spec(spec)                 # the NLP (21) with qdz's solver (or solver="ipopt")
+    qdz.write_solution(sol, "out/gait4")       # gait.npz + gait.json (+ diagnostics.json)
+    gait = qdz.load_gait("out/gait4")
+    print(qdz.validate(gait, qdz.load_robot(spec.robot)).passed)
+    rep = qdz.replay(gait, qdz.load_robot(spec.robot), seconds=20.0)
+
+Compiled solvers are cached per process, keyed by the static choices (robot, formulation, nodes,
+Bezier degree, iteration caps), so a second spec with the same choices does not recompile; with
+JAX's persistent compilation cache (:func:`qdz.enable_compilation_cache`, on by default in the
+CLI) a second process does not either.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime
+import json
+import os
+import platform
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import __version__
+from .errors import InputError
+from .gait import Gait, compose, save_gait
+from .model import Robot, load_robot
+from .nlp import GaitNLP
+from .solver import Options, status_name
+from .spec import GaitSpec
+
+SOLVERS = ("qdz", "ipopt")
+DIAGNOSTICS = "diagnostics.json"
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Solution:
+    """The outcome of :func:`solve_spec`.
+
+    Attributes:
+      spec: the :class:`GaitSpec` solved.  gait: the composed :class:`Gait` (also when the solve
+        failed: it is the last iterate, for diagnosis).  z: (size,) the NLP's solution vector.
+      solver: 'qdz' or 'ipopt'.  status: the solver's status name ('SUCCESS' when converged).
+      converged: bool.  iterations: int.  max_violation, objective, stationarity: floats
+        (stationarity is NaN for IPOPT, which reports its own).
+      violations: block name -> (entries,) worst violation per node/interval (:meth:`GaitNLP.violations`).
+      timings: compile_s, solve_s, total_s.
+    """
+
+    spec: GaitSpec
+    gait: Gait
+    z: np.ndarray
+    solver: str
+    status: str
+    converged: bool
+    iterations: int
+    max_violation: float
+    objective: float
+    stationarity: float
+    violations: dict
+    timings: dict
+
+    def summary(self) -> str:
+        """A one-screen text summary."""
+        s = self.spec
+        f_lo, f_hi = s.frequency
+        lines = [
+            f"gait       {s.name} ({s.formulation}, K = {s.nodes}, Bezier degree {s.bezier_degree})",
+            f"spec       frequency {_span(f_lo, f_hi)} Hz (T = {self.gait.period:.4f} s), clearance "
+            f"{_span(s.clearance_min, s.clearance_max)} m, speed {s.speed:g} m/s, |u| <= {s.torque_limit:g} N m",
+            f"solver     {self.solver}: {self.status} after {self.iterations} iterations",
+            f"           max violation {self.max_violation:.2e}, stationarity {self.stationarity:.2e}, "
+            f"cost {self.objective:.4e}",
+            f"time       compile {self.timings['compile_s']:.1f} s, solve {self.timings['solve_s']:.2f} s, "
+            f"total {self.timings['total_s']:.1f} s",
+            f"gait       max |u| {np.max(np.abs(self.gait.u)):.1f} N m, base height {np.mean(self.gait.q[:, 2]):.3f} m, "
+            f"speed {self.gait.speed:+.3f} m/s",
+        ]
+        if not self.converged:
+            lines.append("violated blocks (worst entry):")
+            for name, v in worst_blocks(self.violations):
+                lines.append(f"  {name:26s} {v['max']:.2e} at {v['where']}")
+        return "\n".join(lines)
+
+
+def _span(lo, hi) -> str:
+    return f"{lo:g}" if lo == hi else f"{lo:g}..{hi:g}"
+
+
+def worst_blocks(violations: dict, tol: float = 0.0) -> list[tuple[str, dict]]:
+    """Blocks whose worst violation exceeds ``tol``, worst first: (name, {max, where, entries})."""
+    out = []
+    for name, v in violations.items():
+        v = np.asarray(v)
+        if v.size and float(np.max(v)) > tol:
+            out.append((name, {"max": float(np.max(v)), "where": f"entry {int(np.argmax(v))} of {v.size}",
+                               "entries": v.tolist()}))
+    return sorted(out, key=lambda kv: -kv[1]["max"])
+
+
+# --------------------------------------------------------------------------------------------
+# Solving
+# --------------------------------------------------------------------------------------------
+_COMPILED: dict[Any, Any] = {}
+_ROBOTS: dict[Any, Robot] = {}
+
+
+def robot_for(spec: GaitSpec) -> Robot:
+    """The spec's robot, loaded once per process (keyed by config path and modification time)."""
+    path = Path(spec.robot)
+    key = (os.fspath(path), path.stat().st_mtime_ns if path.exists() else None)
+    if key not in _ROBOTS:
+        _ROBOTS[key] = load_robot(path)
+    return _ROBOTS[key]
+
+
+def _qdz_program(nlp: GaitNLP, z0, p, options: Options):
+    """The compiled solve for this NLP and these static options, and the compile time it took."""
+    import jax
+
+    from .solver import solve
+
+    key = (id(nlp.robot), nlp.formulation.name, nlp.n_nodes, nlp.degree, options.max_iter, options.max_inner,
+           options.max_outer, options.max_tries, options.curvature)
+    if key in _COMPILED:
+        return _COMPILED[key], 0.0
+
+    def run(z0, p, options):
+        lo, hi = nlp.bounds(p)
+        return solve(None, z0, residual=nlp.residual, eq=nlp.eq, ineq=nlp.ineq, lower=lo, upper=hi, params=p,
+                     options=options, jac=nlp.jacobians())
+
+    t0 = time.perf_counter()
+    compiled = jax.jit(run).lower(z0, p, options).compile()
+    _COMPILED[key] = compiled
+    return compiled, time.perf_counter() - t0
+
+
+def nlp_for(spec: GaitSpec, robot: Robot | None = None) -> GaitNLP:
+    robot = robot or robot_for(spec)
+    key = ("nlp", id(robot), spec.formulation, spec.nodes, spec.bezier_degree)
+    if key not in _COMPILED:
+        _COMPILED[key] = GaitNLP.from_spec(robot, spec)
+    return _COMPILED[key]
+
+
+def solve_spec(spec: GaitSpec, *, solver: str = "qdz", options: Options | None = None,
+               robot: Robot | None = None, z0=None) -> Solution:
+    """Solve the gait NLP of ``spec`` from qdz's initial guess (or ``z0``) and compose the gait.
+
+    ``options`` defaults to ``spec.options()`` (the spec's ``solver:`` section over the defaults);
+    IPOPT gets the same tolerances (``tol`` = tol_stationarity, ``constr_viol_tol`` =
+    tol_violation) and the same exact derivatives."""
+    import jax
+    import jax.numpy as jnp
+
+    from .guess import initial_guess
+
+    if solver not in SOLVERS:
+        raise InputError(None, "solver", solver, f"must be one of {', '.join(SOLVERS)}")
+    t_start = time.perf_counter()
+    robot = robot or robot_for(spec)
+    nlp = nlp_for(spec, robot)
+    p = spec.params()
+    options = options or spec.options()
+    if z0 is None:
+        z0 = nlp.layout.ravel(initial_guess(nlp, p))
+    z0 = jnp.asarray(z0, float)
+    if solver == "qdz":
+        program, compile_s = _qdz_program(nlp, z0, p, options)
+        t0 = time.perf_counter()
+        res = jax.block_until_ready(program(z0, p, options))
+        solve_s = time.perf_counter() - t0
+        z = np.asarray(res.z)
+        stats = dict(status=status_name(res.status), converged=bool(res.converged), iterations=int(res.iterations),
+                     max_violation=float(res.max_violation), objective=float(res.objective),
+                     stationarity=float(res.stationarity))
+    else:
+        from .ipopt import solve_ipopt
+
+        lo, hi = nlp.bounds(p)
+        out = solve_ipopt(None, z0, residual=nlp.residual, eq=nlp.eq, ineq=nlp.ineq, lower=lo, upper=hi, params=p,
+                          options=options, max_iter=options.max_iter, jac=nlp.jacobians())
+        z = np.asarray(out["z"])
+        compile_s, solve_s = out["compile_time"], out["wall_time"]
+        stats = dict(status=out["status"], converged=bool(out["converged"]), iterations=int(out["iterations"]),
+                     max_violation=float(out["max_violation"]), objective=float(out["objective"]),
+                     stationarity=float("nan"))
+    violations = nlp.violations(z, p)
+    timings = {"compile_s": compile_s, "solve_s": solve_s, "total_s": time.perf_counter() - t_start}
+    meta = gait_metadata(spec, robot, nlp, solver, stats, options, timings)
+    gait = compose(nlp, z, p, meta)
+    return Solution(spec=spec, gait=gait, z=z, solver=solver, violations=violations, timings=timings, **stats)
+
+
+def gait_metadata(spec: GaitSpec, robot: Robot, nlp: GaitNLP, solver: str, stats: dict, options: Options,
+                  timings: dict) -> dict:
+    """The contents of gait.json (DESIGN.md section 6)."""
+    import jax
+
+    c_shape, g_shape = (sum(int(np.prod(v)) for v in shapes.values()) for shapes in (nlp.eq_shapes, nlp.ineq_shapes))
+    cfg = robot.config
+    return {
+        "qdz_version": __version__,
+        "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "joint_names": list(robot.joint_names),
+        "actuator_names": list(robot.actuator_names),
+        "robot": {"name": robot.name, "config": os.fspath(cfg.file), "asset": os.fspath(cfg.asset),
+                  "asset_sha256": robot.asset_hash, "scene": None if cfg.scene is None else os.fspath(cfg.scene),
+                  "mass": robot.mass},
+        "spec": {**spec.to_dict(), "period": [spec.period_min, spec.period_max]},
+        "nlp": {"formulation": nlp.formulation.name, "nodes": nlp.n_nodes, "bezier_degree": nlp.degree,
+                "variables": nlp.layout.size, "equalities": c_shape, "inequalities": g_shape},
+        "solver": {"name": solver, **stats,
+                   "options": {f.name: getattr(options, f.name) for f in dataclasses.fields(options)}},
+        "timings": timings,
+        "machine": {"platform": platform.platform(), "processor": platform.processor() or platform.machine(),
+                    "cpu_count": os.cpu_count(), "python": platform.python_version(), "jax": jax.__version__,
+                    "backend": jax.default_backend()},
+    }
+
+
+def write_solution(solution: Solution, directory: str | os.PathLike, *, force: bool = False) -> Path:
+    """Write the gait directory (atomically; refuses an existing one unless ``force``), with
+    ``diagnostics.json``: the worst violation of every constraint block at every node."""
+    diag = {"status": solution.status, "converged": solution.converged, "max_violation": solution.max_violation,
+            "violated_blocks": [name for name, _ in worst_blocks(solution.violations,
+                                                                   solution.spec.options().tol_violation)],
+            "blocks": {k: np.asarray(v).tolist() for k, v in solution.violations.items()}}
+    return save_gait(directory, solution.gait, force=force,
+                     extra_files={DIAGNOSTICS: (json.dumps(diag, indent=2) + "\n").encode()})
+
+
+def robot_of_gait(gait: Gait, gait_dir: str | os.PathLike | None = None) -> Robot:
+    """The robot a gait was made for, from gait.json's ``robot.config``; its asset must still have
+    the recorded hash (else the gait's dynamics would not be the model's)."""
+    from .gait import JSON
+
+    file = Path(gait_dir) / JSON if gait_dir is not None else None
+    info = gait.metadata["robot"]
+    config = Path(info["config"])
+    if not config.is_file():
+        raise InputError(file, "robot.config", info["config"], "robot config not found")
+    robot = load_robot(config)
+    if robot.asset_hash != info["asset_sha256"]:
+        raise InputError(file, "robot.asset_sha256", info["asset_sha256"][:16],
+                         f"the asset {robot.config.asset} has changed since the gait was made "
+                         f"(now {robot.asset_hash[:16]})")
+    return robot

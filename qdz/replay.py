@@ -1,0 +1,243 @@
+"""Replay of a gait in MuJoCo (CPU, C engine) under the paper's time-based PD law (22), Sec. IV.
+
+The whole quadruped is simulated on the floor of the robot's scene (contacts, friction), from the
+gait's initial state (q(0), q'(0)).  Every simulation step applies
+
+    u = -k_p (theta - B(t)) - k_d (theta' - B'(t)),
+
+with the paper's gains k_p = 230, 230, 300 and k_d = 5 for hip roll, hip pitch and knee (all legs),
+clipped by the actuators' limits.  The references switch to the next step's at t = T, relabeled:
+step k uses ``joint_relabel^k @ B(s)`` (:meth:`qdz.gait.Gait.reference`).  No other feedback, no
+heuristics: as in the paper, the gait must be stable under this open-loop-timed law.
+
+A run *falls* at the first time the base height leaves +-25 % of its planned mean, |roll| or |pitch|
+exceeds 0.3 rad, or the trunk touches the floor; the run stops there.  Reported: survival time,
+base height and attitude bands, average forward speed, tracking RMS per joint and mean |u| per joint
+type (the rows of Table II), and time series for the plots (:mod:`qdz.plots`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from .errors import InputError
+from .gait import Gait
+from .model import Robot
+
+#: The paper's gains (Sec. IV) per joint type: hip roll, hip pitch, knee.
+KP = (230.0, 230.0, 300.0)
+KD = (5.0, 5.0, 5.0)
+#: Fall criteria (the reproduction's acceptance): relative base-height band and attitude bound.
+HEIGHT_BAND = 0.25
+ATTITUDE_LIMIT = 0.3
+#: Samples recorded per second for plots and statistics.
+RECORD_RATE = 500.0
+JOINT_TYPES = ("hip roll", "hip pitch", "knee")
+
+
+@dataclasses.dataclass(frozen=True)
+class Replay:
+    """The outcome of :func:`replay`.
+
+    Attributes:
+      seconds: requested duration (s).  survived: time simulated before a fall, or ``seconds``.
+      fell: bool.  reason: why it fell ('' if not).
+      nominal_height: planned mean base height (m).  height_band: (min, max) base height.
+      roll_band, pitch_band: (min, max) (rad).  speed: average forward speed (m/s).
+      tracking_rms: (12,) RMS of theta - B(t) per joint (rad).
+      torque_mean: (3,) mean |u| per joint type over all legs and the whole run (N m; Table II).
+      torque_peak: () largest |u| applied (N m).
+      series: dict of recorded arrays: 't' (S,), 'theta', 'dtheta', 'ref', 'dref', 'u' (S, 12),
+        'base' (S, 6), 'grf' (S, 4, 3) (world-frame contact force on each toe).
+    """
+
+    seconds: float
+    survived: float
+    fell: bool
+    reason: str
+    nominal_height: float
+    height_band: tuple
+    roll_band: tuple
+    pitch_band: tuple
+    speed: float
+    tracking_rms: np.ndarray
+    torque_mean: np.ndarray
+    torque_peak: float
+    series: dict
+
+    def to_dict(self) -> dict:
+        return {"seconds": self.seconds, "survived": self.survived, "fell": self.fell, "reason": self.reason,
+                "nominal_height": self.nominal_height, "height_band": list(self.height_band),
+                "roll_band": list(self.roll_band), "pitch_band": list(self.pitch_band), "speed": self.speed,
+                "tracking_rms": self.tracking_rms.tolist(),
+                "torque_mean": dict(zip(JOINT_TYPES, self.torque_mean.tolist())), "torque_peak": self.torque_peak,
+                "gains": {"kp": list(KP), "kd": list(KD)}}
+
+
+def scene_model(robot: Robot) -> mujoco.MjModel:
+    """The robot's simulation scene (robot plus floor) from its config's ``scene``."""
+    scene = robot.config.scene
+    if scene is None:
+        raise InputError(robot.config.file, "scene", None, "replay needs a scene (the robot on a floor)")
+    return mujoco.MjModel.from_xml_path(os.fspath(scene))
+
+
+def replay(gait: Gait, robot: Robot, seconds: float = 20.0, *, kp=KP, kd=KD, feedforward: bool = False, video: str | os.PathLike | None = None,
+           video_fps: int = 30, video_size: tuple[int, int] = (480, 640)) -> Replay:
+    """Simulate ``gait`` for ``seconds`` under the PD law (22) (see the module docstring).
+
+    ``feedforward`` adds the planned torques u(t) (linear between nodes, relabeled like the
+    references) to the PD law: not the paper's law (22), a diagnostic of whether a gait's failure
+    comes from the PD tracking error or from the open-loop orbit itself.  With ``video`` an MP4 is written through MuJoCo's offscreen renderer (set ``MUJOCO_GL=egl`` or
+    ``osmesa`` on a headless machine), the camera following the trunk."""
+    if not seconds > 0:
+        raise InputError(None, "seconds", seconds, "must be positive")
+    model = scene_model(robot)
+    data = mujoco.MjData(model)
+    names = list(robot.joint_names)
+    jq = np.array([model.jnt_qposadr[model.joint(n).id] for n in names])
+    jv = np.array([model.jnt_dofadr[model.joint(n).id] for n in names])
+    bq = np.array([model.jnt_qposadr[model.joint(j).id] for j in _base_joint_names(robot)])
+    acts = np.array([model.actuator(a).id for a in robot.actuator_names])
+    gear = model.actuator_gear[acts, 0]
+    kp_j = np.tile(np.asarray(kp, float), 4)
+    kd_j = np.tile(np.asarray(kd, float), 4)
+    lo, hi = model.actuator_ctrlrange[acts].T
+    limited = model.actuator_ctrllimited[acts].astype(bool)
+    lo, hi = np.where(limited, lo, -np.inf), np.where(limited, hi, np.inf)
+
+    data.qpos[bq] = gait.q[0, :6]
+    data.qpos[jq] = gait.q[0, 6:]
+    data.qvel[bq] = gait.dq[0, :6]
+    data.qvel[jv] = gait.dq[0, 6:]
+    mujoco.mj_forward(model, data)
+
+    trunk = model.body(robot.config.trunk or robot.spec.worldbody.bodies[0].name).id
+    trunk_geoms = {g for g in range(model.ngeom) if model.geom_bodyid[g] == trunk}
+    floor = {g for g in range(model.ngeom) if model.geom_bodyid[g] == 0}
+    toe_body = [model.site_bodyid[model.site(leg.toe).id] for leg in robot.config.legs]
+    geom_leg = {g: i for i, b in enumerate(toe_body) for g in range(model.ngeom) if model.geom_bodyid[g] == b}
+
+    nominal = float(np.mean(gait.q[:, 2]))
+    dt = model.opt.timestep
+    n_steps = int(round(seconds / dt))
+    every = max(1, int(round(1.0 / (RECORD_RATE * dt))))
+    rec = {k: [] for k in ("t", "theta", "dtheta", "ref", "dref", "u", "base", "grf")}
+    err2 = np.zeros(12)
+    n_err = 0
+    u_abs = np.zeros(12)
+    u_peak = 0.0
+    x0 = float(data.qpos[bq[0]])
+    fell, reason = False, ""
+    renderer, frames, next_frame = None, [], 0.0
+    if video is not None:
+        renderer, camera = _renderer(model, video_size)
+    f6 = np.zeros(6)
+    try:
+        for i in range(n_steps):
+            t = data.time
+            ref, dref = gait.reference(t)
+            theta, dtheta = data.qpos[jq], data.qvel[jv]
+            u = -kp_j * (theta - ref) - kd_j * (dtheta - dref)
+            if feedforward:
+                u = u + gait.planned_torque(t)
+            u = np.clip(u, lo * gear, hi * gear)
+            data.ctrl[acts] = u / gear
+            err2 += (theta - ref) ** 2
+            n_err += 1
+            u_abs += np.abs(u)
+            u_peak = max(u_peak, float(np.max(np.abs(u))))
+            if i % every == 0:
+                grf = np.zeros((4, 3))
+                for c in range(data.ncon):
+                    con = data.contact[c]
+                    g1, g2 = con.geom1, con.geom2
+                    leg = geom_leg.get(g2, geom_leg.get(g1))
+                    if leg is None:
+                        continue
+                    mujoco.mj_contactForce(model, data, c, f6)
+                    fw = con.frame.reshape(3, 3).T @ f6[:3]  # force of geom1 on geom2, world frame
+                    grf[leg] += fw if g2 in geom_leg else -fw
+                base = data.qpos[bq].copy()
+                for k, v in (("t", t), ("theta", theta.copy()), ("dtheta", dtheta.copy()), ("ref", ref), ("dref", dref),
+                             ("u", u), ("base", base), ("grf", grf)):
+                    rec[k].append(v)
+            if renderer is not None and t >= next_frame:
+                camera.lookat[:] = data.xpos[trunk]
+                renderer.update_scene(data, camera)
+                frames.append(renderer.render().copy())
+                next_frame += 1.0 / video_fps
+            mujoco.mj_step(model, data)
+            z, yaw_pitch_roll = data.qpos[bq[2]], data.qpos[bq[3:]]
+            if abs(z - nominal) > HEIGHT_BAND * abs(nominal):
+                fell, reason = True, f"base height {z:.3f} m outside {nominal:.3f} m +- {100 * HEIGHT_BAND:.0f} %"
+            elif max(abs(yaw_pitch_roll[1]), abs(yaw_pitch_roll[2])) > ATTITUDE_LIMIT:
+                fell, reason = True, (f"attitude |pitch| {abs(yaw_pitch_roll[1]):.2f}, |roll| {abs(yaw_pitch_roll[2]):.2f} "
+                                      f"rad beyond {ATTITUDE_LIMIT}")
+            else:
+                for c in range(data.ncon):
+                    con = data.contact[c]
+                    if (con.geom1 in trunk_geoms and con.geom2 in floor) or (con.geom2 in trunk_geoms and con.geom1 in floor):
+                        fell, reason = True, "trunk touched the floor"
+                        break
+            if fell:
+                break
+    finally:
+        if renderer is not None:
+            renderer.close()
+    survived = float(data.time) if fell else float(seconds)
+    series = {k: np.asarray(v) for k, v in rec.items()}
+    base = series["base"]
+    if video is not None:
+        _write_video(video, frames, video_fps)
+    return Replay(seconds=float(seconds), survived=survived, fell=fell, reason=reason, nominal_height=nominal,
+                  height_band=(float(base[:, 2].min()), float(base[:, 2].max())),
+                  pitch_band=(float(base[:, 4].min()), float(base[:, 4].max())),
+                  roll_band=(float(base[:, 5].min()), float(base[:, 5].max())),
+                  speed=float((data.qpos[bq[0]] - x0) / max(data.time, dt)),
+                  tracking_rms=np.sqrt(err2 / max(n_err, 1)),
+                  torque_mean=(u_abs / max(n_err, 1)).reshape(4, 3).mean(axis=0), torque_peak=u_peak,
+                  series=series)
+
+
+def _base_joint_names(robot: Robot) -> list[str]:
+    """MJCF names of the six base joints (x, y, z, yaw, pitch, roll), from the quadruped's model."""
+    m = robot.quad.mj_model
+    by_qpos = {int(m.jnt_qposadr[j]): m.joint(j).name for j in range(m.njnt)}
+    return [by_qpos[int(a)] for a in robot.quad.qpos_of[:6]]
+
+
+def _renderer(model, size):
+    try:
+        renderer = mujoco.Renderer(model, height=size[0], width=size[1])
+    except Exception as exc:  # noqa: BLE001  (GL back ends raise various types)
+        raise InputError(None, "--video", None,
+                         f"MuJoCo's offscreen renderer is not available ({exc}); on a headless machine set "
+                         "MUJOCO_GL=osmesa (Debian: libosmesa6) or MUJOCO_GL=egl") from None
+    camera = mujoco.MjvCamera()
+    camera.type = mujoco.mjtCamera.mjCAMERA_FREE
+    camera.distance = 2.2
+    camera.azimuth = 140.0
+    camera.elevation = -20.0
+    return renderer, camera
+
+
+def _write_video(path, frames, fps) -> None:
+    try:
+        import imageio.v2 as imageio
+    except ImportError:
+        raise InputError(None, "--video", os.fspath(path), "writing MP4 needs imageio and imageio-ffmpeg "
+                         "(pip install 'qdz[video]')") from None
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp.mp4")
+    with imageio.get_writer(tmp, fps=fps, codec="libx264", quality=7, macro_block_size=8) as w:
+        for f in frames:
+            w.append_data(f)
+    os.replace(tmp, path)
+

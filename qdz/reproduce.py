@@ -1,0 +1,188 @@
+"""``qdz reproduce``: the paper's results end to end (Table I, Fig. 5, Table II, Fig. 7).
+
+For every gait spec of a directory (``configs/paper``: the five gaits of Table I), and for each
+requested formulation: solve the NLP (21), compose and write the gait directory, validate it in the
+full quadruped's equations with MuJoCo C, and replay it for ``seconds`` under the PD law (22) with
+figures.  ``OUT/report.md`` puts qdz's numbers beside the paper's; ``OUT/summary.json`` holds them
+all for scripts.
+"""
+
+from __future__ import annotations
+
+import datetime
+import json
+import os
+import platform
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputError
+from .spec import load_spec
+
+#: The paper's Table I: frequency (Hz), clearance (cm), IPOPT iterations, IPOPT time (s), NLP time (s).
+TABLE_I = {"gait1": (2.5, 11, 96, 1.60, 3.54), "gait2": (2.3, 12, 122, 2.10, 5.34),
+           "gait3": (2.2, 15, 98, 1.62, 3.72), "gait4": (2.6, 13, 46, 0.81, 1.75),
+           "amble": (2.83, 13, 147, 2.59, 5.45)}
+#: The paper's Table II, mean |u| (N m) for hip roll, hip pitch, knee: MuJoCo and experiments.
+TABLE_II_MUJOCO = {"gait1": (7.80, 6.78, 18.49), "gait2": (9.23, 9.14, 18.38), "gait3": (10.27, 10.71, 18.45),
+                   "gait4": (8.68, 6.64, 18.61), "amble": (8.06, 7.27, 19.03)}
+TABLE_II_EXPERIMENT = {"gait1": (5.04, 3.65, 16.45), "gait2": (4.83, 5.24, 16.50), "gait3": (4.16, 5.26, 16.86),
+                       "gait4": (5.14, 3.77, 16.95), "amble": (7.11, 6.28, 18.36)}
+PAPER_ORDER = ("gait1", "gait2", "gait3", "gait4", "amble")
+#: The amble's speed must be reproduced within this fraction (the reproduction's acceptance).
+SPEED_TOLERANCE = 0.10
+
+
+def find_specs(configs) -> list[Path]:
+    """The gait specs of a directory (or one file), in Table I's order when the names are the paper's."""
+    configs = Path(configs)
+    if configs.is_file():
+        return [configs]
+    if not configs.is_dir():
+        raise InputError(configs, None, None, "not found")
+    files = sorted(configs.glob("*.yaml")) + sorted(configs.glob("*.yml"))
+    if not files:
+        raise InputError(configs, None, None, "no gait specs (*.yaml) in this directory")
+    rank = {n: i for i, n in enumerate(PAPER_ORDER)}
+    return sorted(files, key=lambda f: (rank.get(f.stem, len(rank)), f.stem))
+
+
+def reproduce(configs, out, *, force: bool = False, seconds: float = 20.0, solver: str = "qdz",
+              formulations: str | list[str] = "decomposed", video: bool = False) -> bool:
+    """Run the whole reproduction (see the module docstring).  Returns True when every gait
+    converged, validated and survived the replay (and the amble kept its speed)."""
+    from tqdm.auto import tqdm
+
+    from .pipeline import robot_for, solve_spec, write_solution
+    from .plots import plot_all
+    from .replay import replay
+    from .validate import validate
+
+    if isinstance(formulations, str):
+        formulations = [f.strip() for f in formulations.split(",") if f.strip()]
+    for f in formulations:
+        if f not in ("decomposed", "full"):
+            raise InputError(None, "--formulations", f, "must be 'decomposed' or 'full'")
+    if not seconds > 0:
+        raise InputError(None, "--seconds", seconds, "must be positive")
+    specs = [load_spec(f) for f in find_specs(configs)]  # every spec is checked before any compute
+    out = Path(out)
+    jobs = [(s.replace(formulation=f), out / (s.name if f == "decomposed" else f"{s.name}-{f}"))
+            for s in specs for f in formulations]
+    if not force:
+        for path in [d for _, d in jobs] + [out / "report.md", out / "summary.json"]:
+            if path.exists():
+                raise InputError(path, None, None, "already exists; pass --force to replace the results")
+    out.mkdir(parents=True, exist_ok=True)
+
+    rows = []
+    bar = tqdm(total=3 * len(jobs), desc="reproduce", unit="task", dynamic_ncols=True)
+    for spec, gait_dir in jobs:
+        label = gait_dir.name
+        bar.set_postfix_str(f"{label}: solve")
+        sol = solve_spec(spec, solver=solver)
+        write_solution(sol, gait_dir, force=True)
+        bar.update()
+        bar.set_postfix_str(f"{label}: validate")
+        robot = robot_for(spec)
+        val = validate(sol.gait, robot)
+        (gait_dir / "validation.json").write_text(json.dumps(val.to_dict(), indent=2) + "\n")
+        bar.update()
+        bar.set_postfix_str(f"{label}: replay {seconds:g} s")
+        rep = replay(sol.gait, robot, seconds, video=gait_dir / "replay.mp4" if video else None)
+        figures = plot_all(sol.gait, rep, gait_dir / "replay")
+        (gait_dir / "replay.json").write_text(json.dumps({**rep.to_dict(), "figures": figures}, indent=2) + "\n")
+        bar.update()
+        speed_ok = True
+        if abs(spec.speed) > 0:
+            speed_ok = abs(rep.speed - spec.speed) <= SPEED_TOLERANCE * abs(spec.speed)
+        rows.append({"name": spec.name, "label": label, "formulation": spec.formulation, "dir": gait_dir.name,
+                     "frequency": spec.frequency[0], "period": sol.gait.period,
+                     "clearance": spec.clearance_min, "speed": spec.speed,
+                     "status": sol.status, "converged": sol.converged, "iterations": sol.iterations,
+                     "max_violation": sol.max_violation, "stationarity": sol.stationarity,
+                     "objective": sol.objective, **{k: sol.timings[k] for k in ("compile_s", "solve_s", "total_s")},
+                     "validated": val.passed, "failed_checks": [c.name for c in val.checks if not c.passed],
+                     "dynamics_residual": next(c.value for c in val.checks if c.name == "dynamics"),
+                     "planned_torque_mean": val.torque_mean.tolist(), "planned_torque_peak": float(np.max(val.torque_peak)),
+                     "survived": rep.survived, "fell": rep.fell, "fall_reason": rep.reason, "replay_speed": rep.speed,
+                     "speed_ok": speed_ok, "height_band": list(rep.height_band), "roll_band": list(rep.roll_band),
+                     "pitch_band": list(rep.pitch_band), "replay_torque_mean": rep.torque_mean.tolist(),
+                     "figures": {k: os.path.relpath(v, out) for k, v in figures.items()}})
+        tqdm.write(f"{label}: {sol.status} in {sol.iterations} it ({sol.timings['solve_s']:.2f} s), "
+                   f"validation {'passed' if val.passed else 'FAILED'}, replay "
+                   f"{'no fall' if not rep.fell else 'FELL at %.2f s' % rep.survived}, speed {rep.speed:+.3f} m/s")
+    bar.close()
+    ok = all(r["converged"] and r["validated"] and not r["fell"] and r["speed_ok"] for r in rows)
+    machine = {"platform": platform.platform(), "processor": platform.processor() or platform.machine(),
+               "cpu_count": os.cpu_count(), "python": platform.python_version()}
+    import jax
+
+    machine.update(jax=jax.__version__, backend=jax.default_backend())
+    summary = {"date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+               "machine": machine, "solver": solver, "seconds": seconds, "passed": ok, "gaits": rows}
+    _write(out / "summary.json", json.dumps(summary, indent=2) + "\n")
+    _write(out / "report.md", report_markdown(summary))
+    print(f"report: {out / 'report.md'}  ({'all gaits passed' if ok else 'SOME GAITS FAILED'})")
+    return ok
+
+
+def _write(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def report_markdown(summary: dict) -> str:
+    """report.md from the summary (Tables I and II beside the paper's)."""
+    rows = summary["gaits"]
+    m = summary["machine"]
+    lines = [
+        "# qdz reproduction of Ma & Ames (ICRA 2020)", "",
+        f"Date {summary['date']}; machine: {m['processor']}, {m['cpu_count']} CPUs, {m['platform']}, "
+        f"Python {m['python']}, jax {m['jax']} ({m['backend']}); solver: {summary['solver']}; replay "
+        f"{summary['seconds']:g} s per gait. Overall: **{'PASSED' if summary['passed'] else 'FAILED'}**.", "",
+        "Frequency is the gait-cycle frequency: a cycle is two steps, so the step lasts T = 1 / (2 f) "
+        "(see `qdz.spec`).", "",
+        "## Table I: gait generation", "",
+        "| gait | formulation | frequency (Hz) | T (s) | clearance (cm) | speed (m/s) | status | iterations | "
+        "solve (s) | compile (s) | paper: IPOPT iterations | paper: IPOPT (s) | paper: NLP (s) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        p = TABLE_I.get(r["name"])
+        paper = f"{p[2]} | {p[3]:.2f} | {p[4]:.2f}" if p else "- | - | -"
+        lines.append(f"| {r['name']} | {r['formulation']} | {r['frequency']:.3g} | {r['period']:.4f} | "
+                     f"{100 * r['clearance']:.3g} | {r['speed']:g} | {r['status']} | {r['iterations']} | "
+                     f"{r['solve_s']:.2f} | {r['compile_s']:.1f} | {paper} |")
+    lines += ["", "Solve time excludes compilation; the compile column is 0 when a compiled program was reused "
+              "(same formulation and node count).", "",
+              "## Validation against the full quadruped (MuJoCo C, Fig. 5)", "",
+              "| gait | formulation | eq. (1) residual / (m g) | max planned \\|u\\| (N m) | checks |",
+              "|---|---|---|---|---|"]
+    for r in rows:
+        checks = "all passed" if r["validated"] else "failed: " + ", ".join(r["failed_checks"])
+        lines.append(f"| {r['name']} | {r['formulation']} | {r['dynamics_residual']:.1e} | "
+                     f"{r['planned_torque_peak']:.1f} | {checks} |")
+    lines += ["", "## Replay under the PD law (22), Table II", "",
+              "k_p = 230, 230, 300 and k_d = 5 (hip roll, hip pitch, knee); mean |u| in N m as qdz / paper's "
+              "MuJoCo / paper's experiment.", "",
+              "| gait | formulation | survived (s) | speed (m/s) | base height (m) | roll (rad) | pitch (rad) | "
+              "HR | HP | K |", "|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        sim, exp = TABLE_II_MUJOCO.get(r["name"]), TABLE_II_EXPERIMENT.get(r["name"])
+        cells = []
+        for k in range(3):
+            ours = f"{r['replay_torque_mean'][k]:.2f}"
+            cells.append(ours + (f" / {sim[k]:.2f} / {exp[k]:.2f}" if sim else ""))
+        fell = f"{r['survived']:.2f} (fell: {r['fall_reason']})" if r["fell"] else f"{r['survived']:.1f}"
+        lines.append(f"| {r['name']} | {r['formulation']} | {fell} | {r['replay_speed']:+.3f} | "
+                     f"{r['height_band'][0]:.3f}..{r['height_band'][1]:.3f} | "
+                     f"{r['roll_band'][0]:+.3f}..{r['roll_band'][1]:+.3f} | "
+                     f"{r['pitch_band'][0]:+.3f}..{r['pitch_band'][1]:+.3f} | {' | '.join(cells)} |")
+    lines += ["", "## Figures", ""]
+    for r in rows:
+        figs = ", ".join(f"[{k}]({v})" for k, v in r["figures"].items())
+        lines.append(f"* {r['label']}: {figs}")
+    return "\n".join(lines) + "\n"

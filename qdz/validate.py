@@ -1,0 +1,202 @@
+"""Validation of a composed gait against the full quadruped, with MuJoCo's C engine (not MJX).
+
+This is the paper's Fig. 5 check made quantitative: the decomposed NLP imposes the two bipeds'
+equations, and here the composed quadruped trajectory is put into the *quadruped's own* equations,
+
+* eq. (1) at every node:  D(q) q'' + H(q, q') = B u + sum_{stance toes} J_i^T lambda_i,
+  with D and H from ``mj_inverse`` (which returns D q'' + H for the given q''), J_i from
+  ``mj_jacSite``; the residual is reported relative to the robot's weight m g (the force scale);
+* eq. (2) at t = T:  D (q'+ - q'-) = sum_{striking toes} J_i^T Lambda_i and J_i q'+ = 0,
+  relative to the momentum scale m sqrt(g l) and in m/s;
+
+plus the kinematic and feasibility conditions a planner promises: stance toes on the floor and at
+rest, swing toes above it and landing on it, friction-pyramid use, torque peaks, joint limits,
+and the periodicity error under the relabeling R.
+
+Each check has a named tolerance; :data:`TOLERANCES` says why each is what it is.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import mujoco
+import numpy as np
+
+from .gait import Gait
+from .model import Robot
+
+GRAVITY = 9.81
+
+#: Check name -> (tolerance, unit, why).
+TOLERANCES = {
+    # The issue's acceptance bound.  The NLP imposes the dynamics to tol_violation (1e-8) on the
+    # same scale, and the decomposition is exact (Proposition 1), so a correct gait is far below.
+    "dynamics": (1e-4, "relative to m g", "eq. (1) at the nodes; acceptance criterion of the reproduction"),
+    "impact_momentum": (1e-4, "relative to m sqrt(g l)", "eq. (2), momentum rows; same bound as eq. (1)"),
+    "impact_velocity": (1e-6, "m/s", "eq. (2): striking toes at rest after impact; imposed to 1e-8"),
+    # Stance toes are held by J q'' + J' q' = 0 at the nodes and by the Hermite-Simpson defects in
+    # between, so their positions drift by the collocation error, O(h^4); 1 mm is a tenth of the
+    # 2 cm toe sphere and far below what a contact model resolves.
+    "stance_height": (1e-3, "m", "stance toes on the floor at every node"),
+    "stance_slip": (1e-3, "m", "stance toes' horizontal drift from node 0"),
+    "stance_velocity": (1e-2, "m/s", "stance toes at rest at every node (collocation error of q')"),
+    "swing_height": (1e-6, "m", "swing toes never below the floor (imposed to 1e-8)"),
+    "landing_height": (1e-6, "m", "swing toes on the floor at t = T (imposed to 1e-8)"),
+    "friction": (1.0 + 1e-6, "fraction of the pyramid", "max(|f_x|, |f_y|) / (mu f_z); 1 = on the edge"),
+    "normal_force": (-1e-6, "N", "smallest stance normal force (must be >= 0)"),
+    "torque": (None, "N m", "largest |u| (bound: the spec's torque limit)"),
+    "joint_limits": (1e-9, "rad", "largest excursion beyond a joint limit"),
+    "periodic_q": (1e-6, "m or rad", "R q(T) - v T e_x - q(0)"),
+    "periodic_dq": (1e-6, "m/s or rad/s", "R q'+ - q'(0)"),
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class Check:
+    """One validation check: its value, tolerance (value <= tol passes) and unit."""
+
+    name: str
+    value: float
+    tol: float
+    unit: str
+    where: str = ""
+
+    @property
+    def passed(self) -> bool:
+        return bool(np.isfinite(self.value) and self.value <= self.tol)
+
+    def to_dict(self) -> dict:
+        return {"name": self.name, "value": self.value, "tol": self.tol, "unit": self.unit, "where": self.where,
+                "passed": self.passed}
+
+
+@dataclasses.dataclass(frozen=True)
+class Validation:
+    """The result of :func:`validate`: the checks, and per-node residuals for plots.
+
+    Attributes:
+      checks: tuple of :class:`Check`.
+      dynamics_residual: (K, 18) eq. (1) residual / (m g).
+      torque_peak: (12,) max |u| per joint.  torque_mean: (3,) mean |u| per joint type
+        (hip roll, hip pitch, knee) over the planned nodes.
+    """
+
+    checks: tuple
+    dynamics_residual: np.ndarray
+    torque_peak: np.ndarray
+    torque_mean: np.ndarray
+
+    @property
+    def passed(self) -> bool:
+        return all(c.passed for c in self.checks)
+
+    def to_dict(self) -> dict:
+        return {"passed": self.passed, "checks": [c.to_dict() for c in self.checks],
+                "torque_peak": self.torque_peak.tolist(), "torque_mean": self.torque_mean.tolist()}
+
+
+def validate(gait: Gait, robot: Robot) -> Validation:
+    """Check ``gait`` in the full quadruped's equations with MuJoCo C (see the module docstring)."""
+    from .nlp import leg_reach
+
+    model = robot.quad.mj_model
+    data = mujoco.MjData(model)
+    quad = robot.quad
+    mass = robot.mass
+    force_scale = mass * GRAVITY
+    momentum_scale = mass * math.sqrt(GRAVITY * leg_reach(robot))
+    spec = gait.metadata.get("spec", {})
+    mu = float(spec.get("friction", 0.6))
+    torque_limit = float(spec.get("torque_limit", 50.0))
+    speed = float(spec.get("speed", gait.speed))
+    K = gait.t.size
+    stance = np.flatnonzero(gait.stance)
+    swing = np.flatnonzero(~gait.stance)
+    B = np.asarray(quad.B)
+
+    def site_jac(i):
+        jp = np.zeros((3, model.nv))
+        mujoco.mj_jacSite(model, data, jp, None, quad.point_sites[i])
+        return jp[:, quad.qpos_of]
+
+    dyn = np.zeros((K, 18))
+    toe_p = np.zeros((K, 4, 3))
+    toe_v = np.zeros((K, 4, 3))
+    for k in range(K):
+        data.qpos[:] = quad.to_qpos(gait.q[k])
+        data.qvel[:] = quad.to_qpos(gait.dq[k])
+        data.qacc[:] = quad.to_qpos(gait.ddq[k])
+        mujoco.mj_inverse(model, data)
+        r = data.qfrc_inverse[quad.qpos_of] - B @ gait.u[k]
+        for i in stance:
+            r -= site_jac(i).T @ gait.grf[k, i]
+        dyn[k] = r / force_scale
+        for i in range(4):
+            toe_p[k, i] = data.site_xpos[quad.point_sites[i]]
+            toe_v[k, i] = site_jac(i) @ gait.dq[k]
+
+    # Impact (eq. 2) at the last node.
+    data.qpos[:] = quad.to_qpos(gait.q[-1])
+    mujoco.mj_forward(model, data)
+    M = np.zeros((model.nv, model.nv))
+    mujoco.mj_fullM(model, data, M)
+    M = M[np.ix_(quad.qpos_of, quad.qpos_of)]
+    imp = M @ (gait.dq_post - gait.dq[-1])
+    post_v = []
+    for i in swing:
+        J = site_jac(i)
+        imp -= J.T @ gait.impulse[i]
+        post_v.append(J @ gait.dq_post)
+    post_v = np.concatenate(post_v) if post_v else np.zeros(0)
+
+    f = gait.grf[:, stance]
+    fz = f[..., 2]
+    use = np.max(np.maximum(np.abs(f[..., 0]), np.abs(f[..., 1])) / (mu * np.maximum(fz, 1e-300)))
+    lam_imp = gait.impulse[swing]
+    use = max(use, float(np.max(np.maximum(np.abs(lam_imp[:, 0]), np.abs(lam_imp[:, 1]))
+                                / (mu * np.maximum(lam_imp[:, 2], 1e-300)))))
+    R = np.asarray(robot.relabel)
+    per_q = R @ gait.q[-1] - gait.q[0]
+    per_q[0] -= speed * gait.period
+    per_dq = R @ gait.dq_post - gait.dq[0]
+    jr = robot.joint_range
+    theta = gait.q[:, 6:]
+    excursion = np.max(np.maximum(np.maximum(jr[:, 0] - theta, theta - jr[:, 1]), 0.0))
+    u_abs = np.abs(gait.u)
+
+    def worst(a, axis_names=("node",)):
+        idx = np.unravel_index(np.argmax(a), a.shape)
+        return ", ".join(f"{n} {i}" for n, i in zip(axis_names, idx))
+
+    sh = np.abs(toe_p[:, stance, 2])
+    slip = np.linalg.norm(toe_p[:, stance, :2] - toe_p[0, stance, :2], axis=-1)
+    sv = np.linalg.norm(toe_v[:, stance], axis=-1)
+    low = -toe_p[:, swing, 2]
+    checks = [
+        ("dynamics", np.max(np.abs(dyn)), worst(np.abs(dyn), ("node", "coordinate"))),
+        ("impact_momentum", np.max(np.abs(imp)) / momentum_scale, ""),
+        ("impact_velocity", np.max(np.abs(post_v), initial=0.0), ""),
+        ("stance_height", np.max(sh), worst(sh, ("node", "stance toe"))),
+        ("stance_slip", np.max(slip), worst(slip, ("node", "stance toe"))),
+        ("stance_velocity", np.max(sv), worst(sv, ("node", "stance toe"))),
+        ("swing_height", max(np.max(low), 0.0), worst(low, ("node", "swing toe"))),
+        ("landing_height", np.max(np.abs(toe_p[-1, swing, 2])), ""),
+        ("friction", use, ""),
+        ("normal_force", -np.min(fz), worst(-fz, ("node", "stance toe"))),
+        ("torque", np.max(u_abs), worst(u_abs, ("node", "joint"))),
+        ("joint_limits", excursion, ""),
+        ("periodic_q", np.max(np.abs(per_q)), f"coordinate {int(np.argmax(np.abs(per_q)))}"),
+        ("periodic_dq", np.max(np.abs(per_dq)), f"coordinate {int(np.argmax(np.abs(per_dq)))}"),
+    ]
+    out = []
+    for name, value, where in checks:
+        tol, unit, _ = TOLERANCES[name]
+        if name == "torque":
+            tol = torque_limit + 1e-6
+        if name == "normal_force":
+            tol = -tol  # value is -min(f_z): passes when min f_z >= -1e-6
+        out.append(Check(name, float(value), float(tol), unit, where))
+    return Validation(checks=tuple(out), dynamics_residual=dyn, torque_peak=np.max(u_abs, axis=0),
+                      torque_mean=np.mean(u_abs.reshape(K, 4, 3), axis=(0, 1)))
