@@ -17,10 +17,10 @@ from .guess import initial_guess
 from .model import Mechanism, Robot, load_robot
 from .nlp import GaitNLP, Variables
 from .pipeline import Solution, solve_spec, write_solution
-from .replay import Replay, replay
+from .simulation import Replay, replay
 from .runtime import enable_compilation_cache, enable_float64
 from .spec import GaitParams, GaitSpec, load_spec
-from .validate import Validation, validate
+from .validation import Validation, validate
 
 __all__ = [
     "Gait",

@@ -93,7 +93,7 @@ def cmd_validate(args) -> int:
     """Check a gait in the full quadruped's equations (1) and (2) with MuJoCo's C engine."""
     from .gait import load_gait
     from .pipeline import robot_of_gait
-    from .validate import validate
+    from .validation import validate
 
     gait = load_gait(args.gait)
     robot = robot_of_gait(gait, args.gait)
@@ -117,7 +117,7 @@ def cmd_replay(args) -> int:
     from .gait import load_gait
     from .pipeline import robot_of_gait
     from .plots import plot_all
-    from .replay import JOINT_TYPES, replay
+    from .simulation import JOINT_TYPES, replay
 
     if not args.seconds > 0:
         raise InputError(None, "--seconds", args.seconds, "must be positive")

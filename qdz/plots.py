@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from .gait import Gait
-from .replay import JOINT_TYPES, Replay
+from .simulation import JOINT_TYPES, Replay
 
 LEGS = ("FL (0)", "RL (1)", "FR (2)", "RR (3)")
 

@@ -56,8 +56,8 @@ def reproduce(configs, out, *, force: bool = False, seconds: float = 20.0, solve
 
     from .pipeline import robot_for, solve_spec, write_solution
     from .plots import plot_all
-    from .replay import replay
-    from .validate import validate
+    from .simulation import replay
+    from .validation import validate
 
     if isinstance(formulations, str):
         formulations = [f.strip() for f in formulations.split(",") if f.strip()]

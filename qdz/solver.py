@@ -15,24 +15,24 @@ Algorithm (Powell–Hestenes–Rockafellar augmented Lagrangian around Levenberg
   Lagrangian up to a constant.  In least-squares form Phi = 0.5 ||R||^2 with
   R = [r; sqrt(mu) (c + lambda/mu); sqrt(mu) max(0, g + nu/mu)], so the inner problem is itself a
   nonlinear least-squares problem and Gauss–Newton applies to all of it.
-* Inner solve: Levenberg–Marquardt steps (H + delta diag(max(|H_ii|, 1))) dz = -grad Phi.  The
-  curvature H is, with ``curvature='exact'`` (the default), the Hessian of Phi:
-  H = H_f + sum_i (lambda + mu c)_i grad^2 c_i + sum_active (nu + mu g)_j grad^2 g_j
-      + mu (J_c^T J_c + J_A^T J_A),
-  where H_f is the objective's Hessian, or J_r^T J_r for a least-squares objective (Gauss–Newton
-  on the objective only), and the constraint curvature comes from the ``lagrangian_hessian`` hook
-  or from ``jax.hessian``.  ``curvature='gauss-newton'`` leaves the constraint curvature out
-  (cheaper per step, but only linear convergence where the multipliers are not small against the
-  objective's curvature: the gait NLP's cost has almost none along the feasible manifold, so
-  there it crawls).  H may be indefinite: a failed Cholesky factorization counts as a rejected
-  step.  Within one iteration the step is retried with a larger delta (up to ``max_tries``
-  times) until it is accepted, so every linearization is used until it yields a step.  A step
-  is accepted when the ratio rho of actual to predicted decrease exceeds 1e-4; delta then
-  shrinks by max(1/3, 1 - (2 rho - 1)^3), else grows by a factor that doubles on each
-  consecutive rejection (Nielsen's rule).  The inner solve ends when ||grad Phi||_inf <= omega_k,
-  after ``max_inner`` steps, or when delta exceeds ``delta_max`` (no acceptable step).
+* Inner solve: Levenberg–Marquardt steps (H + delta diag(max(|H_ii|, 1))) dz = -grad Phi with
+  H = H_f + mu (J_c^T J_c + J_A^T J_A) (J_A: the active inequality and bound rows), where H_f is
+  the objective's Hessian, or J_r^T J_r for a least-squares objective (Gauss–Newton): the default
+  ``curvature='gauss-newton'``.  ``curvature='exact'`` adds the constraint curvature at the
+  current multipliers, sum_i lambda_i grad^2 c_i + sum_active nu_j grad^2 g_j (from the
+  ``lagrangian_hessian`` hook, or ``jax.hessian``); the penalty's own curvature mu c . grad^2 c
+  is left out (far from feasibility it makes the step indefinite).  On the gait NLP this did
+  not pay (BENCHMARKS.md): it costs 10x per linearization and converged no faster, so
+  Gauss–Newton is the default.  H may be indefinite: a failed Cholesky factorization counts as
+  a rejected step.  Within one iteration the step is retried with a larger delta (up to
+  ``max_tries`` times) until it is accepted, so that each linearization is used until it yields
+  a step.  A step is accepted when the ratio rho of actual to predicted decrease exceeds 1e-4;
+  delta then shrinks by max(1/3, 1 - (2 rho - 1)^3), else grows by a factor that doubles on each
+  consecutive rejection (Nielsen's rule).  The inner solve ends when ||grad Phi||_inf <=
+  omega_k, after ``max_inner`` steps, or when delta exceeds ``delta_max`` (no acceptable step).
 * Outer update: lambda += mu c, nu = max(0, nu + mu g); if the violation did not fall below
-  ``eta`` times the last one, mu *= ``mu_growth`` (capped at ``mu_max``).  omega_k tightens by a
+  ``eta`` times the last one and is above ``tol_violation``, mu *= ``mu_growth`` (capped at
+  ``mu_max``).  omega_k tightens by a
   factor 10 per outer iteration down to ``tol_stationarity``.
 * Termination: SUCCESS when max violation <= ``tol_violation`` and the stationarity
   ||grad_z L||_inf / max(1, ||grad f||_inf) <= ``tol_stationarity`` (a small objective change
@@ -96,7 +96,7 @@ class Options:
       max_inner: cap on LM iterations per outer iteration (static).
       max_outer: cap on outer iterations (static).
       max_tries: cap on damping increases within one iteration (static).
-      curvature: 'exact' or 'gauss-newton' (static; see the module docstring).
+      curvature: 'gauss-newton' or 'exact' (static; see the module docstring).
     """
 
     tol_violation: float = 1e-8
@@ -113,7 +113,7 @@ class Options:
     max_inner: int = struct.field(pytree_node=False, default=100)
     max_outer: int = struct.field(pytree_node=False, default=40)
     max_tries: int = struct.field(pytree_node=False, default=8)
-    curvature: str = struct.field(pytree_node=False, default="exact")
+    curvature: str = struct.field(pytree_node=False, default="gauss-newton")
 
 
 @struct.dataclass
@@ -269,7 +269,7 @@ class _Problem:
             return self.lagrangian_hessian(z, self.params, w_eq, w_ineq)
         return jax.hessian(lambda x: w_eq @ self.c(x) + w_ineq @ self._ineq(x))(z)
 
-    def linearize(self, z, lam, nu, mu, mask, curvature="exact"):
+    def linearize(self, z, lam, nu, mu, mask, curvature="gauss-newton"):
         """Merit, its gradient and curvature, and the pieces for termination at z.
 
         The bounds' rows of J_g are -I (lower) and +I (upper): their contributions to the gradient
@@ -298,7 +298,10 @@ class _Problem:
             H = jax.hessian(self.f)(z)
             finite = jnp.isfinite(f) & jnp.all(jnp.isfinite(grad_f))
         if curvature == "exact":
-            H = H + self.constraint_curvature(z, lam_new, nu_new[:mi])
+            # Weighted by the current multiplier estimates, not by lambda + mu c: the penalty's own
+            # curvature mu c . grad^2 c vanishes at a feasible point and, kept far from one, makes
+            # the feasibility part of the step an indefinite Newton step instead of Gauss–Newton.
+            H = H + self.constraint_curvature(z, lam, jnp.where(active[:mi], nu[:mi], 0.0))
         elif curvature != "gauss-newton":
             raise ValueError(f"curvature must be 'exact' or 'gauss-newton', got {curvature!r}")
         finite = finite & jnp.all(jnp.isfinite(H))
@@ -311,7 +314,7 @@ class _Problem:
         stationarity = jnp.max(jnp.abs(grad), initial=0.0) / jnp.maximum(1.0, jnp.max(jnp.abs(grad_f), initial=0.0))
         merit = f + 0.5 * (mu * jnp.sum((c + lam / mu) ** 2)
                            + mu * jnp.sum(jnp.where(mask, jnp.maximum(0.0, g + nu / mu), 0.0) ** 2))
-        return dict(f=f, c=c, g=g, grad=grad, H=H, viol=viol, finite=finite, merit=merit,
+        return dict(f=f, c=c, g=g, grad=grad, H=H, viol=viol, finite=finite, merit=merit, Jc=Jc, Jgi=Jgi,
                     stationarity=stationarity, lam_new=lam_new, nu_new=jnp.maximum(0.0, nu + mu * g) * mask)
 
 
@@ -388,7 +391,10 @@ def step(problem: _Problem, state: State, options: Options) -> State:
     stagnant = viol > (1.0 - options.infeasible_progress) * s.violation_ref
     infeasible = at_cap & stagnant & (viol > options.tol_violation)
     stalled = (s.delta >= options.delta_max) & ~s.accepted & ~converged
-    grow = viol > options.eta * s.violation_ref
+    # The penalty grows only while the iterate is infeasible: once the violation is within
+    # tolerance, a larger mu buys nothing and makes the inner problem and the multiplier estimate
+    # lambda + mu c ill-conditioned (the outer updates then refine the multipliers at fixed mu).
+    grow = (viol > options.eta * s.violation_ref) & (viol > options.tol_violation)
     outer = s.replace(
         lam=lin["lam_new"], nu=lin["nu_new"],
         mu=jnp.where(grow, jnp.minimum(s.mu * options.mu_growth, options.mu_max), s.mu),
@@ -498,7 +504,9 @@ def solve_with_history(objective, z0, *, verbose: bool = False, **kwargs) -> tup
         raise TypeError(f"unexpected arguments {sorted(kwargs)}")
     t0 = time.perf_counter()
     step_fn = jax.jit(lambda s: step(problem, s, options))
-    state = init(problem, z0, options)
+    # Committed to one device like every step's output, so that the second call does not compile
+    # the step again (jit keys on the arguments' shardings, and uncommitted arrays have none).
+    state = jax.device_put(init(problem, z0, options), jax.devices()[0])
     history = []
     while not bool(terminate(state)):
         state = step_fn(state)

@@ -14,9 +14,12 @@ from qdz.solver import Options, Status, solve, solve_with_history, status_name
 #: for these small problems), so optima are checked to 1e-6, a hundred times that.
 Z_TOL = 1e-6
 OPTS = Options()
-#: A lane solved inside a vmapped batch against the same problem alone: the same iterations, but
-#: batched kernels may round differently, by a few ulps per iteration over tens of iterations.
-BATCH_ATOL = 1e-12
+#: A lane solved inside a vmapped batch against the same problem alone: the same iterations (checked
+#: exactly), but batched kernels may round differently.  Each LM solve amplifies a rounding
+#: difference by the condition number of H + mu J^T J (~1e4 at this problem's final penalty) and
+#: the last iterate is converged only to tol_violation = 1e-8, so lanes agree to ~1e-16 * 1e4 per
+#: iteration over tens of iterations: 1e-10 (measured 1.2e-11), a hundredth of the tolerance.
+BATCH_ATOL = 1e-10
 
 
 def _hs071_f(x, p):

@@ -1,0 +1,120 @@
+"""End to end on the CPU: solve a paper gait, validate it against the full quadruped with MuJoCo C,
+replay it under the PD law (22), and solve it again to the identical arrays.
+
+One compiled solve program serves the whole module (the same formulation and node count), so the
+compile is paid once; ``--no-cache`` keeps the user's compilation cache out of the tests."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+import qdz
+from qdz.cli import main
+from qdz.gait import ARRAYS, load_gait
+from qdz.pipeline import solve_spec
+from qdz.simulation import replay
+from qdz.validation import validate
+
+from conftest import ROOT
+
+GAIT = ROOT / "configs" / "paper" / "gait4.yaml"
+#: Replay length of the CI test (the reproduction itself replays 20 s).
+SECONDS = 5.0
+#: With feed-forward torques added, the replay must follow the plan over the first step to this
+#: RMS (rad): the plan is a solution of the quadruped's dynamics, and what is left is MuJoCo's
+#: soft contact and the gains' residual tracking error (measured ~2e-3 rad).
+FEEDFORWARD_RMS = 1e-2
+
+
+@pytest.fixture(scope="module")
+def solved(tmp_path_factory):
+    out = tmp_path_factory.mktemp("e2e") / "gait4"
+    code = main(["solve", str(GAIT), "--out", str(out), "--no-cache"])
+    return code, out
+
+
+def test_solve_writes_a_converged_gait(solved, capsys):
+    code, out = solved
+    assert code == 0, "qdz solve must exit 0 on a converged gait"
+    meta = json.loads((out / "gait.json").read_text())
+    assert meta["solver"]["status"] == "SUCCESS" and meta["solver"]["converged"]
+    assert meta["solver"]["max_violation"] <= meta["solver"]["options"]["tol_violation"]
+    assert meta["joint_names"][:3] == ["fl_hip_roll", "fl_hip_pitch", "fl_knee"]
+    assert meta["robot"]["asset_sha256"] == qdz.load_robot(ROOT / "configs/robots/vision60.yaml").asset_hash
+    assert set(meta["timings"]) == {"compile_s", "solve_s", "total_s"}
+    gait = load_gait(out)
+    assert gait.period == pytest.approx(1 / (2 * 2.6), rel=1e-9), "Table I: 2.6 Hz, T = 1 / (2 f)"
+    diag = json.loads((out / "diagnostics.json").read_text())
+    assert diag["converged"] and diag["violated_blocks"] == []
+
+
+def test_existing_output_is_refused(solved, capsys):
+    _, out = solved
+    before = (out / "gait.npz").read_bytes()
+    assert main(["solve", str(GAIT), "--out", str(out), "--no-cache"]) == 2
+    assert "already exists" in capsys.readouterr().err
+    assert (out / "gait.npz").read_bytes() == before
+
+
+def test_validate_against_the_full_quadruped(solved, capsys):
+    _, out = solved
+    assert main(["validate", str(out), "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    checks = {c["name"]: c for c in report["checks"]}
+    assert report["passed"]
+    assert checks["dynamics"]["value"] <= 1e-4 and checks["torque"]["value"] <= 50.0 + 1e-6
+    assert checks["friction"]["value"] <= 1.0 + 1e-6 and checks["stance_height"]["value"] <= 1e-3
+
+
+def test_replay_does_not_fall(solved, capsys, tmp_path):
+    _, out = solved
+    assert main(["replay", str(out), "--seconds", str(SECONDS), "--json", "--plots", str(tmp_path)]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert not report["fell"] and report["survived"] == SECONDS
+    lo, hi = report["height_band"]
+    assert lo >= 0.75 * report["nominal_height"] and hi <= 1.25 * report["nominal_height"]
+    for name in ("joints", "grf", "phase"):
+        assert (tmp_path / f"{name}.png").stat().st_size > 10_000
+
+
+def test_feedforward_replay_follows_the_plan(solved, robot):
+    """The composed gait is a trajectory of the simulated quadruped: with the planned torques fed
+    forward, MuJoCo (contacts and all) tracks it over the first step."""
+    _, out = solved
+    gait = load_gait(out)
+    rep = replay(gait, robot, gait.period, feedforward=True)
+    err = rep.series["theta"] - rep.series["ref"]
+    assert float(np.sqrt(np.mean(err ** 2))) <= FEEDFORWARD_RMS
+
+
+def test_same_config_gives_identical_arrays(solved):
+    """Reproducible: solving the same config again (the same compiled program, on the CPU) gives
+    bit-identical arrays."""
+    _, out = solved
+    first = load_gait(out)
+    again = solve_spec(qdz.load_spec(GAIT)).gait
+    for key in ARRAYS:
+        np.testing.assert_array_equal(getattr(again, key), getattr(first, key), err_msg=key)
+
+
+def test_failed_solve_exits_1_with_diagnostics(tmp_path, capsys):
+    """A spec that cannot be met (1 N m cannot hold the robot up) ends unconverged: exit 1, and the
+    gait directory still holds the diagnostics."""
+    spec = tmp_path / "weak.yaml"
+    spec.write_text(GAIT.read_text().replace("torque_limit: 50.0", "torque_limit: 1.0")
+                    .replace("../robots/vision60.yaml", str(ROOT / "configs/robots/vision60.yaml")))
+    out = tmp_path / "weak"
+    assert main(["solve", str(spec), "--out", str(out), "--no-cache"]) == 1
+    diag = json.loads((out / "diagnostics.json").read_text())
+    assert not diag["converged"] and diag["violated_blocks"]
+    assert "violated blocks" in capsys.readouterr().out
+
+
+def test_validate_detects_a_wrong_gait(solved, robot):
+    """Validation is not a formality: torques off by 5 % break eq. (1) far beyond its tolerance."""
+    gait = load_gait(solved[1])
+    bad = validate(gait.replace(u=1.05 * gait.u), robot)
+    assert not bad.passed and not next(c for c in bad.checks if c.name == "dynamics").passed
