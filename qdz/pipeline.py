@@ -85,9 +85,14 @@ class Solution:
             f"speed {self.gait.speed:+.3f} m/s",
         ]
         if not self.converged:
-            lines.append("violated blocks (worst entry):")
-            for name, v in worst_blocks(self.violations):
-                lines.append(f"  {name:26s} {v['max']:.2e} at {v['where']}")
+            tol = self.spec.options().tol_violation
+            bad = worst_blocks(self.violations, tol)
+            if bad:
+                lines.append(f"violated blocks (worst entry, above tol_violation {tol:g}):")
+                for name, v in bad[:12]:
+                    lines.append(f"  {name:26s} {v['max']:.2e} at {v['where']}")
+            else:
+                lines.append(f"no block violated above tol_violation {tol:g}: not converged in stationarity")
         return "\n".join(lines)
 
 

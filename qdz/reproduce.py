@@ -29,7 +29,7 @@ TABLE_II_MUJOCO = {"gait1": (7.80, 6.78, 18.49), "gait2": (9.23, 9.14, 18.38), "
                    "gait4": (8.68, 6.64, 18.61), "amble": (8.06, 7.27, 19.03)}
 TABLE_II_EXPERIMENT = {"gait1": (5.04, 3.65, 16.45), "gait2": (4.83, 5.24, 16.50), "gait3": (4.16, 5.26, 16.86),
                        "gait4": (5.14, 3.77, 16.95), "amble": (7.11, 6.28, 18.36)}
-PAPER_ORDER = ("gait1", "gait2", "gait3", "gait4", "amble")
+PAPER_ORDER = ("gait1", "gait2", "gait3", "gait4", "amble", "gait4_full")
 #: The amble's speed must be reproduced within this fraction (the reproduction's acceptance).
 SPEED_TOLERANCE = 0.10
 
@@ -134,6 +134,11 @@ def _write(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
+def _paper_name(name: str) -> str:
+    """The Table I gait a spec reproduces (``gait4_full`` is gait 4 with the full-body NLP)."""
+    return name[: -len("_full")] if name.endswith("_full") else name
+
+
 def report_markdown(summary: dict) -> str:
     """report.md from the summary (Tables I and II beside the paper's)."""
     rows = summary["gaits"]
@@ -151,7 +156,7 @@ def report_markdown(summary: dict) -> str:
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
-        p = TABLE_I.get(r["name"])
+        p = TABLE_I.get(_paper_name(r["name"]))
         paper = f"{p[2]} | {p[3]:.2f} | {p[4]:.2f}" if p else "- | - | -"
         lines.append(f"| {r['name']} | {r['formulation']} | {r['frequency']:.3g} | {r['period']:.4f} | "
                      f"{100 * r['clearance']:.3g} | {r['speed']:g} | {r['status']} | {r['iterations']} | "
@@ -171,7 +176,7 @@ def report_markdown(summary: dict) -> str:
               "| gait | formulation | survived (s) | speed (m/s) | base height (m) | roll (rad) | pitch (rad) | "
               "HR | HP | K |", "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        sim, exp = TABLE_II_MUJOCO.get(r["name"]), TABLE_II_EXPERIMENT.get(r["name"])
+        sim, exp = TABLE_II_MUJOCO.get(_paper_name(r["name"])), TABLE_II_EXPERIMENT.get(_paper_name(r["name"]))
         cells = []
         for k in range(3):
             ours = f"{r['replay_torque_mean'][k]:.2f}"

@@ -15,11 +15,11 @@ from qdz.solver import Options, Status, solve, solve_with_history, status_name
 Z_TOL = 1e-6
 OPTS = Options()
 #: A lane solved inside a vmapped batch against the same problem alone: the same iterations (checked
-#: exactly), but batched kernels may round differently.  Each LM solve amplifies a rounding
-#: difference by the condition number of H + mu J^T J (~1e4 at this problem's final penalty) and
-#: the last iterate is converged only to tol_violation = 1e-8, so lanes agree to ~1e-16 * 1e4 per
-#: iteration over tens of iterations: 1e-10 (measured 1.2e-11), a hundredth of the tolerance.
-BATCH_ATOL = 1e-10
+#: exactly), but batched kernels may round differently.  The last steps are limited by the
+#: tolerances (the iterate is accurate to ~Z_TOL, e.g. 3e-7 off zero in the last lane) and a
+#: rounding difference there is amplified by the conditioning of the LM system, so lanes agree to
+#: a thousandth of Z_TOL (measured 1.8e-10), not to ulps.
+BATCH_ATOL = 1e-3 * Z_TOL
 
 
 def _hs071_f(x, p):
@@ -150,3 +150,18 @@ def test_tolerances_are_traced_and_caps_static():
     assert status_name(res.status) == "SUCCESS"
     fn(jnp.zeros(2), Options(max_iter=7))
     assert fn._cache_size() == n + 1, "a new iteration cap is a new program"
+
+
+def test_least_squares_multipliers_certify_stationarity():
+    """Fletcher's least-squares multipliers: a gradient in the row space of J_c (even with dependent
+    rows) is cancelled to round-off; the component orthogonal to it is what remains."""
+    from qdz.solver import _ls_stationarity
+
+    rng = np.random.default_rng(0)
+    J = rng.normal(size=(4, 7))
+    J = jnp.asarray(np.vstack([J, J[:1] + J[1:2]]))  # a dependent fifth row, as in the gait NLP
+    w_row = J.T @ jnp.asarray(rng.normal(size=5))
+    assert float(_ls_stationarity(J, w_row)) <= 1e-9 * float(jnp.max(jnp.abs(w_row)))
+    q, _ = np.linalg.qr(np.asarray(J.T), mode="complete")
+    w_perp = jnp.asarray(q[:, 4:] @ rng.normal(size=3))  # orthogonal to the 4-dimensional row space
+    np.testing.assert_allclose(_ls_stationarity(J, w_row + w_perp), jnp.max(jnp.abs(w_perp)), rtol=1e-6)

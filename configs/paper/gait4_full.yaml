@@ -1,0 +1,12 @@
+# Ma & Ames (ICRA 2020), Table I, gait 4 with the full-body formulation (the paper's baseline, its ref. [22]).
+name: gait4_full
+description: "Table I, gait 4, full-body formulation (the baseline)"
+robot: ../robots/vision60.yaml
+formulation: full
+nodes: 11
+frequency: 2.6          # gait-cycle frequency, Hz: step duration T = 1 / (2 f)
+clearance: 0.13         # swing-toe height at mid-step, m
+speed: 0.0
+torque_limit: 50.0
+friction: 0.6
+bezier_degree: 5
