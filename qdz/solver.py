@@ -29,10 +29,7 @@ Algorithm (Powell–Hestenes–Rockafellar augmented Lagrangian around Levenberg
   a step.  A step is accepted when the ratio rho of actual to predicted decrease exceeds 1e-4;
   delta then shrinks by max(1/3, 1 - (2 rho - 1)^3), else grows by a factor that doubles on each
   consecutive rejection (Nielsen's rule).  The inner solve ends when ||grad Phi||_inf <=
-  omega_k, after ``max_inner`` steps, when delta exceeds ``delta_max`` (no acceptable step), or
-  once it stops paying: after ``min_inner`` steps, an accepted step that decreased Phi by less
-  than ``inner_progress`` of it (on the gait NLP the late inner solves crawled for their whole
-  ``max_inner`` budget while the multipliers, not z, were what needed to move).
+  omega_k, after ``max_inner`` steps, or when delta exceeds ``delta_max`` (no acceptable step).
 * Outer update: lambda += mu c, nu = max(0, nu + mu g); if the violation did not fall below
   ``eta`` times the last one and is above ``tol_violation``, mu *= ``mu_growth`` (capped at
   ``mu_max``).  omega_k tightens by a
@@ -104,9 +101,6 @@ class Options:
       max_inner: cap on LM iterations per outer iteration (static).
       max_outer: cap on outer iterations (static).
       max_tries: cap on damping increases within one iteration (static).
-      min_inner: LM iterations an inner solve makes before it may end for slow progress (static).
-      inner_progress: relative merit decrease of an accepted step below which the inner solve
-        has stopped paying (after min_inner steps).
       curvature: 'gauss-newton' or 'exact' (static; see the module docstring).
     """
 
@@ -120,12 +114,10 @@ class Options:
     delta0: float = 1e-3
     delta_max: float = 1e12
     omega0: float = 1e-2
-    inner_progress: float = 1e-4
     max_iter: int = struct.field(pytree_node=False, default=500)
     max_inner: int = struct.field(pytree_node=False, default=100)
     max_outer: int = struct.field(pytree_node=False, default=40)
     max_tries: int = struct.field(pytree_node=False, default=8)
-    min_inner: int = struct.field(pytree_node=False, default=10)
     curvature: str = struct.field(pytree_node=False, default="gauss-newton")
 
 
@@ -146,7 +138,6 @@ class State:
       objective: () f(z).
       stationarity: () scaled ||grad_z L||_inf at z.
       accepted: () bool, whether the current inner solve accepted any step.
-      slow: () bool, the last accepted step decreased the merit by less than inner_progress.
       inner: () int, LM iterations in the current outer iteration.
       outer: () int, outer iterations done.
       iterations: () int, LM iterations done in total.
@@ -165,7 +156,6 @@ class State:
     objective: jax.Array
     stationarity: jax.Array
     accepted: jax.Array
-    slow: jax.Array
     inner: jax.Array
     outer: jax.Array
     iterations: jax.Array
@@ -372,7 +362,7 @@ def init(problem: _Problem, z0, options: Options) -> State:
                  delta_factor=jnp.asarray(2.0, z0.dtype), omega=jnp.asarray(options.omega0, z0.dtype),
                  violation=viol, violation_ref=jnp.asarray(jnp.inf, z0.dtype), objective=f,
                  stationarity=jnp.asarray(jnp.inf, z0.dtype),
-                 accepted=jnp.asarray(False), slow=jnp.asarray(False), inner=zero, outer=zero, iterations=zero,
+                 accepted=jnp.asarray(False), inner=zero, outer=zero, iterations=zero,
                  status=jnp.asarray(status, jnp.int32))
 
 
@@ -395,34 +385,29 @@ def step(problem: _Problem, state: State, options: Options) -> State:
         predicted = -(grad @ dz + 0.5 * dz @ H @ dz)
         rho = (lin["merit"] - merit_trial) / jnp.where(predicted > 0, predicted, jnp.inf)
         accept = factor_ok & jnp.isfinite(merit_trial) & (predicted > 0) & (rho > 1e-4)
-        return dz, rho, accept, factor_ok, merit_trial
+        return dz, rho, accept, factor_ok
 
     def retry(carry):
-        tries, delta, factor, _, _, _, _, _ = carry
-        dz, rho, accept, factor_ok, merit_trial = attempt(delta)
+        tries, delta, factor, _, _, _, _ = carry
+        dz, rho, accept, factor_ok = attempt(delta)
         next_delta = jnp.where(accept, delta, delta * factor)
         next_factor = jnp.where(accept, factor, factor * 2.0)
-        return tries + 1, next_delta, next_factor, dz, rho, accept, factor_ok, merit_trial
+        return tries + 1, next_delta, next_factor, dz, rho, accept, factor_ok
 
     def again(carry):
-        tries, delta, _, _, _, accept, _, _ = carry
+        tries, delta, _, _, _, accept, _ = carry
         return ~accept & (tries < options.max_tries) & (delta < options.delta_max)
 
     zero = jnp.zeros_like(s.z)
     init_carry = (jnp.zeros((), jnp.int32), s.delta, s.delta_factor, zero, jnp.zeros_like(s.delta),
-                  jnp.asarray(False), jnp.asarray(False), lin["merit"])
-    _, delta, factor, dz, rho, accept, factor_ok, merit_trial = jax.lax.while_loop(again, retry, init_carry)
-    # An inner solve that has stopped paying (an accepted step decreased the merit by less than
-    # inner_progress of it, after min_inner steps) ends at the next iteration: its multipliers
-    # are as good as more such steps would make them.
-    slow = accept & (lin["merit"] - merit_trial <= options.inner_progress * jnp.abs(lin["merit"])) \
-        & (s.inner + 1 >= options.min_inner)
+                  jnp.asarray(False), jnp.asarray(False))
+    _, delta, factor, dz, rho, accept, factor_ok = jax.lax.while_loop(again, retry, init_carry)
     tiny = jnp.max(jnp.abs(dz), initial=0.0) <= 1e-15 * (1.0 + jnp.max(jnp.abs(s.z), initial=0.0))
     delta_acc = delta * jnp.maximum(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
     new_delta = jnp.where(accept, jnp.maximum(delta_acc, 1e-12), delta)
     new_factor = jnp.where(accept, 2.0, factor)
     lm = s.replace(z=jnp.where(accept, s.z + dz, s.z), delta=new_delta, delta_factor=new_factor,
-                   accepted=s.accepted | accept, inner=s.inner + 1, iterations=s.iterations + 1, slow=slow)
+                   accepted=s.accepted | accept, inner=s.inner + 1, iterations=s.iterations + 1)
 
     # ---- outer update -------------------------------------------------------------------------
     viol = lin["viol"]
@@ -441,7 +426,7 @@ def step(problem: _Problem, state: State, options: Options) -> State:
         mu=jnp.where(grow, jnp.minimum(s.mu * options.mu_growth, options.mu_max), s.mu),
         omega=jnp.maximum(s.omega * 0.1, options.tol_stationarity),
         violation_ref=jnp.where(grow, jnp.minimum(viol, s.violation_ref), viol),
-        accepted=jnp.asarray(False), slow=jnp.asarray(False), inner=jnp.zeros((), jnp.int32), outer=s.outer + 1,
+        accepted=jnp.asarray(False), inner=jnp.zeros((), jnp.int32), outer=s.outer + 1,
         delta=jnp.minimum(s.delta, options.delta0),
         delta_factor=jnp.asarray(2.0, s.delta.dtype))
     outer_status = jnp.select([converged, infeasible, stalled], [Status.SUCCESS, Status.INFEASIBLE, Status.STALLED],
@@ -449,7 +434,7 @@ def step(problem: _Problem, state: State, options: Options) -> State:
     outer = outer.replace(status=jnp.asarray(outer_status, jnp.int32))
 
     inner_done = (lin["stationarity"] <= s.omega) | (s.inner >= options.max_inner) \
-        | (s.delta >= options.delta_max) | (tiny & factor_ok) | s.slow
+        | (s.delta >= options.delta_max) | (tiny & factor_ok)
     new = jax.tree.map(lambda a, b: jnp.where(inner_done, a, b), outer, lm)
     new = new.replace(violation=viol, objective=f, stationarity=lin["stationarity"])
     capped = (new.iterations >= options.max_iter) | (new.outer >= options.max_outer)

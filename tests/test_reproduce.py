@@ -20,7 +20,7 @@ from qdz.validation import validate
 
 from conftest import ROOT
 
-GAIT = ROOT / "configs" / "paper" / "gait4.yaml"
+GAIT = ROOT / "configs" / "paper" / "gait1.yaml"
 #: Replay length of the CI test (the reproduction itself replays 20 s).
 SECONDS = 5.0
 #: With feed-forward torques added, the replay must follow the plan over the first step to this
@@ -48,7 +48,7 @@ def test_solve_writes_a_gait_and_reports_its_status(solved, capsys):
     assert meta["robot"]["asset_sha256"] == qdz.load_robot(ROOT / "configs/robots/vision60.yaml").asset_hash
     assert set(meta["timings"]) == {"compile_s", "solve_s", "total_s"}
     gait = load_gait(out)
-    assert gait.period == pytest.approx(1 / (2 * 2.6), rel=1e-9), "Table I: 2.6 Hz, T = 1 / (2 f)"
+    assert gait.period == pytest.approx(1 / (2 * 2.5), rel=1e-9), "Table I: 2.5 Hz, T = 1 / (2 f)"
     diag = json.loads((out / "diagnostics.json").read_text())
     assert diag["converged"] == (code == 0) and diag["max_violation"] == meta["solver"]["max_violation"]
     assert set(diag["blocks"]) >= {"dynamics", "impact", "friction", "clearance", "bounds"}

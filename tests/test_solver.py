@@ -16,9 +16,9 @@ Z_TOL = 1e-6
 OPTS = Options()
 #: A lane solved inside a vmapped batch against the same problem alone: the same iterations (checked
 #: exactly), but batched kernels may round differently.  The last steps are limited by the
-#: tolerances (the iterate is accurate to ~Z_TOL, e.g. 3e-7 off zero in the last lane) and a
+#: tolerances (the iterate is accurate to ~Z_TOL, a few 1e-7 off the optimum in the last lane) and a
 #: rounding difference there is amplified by the conditioning of the LM system, so lanes agree to
-#: a thousandth of Z_TOL (measured 1.8e-10), not to ulps.
+#: a thousandth of Z_TOL (measured 8e-11 to 2e-10 across solver versions), not to ulps.
 BATCH_ATOL = 1e-3 * Z_TOL
 
 
