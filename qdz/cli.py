@@ -199,9 +199,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output directory (one gait directory per spec, report.md)")
     p.add_argument("--seconds", type=float, default=20.0, help="replay duration (default 20 s)")
     p.add_argument("--solver", choices=("qdz", "ipopt"), default="qdz")
-    p.add_argument("--formulations", default="decomposed",
-                   help="comma-separated formulations to solve each spec with (default decomposed; "
-                        "'decomposed,full' adds the full-body baseline)")
+    p.add_argument("--formulations", default=None,
+                   help="comma-separated formulations to solve every spec with (default: each spec's own; "
+                        "'decomposed,full' adds the full-body baseline for every gait)")
     p.add_argument("--force", action="store_true", help="replace existing results in --out")
     _cache_args(p)
     p.set_defaults(func=cmd_reproduce)

@@ -49,7 +49,7 @@ def find_specs(configs) -> list[Path]:
 
 
 def reproduce(configs, out, *, force: bool = False, seconds: float = 20.0, solver: str = "qdz",
-              formulations: str | list[str] = "decomposed", video: bool = False) -> bool:
+              formulations: str | list[str] | None = None, video: bool = False) -> bool:
     """Run the whole reproduction (see the module docstring).  Returns True when every gait
     converged, validated and survived the replay (and the amble kept its speed)."""
     from tqdm.auto import tqdm
@@ -61,15 +61,18 @@ def reproduce(configs, out, *, force: bool = False, seconds: float = 20.0, solve
 
     if isinstance(formulations, str):
         formulations = [f.strip() for f in formulations.split(",") if f.strip()]
-    for f in formulations:
+    for f in formulations or []:
         if f not in ("decomposed", "full"):
             raise InputError(None, "--formulations", f, "must be 'decomposed' or 'full'")
     if not seconds > 0:
         raise InputError(None, "--seconds", seconds, "must be positive")
     specs = [load_spec(f) for f in find_specs(configs)]  # every spec is checked before any compute
     out = Path(out)
-    jobs = [(s.replace(formulation=f), out / (s.name if f == "decomposed" else f"{s.name}-{f}"))
-            for s in specs for f in formulations]
+    if formulations:  # every spec with each formulation given
+        jobs = [(s.replace(formulation=f), out / (s.name if f == s.formulation else f"{s.name}-{f}"))
+                for s in specs for f in formulations]
+    else:  # every spec with its own formulation
+        jobs = [(s, out / s.name) for s in specs]
     if not force:
         for path in [d for _, d in jobs] + [out / "report.md", out / "summary.json"]:
             if path.exists():
