@@ -38,10 +38,12 @@ Algorithm (Powell–Hestenes–Rockafellar augmented Lagrangian around Levenberg
   ||grad_z L||_inf / max(1, ||grad f||_inf) <= ``tol_stationarity`` (a small objective change
   alone is not enough: on a flat cost it also happens far from a stationary point).  L is
   evaluated with two multiplier estimates and the smaller residual counts (either certifies an
-  approximate KKT point, since nu >= 0 in both): the AL's lambda + mu c, and, once the iterate is
-  feasible, Fletcher's least-squares estimate lambda_LS = argmin ||grad f + J_g^T nu + J_c^T
-  lambda||.  At a large penalty lambda + mu c is noisy (mu times a c at round-off level), which
-  alone kept the gait NLP from certifying points that are stationary to 1e-8;
+  approximate KKT point): the AL's (lambda + mu c, nu), and, once the iterate is feasible, the
+  best multipliers on the active set (:func:`kkt_certificate`: least squares, every sign
+  violation charged to the bound).  At a large penalty lambda + mu c is noisy (mu times a c at
+  round-off level), and equalities written as two opposite inequalities (T_min = T_max,
+  clearance min = max) split their multiplier arbitrarily, which kept the gait NLP from
+  certifying points that are KKT points to 1e-8;
   INFEASIBLE when mu is at its
   cap and an outer iteration reduced the violation by less than ``infeasible_progress`` (1 %);
   STALLED when an outer iteration's inner solve found no acceptable step at all; NONFINITE when f,
@@ -114,7 +116,7 @@ class Options:
     delta0: float = 1e-3
     delta_max: float = 1e12
     omega0: float = 1e-2
-    max_iter: int = struct.field(pytree_node=False, default=500)
+    max_iter: int = struct.field(pytree_node=False, default=1000)
     max_inner: int = struct.field(pytree_node=False, default=100)
     max_outer: int = struct.field(pytree_node=False, default=40)
     max_tries: int = struct.field(pytree_node=False, default=8)
@@ -318,9 +320,11 @@ class _Problem:
             & jnp.all(jnp.isfinite(Jgi))
         gscale = jnp.maximum(1.0, jnp.max(jnp.abs(grad_f), initial=0.0))
         stationarity = jnp.max(jnp.abs(grad), initial=0.0) / gscale
-        if Jc.shape[0] > 0:
+        if Jc.shape[0] + mi > 0:
             stationarity = jnp.minimum(stationarity, jax.lax.cond(
-                viol <= tol_violation, lambda: _ls_stationarity(Jc, grad_f + jg_t(nu_new)) / gscale,
+                viol <= tol_violation,
+                lambda: kkt_certificate(grad_f, Jc, Jgi, gi, z, self.lower, self.upper,
+                                        ACTIVE_FACTOR * tol_violation) / gscale,
                 lambda: jnp.asarray(jnp.inf, z.dtype)))
         merit = f + 0.5 * (mu * jnp.sum((c + lam / mu) ** 2)
                            + mu * jnp.sum(jnp.where(mask, jnp.maximum(0.0, g + nu / mu), 0.0) ** 2))
@@ -328,20 +332,56 @@ class _Problem:
                     stationarity=stationarity, lam_new=lam_new, nu_new=jnp.maximum(0.0, nu + mu * g) * mask)
 
 
-#: Relative ridge on J_c J_c^T for the least-squares multipliers: the gait NLP has dependent
-#: equality rows (J_c J_c^T is singular), and the ridge picks the near-minimum-norm multipliers.
-#: It cannot flatter the test: the residual is recomputed with the multipliers actually used.
+#: Relative ridge on the least-squares system of :func:`kkt_certificate`: the gait NLP has
+#: dependent equality rows (the system is singular), and the ridge picks near-minimum-norm
+#: multipliers.  It cannot flatter the test: the residual is recomputed with the multipliers used.
 LS_RIDGE = 1e-12
+#: An inequality or bound within ACTIVE_FACTOR * tol_violation of its limit counts as active in the
+#: certificate; its multiplier then carries a complementarity error of at most that times itself.
+ACTIVE_FACTOR = 100.0
+#: Two active inequality rows whose gradients are opposite to this relative accuracy form a pair
+#: (an equality written as two inequalities, like clearance_min = clearance_max): their
+#: multipliers may take either sign, since their sum is what acts.
+PAIR_TOL = 1e-10
 
 
-def _ls_stationarity(Jc, w):
-    """||w + J_c^T lambda_LS||_inf with lambda_LS = argmin ||w + J_c^T lambda|| (ridge LS_RIDGE)."""
-    G = Jc @ Jc.T
+def kkt_certificate(grad_f, Jc, Jgi, gi, z, lower, upper, act_tol):
+    """An upper bound on min ||grad f + J_c^T lambda + J_g^T nu - nu_lo + nu_hi||_inf over free
+    lambda and nonnegative nu, nu_lo, nu_hi supported on the active rows (g_i > -act_tol, bounds
+    within act_tol): the stationarity of the best multipliers, independent of the AL's estimates.
+
+    Least squares over the equality and active inequality rows restricted to the coordinates that
+    no active bound holds (a bound's multiplier absorbs its coordinate exactly, if its sign is
+    right); then every sign violation is charged to the bound: a bound multiplier of the wrong
+    sign leaves its coordinate's residual, and an inequality multiplier m_i < 0 without an active
+    opposite partner adds |m_i| ||J_i||_inf (the cost of setting it to zero)."""
+    n, me, mi = z.size, Jc.shape[0], Jgi.shape[0]
+    act = gi > -act_tol
+    lo_act = jnp.isfinite(lower) & (z - lower <= act_tol)
+    hi_act = jnp.isfinite(upper) & (upper - z <= act_tol)
+    keep = (~(lo_act | hi_act)).astype(z.dtype)
+    rows = jnp.concatenate([Jc, jnp.where(act[:, None], Jgi, 0.0)])
+    A = rows * keep[None, :]
+    G = A @ A.T
     ridge = LS_RIDGE * jnp.maximum(jnp.max(jnp.diag(G), initial=0.0), 1.0)
-    L = jax.scipy.linalg.cho_factor(G + ridge * jnp.eye(G.shape[0], dtype=G.dtype), lower=True)
-    lam_ls = -jax.scipy.linalg.cho_solve(L, Jc @ w)
-    r = jnp.max(jnp.abs(w + Jc.T @ lam_ls), initial=0.0)
-    return jnp.where(jnp.isfinite(r), r, jnp.inf)
+    L = jax.scipy.linalg.cho_factor(G + ridge * jnp.eye(me + mi, dtype=G.dtype), lower=True)
+    lam = -jax.scipy.linalg.cho_solve(L, A @ (grad_f * keep))
+    r = grad_f + rows.T @ lam
+    free = jnp.max(jnp.abs(r) * keep, initial=0.0)
+    # A lower bound's row is -e_i (multiplier r_i must be >= 0), an upper bound's +e_i (-r_i >= 0).
+    wrong = jnp.where(lo_act & hi_act, 0.0, jnp.where(lo_act, jnp.maximum(0.0, -r),
+                                                         jnp.where(hi_act, jnp.maximum(0.0, r), 0.0)))
+    bounds = jnp.max(wrong, initial=0.0)
+    m = lam[me:]
+    norms = jnp.max(jnp.abs(Jgi), axis=1, initial=0.0)
+    # Opposite pairs by two fixed random projections (exact negatives agree in both).
+    proj = Jgi @ jax.random.normal(jax.random.PRNGKey(0), (n, 2), Jgi.dtype)
+    opposite = jnp.all(jnp.abs(proj[:, None, :] + proj[None, :, :])
+                       <= PAIR_TOL * (jnp.abs(proj[:, None, :]) + jnp.abs(proj[None, :, :]) + 1e-300), axis=-1)
+    partnered = jnp.any(opposite & act[:, None] & act[None, :] & ~jnp.eye(mi, dtype=bool), axis=1)
+    ineq = jnp.sum(jnp.where(act & ~partnered, jnp.maximum(0.0, -m), 0.0) * norms)
+    out = jnp.maximum(free, bounds) + ineq
+    return jnp.where(jnp.isfinite(out), out, jnp.inf)
 
 
 def init(problem: _Problem, z0, options: Options) -> State:

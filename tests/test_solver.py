@@ -152,16 +152,40 @@ def test_tolerances_are_traced_and_caps_static():
     assert fn._cache_size() == n + 1, "a new iteration cap is a new program"
 
 
-def test_least_squares_multipliers_certify_stationarity():
-    """Fletcher's least-squares multipliers: a gradient in the row space of J_c (even with dependent
-    rows) is cancelled to round-off; the component orthogonal to it is what remains."""
-    from qdz.solver import _ls_stationarity
+def test_kkt_certificate_on_dependent_rows_pairs_and_bounds():
+    """The active-set certificate: a gradient in the span of the equality rows (even dependent
+    ones) is cancelled to round-off; an orthogonal component remains; an equality written as two
+    opposite inequalities accepts either sign; a lone inequality with the wrong sign, or a bound
+    pushed the wrong way, is charged."""
+    from qdz.solver import kkt_certificate
 
     rng = np.random.default_rng(0)
-    J = rng.normal(size=(4, 7))
-    J = jnp.asarray(np.vstack([J, J[:1] + J[1:2]]))  # a dependent fifth row, as in the gait NLP
-    w_row = J.T @ jnp.asarray(rng.normal(size=5))
-    assert float(_ls_stationarity(J, w_row)) <= 1e-9 * float(jnp.max(jnp.abs(w_row)))
-    q, _ = np.linalg.qr(np.asarray(J.T), mode="complete")
-    w_perp = jnp.asarray(q[:, 4:] @ rng.normal(size=3))  # orthogonal to the 4-dimensional row space
-    np.testing.assert_allclose(_ls_stationarity(J, w_row + w_perp), jnp.max(jnp.abs(w_perp)), rtol=1e-6)
+    n = 7
+    Jc = rng.normal(size=(3, n))
+    Jc = jnp.asarray(np.vstack([Jc, Jc[:1] + Jc[1:2]]))  # a dependent fourth row, as in the gait NLP
+    a = jnp.asarray(rng.normal(size=n))
+    Jg = jnp.stack([a, -a, jnp.asarray(rng.normal(size=n))])  # a pair (an equality) and a lone row
+    z, inf = jnp.zeros(n), jnp.full(n, jnp.inf)
+    active_pair, inactive = jnp.array([0.0, 0.0, -1.0]), jnp.array([-1.0, -1.0, -1.0])
+    tol, scale = 1e-8, 1e-9  # round-off level of these O(1) sums
+
+    w = Jc.T @ jnp.asarray(rng.normal(size=4))
+    assert float(kkt_certificate(w, Jc, Jg, inactive, z, -inf, inf, tol)) <= scale
+    q, _ = np.linalg.qr(np.asarray(jnp.concatenate([Jc[:3], a[None]]).T), mode="complete")
+    perp = jnp.asarray(q[:, 4:] @ rng.normal(size=n - 4))  # orthogonal to the rows and to a
+    np.testing.assert_allclose(kkt_certificate(w + perp, Jc, Jg, inactive, z, -inf, inf, tol),
+                               jnp.max(jnp.abs(perp)), rtol=1e-6)
+    for sign in (1.0, -1.0):  # the pair cancels a along either direction
+        assert float(kkt_certificate(w + sign * a, Jc, Jg, active_pair, z, -inf, inf, tol)) <= scale
+    # The lone row alone active: it may push only one way (grad f = -m g3 with m >= 0).
+    lone = jnp.array([-1.0, -1.0, 0.0])
+    assert float(kkt_certificate(-Jg[2], Jc, Jg, lone, z, -inf, inf, tol)) <= scale
+    assert float(kkt_certificate(Jg[2], Jc, Jg, lone, z, -inf, inf, tol)) > 0.1
+    # A lower bound at z_0 = 0 holds grad f_0 > 0 (its row is -e_0) but not grad f_0 < 0.
+    e0 = jnp.zeros(n).at[0].set(1.0)
+    lower = jnp.full(n, -jnp.inf).at[0].set(0.0)
+    empty = jnp.zeros((0, n))
+    assert float(kkt_certificate(e0, empty, Jg, inactive, z, lower, inf, tol)) <= scale
+    assert float(kkt_certificate(-e0, empty, Jg, inactive, z, lower, inf, tol)) == pytest.approx(1.0)
+    # lower == upper fixes the variable: either sign.
+    assert float(kkt_certificate(-e0, empty, Jg, inactive, z, lower, lower.at[1:].set(jnp.inf), tol)) <= scale
