@@ -228,7 +228,7 @@ def test_bounds(robot, nlps):
     idx = d.layout.index
     np.testing.assert_allclose(hi[idx.u], 50.0)
     np.testing.assert_allclose(lo[idx.u], -50.0)
-    assert lo[idx.T] == hi[idx.T] == pytest.approx(1 / 2.83)
+    assert lo[idx.T] == hi[idx.T] == pytest.approx(1 / (2 * 2.83))  # the amble: T = 1 / (2 f)
     np.testing.assert_array_equal(lo[idx.lam[..., 2]], 0.0)
     np.testing.assert_array_equal(lo[idx.Lambda[..., 2]], 0.0)
     # joints: roll +-0.43 is symmetric under S, knee [0, pi]: the intersection equals the range
