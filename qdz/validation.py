@@ -44,7 +44,10 @@ TOLERANCES = {
     "stance_velocity": (1e-2, "m/s", "stance toes at rest at every node (collocation error of q')"),
     "swing_height": (1e-6, "m", "swing toes never below the floor (imposed to 1e-8)"),
     "landing_height": (1e-6, "m", "swing toes on the floor at t = T (imposed to 1e-8)"),
-    "friction": (1.0 + 1e-6, "fraction of the pyramid", "max(|f_x|, |f_y|) / (mu f_z); 1 = on the edge"),
+    # The NLP imposes the pyramid on forces (N) and impulses (N s) to tol_violation = 1e-8 in those
+    # units; a ratio |f_t| / (mu f_z) is no test where f_z is itself ~0 (a toe that barely strikes).
+    "friction": (1e-6, "N or N s", "max(|f_x|, |f_y|) - mu f_z over stance forces and impact impulses"),
+    "friction_use": (1.0 + 1e-6, "fraction of the pyramid", "max(|f_x|, |f_y|) / (mu f_z) where f_z > 1 N"),
     "normal_force": (-1e-6, "N", "smallest stance normal force (must be >= 0)"),
     "torque": (None, "N m", "largest |u| (bound: the spec's torque limit)"),
     "joint_limits": (1e-9, "rad", "largest excursion beyond a joint limit"),
@@ -153,10 +156,12 @@ def validate(gait: Gait, robot: Robot) -> Validation:
 
     f = gait.grf[:, stance]
     fz = f[..., 2]
-    use = np.max(np.maximum(np.abs(f[..., 0]), np.abs(f[..., 1])) / (mu * np.maximum(fz, 1e-300)))
+    tangential = np.maximum(np.abs(f[..., 0]), np.abs(f[..., 1]))
     lam_imp = gait.impulse[swing]
-    use = max(use, float(np.max(np.maximum(np.abs(lam_imp[:, 0]), np.abs(lam_imp[:, 1]))
-                                / (mu * np.maximum(lam_imp[:, 2], 1e-300)))))
+    excess = max(float(np.max(tangential - mu * fz)),
+                 float(np.max(np.maximum(np.abs(lam_imp[:, 0]), np.abs(lam_imp[:, 1])) - mu * lam_imp[:, 2])))
+    loaded = fz > 1.0
+    use = float(np.max(tangential[loaded] / (mu * fz[loaded]), initial=0.0))
     R = np.asarray(robot.relabel)
     per_q = R @ gait.q[-1] - gait.q[0]
     per_q[0] -= speed * gait.period
@@ -183,7 +188,8 @@ def validate(gait: Gait, robot: Robot) -> Validation:
         ("stance_velocity", np.max(sv), worst(sv, ("node", "stance toe"))),
         ("swing_height", max(np.max(low), 0.0), worst(low, ("node", "swing toe"))),
         ("landing_height", np.max(np.abs(toe_p[-1, swing, 2])), ""),
-        ("friction", use, ""),
+        ("friction", max(excess, 0.0), ""),
+        ("friction_use", use, ""),
         ("normal_force", -np.min(fz), worst(-fz, ("node", "stance toe"))),
         ("torque", np.max(u_abs), worst(u_abs, ("node", "joint"))),
         ("joint_limits", excursion, ""),

@@ -69,7 +69,7 @@ def test_validate_against_the_full_quadruped(solved, capsys):
     checks = {c["name"]: c for c in report["checks"]}
     assert report["passed"]
     assert checks["dynamics"]["value"] <= 1e-4 and checks["torque"]["value"] <= 50.0 + 1e-6
-    assert checks["friction"]["value"] <= 1.0 + 1e-6 and checks["stance_height"]["value"] <= 1e-3
+    assert checks["friction_use"]["value"] <= 1.0 + 1e-6 and checks["stance_height"]["value"] <= 1e-3
 
 
 def test_replay_does_not_fall(solved, capsys, tmp_path):
