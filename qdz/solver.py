@@ -45,8 +45,9 @@ Algorithm (Powell–Hestenes–Rockafellar augmented Lagrangian around Levenberg
   clearance min = max) split their multiplier arbitrarily, which kept the gait NLP from
   certifying points that are KKT points to 1e-8;
   INFEASIBLE when mu is at its
-  cap and an outer iteration reduced the violation by less than ``infeasible_progress`` (1 %);
-  STALLED when an outer iteration's inner solve found no acceptable step at all; NONFINITE when f,
+  cap and an outer iteration reduced the violation by less than ``infeasible_progress`` (1 %),
+  with the violation above ``tol_infeasible``; STALLED when the same happens at a smaller
+  violation, or when an outer iteration's inner solve found no acceptable step at all; NONFINITE when f,
   c, g or a Jacobian is not finite at the current iterate; MAX_ITERATIONS after ``max_iter`` LM
   iterations or ``max_outer`` outer iterations.
 
@@ -96,6 +97,8 @@ class Options:
       mu_max: penalty cap (INFEASIBLE is declared only at the cap).
       eta: required violation reduction per outer iteration to keep mu.
       infeasible_progress: relative violation reduction at the cap below which INFEASIBLE.
+      tol_infeasible: a lane stuck at the cap with a violation at or below this ends STALLED, not
+        INFEASIBLE (gait 4 stuck at 4.7e-8 is feasible: IPOPT reaches 4e-9).
       delta0: initial LM damping.
       delta_max: LM damping at which the inner solve gives up.
       omega0: initial inner stationarity tolerance (on ||grad Phi||_inf).
@@ -113,6 +116,7 @@ class Options:
     mu_max: float = 1e10
     eta: float = 0.25
     infeasible_progress: float = 1e-2
+    tol_infeasible: float = 1e-4
     delta0: float = 1e-3
     delta_max: float = 1e12
     omega0: float = 1e-2
@@ -455,8 +459,11 @@ def step(problem: _Problem, state: State, options: Options) -> State:
     converged = (viol <= options.tol_violation) & (lin["stationarity"] <= options.tol_stationarity)
     at_cap = s.mu >= options.mu_max
     stagnant = viol > (1.0 - options.infeasible_progress) * s.violation_ref
-    infeasible = at_cap & stagnant & (viol > options.tol_violation)
-    stalled = (s.delta >= options.delta_max) & ~s.accepted & ~converged
+    stuck = at_cap & stagnant & (viol > options.tol_violation)
+    # Stuck at a violation this small is ill-conditioning near a feasible point, not evidence of
+    # infeasibility: it ends STALLED, not INFEASIBLE.
+    infeasible = stuck & (viol > options.tol_infeasible)
+    stalled = ((s.delta >= options.delta_max) & ~s.accepted & ~converged) | (stuck & ~infeasible)
     # The penalty grows only while the iterate is infeasible: once the violation is within
     # tolerance, a larger mu buys nothing and makes the inner problem and the multiplier estimate
     # lambda + mu c ill-conditioned (the outer updates then refine the multipliers at fixed mu).

@@ -189,3 +189,12 @@ def test_kkt_certificate_on_dependent_rows_pairs_and_bounds():
     assert float(kkt_certificate(-e0, empty, Jg, inactive, z, lower, inf, tol)) == pytest.approx(1.0)
     # lower == upper fixes the variable: either sign.
     assert float(kkt_certificate(-e0, empty, Jg, inactive, z, lower, lower.at[1:].set(jnp.inf), tol)) <= scale
+
+
+def test_stuck_near_feasibility_is_stalled_not_infeasible():
+    """x = 0 and x = 1e-6 cannot both hold, but the least violation, 5e-7, is below tol_infeasible:
+    a verdict of infeasibility there would mislead (it is what ill-conditioning near a feasible point
+    looks like too), so the lane ends STALLED; with tol_infeasible below it, INFEASIBLE."""
+    fn = jax.jit(lambda z, o: solve(lambda z, p: z @ z, z, eq=lambda z, p: jnp.array([z[0], z[0] - 1e-6]), options=o))
+    assert status_name(fn(jnp.zeros(1), Options()).status) == "STALLED"
+    assert status_name(fn(jnp.zeros(1), Options(tol_infeasible=1e-8)).status) == "INFEASIBLE"
