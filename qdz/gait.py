@@ -100,29 +100,27 @@ class Gait:
     def arrays(self) -> dict[str, np.ndarray]:
         return {k: getattr(self, k) for k in ARRAYS}
 
+    def _steps(self, time):
+        """(time within its step (...), odd-step mask (..., 1)) for times of the periodic gait."""
+        time = np.asarray(time, float)
+        k = np.floor(time / self.period + 1e-12)
+        return np.clip(time - k * self.period, 0.0, self.period), (k.astype(int) % 2 == 1)[..., None]
+
     def reference(self, time) -> tuple[np.ndarray, np.ndarray]:
         """Joint references (theta_d, theta_d') at times ``time`` (scalar or (n,)) of the periodic
         gait: step k = floor(t / T) uses ``joint_relabel^k @ B(s)``, s = t / T - k (the switch at
         t = T of the paper's Sec. IV).  Returns two arrays (..., 12)."""
-        time = np.asarray(time, float)
-        T = self.period
-        k = np.floor(time / T + 1e-12)
-        s = np.clip(time / T - k, 0.0, 1.0)
-        b, db = bezier_values(self.bezier, s)
-        db = db / T
-        odd = (k.astype(int) % 2 == 1)[..., None]
+        tau, odd = self._steps(time)
+        b, db = bezier_values(self.bezier, tau / self.period)
+        db = db / self.period
         Rj = self.joint_relabel
         return np.where(odd, b @ Rj.T, b), np.where(odd, db @ Rj.T, db)
 
     def planned_torque(self, time) -> np.ndarray:
         """Planned torques (..., 12) at times ``time`` of the periodic gait, linear between the nodes,
         relabeled on odd steps like :meth:`reference` (torques are conjugate to the joints)."""
-        time = np.asarray(time, float)
-        T = self.period
-        k = np.floor(time / T + 1e-12)
-        tau = np.clip(time - k * T, 0.0, T)
+        tau, odd = self._steps(time)
         u = np.stack([np.interp(tau, self.t, self.u[:, j]) for j in range(12)], axis=-1)
-        odd = (k.astype(int) % 2 == 1)[..., None]
         return np.where(odd, u @ self.joint_relabel.T, u)
 
     def replace(self, **changes) -> "Gait":

@@ -35,13 +35,15 @@ def available() -> bool:
 
 def solve_ipopt(objective, z0, *, residual=None, eq=None, ineq=None, lower=None, upper=None, params=None,
                 options: Options | None = None, max_iter: int = 3000, print_level: int = 0,
-                jac: dict | None = None) -> dict:
+                jac: dict | None = None, hessian: str = "exact") -> dict:
     """Solve with IPOPT.  Arguments as :func:`qdz.solver.solve`, including the structured
     derivative hooks ``jac`` (``constraints``, ``constraints_jac``, ``lagrangian_hessian``,
     ``residual``), so that IPOPT sees exactly the derivatives qdz's solver sees.
 
     The Hessian handed to IPOPT is exact for a scalar objective; for a least-squares objective
-    0.5 ||r||^2 its part is J_r^T J_r (exact when r is linear, as the gait NLP's is).
+    0.5 ||r||^2 its part is J_r^T J_r (exact when r is linear, as the gait NLP's is).  With
+    ``hessian='limited-memory'`` IPOPT approximates it by L-BFGS instead (no second derivatives
+    are compiled).
 
     Returns a dict: z, objective, max_violation, iterations, status ('SUCCESS' or IPOPT's
     message), ipopt_status (its code), converged, wall_time (s, derivatives compiled beforehand),
@@ -102,6 +104,9 @@ def solve_ipopt(objective, z0, *, residual=None, eq=None, ineq=None, lower=None,
     grad_j = jax.jit(jax.grad(f))
     cons_j = jax.jit(cons)
     jac_j = jax.jit(cons_jac)
+    if hessian not in ("exact", "limited-memory"):
+        raise ValueError(f"hessian must be 'exact' or 'limited-memory', got {hessian!r}")
+    exact = hessian == "exact"
     hess_j = jax.jit(hess_lagrangian)
     rng = np.random.default_rng(0)
     probes = [z0] + [z0 + rng.normal(scale=0.1, size=n) * (1 + np.abs(z0)) for _ in range(2)]
@@ -110,7 +115,8 @@ def solve_ipopt(objective, z0, *, residual=None, eq=None, ineq=None, lower=None,
     hess_nz = np.zeros((n, n), bool)
     for z in probes:
         jac_nz |= np.asarray(jac_j(z)) != 0
-        hess_nz |= np.asarray(hess_j(z, 1.0, lam_probe)) != 0
+        if exact:
+            hess_nz |= np.asarray(hess_j(z, 1.0, lam_probe)) != 0
     jr, jc = np.nonzero(jac_nz)
     hr, hc = np.nonzero(np.tril(hess_nz | hess_nz.T))
     compile_time = time.perf_counter() - t0
@@ -156,6 +162,8 @@ def solve_ipopt(objective, z0, *, residual=None, eq=None, ineq=None, lower=None,
     nlp.add_option("max_iter", int(max_iter))
     nlp.add_option("print_level", int(print_level))
     nlp.add_option("sb", "yes")
+    if not exact:
+        nlp.add_option("hessian_approximation", "limited-memory")
     t1 = time.perf_counter()
     z, info = nlp.solve(z0)
     wall = time.perf_counter() - t1

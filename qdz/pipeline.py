@@ -115,6 +115,7 @@ def worst_blocks(violations: dict, tol: float = 0.0) -> list[tuple[str, dict]]:
 # Solving
 # --------------------------------------------------------------------------------------------
 _COMPILED: dict[Any, Any] = {}
+_NLPS: dict[Any, GaitNLP] = {}
 _ROBOTS: dict[Any, Robot] = {}
 
 
@@ -151,10 +152,10 @@ def _qdz_program(nlp: GaitNLP, z0, p, options: Options):
 
 def nlp_for(spec: GaitSpec, robot: Robot | None = None) -> GaitNLP:
     robot = robot or robot_for(spec)
-    key = ("nlp", id(robot), spec.formulation, spec.nodes, spec.bezier_degree)
-    if key not in _COMPILED:
-        _COMPILED[key] = GaitNLP.from_spec(robot, spec)
-    return _COMPILED[key]
+    key = (id(robot), spec.formulation, spec.nodes, spec.bezier_degree)
+    if key not in _NLPS:
+        _NLPS[key] = GaitNLP.from_spec(robot, spec)
+    return _NLPS[key]
 
 
 def solve_spec(spec: GaitSpec, *, solver: str = "qdz", options: Options | None = None,
@@ -209,8 +210,6 @@ def solve_spec(spec: GaitSpec, *, solver: str = "qdz", options: Options | None =
 def gait_metadata(spec: GaitSpec, robot: Robot, nlp: GaitNLP, solver: str, stats: dict, options: Options,
                   timings: dict) -> dict:
     """The contents of gait.json (DESIGN.md section 6)."""
-    import jax
-
     c_shape, g_shape = (sum(int(np.prod(v)) for v in shapes.values()) for shapes in (nlp.eq_shapes, nlp.ineq_shapes))
     cfg = robot.config
     return {
@@ -227,10 +226,17 @@ def gait_metadata(spec: GaitSpec, robot: Robot, nlp: GaitNLP, solver: str, stats
         "solver": {"name": solver, **stats,
                    "options": {f.name: getattr(options, f.name) for f in dataclasses.fields(options)}},
         "timings": timings,
-        "machine": {"platform": platform.platform(), "processor": platform.processor() or platform.machine(),
-                    "cpu_count": os.cpu_count(), "python": platform.python_version(), "jax": jax.__version__,
-                    "backend": jax.default_backend()},
+        "machine": machine_info(),
     }
+
+
+def machine_info() -> dict:
+    """Where a result was computed: platform, processor, CPU count, Python, jax and its back end."""
+    import jax
+
+    return {"platform": platform.platform(), "processor": platform.processor() or platform.machine(),
+            "cpu_count": os.cpu_count(), "python": platform.python_version(), "jax": jax.__version__,
+            "backend": jax.default_backend()}
 
 
 def write_solution(solution: Solution, directory: str | os.PathLike, *, force: bool = False) -> Path:

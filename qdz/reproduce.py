@@ -12,7 +12,6 @@ from __future__ import annotations
 import datetime
 import json
 import os
-import platform
 from pathlib import Path
 
 import numpy as np
@@ -54,7 +53,7 @@ def reproduce(configs, out, *, force: bool = False, seconds: float = 20.0, solve
     converged, validated and survived the replay (and the amble kept its speed)."""
     from tqdm.auto import tqdm
 
-    from .pipeline import robot_for, solve_spec, write_solution
+    from .pipeline import machine_info, robot_for, solve_spec, write_solution
     from .plots import plot_all
     from .simulation import replay
     from .validation import validate
@@ -118,13 +117,8 @@ def reproduce(configs, out, *, force: bool = False, seconds: float = 20.0, solve
                    f"{'no fall' if not rep.fell else 'FELL at %.2f s' % rep.survived}, speed {rep.speed:+.3f} m/s")
     bar.close()
     ok = all(r["converged"] and r["validated"] and not r["fell"] and r["speed_ok"] for r in rows)
-    machine = {"platform": platform.platform(), "processor": platform.processor() or platform.machine(),
-               "cpu_count": os.cpu_count(), "python": platform.python_version()}
-    import jax
-
-    machine.update(jax=jax.__version__, backend=jax.default_backend())
     summary = {"date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-               "machine": machine, "solver": solver, "seconds": seconds, "passed": ok, "gaits": rows}
+               "machine": machine_info(), "solver": solver, "seconds": seconds, "passed": ok, "gaits": rows}
     _write(out / "summary.json", json.dumps(summary, indent=2) + "\n")
     _write(out / "report.md", report_markdown(summary))
     print(f"report: {out / 'report.md'}  ({'all gaits passed' if ok else 'SOME GAITS FAILED'})")

@@ -205,6 +205,17 @@ class Result:
         return status_name(self.status)
 
 
+def _violation(c, g, mask):
+    """Max |c| and max(g, 0) over the finite rows of g."""
+    return jnp.maximum(jnp.max(jnp.abs(c), initial=0.0), jnp.max(jnp.where(mask, g, 0.0), initial=0.0))
+
+
+def _merit(f, c, g, lam, nu, mu, mask):
+    """The PHR augmented Lagrangian Phi (module docstring) from f, c and g."""
+    return f + 0.5 * mu * (jnp.sum((c + lam / mu) ** 2)
+                           + jnp.sum(jnp.where(mask, jnp.maximum(0.0, g + nu / mu), 0.0) ** 2))
+
+
 @struct.dataclass
 class _Problem:
     """The problem's functions (static) and data (traced)."""
@@ -271,8 +282,7 @@ class _Problem:
     # -- the augmented merit ------------------------------------------------------------------
     def merit(self, z, lam, nu, mu, mask):
         c, g = self.cg(z)
-        return self.f(z) + 0.5 * mu * (jnp.sum((c + lam / mu) ** 2)
-                                       + jnp.sum(jnp.where(mask, jnp.maximum(0.0, g + nu / mu), 0.0) ** 2))
+        return _merit(self.f(z), c, g, lam, nu, mu, mask)
 
     def constraint_curvature(self, z, w_eq, w_ineq):
         """Hessian of w_eq . c(z) + w_ineq . g_ineq(z) (the bounds are linear)."""
@@ -319,7 +329,7 @@ class _Problem:
         Ja = jnp.where(active[:mi, None], Jgi, 0.0)
         H = H + mu * (Jc.T @ Jc + Ja.T @ Ja + jnp.diag(bound_diag))
         grad = grad_f + Jc.T @ lam_new + jg_t(nu_new)
-        viol = jnp.maximum(jnp.max(jnp.abs(c), initial=0.0), jnp.max(jnp.where(mask, g, 0.0), initial=0.0))
+        viol = _violation(c, g, mask)
         finite = finite & jnp.all(jnp.isfinite(c)) & jnp.all(jnp.isfinite(g)) & jnp.all(jnp.isfinite(Jc)) \
             & jnp.all(jnp.isfinite(Jgi))
         gscale = jnp.maximum(1.0, jnp.max(jnp.abs(grad_f), initial=0.0))
@@ -330,9 +340,8 @@ class _Problem:
                 lambda: kkt_certificate(grad_f, Jc, Jgi, gi, z, self.lower, self.upper,
                                         ACTIVE_FACTOR * tol_violation) / gscale,
                 lambda: jnp.asarray(jnp.inf, z.dtype)))
-        merit = f + 0.5 * (mu * jnp.sum((c + lam / mu) ** 2)
-                           + mu * jnp.sum(jnp.where(mask, jnp.maximum(0.0, g + nu / mu), 0.0) ** 2))
-        return dict(f=f, c=c, g=g, grad=grad, H=H, viol=viol, finite=finite, merit=merit, Jc=Jc, Jgi=Jgi,
+        merit = _merit(f, c, g, lam, nu, mu, mask)
+        return dict(f=f, c=c, g=g, grad=grad, H=H, viol=viol, finite=finite, merit=merit,
                     stationarity=stationarity, lam_new=lam_new, nu_new=jnp.maximum(0.0, nu + mu * g) * mask)
 
 
@@ -398,7 +407,7 @@ def init(problem: _Problem, z0, options: Options) -> State:
     lam = jnp.zeros_like(c)
     nu = jnp.zeros_like(g)
     mu = jnp.asarray(options.mu0, z0.dtype)
-    viol = jnp.maximum(jnp.max(jnp.abs(c), initial=0.0), jnp.max(jnp.where(mask, g, 0.0), initial=0.0))
+    viol = _violation(c, g, mask)
     finite = jnp.isfinite(f) & jnp.all(jnp.isfinite(c)) & jnp.all(jnp.isfinite(g))
     status = jnp.where(finite, Status.RUNNING, Status.NONFINITE)
     zero = jnp.zeros((), jnp.int32)
@@ -500,7 +509,7 @@ def terminate(state: State) -> jax.Array:
 def _result(problem: _Problem, s: State, wall_time) -> Result:
     mask = problem.gmask(s.z)
     c, g = problem.cg(s.z)
-    viol = jnp.maximum(jnp.max(jnp.abs(c), initial=0.0), jnp.max(jnp.where(mask, g, 0.0), initial=0.0))
+    viol = _violation(c, g, mask)
     return Result(z=s.z, objective=problem.f(s.z), max_violation=viol, stationarity=s.stationarity,
                   multipliers_eq=s.lam, multipliers_ineq=s.nu, iterations=s.iterations, outer_iterations=s.outer,
                   penalty=s.mu, status=s.status, converged=s.status == Status.SUCCESS,

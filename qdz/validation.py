@@ -48,7 +48,7 @@ TOLERANCES = {
     # units; a ratio |f_t| / (mu f_z) is no test where f_z is itself ~0 (a toe that barely strikes).
     "friction": (1e-6, "N or N s", "max(|f_x|, |f_y|) - mu f_z over stance forces and impact impulses"),
     "friction_use": (1.0 + 1e-6, "fraction of the pyramid", "max(|f_x|, |f_y|) / (mu f_z) where f_z > 1 N"),
-    "normal_force": (-1e-6, "N", "smallest stance normal force (must be >= 0)"),
+    "normal_force": (1e-6, "N", "-min f_z over the stance forces (a pull on the floor)"),
     "torque": (None, "N m", "largest |u| (bound: the spec's torque limit)"),
     "joint_limits": (1e-9, "rad", "largest excursion beyond a joint limit"),
     "periodic_q": (1e-6, "m or rad", "R q(T) - v T e_x - q(0)"),
@@ -201,8 +201,6 @@ def validate(gait: Gait, robot: Robot) -> Validation:
         tol, unit, _ = TOLERANCES[name]
         if name == "torque":
             tol = torque_limit + 1e-6
-        if name == "normal_force":
-            tol = -tol  # value is -min(f_z): passes when min f_z >= -1e-6
         out.append(Check(name, float(value), float(tol), unit, where))
     return Validation(checks=tuple(out), dynamics_residual=dyn, torque_peak=np.max(u_abs, axis=0),
                       torque_mean=np.mean(u_abs.reshape(K, 4, 3), axis=(0, 1)))
