@@ -39,8 +39,10 @@ STANDING_HEIGHT = 0.8
 #: Phases sampled for the Bezier fit of the guess (a few times the degree; 21 is plenty for M <= 8).
 SAMPLES = 21
 #: Inverse kinematics: Gauss–Newton iterations and the position tolerance (m).
-IK_ITERATIONS = 50
+IK_ITERATIONS = 100
 IK_TOL = 1e-12
+#: Largest joint change (rad) per inverse-kinematics iteration.
+IK_MAX_STEP = 0.3
 
 
 class _Kinematics:
@@ -81,7 +83,10 @@ class _Kinematics:
             mujoco.mj_jacSite(self.m, self.d, jp, None, site)
             # The anchor does not move with hip pitch or knee, so the toe's Jacobian is the error's.
             Jx = jp[[0, 2]][:, cols]
-            q[[sl.start + 1, sl.start + 2]] -= np.linalg.lstsq(Jx, err, rcond=None)[0]
+            dx = np.linalg.lstsq(Jx, err, rcond=None)[0]
+            # A full Gauss-Newton step can overshoot far from the solution (deep crouches start
+            # with a knee far from its final bend): steps are clipped to IK_MAX_STEP.
+            q[[sl.start + 1, sl.start + 2]] -= dx * min(1.0, IK_MAX_STEP / max(np.max(np.abs(dx)), 1e-300))
         else:
             raise RuntimeError(f"inverse kinematics of leg {leg} did not converge (target {target_rel})")
         return q[sl].copy()

@@ -663,7 +663,74 @@ class GaitNLP:
         Hessian, and the combined evaluations so that each iterate computes the MJX terms once."""
         return {"eq": self.eq_jac, "ineq": self.ineq_jac, "residual": self.residual_jac,
                 "constraints": self.constraints, "constraints_jac": self.constraints_jac,
-                "lagrangian_hessian": self.lagrangian_hessian}
+                "lagrangian_hessian": self.lagrangian_hessian, "structure": self.jacobian_structure()}
+
+    def jacobian_structure(self) -> "solver.JacobianStructure":
+        """Which rows of the equality and inequality Jacobians touch which columns, as groups
+        of (rows, columns): every row is in one group and is zero outside the group's columns.
+        The solver assembles J^T W J group by group (:class:`qdz.solver.JacobianStructure`)
+        instead of as one dense product, which is where the sparsity of collocation pays:
+
+        * node k: its dynamics, stance and virtual-acceleration rows (with ``initial_virtual``
+          at node 0 and ``impact_height`` and ``impact`` at node K-1), and its friction,
+          swing-height, clearance, impact-friction and lift-off rows; columns: the node's own
+          variables and the shared ones (alpha, T and the impact variables);
+        * interval i: its four Hermite–Simpson defect blocks; columns: q, q', q'' of its three
+          nodes and T;
+        * the periodicity and origin rows; columns: q and q' at node 0, q at node K-1, q'+, T.
+
+        A test checks the claim against the dense Jacobian at random points."""
+        from .solver import JacobianStructure
+
+        K, N = self.n_nodes, self.n_intervals
+        idx = self.layout.index
+        local = self._node_local_index()
+
+        def offsets(shapes, names):
+            out, off = {}, 0
+            for k in names:
+                e, r = shapes[k]
+                out[k] = off + np.arange(e * r).reshape(e, r)
+                off += e * r
+            return out
+
+        er = offsets(self.eq_shapes, EQ_BLOCKS)
+        ir = offsets(self.ineq_shapes, INEQ_BLOCKS)
+        eq_groups, ineq_groups = [], []
+        for k in range(K):
+            rows = [er["dynamics"][k], er["stance_acceleration"][k], er["virtual_acceleration"][k]]
+            if k == 0:
+                rows.append(er["initial_virtual"][0])
+            if k == K - 1:
+                rows += [er["impact_height"][0], er["impact"][0]]
+            eq_groups.append((np.concatenate(rows), local[k]))
+            rows = [ir["friction"][k]]
+            if 0 < k < K - 1:
+                rows.append(ir["swing_height"][k - 1])
+            if k == N:
+                rows.append(ir["clearance"][0])
+            if k == K - 1:
+                rows += [ir["impact_friction"][0], ir["liftoff_velocity"][0]]
+            ineq_groups.append((np.concatenate(rows), local[k]))
+        for i in range(N):
+            rows = np.concatenate([er[b][i] for b in DEFECTS])
+            nodes = [2 * i, 2 * i + 1, 2 * i + 2]
+            cols = np.concatenate([np.ravel(getattr(idx, f)[nodes]) for f in ("q", "dq", "ddq")] + [[int(idx.T)]])
+            eq_groups.append((rows, cols))
+        rows = np.concatenate([er["periodic_q"][0], er["periodic_dq"][0], er["origin"][0]])
+        cols = np.concatenate([idx.q[0], idx.dq[0], idx.q[K - 1], idx.dq_plus, [int(idx.T)]])
+        eq_groups.append((rows, cols))
+        return JacobianStructure.create(eq_groups, ineq_groups, self.layout.size)
+
+    def typical_scale(self, z0):
+        """(size,) a typical magnitude of each variable: per field of :class:`Variables`, the
+        largest |value| in z0 (the initial guess), at least 1.  The solver's damping treats a
+        change of this size in every variable alike (torques of 10 N m and forces of 100 N are
+        not damped as if they were angles)."""
+        v = self.layout.unravel(jnp.asarray(z0))
+        mags = jax.tree.map(lambda a, s: jnp.full(s, jnp.maximum(1.0, jnp.max(jnp.abs(a), initial=0.0))), v,
+                            self.layout.shapes, is_leaf=lambda x: isinstance(x, tuple))
+        return self.layout.ravel(mags)
 
     def bounds(self, p: GaitParams):
         """(lower, upper), each (size,): see the module docstring."""

@@ -134,15 +134,15 @@ def _qdz_program(nlp: GaitNLP, z0, p, options: Options):
 
     from .solver import solve
 
-    key = (id(nlp.robot), nlp.formulation.name, nlp.n_nodes, nlp.degree, options.max_iter, options.max_inner,
-           options.max_outer, options.max_tries, options.curvature)
+    # The static options (iteration caps, curvature, damping) are the options' tree structure.
+    key = (id(nlp.robot), nlp.formulation.name, nlp.n_nodes, nlp.degree, jax.tree.structure(options))
     if key in _COMPILED:
         return _COMPILED[key], 0.0
 
     def run(z0, p, options):
         lo, hi = nlp.bounds(p)
         return solve(None, z0, residual=nlp.residual, eq=nlp.eq, ineq=nlp.ineq, lower=lo, upper=hi, params=p,
-                     options=options, jac=nlp.jacobians())
+                     options=options, jac=nlp.jacobians(), typical=nlp.typical_scale(z0))
 
     t0 = time.perf_counter()
     compiled = jax.jit(run).lower(z0, p, options).compile()

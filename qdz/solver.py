@@ -65,6 +65,7 @@ from typing import Any, Callable
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 
@@ -101,6 +102,7 @@ class Options:
         INFEASIBLE (gait 4 stuck at 4.7e-8 is feasible: IPOPT reaches 4e-9).
       delta0: initial LM damping.
       delta_max: LM damping at which the inner solve gives up.
+      delta_min: the smallest LM damping (relative to the curvature's diagonal).
       omega0: initial inner stationarity tolerance (on ||grad Phi||_inf).
       max_iter: cap on LM iterations in total (static).
       max_inner: cap on LM iterations per outer iteration (static).
@@ -119,12 +121,16 @@ class Options:
     tol_infeasible: float = 1e-4
     delta0: float = 1e-3
     delta_max: float = 1e12
+    delta_min: float = 1e-12
     omega0: float = 1e-2
     max_iter: int = struct.field(pytree_node=False, default=1000)
     max_inner: int = struct.field(pytree_node=False, default=100)
     max_outer: int = struct.field(pytree_node=False, default=40)
     max_tries: int = struct.field(pytree_node=False, default=8)
     curvature: str = struct.field(pytree_node=False, default="gauss-newton")
+    row_scaling: bool = struct.field(pytree_node=False, default=False)
+    damping: str = struct.field(pytree_node=False, default="floor")
+    feasibility_first: bool = struct.field(pytree_node=False, default=True)
 
 
 @struct.dataclass
@@ -148,6 +154,9 @@ class State:
       outer: () int, outer iterations done.
       iterations: () int, LM iterations done in total.
       status: () int, a :class:`Status` code (RUNNING until done).
+      scale_eq: (m_e,) row scales of the equalities (see :func:`row_scales`).
+      scale_ineq: (m_i + 2 n,) row scales of the inequalities; 1 for the bounds.
+      phase: () int, 0 while finding a feasible point (objective left out), 1 after.
     """
 
     z: jax.Array
@@ -166,6 +175,9 @@ class State:
     outer: jax.Array
     iterations: jax.Array
     status: jax.Array
+    scale_eq: jax.Array
+    scale_ineq: jax.Array
+    phase: jax.Array
 
 
 @struct.dataclass
@@ -216,6 +228,51 @@ def _merit(f, c, g, lam, nu, mu, mask):
                            + jnp.sum(jnp.where(mask, jnp.maximum(0.0, g + nu / mu), 0.0) ** 2))
 
 
+class JacobianStructure:
+    """Block sparsity of the constraint Jacobians: groups of rows, each with the columns outside
+    of which its rows are zero (every row in exactly one group).  With it the Gauss–Newton
+    matrix J^T W J is assembled group by group, sum_g J_g^T W_g J_g over each group's columns,
+    instead of as one dense product (for the gait NLP's 705 x 721 equality Jacobian that is
+    about 20 MFLOP instead of 370).  Groups are padded to a common size (padding masked), so
+    the assembly is one batched product and one scatter-add.
+
+    Compared by identity (a static part of the compiled program)."""
+
+    def __init__(self, eq, ineq, n):
+        self.eq, self.ineq, self.n = eq, ineq, n
+
+    @classmethod
+    def create(cls, eq_groups, ineq_groups, n: int) -> "JacobianStructure":
+        """From lists of (rows, cols) integer arrays, for the equality and inequality rows."""
+        return cls(cls._pack(eq_groups), cls._pack(ineq_groups), n)
+
+    @staticmethod
+    def _pack(groups):
+        if not groups:
+            return None
+        R = max(len(r) for r, _ in groups)
+        C = max(len(c) for _, c in groups)
+        rows = np.zeros((len(groups), R), np.int64)
+        cols = np.zeros((len(groups), C), np.int64)
+        rmask = np.zeros((len(groups), R), bool)
+        cmask = np.zeros((len(groups), C), bool)
+        for g, (r, c) in enumerate(groups):
+            rows[g, :len(r)], rmask[g, :len(r)] = r, True
+            cols[g, :len(c)], cmask[g, :len(c)] = c, True
+        return rows, rmask, cols, cmask
+
+    @staticmethod
+    def gram(J, w, packed, n):
+        """J^T diag(w) J (n, n) from the groups ``packed`` (J zero outside them)."""
+        if packed is None or J.shape[0] == 0:
+            return jnp.zeros((n, n), J.dtype)
+        rows, rmask, cols, cmask = packed
+        sub = J[rows[:, :, None], cols[:, None, :]] * (rmask[:, :, None] & cmask[:, None, :])
+        wsub = sub * (w[rows] * rmask)[:, :, None]
+        blocks = jnp.einsum("grc,grd->gcd", wsub, sub)
+        return jnp.zeros((n, n), J.dtype).at[cols[:, :, None], cols[:, None, :]].add(blocks)
+
+
 @struct.dataclass
 class _Problem:
     """The problem's functions (static) and data (traced)."""
@@ -223,6 +280,7 @@ class _Problem:
     params: Any
     lower: jax.Array
     upper: jax.Array
+    typical: jax.Array
     objective: Callable | None = struct.field(pytree_node=False, default=None)
     residual: Callable | None = struct.field(pytree_node=False, default=None)
     eq: Callable | None = struct.field(pytree_node=False, default=None)
@@ -233,6 +291,7 @@ class _Problem:
     constraints: Callable | None = struct.field(pytree_node=False, default=None)
     constraints_jac: Callable | None = struct.field(pytree_node=False, default=None)
     lagrangian_hessian: Callable | None = struct.field(pytree_node=False, default=None)
+    structure: JacobianStructure | None = struct.field(pytree_node=False, default=None)
 
     # -- pieces -------------------------------------------------------------------------------
     def f(self, z):
@@ -280,9 +339,9 @@ class _Problem:
         return c, gi, Jc, Jg
 
     # -- the augmented merit ------------------------------------------------------------------
-    def merit(self, z, lam, nu, mu, mask):
+    def merit(self, z, lam, nu, mu, mask, se, si, wf=1.0):
         c, g = self.cg(z)
-        return _merit(self.f(z), c, g, lam, nu, mu, mask)
+        return _merit(wf * self.f(z), se * c, si * g, lam, nu, mu, mask)
 
     def constraint_curvature(self, z, w_eq, w_ineq):
         """Hessian of w_eq . c(z) + w_ineq . g_ineq(z) (the bounds are linear)."""
@@ -290,15 +349,20 @@ class _Problem:
             return self.lagrangian_hessian(z, self.params, w_eq, w_ineq)
         return jax.hessian(lambda x: w_eq @ self.c(x) + w_ineq @ self._ineq(x))(z)
 
-    def linearize(self, z, lam, nu, mu, mask, curvature="gauss-newton", tol_violation=0.0):
+    def linearize(self, z, lam, nu, mu, mask, se, si, curvature="gauss-newton", tol_violation=0.0, wf=1.0):
         """Merit, its gradient and curvature, and the pieces for termination at z.
 
         The bounds' rows of J_g are -I (lower) and +I (upper): their contributions to the gradient
-        and to J_g^T J_g (a diagonal) are added directly instead of through dense rows."""
+        and to J_g^T J_g (a diagonal) are added directly instead of through dense rows.  ``wf``
+        weighs the objective in the merit and the step (0 in the feasibility phase); the
+        stationarity is always that of the true Lagrangian."""
         n = z.size
-        c, gi, Jc, Jgi = self.linear_constraints(z)
+        c_u, gi_u, Jc_u, Jgi_u = self.linear_constraints(z)
+        g_u = jnp.concatenate([gi_u, self.bound_g(z)])
+        mi = gi_u.shape[0]
+        # The solver works on the scaled rows; violation and certificate are in the user's units.
+        c, gi, Jc, Jgi = se * c_u, si[:mi] * gi_u, se[:, None] * Jc_u, si[:mi, None] * Jgi_u
         g = jnp.concatenate([gi, self.bound_g(z)])
-        mi = gi.shape[0]
         active = mask & (g + nu / mu > 0)
         lam_new = lam + mu * c
         nu_new = jnp.where(active, nu + mu * g, 0.0)
@@ -326,23 +390,38 @@ class _Problem:
         elif curvature != "gauss-newton":
             raise ValueError(f"curvature must be 'exact' or 'gauss-newton', got {curvature!r}")
         finite = finite & jnp.all(jnp.isfinite(H))
-        Ja = jnp.where(active[:mi, None], Jgi, 0.0)
-        H = H + mu * (Jc.T @ Jc + Ja.T @ Ja + jnp.diag(bound_diag))
-        grad = grad_f + Jc.T @ lam_new + jg_t(nu_new)
-        viol = _violation(c, g, mask)
+        H = wf * H
+        if self.structure is not None:
+            st = self.structure
+            H = H + mu * (st.gram(Jc, jnp.ones_like(c), st.eq, n)
+                          + st.gram(Jgi, active[:mi].astype(z.dtype), st.ineq, n) + jnp.diag(bound_diag))
+        else:
+            Ja = jnp.where(active[:mi, None], Jgi, 0.0)
+            H = H + mu * (Jc.T @ Jc + Ja.T @ Ja + jnp.diag(bound_diag))
+        constraint_grad = Jc.T @ lam_new + jg_t(nu_new)
+        grad = wf * grad_f + constraint_grad
+        viol = _violation(c_u, g_u, mask)
         finite = finite & jnp.all(jnp.isfinite(c)) & jnp.all(jnp.isfinite(g)) & jnp.all(jnp.isfinite(Jc)) \
             & jnp.all(jnp.isfinite(Jgi))
         gscale = jnp.maximum(1.0, jnp.max(jnp.abs(grad_f), initial=0.0))
-        stationarity = jnp.max(jnp.abs(grad), initial=0.0) / gscale
+        stationarity = jnp.max(jnp.abs(grad_f + constraint_grad), initial=0.0) / gscale
+        ls_lam, ls_nu = jnp.zeros_like(c), jnp.zeros_like(g)
         if Jc.shape[0] + mi > 0:
-            stationarity = jnp.minimum(stationarity, jax.lax.cond(
-                viol <= tol_violation,
-                lambda: kkt_certificate(grad_f, Jc, Jgi, gi, z, self.lower, self.upper,
-                                        ACTIVE_FACTOR * tol_violation) / gscale,
-                lambda: jnp.asarray(jnp.inf, z.dtype)))
-        merit = _merit(f, c, g, lam, nu, mu, mask)
+            def certify():
+                cert, lam_ls, nu_ls = _ls_multipliers(grad_f, Jc_u, Jgi_u, gi_u, z, self.lower, self.upper,
+                                                      ACTIVE_FACTOR * tol_violation)
+                # In the solver's (scaled) rows.
+                return cert / gscale, lam_ls / se, nu_ls / si
+
+            def skip():
+                return jnp.asarray(jnp.inf, z.dtype), ls_lam, ls_nu
+
+            cert, ls_lam, ls_nu = jax.lax.cond(viol <= tol_violation, certify, skip)
+            stationarity = jnp.minimum(stationarity, cert)
+        merit = _merit(wf * f, c, g, lam, nu, mu, mask)
         return dict(f=f, c=c, g=g, grad=grad, H=H, viol=viol, finite=finite, merit=merit,
-                    stationarity=stationarity, lam_new=lam_new, nu_new=jnp.maximum(0.0, nu + mu * g) * mask)
+                    stationarity=stationarity, merit_gradient=jnp.max(jnp.abs(grad), initial=0.0),
+                    lam_new=lam_new, nu_new=jnp.maximum(0.0, nu + mu * g) * mask, ls_lam=ls_lam, ls_nu=ls_nu)
 
 
 #: Relative ridge on the least-squares system of :func:`kkt_certificate`: the gait NLP has
@@ -359,7 +438,12 @@ PAIR_TOL = 1e-10
 
 
 def kkt_certificate(grad_f, Jc, Jgi, gi, z, lower, upper, act_tol):
-    """An upper bound on min ||grad f + J_c^T lambda + J_g^T nu - nu_lo + nu_hi||_inf over free
+    """See :func:`_ls_multipliers` (the certificate alone)."""
+    return _ls_multipliers(grad_f, Jc, Jgi, gi, z, lower, upper, act_tol)[0]
+
+
+def _ls_multipliers(grad_f, Jc, Jgi, gi, z, lower, upper, act_tol):
+    """(certificate, lambda (m_e,), nu (m_i + 2 n,)).  The certificate is an upper bound on min ||grad f + J_c^T lambda + J_g^T nu - nu_lo + nu_hi||_inf over free
     lambda and nonnegative nu, nu_lo, nu_hi supported on the active rows (g_i > -act_tol, bounds
     within act_tol): the stationarity of the best multipliers, independent of the AL's estimates.
 
@@ -367,7 +451,11 @@ def kkt_certificate(grad_f, Jc, Jgi, gi, z, lower, upper, act_tol):
     no active bound holds (a bound's multiplier absorbs its coordinate exactly, if its sign is
     right); then every sign violation is charged to the bound: a bound multiplier of the wrong
     sign leaves its coordinate's residual, and an inequality multiplier m_i < 0 without an active
-    opposite partner adds |m_i| ||J_i||_inf (the cost of setting it to zero)."""
+    opposite partner adds |m_i| ||J_i||_inf (the cost of setting it to zero).
+
+    The multipliers are those least-squares ones made admissible (negative inequality and bound
+    multipliers set to zero), in the layout of the solver's nu: inequalities, lower, upper bounds.
+    They start the optimality phase after the feasibility phase (:func:`step`)."""
     n, me, mi = z.size, Jc.shape[0], Jgi.shape[0]
     act = gi > -act_tol
     lo_act = jnp.isfinite(lower) & (z - lower <= act_tol)
@@ -394,7 +482,33 @@ def kkt_certificate(grad_f, Jc, Jgi, gi, z, lower, upper, act_tol):
     partnered = jnp.any(opposite & act[:, None] & act[None, :] & ~jnp.eye(mi, dtype=bool), axis=1)
     ineq = jnp.sum(jnp.where(act & ~partnered, jnp.maximum(0.0, -m), 0.0) * norms)
     out = jnp.maximum(free, bounds) + ineq
-    return jnp.where(jnp.isfinite(out), out, jnp.inf)
+    nu = jnp.concatenate([jnp.where(act, jnp.maximum(m, 0.0), 0.0), jnp.where(lo_act, jnp.maximum(r, 0.0), 0.0),
+                          jnp.where(hi_act, jnp.maximum(-r, 0.0), 0.0)])
+    ok = jnp.isfinite(out)
+    return (jnp.where(ok, out, jnp.inf), jnp.where(ok, lam[:me], 0.0), jnp.where(ok, nu, 0.0))
+
+
+#: Row scaling: each constraint row is divided by the largest entry of its gradient at z0, clipped to
+#: [1 / ROW_SCALE_MAX, ROW_SCALE_MAX] (a row with no gradient keeps scale 1).
+ROW_SCALE_MAX = 1e4
+#: Marquardt damping: the LM step damps each variable by its curvature H_ii (scale-invariant),
+#: floored at this fraction of the largest so that a variable without curvature is still damped.
+MARQUARDT_FLOOR = 1e-16
+
+
+def row_scales(problem: _Problem, z0):
+    """(scale_eq (m_e,), scale_ineq (m_i + 2 n,)): 1 / max_j |dc_i/dz_j| at z0 per row (bounds 1),
+    clipped to [1/ROW_SCALE_MAX, ROW_SCALE_MAX]: equilibrated rows, so that the penalty weighs
+    every constraint in comparable units whatever units its residual has (the gait NLP's rows
+    span 1e-3 to 5e3 in gradient)."""
+    _, gi, Jc, Jgi = problem.linear_constraints(z0)
+
+    def scale(J):
+        m = jnp.max(jnp.abs(J), axis=1, initial=0.0)
+        return jnp.where(m > 0, jnp.clip(1.0 / jnp.where(m > 0, m, 1.0), 1.0 / ROW_SCALE_MAX, ROW_SCALE_MAX), 1.0)
+
+    n = z0.size
+    return scale(Jc), jnp.concatenate([scale(Jgi), jnp.ones(2 * n, z0.dtype)])
 
 
 def init(problem: _Problem, z0, options: Options) -> State:
@@ -409,6 +523,11 @@ def init(problem: _Problem, z0, options: Options) -> State:
     mu = jnp.asarray(options.mu0, z0.dtype)
     viol = _violation(c, g, mask)
     finite = jnp.isfinite(f) & jnp.all(jnp.isfinite(c)) & jnp.all(jnp.isfinite(g))
+    if options.row_scaling:
+        se, si = row_scales(problem, z0)
+        finite = finite & jnp.all(jnp.isfinite(se)) & jnp.all(jnp.isfinite(si))
+    else:
+        se, si = jnp.ones_like(c), jnp.ones_like(g)
     status = jnp.where(finite, Status.RUNNING, Status.NONFINITE)
     zero = jnp.zeros((), jnp.int32)
     return State(z=z0, lam=lam, nu=nu, mu=mu, delta=jnp.asarray(options.delta0, z0.dtype),
@@ -416,25 +535,32 @@ def init(problem: _Problem, z0, options: Options) -> State:
                  violation=viol, violation_ref=jnp.asarray(jnp.inf, z0.dtype), objective=f,
                  stationarity=jnp.asarray(jnp.inf, z0.dtype),
                  accepted=jnp.asarray(False), inner=zero, outer=zero, iterations=zero,
-                 status=jnp.asarray(status, jnp.int32))
+                 status=jnp.asarray(status, jnp.int32), scale_eq=se, scale_ineq=si,
+                 phase=jnp.asarray(0 if options.feasibility_first else 1, jnp.int32))
 
 
 def step(problem: _Problem, state: State, options: Options) -> State:
     """One iteration: an LM step on the merit, or, when the inner solve is done, an outer update."""
     s = state
     mask = problem.gmask(s.z)
-    lin = problem.linearize(s.z, s.lam, s.nu, s.mu, mask, options.curvature, options.tol_violation)
+    wf = (s.phase == 1).astype(s.z.dtype)
+    lin = problem.linearize(s.z, s.lam, s.nu, s.mu, mask, s.scale_eq, s.scale_ineq, options.curvature,
+                            options.tol_violation, wf)
     grad, H = lin["grad"], lin["H"]
 
     # ---- LM step, retried with more damping until accepted (at most max_tries) ----------------
-    scale = jnp.maximum(jnp.abs(jnp.diag(H)), 1.0)
+    dH = jnp.abs(jnp.diag(H))
+    if options.damping == "marquardt":
+        scale = jnp.maximum(dH, MARQUARDT_FLOOR * jnp.max(dH, initial=0.0)) + 1e-300
+    else:
+        scale = jnp.maximum(dH, 1.0 / problem.typical ** 2)
 
     def attempt(delta):
         L, _ = jax.scipy.linalg.cho_factor(H + delta * jnp.diag(scale), lower=True)
         dz = -jax.scipy.linalg.cho_solve((L, True), grad)
         factor_ok = jnp.all(jnp.isfinite(dz))
         dz = jnp.where(factor_ok, dz, 0.0)
-        merit_trial = problem.merit(s.z + dz, s.lam, s.nu, s.mu, mask)
+        merit_trial = problem.merit(s.z + dz, s.lam, s.nu, s.mu, mask, s.scale_eq, s.scale_ineq, wf)
         predicted = -(grad @ dz + 0.5 * dz @ H @ dz)
         rho = (lin["merit"] - merit_trial) / jnp.where(predicted > 0, predicted, jnp.inf)
         accept = factor_ok & jnp.isfinite(merit_trial) & (predicted > 0) & (rho > 1e-4)
@@ -457,7 +583,7 @@ def step(problem: _Problem, state: State, options: Options) -> State:
     _, delta, factor, dz, rho, accept, factor_ok = jax.lax.while_loop(again, retry, init_carry)
     tiny = jnp.max(jnp.abs(dz), initial=0.0) <= 1e-15 * (1.0 + jnp.max(jnp.abs(s.z), initial=0.0))
     delta_acc = delta * jnp.maximum(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
-    new_delta = jnp.where(accept, jnp.maximum(delta_acc, 1e-12), delta)
+    new_delta = jnp.where(accept, jnp.maximum(delta_acc, options.delta_min), delta)
     new_factor = jnp.where(accept, 2.0, factor)
     lm = s.replace(z=jnp.where(accept, s.z + dz, s.z), delta=new_delta, delta_factor=new_factor,
                    accepted=s.accepted | accept, inner=s.inner + 1, iterations=s.iterations + 1)
@@ -489,7 +615,18 @@ def step(problem: _Problem, state: State, options: Options) -> State:
                               Status.RUNNING)
     outer = outer.replace(status=jnp.asarray(outer_status, jnp.int32))
 
-    inner_done = (lin["stationarity"] <= s.omega) | (s.inner >= options.max_inner) \
+    # ---- feasibility phase: least squares on the constraints alone, then the AL starts from the
+    # feasible point with the least-squares multipliers (or from where the phase stagnated).
+    feasible = viol <= options.tol_violation
+    start = s.replace(
+        lam=jnp.where(feasible, lin["ls_lam"], s.lam), nu=jnp.where(feasible, lin["ls_nu"], s.nu),
+        phase=jnp.ones((), jnp.int32), omega=jnp.asarray(options.omega0, s.omega.dtype), violation_ref=viol,
+        accepted=jnp.asarray(False), inner=jnp.zeros((), jnp.int32), outer=s.outer + 1,
+        delta=jnp.minimum(s.delta, options.delta0), delta_factor=jnp.asarray(2.0, s.delta.dtype),
+        status=jnp.asarray(jnp.where(converged, Status.SUCCESS, Status.RUNNING), jnp.int32))
+    outer = jax.tree.map(lambda a, b: jnp.where(s.phase == 0, a, b), start, outer)
+
+    inner_done = jnp.where(s.phase == 0, feasible, lin["stationarity"] <= s.omega) | (s.inner >= options.max_inner) \
         | (s.delta >= options.delta_max) | (tiny & factor_ok)
     new = jax.tree.map(lambda a, b: jnp.where(inner_done, a, b), outer, lm)
     new = new.replace(violation=viol, objective=f, stationarity=lin["stationarity"])
@@ -511,12 +648,13 @@ def _result(problem: _Problem, s: State, wall_time) -> Result:
     c, g = problem.cg(s.z)
     viol = _violation(c, g, mask)
     return Result(z=s.z, objective=problem.f(s.z), max_violation=viol, stationarity=s.stationarity,
-                  multipliers_eq=s.lam, multipliers_ineq=s.nu, iterations=s.iterations, outer_iterations=s.outer,
+                  multipliers_eq=s.lam * s.scale_eq, multipliers_ineq=s.nu * s.scale_ineq,
+                  iterations=s.iterations, outer_iterations=s.outer,
                   penalty=s.mu, status=s.status, converged=s.status == Status.SUCCESS,
                   wall_time=jnp.asarray(wall_time, s.z.dtype))
 
 
-def _problem(objective, residual, eq, ineq, lower, upper, params, z0, jac):
+def _problem(objective, residual, eq, ineq, lower, upper, params, z0, jac, typical=None):
     if (objective is None) == (residual is None):
         raise ValueError("give exactly one of objective (a scalar) and residual (least squares)")
     n = jnp.shape(z0)[-1]
@@ -526,19 +664,20 @@ def _problem(objective, residual, eq, ineq, lower, upper, params, z0, jac):
     unknown = set(jac) - set(JAC_KEYS)
     if unknown:
         raise ValueError(f"jac keys must be among {', '.join(JAC_KEYS)}; got {sorted(unknown)}")
-    return _Problem(params=params, lower=lower, upper=upper, objective=objective, residual=residual, eq=eq,
+    typical = jnp.ones(n) if typical is None else jnp.broadcast_to(jnp.asarray(typical, float), (n,))
+    return _Problem(params=params, lower=lower, upper=upper, typical=typical, objective=objective, residual=residual, eq=eq,
                     ineq=ineq, residual_jac=jac.get("residual"), eq_jac=jac.get("eq"), ineq_jac=jac.get("ineq"),
                     constraints=jac.get("constraints"), constraints_jac=jac.get("constraints_jac"),
-                    lagrangian_hessian=jac.get("lagrangian_hessian"))
+                    lagrangian_hessian=jac.get("lagrangian_hessian"), structure=jac.get("structure"))
 
 
 #: The structured-derivative hooks ``solve(..., jac=)`` accepts.
-JAC_KEYS = ("residual", "eq", "ineq", "constraints", "constraints_jac", "lagrangian_hessian")
+JAC_KEYS = ("residual", "eq", "ineq", "constraints", "constraints_jac", "lagrangian_hessian", "structure")
 
 
 def solve(objective: Callable | None, z0, *, residual: Callable | None = None, eq: Callable | None = None,
           ineq: Callable | None = None, lower=None, upper=None, params=None, options: Options | None = None,
-          jac: dict[str, Callable] | None = None) -> Result:
+          jac: dict[str, Callable] | None = None, typical=None) -> Result:
     """Solve one problem (see the module docstring); works under ``jax.jit`` and ``jax.vmap``.
 
     Args:
@@ -557,13 +696,15 @@ def solve(objective: Callable | None, z0, *, residual: Callable | None = None, e
         evaluation (an NLP whose equalities and inequalities share expensive terms gives these so
         that the terms are computed once per iterate); ``'lagrangian_hessian'``:
         ``(z, params, w_eq, w_ineq) -> (n, n)``, the Hessian of w_eq . c + w_ineq . g (default
-        ``jax.hessian``; used with ``curvature='exact'``).
+        ``jax.hessian``; used with ``curvature='exact'``); ``'structure'``: a
+        :class:`JacobianStructure` (not a function): the block sparsity of J_c and J_g, for a
+        blockwise Gauss–Newton matrix.
 
     Returns:
       :class:`Result`.  ``wall_time`` is measured only for an eager (un-jitted) call.
     """
     options = options or Options()
-    problem = _problem(objective, residual, eq, ineq, lower, upper, params, z0, jac)
+    problem = _problem(objective, residual, eq, ineq, lower, upper, params, z0, jac, typical)
     traced = isinstance(jnp.asarray(z0), jax.core.Tracer)
     t0 = time.perf_counter()
     state = init(problem, z0, options)
@@ -576,12 +717,13 @@ def solve(objective: Callable | None, z0, *, residual: Callable | None = None, e
 
 def solve_with_history(objective, z0, *, verbose: bool = False, **kwargs) -> tuple[Result, list[dict[str, float]]]:
     """:func:`solve` for one problem outside jit, recording each iteration: violation,
-    objective, stationarity, penalty, damping, outer and inner counts and status.  With
+    objective, stationarity, penalty, damping, outer and inner counts, the size of the active set
+    (inequality and bound rows in the merit) and how many rows entered or left it, and status.  With
     ``verbose`` each iteration is also printed, one line each."""
     options = kwargs.pop("options", None) or Options()
     problem = _problem(objective, kwargs.pop("residual", None), kwargs.pop("eq", None), kwargs.pop("ineq", None),
                        kwargs.pop("lower", None), kwargs.pop("upper", None), kwargs.pop("params", None), z0,
-                       kwargs.pop("jac", None))
+                       kwargs.pop("jac", None), kwargs.pop("typical", None))
     if kwargs:
         raise TypeError(f"unexpected arguments {sorted(kwargs)}")
     t0 = time.perf_counter()
@@ -589,15 +731,25 @@ def solve_with_history(objective, z0, *, verbose: bool = False, **kwargs) -> tup
     # Committed to one device like every step's output, so that the second call does not compile
     # the step again (jit keys on the arguments' shardings, and uncommitted arrays have none).
     state = jax.device_put(init(problem, z0, options), jax.devices()[0])
+    @jax.jit
+    def active_set(s):
+        g = s.scale_ineq * problem.g(s.z)
+        return problem.gmask(s.z) & (g + s.nu / s.mu > 0)
+
     history = []
+    last = active_set(state)
     while not bool(terminate(state)):
         state = step_fn(state)
+        act = active_set(state)
         history.append({"iteration": int(state.iterations), "outer": int(state.outer),
                         "violation": float(state.violation), "objective": float(state.objective),
                         "stationarity": float(state.stationarity), "penalty": float(state.mu),
-                        "damping": float(state.delta), "status": status_name(state.status)})
+                        "damping": float(state.delta), "active": int(act.sum()),
+                        "active_changed": int((act != last).sum()), "status": status_name(state.status)})
+        last = act
         if verbose:
             h = history[-1]
             print(f"{h['iteration']:5d} {h['outer']:3d}  viol {h['violation']:.3e}  f {h['objective']:+.6e}  "
-                  f"stat {h['stationarity']:.2e}  mu {h['penalty']:.1e}  delta {h['damping']:.1e}  {h['status']}")
+                  f"stat {h['stationarity']:.2e}  mu {h['penalty']:.1e}  delta {h['damping']:.1e}  "
+                  f"active {h['active']} ({h['active_changed']:+d})  {h['status']}")
     return _result(problem, state, time.perf_counter() - t0), history

@@ -88,6 +88,23 @@ def test_nodewise_jacobians_equal_jacfwd(nlps, formulation):
     np.testing.assert_allclose(c, e_ref, atol=1e-13 * float(jnp.max(jnp.abs(e_ref))))
     np.testing.assert_allclose(g, i_ref, atol=1e-13 * float(jnp.max(jnp.abs(i_ref))))
     np.testing.assert_array_equal(nlp.residual_jac(z, p), jax.jacfwd(nlp.residual)(z, p))
+    # The block structure the solver assembles J^T W J from: every row in one group, and the
+    # reference Jacobian exactly zero outside each group's columns; the blockwise Gram equals
+    # the dense one to round-off (the same products summed in another order).
+    st = nlp.jacobian_structure()
+    w = np.random.default_rng(2).random(Jc.shape[0])
+    for J, packed, ww in ((np.asarray(Jc_ref), st.eq, w), (np.asarray(Jg_ref), st.ineq, np.ones(Jg.shape[0]))):
+        rows, rmask, cols, cmask = packed
+        count = np.zeros(J.shape[0], int)
+        inside = np.zeros(J.shape, bool)
+        for r, rm, cc, cm in zip(rows, rmask, cols, cmask):
+            count[r[rm]] += 1
+            inside[np.ix_(r[rm], cc[cm])] = True
+        np.testing.assert_array_equal(count, 1)
+        assert np.all(J[~inside] == 0.0), f"{formulation}: nonzero Jacobian entries outside the declared structure"
+        dense = J.T @ (ww[:, None] * J)
+        blockwise = np.asarray(st.gram(jnp.asarray(J), jnp.asarray(ww), packed, J.shape[1]))
+        assert np.max(np.abs(blockwise - dense)) <= JAC_RTOL * np.max(np.abs(dense))
 
 
 def _close(name, a, b):

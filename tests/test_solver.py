@@ -14,6 +14,11 @@ from qdz.solver import Options, Status, solve, solve_with_history, status_name
 #: for these small problems), so optima are checked to 1e-6, a hundred times that.
 Z_TOL = 1e-6
 OPTS = Options()
+#: The known-optima problems are solved to a stationarity below Z_TOL: a point stationary to tol
+#: lies within about tol / (smallest reduced-Hessian eigenvalue) of the optimum, and for HS071 that
+#: is ~4 tol (a solve at the default 1e-6 stops 3.5e-6 from x*), so 1e-7 puts it ~4e-7 away.  Much
+#: tighter is not resolvable: the merit's decrease, ~tol^2, must exceed its round-off, ~1e-16 |f|.
+KNOWN_OPTS = Options(tol_stationarity=1e-7)
 #: A lane solved inside a vmapped batch against the same problem alone: the same iterations (checked
 #: exactly), but batched kernels may round differently.  The last steps are limited by the
 #: tolerances (the iterate is accurate to ~Z_TOL, a few 1e-7 off the optimum in the last lane) and a
@@ -52,7 +57,7 @@ def _solve(name, mode):
     kwargs, z0, _ = PROBLEMS[name]
     kwargs = dict(kwargs)
     objective = kwargs.pop("objective")
-    fn = lambda z: solve(objective, z, **kwargs)
+    fn = lambda z: solve(objective, z, options=KNOWN_OPTS, **kwargs)
     if mode == "vmap":  # a batch of three copies; every lane must solve
         res = jax.jit(jax.vmap(fn))(jnp.tile(jnp.asarray(z0), (3, 1)))
         assert np.all(np.asarray(res.status) == res.status[0])
