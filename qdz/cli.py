@@ -152,6 +152,14 @@ def cmd_reproduce(args) -> int:
     return 0 if ok else 1
 
 
+def cmd_bench(args) -> int:
+    """Measure gait generation speed (qdz against IPOPT, formulations, cold start, nodes, batch)."""
+    from .bench import run
+
+    run(args, "qdz bench " + " ".join(sys.argv[2:]))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="qdz", description="Rapid quadruped gait generation by decomposition into two bipeds (Ma & Ames, ICRA 2020).")
@@ -205,6 +213,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true", help="replace existing results in --out")
     _cache_args(p)
     p.set_defaults(func=cmd_reproduce)
+
+    from .bench import add_arguments
+
+    p = sub.add_parser("bench", help="measure gait generation speed (optionally appended to BENCHMARKS.md)",
+                       description=cmd_bench.__doc__)
+    add_arguments(p)
+    _cache_args(p)
+    p.set_defaults(func=cmd_bench)
     return parser
 
 

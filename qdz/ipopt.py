@@ -13,6 +13,7 @@ The same tolerances are used as in :class:`qdz.solver.Options`: IPOPT's ``constr
 
 from __future__ import annotations
 
+import functools
 import time
 
 import jax
@@ -47,7 +48,8 @@ def solve_ipopt(objective, z0, *, residual=None, eq=None, ineq=None, lower=None,
 
     Returns a dict: z, objective, max_violation, iterations, status ('SUCCESS' or IPOPT's
     message), ipopt_status (its code), converged, wall_time (s, derivatives compiled beforehand),
-    compile_time (s).
+    compile_time (s: compiling the derivatives, on the first solve of these functions in the
+    process, and probing their sparsity).
     """
     try:
         import cyipopt
@@ -60,54 +62,17 @@ def solve_ipopt(objective, z0, *, residual=None, eq=None, ineq=None, lower=None,
         raise ValueError("give exactly one of objective and residual")
     z0 = np.asarray(z0, float)
     n = z0.size
-    f = (lambda z: 0.5 * jnp.sum(residual(z, params) ** 2)) if residual is not None else (lambda z: objective(z, params))
-    if "constraints" in jac:
-        def cons(z):
-            c, g = jac["constraints"](z, params)
-            return jnp.concatenate([c, g])
-        c0, g0 = jax.eval_shape(lambda z: jac["constraints"](z, params), z0)
-        m_e, m_i = c0.shape[0], g0.shape[0]
-    else:
-        parts = ([lambda z: eq(z, params)] if eq is not None else []) + \
-            ([lambda z: ineq(z, params)] if ineq is not None else [])
-        m_e = int(np.size(eq(z0, params))) if eq is not None else 0
-        m_i = int(np.size(ineq(z0, params))) if ineq is not None else 0
-
-        def cons(z):
-            return jnp.concatenate([p(z) for p in parts]) if parts else jnp.zeros(0)
-    m = m_e + m_i
-
-    if "constraints_jac" in jac:
-        def cons_jac(z):
-            _, _, Jc, Jg = jac["constraints_jac"](z, params)
-            return jnp.concatenate([Jc, Jg])
-    else:
-        cons_jac = jax.jacfwd(cons)
-
-    if residual is not None:
-        def hess_f(z):
-            Jr = jac["residual"](z, params) if "residual" in jac else jax.jacfwd(lambda x: residual(x, params))(z)
-            return Jr.T @ Jr
-    else:
-        hess_f = jax.hessian(f)
-
-    def hess_lagrangian(z, sigma, lam):
-        H = sigma * hess_f(z)
-        if m == 0:
-            return H
-        if "lagrangian_hessian" in jac:
-            return H + jac["lagrangian_hessian"](z, params, lam[:m_e], lam[m_e:])
-        return H + jax.hessian(lambda x: lam @ cons(x))(z)
-
-    t0 = time.perf_counter()
-    f_j = jax.jit(f)
-    grad_j = jax.jit(jax.grad(f))
-    cons_j = jax.jit(cons)
-    jac_j = jax.jit(cons_jac)
     if hessian not in ("exact", "limited-memory"):
         raise ValueError(f"hessian must be 'exact' or 'limited-memory', got {hessian!r}")
     exact = hessian == "exact"
-    hess_j = jax.jit(hess_lagrangian)
+    t0 = time.perf_counter()
+    fns, (m_e, m_i) = _callbacks(objective, residual, eq, ineq, jac, z0, params)
+    m = m_e + m_i
+    f_j, grad_j, cons_j, jac_j = (functools.partial(_call, fn, params) for fn in fns[:4])
+
+    def hess_j(z, sigma, lam):
+        return fns[4](z, params, sigma, lam)
+
     rng = np.random.default_rng(0)
     probes = [z0] + [z0 + rng.normal(scale=0.1, size=n) * (1 + np.abs(z0)) for _ in range(2)]
     lam_probe = rng.normal(size=m)
@@ -175,6 +140,66 @@ def solve_ipopt(objective, z0, *, residual=None, eq=None, ineq=None, lower=None,
             "iterations": problem.iterations,
             "status": "SUCCESS" if ok else _text(info["status_msg"]), "ipopt_status": int(info["status"]), "converged": ok,
             "wall_time": wall, "compile_time": compile_time}
+
+
+#: Jitted callbacks per problem (its functions and hooks), so that repeated solves of one NLP, or of
+#: specs that differ only in params, compile once per process.
+_CALLBACKS: dict = {}
+
+
+def _call(fn, params, z):
+    return fn(z, params)
+
+
+def _callbacks(objective, residual, eq, ineq, jac, z0, params):
+    """((f, grad f, constraints, their Jacobian, Lagrangian Hessian), (m_e, m_i)), jitted, with
+    params an argument."""
+    key = (objective, residual, eq, ineq, tuple(sorted(jac.items(), key=lambda kv: kv[0])))
+    if key in _CALLBACKS:
+        return _CALLBACKS[key]
+
+    def f(z, params):
+        return 0.5 * jnp.sum(residual(z, params) ** 2) if residual is not None else objective(z, params)
+
+    if "constraints" in jac:
+        def cons(z, params):
+            c, g = jac["constraints"](z, params)
+            return jnp.concatenate([c, g])
+        c0, g0 = jax.eval_shape(lambda z: jac["constraints"](z, params), z0)
+        m_e, m_i = c0.shape[0], g0.shape[0]
+    else:
+        m_e = int(np.size(eq(z0, params))) if eq is not None else 0
+        m_i = int(np.size(ineq(z0, params))) if ineq is not None else 0
+
+        def cons(z, params):
+            parts = ([eq(z, params)] if eq is not None else []) + ([ineq(z, params)] if ineq is not None else [])
+            return jnp.concatenate(parts) if parts else jnp.zeros(0)
+    m = m_e + m_i
+
+    if "constraints_jac" in jac:
+        def cons_jac(z, params):
+            _, _, Jc, Jg = jac["constraints_jac"](z, params)
+            return jnp.concatenate([Jc, Jg])
+    else:
+        cons_jac = jax.jacfwd(cons)
+
+    def hess_f(z, params):
+        if residual is None:
+            return jax.hessian(f)(z, params)
+        Jr = jac["residual"](z, params) if "residual" in jac else jax.jacfwd(residual)(z, params)
+        return Jr.T @ Jr
+
+    def hess_lagrangian(z, params, sigma, lam):
+        H = sigma * hess_f(z, params)
+        if m == 0:
+            return H
+        if "lagrangian_hessian" in jac:
+            return H + jac["lagrangian_hessian"](z, params, lam[:m_e], lam[m_e:])
+        return H + jax.hessian(lambda x: lam @ cons(x, params))(z)
+
+    out = ((jax.jit(f), jax.jit(jax.grad(f)), jax.jit(cons), jax.jit(cons_jac), jax.jit(hess_lagrangian)), (m_e, m_i))
+    _CALLBACKS[key] = out
+    return out
 
 
 def _text(msg) -> str:

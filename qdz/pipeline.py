@@ -150,6 +150,30 @@ def _qdz_program(nlp: GaitNLP, z0, p, options: Options):
     return compiled, time.perf_counter() - t0
 
 
+def batch_program(nlp: GaitNLP, z0, params, options: Options):
+    """The compiled, vmapped solve of a batch of problems of this NLP, (z0 (B, size), params with
+    a leading batch axis B) -> a Result with a leading axis B, and the compile time it took.
+    Cached per process by the NLP's static choices, the static options and the batch shape."""
+    import jax
+
+    from .solver import solve
+
+    key = ("batch", id(nlp.robot), nlp.formulation.name, nlp.n_nodes, nlp.degree, jax.tree.structure(options),
+           tuple(z0.shape))
+    if key in _COMPILED:
+        return _COMPILED[key], 0.0
+
+    def one(z0, p, options):
+        lo, hi = nlp.bounds(p)
+        return solve(None, z0, residual=nlp.residual, eq=nlp.eq, ineq=nlp.ineq, lower=lo, upper=hi, params=p,
+                     options=options, jac=nlp.jacobians(), typical=nlp.typical_scale(z0))
+
+    t0 = time.perf_counter()
+    compiled = jax.jit(jax.vmap(one, in_axes=(0, 0, None))).lower(z0, params, options).compile()
+    _COMPILED[key] = compiled
+    return compiled, time.perf_counter() - t0
+
+
 def nlp_for(spec: GaitSpec, robot: Robot | None = None) -> GaitNLP:
     robot = robot or robot_for(spec)
     key = (id(robot), spec.formulation, spec.nodes, spec.bezier_degree)

@@ -54,6 +54,13 @@ DEFAULTS = {"nodes": 11, "speed": 0.0, "torque_limit": 50.0, "friction": 0.6, "b
 _REQUIRED = {"robot", "clearance"}
 _OPTIONAL = {"name", "description", "formulation", "nodes", "frequency", "period", "speed", "torque_limit",
              "friction", "bezier_degree", "solver"}
+#: Solver options for gait specs where they differ from :class:`qdz.solver.Options` (a spec's own
+#: ``solver:`` section overrides these).  tol_stationarity 1e-4: the cost of eq. (21), the base
+#: velocity, is flat along most of the feasible set, so the last decades of stationarity buy
+#: little: on gait 1, tightening 1e-4 to 1e-5 took 100 more iterations and lowered the cost by 1.5 %
+#: (BENCHMARKS.md).  It is still ten times tighter than the paper's own solver: FROST runs IPOPT
+#: at tol 1e-3.  The violation tolerance stays at 1e-8 (the physics must be exact).
+GAIT_SOLVER_DEFAULTS = {"tol_stationarity": 1e-4}
 #: Options fields a spec may set, with their types.
 _SOLVER_FIELDS = {f.name: f.type for f in dataclasses.fields(Options)}
 
@@ -110,8 +117,9 @@ class GaitSpec:
                           speed=f(self.speed), torque_limit=f(self.torque_limit), friction=f(self.friction))
 
     def options(self, **overrides) -> Options:
-        """The solver options: defaults, then the spec's ``solver`` section, then ``overrides``."""
-        return Options(**{**dict(self.solver), **overrides})
+        """The solver options: :data:`GAIT_SOLVER_DEFAULTS` over :class:`Options`' defaults, then the
+        spec's ``solver`` section, then ``overrides``."""
+        return Options(**{**GAIT_SOLVER_DEFAULTS, **dict(self.solver), **overrides})
 
     @property
     def frequency(self) -> tuple[float, float]:

@@ -14,7 +14,7 @@ import pytest
 from qdz import ipopt
 from qdz.solver import solve
 
-from test_solver import PROBLEMS, Z_TOL
+from test_solver import KNOWN_OPTS, PROBLEMS, Z_TOL
 
 if not ipopt.available():
     if os.environ.get("QDZ_REQUIRE_IPOPT"):
@@ -27,8 +27,8 @@ def test_agrees_with_ipopt(name):
     kwargs, z0, known = PROBLEMS[name]
     kwargs = dict(kwargs)
     objective = kwargs.pop("objective")
-    ours = solve(objective, jnp.asarray(z0), **kwargs)
-    theirs = ipopt.solve_ipopt(objective, z0, **kwargs)
+    ours = solve(objective, jnp.asarray(z0), options=KNOWN_OPTS, **kwargs)
+    theirs = ipopt.solve_ipopt(objective, z0, options=KNOWN_OPTS, **kwargs)
     assert theirs["converged"], theirs["status"]
     assert ours.status_name() == "SUCCESS"
     # Both stop within their tolerances of the same regular optimum.
