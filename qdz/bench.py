@@ -93,7 +93,7 @@ def _warm_qdz(spec, repeat: int, options=None):
     nlp = nlp_for(spec, robot_for(spec))
     p = spec.params()
     options = options or spec.options()
-    z0 = jnp.asarray(nlp.layout.ravel(initial_guess(nlp, p)), float)
+    z0 = jnp.asarray(nlp.layout.ravel(initial_guess(nlp, p, spec.standing_height)), float)
     program, compile_s = _qdz_program(nlp, z0, p, options)
     times = []
     for _ in range(repeat):
@@ -124,7 +124,7 @@ def bench_solvers(configs: Path, gaits, repeat: int, ipopt: bool = True):
                 nlp = nlp_for(spec, robot_for(spec))
                 p = spec.params()
                 options = spec.options()
-                z0 = jnp.asarray(nlp.layout.ravel(initial_guess(nlp, p)), float)
+                z0 = jnp.asarray(nlp.layout.ravel(initial_guess(nlp, p, spec.standing_height)), float)
                 lo, hi = nlp.bounds(p)
                 times = []
                 for _ in range(repeat):
@@ -210,7 +210,7 @@ def batch_problem(spec, lanes: int, spread: float = 0.1):
 
     nlp = nlp_for(spec, robot_for(spec))
     p = spec.params()
-    z0 = jnp.asarray(nlp.layout.ravel(initial_guess(nlp, p)), float)
+    z0 = jnp.asarray(nlp.layout.ravel(initial_guess(nlp, p, spec.standing_height)), float)
     factors = jnp.linspace(1.0 - spread, 1.0 + spread, lanes) if lanes > 1 else jnp.ones(1)
     params = jax.tree.map(lambda a: jnp.full(lanes, a, float), p)
     params = params.replace(clearance_min=p.clearance_min * factors, clearance_max=p.clearance_max * factors)

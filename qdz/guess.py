@@ -34,7 +34,13 @@ from .model import Robot
 from .nlp import Decomposed, GaitNLP, Variables
 from .spec import GaitParams
 
-#: Standing toe depth below the hip-pitch joint, as a fraction of the leg's reach.
+#: Standing toe depth below the hip-pitch joint, as a fraction of the leg's reach (a spec's
+#: ``standing_height`` overrides it).  The cost of eq. (21) does not fix the posture, so the guess
+#: does, and the posture decides whether a gait survives the open-loop PD law (22): at 0.8 (base
+#: 0.42 m) the solver converges on gaits 1 to 4, but gaits 3, 4 and the amble fall by roll within
+#: 2.5 s; at 0.65 (base 0.37 m) all five walk 20 s, but the solver stalls at a violation of about
+#: 6e-7 (BENCHMARKS.md, "Posture").  The paper gives no standing height.  0.8 stays the default
+#: until the solver converges at the lower posture.
 STANDING_HEIGHT = 0.8
 #: Phases sampled for the Bezier fit of the guess (a few times the degree; 21 is plenty for M <= 8).
 SAMPLES = 21
@@ -100,19 +106,22 @@ def _knee_start(robot: Robot) -> float:
     return 1.0
 
 
-def standing_pose(robot: Robot, reach: float) -> np.ndarray:
-    """q (18,) of the standing pose (see the module docstring)."""
+def standing_pose(robot: Robot, reach: float, standing_height: float | None = None) -> np.ndarray:
+    """q (18,) of the standing pose (see the module docstring); ``standing_height`` defaults to
+    :data:`STANDING_HEIGHT`."""
     kin = _Kinematics(robot)
     q = np.zeros(18)
     knee0 = _knee_start(robot)
+    depth = (STANDING_HEIGHT if standing_height is None else standing_height) * reach
     for leg in range(4):
-        q[robot.leg_slice(leg)] = kin.ik(q, leg, np.array([0.0, -STANDING_HEIGHT * reach]), knee0)
+        q[robot.leg_slice(leg)] = kin.ik(q, leg, np.array([0.0, -depth]), knee0)
     q[2] = -min(kin.toe(q, leg)[2] for leg in range(4))
     return q
 
 
-def initial_guess(nlp: GaitNLP, p: GaitParams) -> Variables:
-    """The initial guess for ``nlp`` at the spec numbers ``p`` (one spec, not a batch)."""
+def initial_guess(nlp: GaitNLP, p: GaitParams, standing_height: float | None = None) -> Variables:
+    """The initial guess for ``nlp`` at the spec numbers ``p`` (one spec, not a batch), standing
+    ``standing_height`` (a fraction of the leg's reach; default :data:`STANDING_HEIGHT`) deep."""
     robot = nlp.robot
     f = nlp.formulation
     pp = jax.tree.map(float, p)
@@ -120,8 +129,9 @@ def initial_guess(nlp: GaitNLP, p: GaitParams) -> Variables:
     c = 0.5 * (pp.clearance_min + pp.clearance_max)
     v = pp.speed
     kin = _Kinematics(robot)
-    q_stand = standing_pose(robot, nlp.reach)
-    depth = STANDING_HEIGHT * nlp.reach
+    height = STANDING_HEIGHT if standing_height is None else standing_height
+    q_stand = standing_pose(robot, nlp.reach, height)
+    depth = height * nlp.reach
     knee0 = _knee_start(robot)
 
     # Front biped's joints over the step: leg 0 swings, leg 2 stands; the rear legs mirror them.

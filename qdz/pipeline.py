@@ -202,7 +202,7 @@ def solve_spec(spec: GaitSpec, *, solver: str = "qdz", options: Options | None =
     p = spec.params()
     options = options or spec.options()
     if z0 is None:
-        z0 = nlp.layout.ravel(initial_guess(nlp, p))
+        z0 = nlp.layout.ravel(initial_guess(nlp, p, spec.standing_height))
     z0 = jnp.asarray(z0, float)
     if solver == "qdz":
         program, compile_s = _qdz_program(nlp, z0, p, options)

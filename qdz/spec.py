@@ -14,6 +14,7 @@ A spec (``configs/paper/*.yaml``)::
     torque_limit: 50.0              # |u| bound for every joint, N m; default 50 (the paper's)
     friction: 0.6                   # friction coefficient of the pyramid; default 0.6
     bezier_degree: 5                # degree M of the virtual-constraint polynomials; default 5
+    standing_height: 0.8            # initial guess: toe depth below the hip, fraction of the leg's reach
     solver: {tol_violation: 1.0e-8} # optional overrides of qdz.solver.Options
 
 ``frequency`` is the gait-cycle (stride) frequency: one cycle of the periodic gait is two steps, the
@@ -50,10 +51,10 @@ FORMULATIONS = ("decomposed", "full")
 #: Steps in one cycle of the gait: the NLP's step and its relabeled mirror (frequency = 1 / (2 T)).
 STEPS_PER_CYCLE = 2
 DEFAULTS = {"nodes": 11, "speed": 0.0, "torque_limit": 50.0, "friction": 0.6, "bezier_degree": 5,
-            "formulation": "decomposed"}
+            "formulation": "decomposed", "standing_height": None}
 _REQUIRED = {"robot", "clearance"}
 _OPTIONAL = {"name", "description", "formulation", "nodes", "frequency", "period", "speed", "torque_limit",
-             "friction", "bezier_degree", "solver"}
+             "friction", "bezier_degree", "standing_height", "solver"}
 #: Solver options for gait specs where they differ from :class:`qdz.solver.Options` (a spec's own
 #: ``solver:`` section overrides these).  tol_stationarity 1e-4: the cost of eq. (21), the base
 #: velocity, is flat along most of the feasible set, so the last decades of stationarity buy
@@ -107,6 +108,7 @@ class GaitSpec:
     torque_limit: float = DEFAULTS["torque_limit"]
     friction: float = DEFAULTS["friction"]
     bezier_degree: int = DEFAULTS["bezier_degree"]
+    standing_height: float | None = None
     description: str = ""
     solver: tuple[tuple[str, Any], ...] = ()
 
@@ -209,11 +211,16 @@ def load_spec(path: str | os.PathLike) -> GaitSpec:
     torque = _number(path, "torque_limit", data.get("torque_limit", DEFAULTS["torque_limit"]), positive=True)
     friction = _number(path, "friction", data.get("friction", DEFAULTS["friction"]), positive=True)
     solver = _solver_options(path, data.get("solver", {}))
+    standing = data.get("standing_height")
+    if standing is not None:
+        standing = _number(path, "standing_height", standing, positive=True)
+        if not standing < 1.0:
+            raise InputError(path, "standing_height", standing, "must be below 1 (a fraction of the leg's reach)")
 
     spec = GaitSpec(file=path, name=name, robot=robot, formulation=formulation, nodes=nodes,
                     period_min=period[0], period_max=period[1], clearance_min=clearance[0],
                     clearance_max=clearance[1], speed=speed, torque_limit=torque, friction=friction,
-                    bezier_degree=degree, description=description, solver=solver)
+                    bezier_degree=degree, standing_height=standing, description=description, solver=solver)
     _check_consistency(spec)
     return spec
 

@@ -44,6 +44,8 @@ def test_defaults_and_ranges(tmp_path):
                            base="robot: {robot}\nperiod: {{min: 0.3, max: 0.5}}\nclearance: {{min: 0.05, max: 0.2}}\n"))
     assert (spec.period_min, spec.period_max, spec.clearance_min, spec.clearance_max) == (0.3, 0.5, 0.05, 0.2)
     assert spec.options().max_iter == 50 and spec.options().tol_violation == 1e-9
+    assert spec.options().tol_stationarity == 1e-4  # the gait default under the file's overrides
+    assert spec.standing_height is None and load_spec(_spec(tmp_path, "standing_height: 0.6\n")).standing_height == 0.6
     p = spec.params()
     assert float(p.period_max) == 0.5 and float(p.speed) == 0.2
 
@@ -57,6 +59,8 @@ def test_defaults_and_ranges(tmp_path):
     ("torque_limit: '50'\n", BASE, "torque_limit", "number"),
     ("formulation: hybrid\n", BASE, "formulation", "one of"),
     ("bezier_degree: 2\n", BASE, "bezier_degree", "at least 3"),
+    ("standing_height: 1.2\n", BASE, "standing_height", "below 1"),
+    ("standing_height: 0\n", BASE, "standing_height", "positive"),
     ("solver: {max_iters: 5}\n", BASE, "solver.max_iters", "unknown key"),
     ("solver: {max_iter: 0}\n", BASE, "solver.max_iter", "at least 1"),
     ("speed: .nan\n", BASE, "speed", "finite"),
