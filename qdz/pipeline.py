@@ -130,36 +130,24 @@ def robot_for(spec: GaitSpec) -> Robot:
 
 def _qdz_program(nlp: GaitNLP, z0, p, options: Options):
     """The compiled solve for this NLP and these static options, and the compile time it took."""
-    import jax
-
-    from .solver import solve
-
-    # The static options (iteration caps, curvature, damping) are the options' tree structure.
-    key = (id(nlp.robot), nlp.formulation.name, nlp.n_nodes, nlp.degree, jax.tree.structure(options))
-    if key in _COMPILED:
-        return _COMPILED[key], 0.0
-
-    def run(z0, p, options):
-        lo, hi = nlp.bounds(p)
-        return solve(None, z0, residual=nlp.residual, eq=nlp.eq, ineq=nlp.ineq, lower=lo, upper=hi, params=p,
-                     options=options, jac=nlp.jacobians(), typical=nlp.typical_scale(z0))
-
-    t0 = time.perf_counter()
-    compiled = jax.jit(run).lower(z0, p, options).compile()
-    _COMPILED[key] = compiled
-    return compiled, time.perf_counter() - t0
+    return _program(nlp, z0, p, options, batched=False)
 
 
 def batch_program(nlp: GaitNLP, z0, params, options: Options):
     """The compiled, vmapped solve of a batch of problems of this NLP, (z0 (B, size), params with
     a leading batch axis B) -> a Result with a leading axis B, and the compile time it took.
     Cached per process by the NLP's static choices, the static options and the batch shape."""
+    return _program(nlp, z0, params, options, batched=True)
+
+
+def _program(nlp: GaitNLP, z0, p, options: Options, batched: bool):
     import jax
 
     from .solver import solve
 
-    key = ("batch", id(nlp.robot), nlp.formulation.name, nlp.n_nodes, nlp.degree, jax.tree.structure(options),
-           tuple(z0.shape))
+    # The static options (iteration caps, curvature, damping) are the options' tree structure.
+    key = (batched, id(nlp.robot), nlp.formulation.name, nlp.n_nodes, nlp.degree, jax.tree.structure(options),
+           tuple(z0.shape) if batched else None)
     if key in _COMPILED:
         return _COMPILED[key], 0.0
 
@@ -168,8 +156,9 @@ def batch_program(nlp: GaitNLP, z0, params, options: Options):
         return solve(None, z0, residual=nlp.residual, eq=nlp.eq, ineq=nlp.ineq, lower=lo, upper=hi, params=p,
                      options=options, jac=nlp.jacobians(), typical=nlp.typical_scale(z0))
 
+    fn = jax.vmap(one, in_axes=(0, 0, None)) if batched else one
     t0 = time.perf_counter()
-    compiled = jax.jit(jax.vmap(one, in_axes=(0, 0, None))).lower(z0, params, options).compile()
+    compiled = jax.jit(fn).lower(z0, p, options).compile()
     _COMPILED[key] = compiled
     return compiled, time.perf_counter() - t0
 

@@ -23,6 +23,12 @@ def test_help_lists_subcommands(capsys):
     assert "check-model" in out
 
 
+def test_bench_refuses_an_unknown_section(capsys):
+    assert main(["bench", "--sections", "solvers,warp", "--no-cache"]) == 2
+    err = capsys.readouterr().err
+    assert "--sections" in err and "warp" in err
+
+
 def test_check_model_passes_on_vision60(capsys):
     assert main(["check-model", str(VISION60), "--states", "2", "--json", "--no-cache"]) == 0
     report = json.loads(capsys.readouterr().out)
