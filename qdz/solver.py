@@ -128,8 +128,6 @@ class Options:
     max_outer: int = struct.field(pytree_node=False, default=40)
     max_tries: int = struct.field(pytree_node=False, default=8)
     curvature: str = struct.field(pytree_node=False, default="gauss-newton")
-    row_scaling: bool = struct.field(pytree_node=False, default=False)
-    damping: str = struct.field(pytree_node=False, default="floor")
     feasibility_first: bool = struct.field(pytree_node=False, default=True)
 
 
@@ -154,8 +152,6 @@ class State:
       outer: () int, outer iterations done.
       iterations: () int, LM iterations done in total.
       status: () int, a :class:`Status` code (RUNNING until done).
-      scale_eq: (m_e,) row scales of the equalities (see :func:`row_scales`).
-      scale_ineq: (m_i + 2 n,) row scales of the inequalities; 1 for the bounds.
       phase: () int, 0 while finding a feasible point (objective left out), 1 after.
     """
 
@@ -175,8 +171,6 @@ class State:
     outer: jax.Array
     iterations: jax.Array
     status: jax.Array
-    scale_eq: jax.Array
-    scale_ineq: jax.Array
     phase: jax.Array
 
 
@@ -339,9 +333,9 @@ class _Problem:
         return c, gi, Jc, Jg
 
     # -- the augmented merit ------------------------------------------------------------------
-    def merit(self, z, lam, nu, mu, mask, se, si, wf=1.0):
+    def merit(self, z, lam, nu, mu, mask, wf=1.0):
         c, g = self.cg(z)
-        return _merit(wf * self.f(z), se * c, si * g, lam, nu, mu, mask)
+        return _merit(wf * self.f(z), c, g, lam, nu, mu, mask)
 
     def constraint_curvature(self, z, w_eq, w_ineq):
         """Hessian of w_eq . c(z) + w_ineq . g_ineq(z) (the bounds are linear)."""
@@ -349,7 +343,7 @@ class _Problem:
             return self.lagrangian_hessian(z, self.params, w_eq, w_ineq)
         return jax.hessian(lambda x: w_eq @ self.c(x) + w_ineq @ self._ineq(x))(z)
 
-    def linearize(self, z, lam, nu, mu, mask, se, si, curvature="gauss-newton", tol_violation=0.0, wf=1.0):
+    def linearize(self, z, lam, nu, mu, mask, curvature="gauss-newton", tol_violation=0.0, wf=1.0):
         """Merit, its gradient and curvature, and the pieces for termination at z.
 
         The bounds' rows of J_g are -I (lower) and +I (upper): their contributions to the gradient
@@ -357,12 +351,9 @@ class _Problem:
         weighs the objective in the merit and the step (0 in the feasibility phase); the
         stationarity is always that of the true Lagrangian."""
         n = z.size
-        c_u, gi_u, Jc_u, Jgi_u = self.linear_constraints(z)
-        g_u = jnp.concatenate([gi_u, self.bound_g(z)])
-        mi = gi_u.shape[0]
-        # The solver works on the scaled rows; violation and certificate are in the user's units.
-        c, gi, Jc, Jgi = se * c_u, si[:mi] * gi_u, se[:, None] * Jc_u, si[:mi, None] * Jgi_u
+        c, gi, Jc, Jgi = self.linear_constraints(z)
         g = jnp.concatenate([gi, self.bound_g(z)])
+        mi = gi.shape[0]
         active = mask & (g + nu / mu > 0)
         lam_new = lam + mu * c
         nu_new = jnp.where(active, nu + mu * g, 0.0)
@@ -400,7 +391,7 @@ class _Problem:
             H = H + mu * (Jc.T @ Jc + Ja.T @ Ja + jnp.diag(bound_diag))
         constraint_grad = Jc.T @ lam_new + jg_t(nu_new)
         grad = wf * grad_f + constraint_grad
-        viol = _violation(c_u, g_u, mask)
+        viol = _violation(c, g, mask)
         finite = finite & jnp.all(jnp.isfinite(c)) & jnp.all(jnp.isfinite(g)) & jnp.all(jnp.isfinite(Jc)) \
             & jnp.all(jnp.isfinite(Jgi))
         gscale = jnp.maximum(1.0, jnp.max(jnp.abs(grad_f), initial=0.0))
@@ -408,10 +399,9 @@ class _Problem:
         ls_lam, ls_nu = jnp.zeros_like(c), jnp.zeros_like(g)
         if Jc.shape[0] + mi > 0:
             def certify():
-                cert, lam_ls, nu_ls = _ls_multipliers(grad_f, Jc_u, Jgi_u, gi_u, z, self.lower, self.upper,
+                cert, lam_ls, nu_ls = _ls_multipliers(grad_f, Jc, Jgi, gi, z, self.lower, self.upper,
                                                       ACTIVE_FACTOR * tol_violation)
-                # In the solver's (scaled) rows.
-                return cert / gscale, lam_ls / se, nu_ls / si
+                return cert / gscale, lam_ls, nu_ls
 
             def skip():
                 return jnp.asarray(jnp.inf, z.dtype), ls_lam, ls_nu
@@ -488,29 +478,6 @@ def _ls_multipliers(grad_f, Jc, Jgi, gi, z, lower, upper, act_tol):
     return (jnp.where(ok, out, jnp.inf), jnp.where(ok, lam[:me], 0.0), jnp.where(ok, nu, 0.0))
 
 
-#: Row scaling: each constraint row is divided by the largest entry of its gradient at z0, clipped to
-#: [1 / ROW_SCALE_MAX, ROW_SCALE_MAX] (a row with no gradient keeps scale 1).
-ROW_SCALE_MAX = 1e4
-#: Marquardt damping: the LM step damps each variable by its curvature H_ii (scale-invariant),
-#: floored at this fraction of the largest so that a variable without curvature is still damped.
-MARQUARDT_FLOOR = 1e-16
-
-
-def row_scales(problem: _Problem, z0):
-    """(scale_eq (m_e,), scale_ineq (m_i + 2 n,)): 1 / max_j |dc_i/dz_j| at z0 per row (bounds 1),
-    clipped to [1/ROW_SCALE_MAX, ROW_SCALE_MAX]: equilibrated rows, so that the penalty weighs
-    every constraint in comparable units whatever units its residual has (the gait NLP's rows
-    span 1e-3 to 5e3 in gradient)."""
-    _, gi, Jc, Jgi = problem.linear_constraints(z0)
-
-    def scale(J):
-        m = jnp.max(jnp.abs(J), axis=1, initial=0.0)
-        return jnp.where(m > 0, jnp.clip(1.0 / jnp.where(m > 0, m, 1.0), 1.0 / ROW_SCALE_MAX, ROW_SCALE_MAX), 1.0)
-
-    n = z0.size
-    return scale(Jc), jnp.concatenate([scale(Jgi), jnp.ones(2 * n, z0.dtype)])
-
-
 def init(problem: _Problem, z0, options: Options) -> State:
     """The initial state at z0 (multipliers zero, penalty mu0).  Only values are computed here;
     the first :func:`step` linearizes."""
@@ -523,11 +490,6 @@ def init(problem: _Problem, z0, options: Options) -> State:
     mu = jnp.asarray(options.mu0, z0.dtype)
     viol = _violation(c, g, mask)
     finite = jnp.isfinite(f) & jnp.all(jnp.isfinite(c)) & jnp.all(jnp.isfinite(g))
-    if options.row_scaling:
-        se, si = row_scales(problem, z0)
-        finite = finite & jnp.all(jnp.isfinite(se)) & jnp.all(jnp.isfinite(si))
-    else:
-        se, si = jnp.ones_like(c), jnp.ones_like(g)
     status = jnp.where(finite, Status.RUNNING, Status.NONFINITE)
     zero = jnp.zeros((), jnp.int32)
     return State(z=z0, lam=lam, nu=nu, mu=mu, delta=jnp.asarray(options.delta0, z0.dtype),
@@ -535,7 +497,7 @@ def init(problem: _Problem, z0, options: Options) -> State:
                  violation=viol, violation_ref=jnp.asarray(jnp.inf, z0.dtype), objective=f,
                  stationarity=jnp.asarray(jnp.inf, z0.dtype),
                  accepted=jnp.asarray(False), inner=zero, outer=zero, iterations=zero,
-                 status=jnp.asarray(status, jnp.int32), scale_eq=se, scale_ineq=si,
+                 status=jnp.asarray(status, jnp.int32),
                  phase=jnp.asarray(0 if options.feasibility_first else 1, jnp.int32))
 
 
@@ -544,23 +506,20 @@ def step(problem: _Problem, state: State, options: Options) -> State:
     s = state
     mask = problem.gmask(s.z)
     wf = (s.phase == 1).astype(s.z.dtype)
-    lin = problem.linearize(s.z, s.lam, s.nu, s.mu, mask, s.scale_eq, s.scale_ineq, options.curvature,
+    lin = problem.linearize(s.z, s.lam, s.nu, s.mu, mask, options.curvature,
                             options.tol_violation, wf)
     grad, H = lin["grad"], lin["H"]
 
     # ---- LM step, retried with more damping until accepted (at most max_tries) ----------------
     dH = jnp.abs(jnp.diag(H))
-    if options.damping == "marquardt":
-        scale = jnp.maximum(dH, MARQUARDT_FLOOR * jnp.max(dH, initial=0.0)) + 1e-300
-    else:
-        scale = jnp.maximum(dH, 1.0 / problem.typical ** 2)
+    scale = jnp.maximum(dH, 1.0 / problem.typical ** 2)
 
     def attempt(delta):
         L, _ = jax.scipy.linalg.cho_factor(H + delta * jnp.diag(scale), lower=True)
         dz = -jax.scipy.linalg.cho_solve((L, True), grad)
         factor_ok = jnp.all(jnp.isfinite(dz))
         dz = jnp.where(factor_ok, dz, 0.0)
-        merit_trial = problem.merit(s.z + dz, s.lam, s.nu, s.mu, mask, s.scale_eq, s.scale_ineq, wf)
+        merit_trial = problem.merit(s.z + dz, s.lam, s.nu, s.mu, mask, wf)
         predicted = -(grad @ dz + 0.5 * dz @ H @ dz)
         rho = (lin["merit"] - merit_trial) / jnp.where(predicted > 0, predicted, jnp.inf)
         accept = factor_ok & jnp.isfinite(merit_trial) & (predicted > 0) & (rho > 1e-4)
@@ -648,7 +607,7 @@ def _result(problem: _Problem, s: State, wall_time) -> Result:
     c, g = problem.cg(s.z)
     viol = _violation(c, g, mask)
     return Result(z=s.z, objective=problem.f(s.z), max_violation=viol, stationarity=s.stationarity,
-                  multipliers_eq=s.lam * s.scale_eq, multipliers_ineq=s.nu * s.scale_ineq,
+                  multipliers_eq=s.lam, multipliers_ineq=s.nu,
                   iterations=s.iterations, outer_iterations=s.outer,
                   penalty=s.mu, status=s.status, converged=s.status == Status.SUCCESS,
                   wall_time=jnp.asarray(wall_time, s.z.dtype))
@@ -733,7 +692,7 @@ def solve_with_history(objective, z0, *, verbose: bool = False, **kwargs) -> tup
     state = jax.device_put(init(problem, z0, options), jax.devices()[0])
     @jax.jit
     def active_set(s):
-        g = s.scale_ineq * problem.g(s.z)
+        g = problem.g(s.z)
         return problem.gmask(s.z) & (g + s.nu / s.mu > 0)
 
     history = []
