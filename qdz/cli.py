@@ -160,6 +160,52 @@ def cmd_bench(args) -> int:
     return 0
 
 
+def cmd_sweep(args) -> int:
+    """Solve a grid of gaits (a sweep config) as vmapped batches into a resumable gait library."""
+    from .sweep import load_sweep, summary_text, sweep
+
+    cfg = load_sweep(args.config)
+    if args.batch_size is not None and args.batch_size < 1:
+        raise InputError(None, "--batch-size", args.batch_size, "must be at least 1")
+    import jax
+
+    print(f"sweep {cfg.name}: {cfg.size} points ({' x '.join(f'{len(v)} {a}' for a, v in cfg.axes)}) on "
+          f"{jax.device_count()} {jax.default_backend()} device(s); the first batch compiles (minutes without "
+          f"the compilation cache) ...", file=sys.stderr, flush=True)
+    rep = sweep(cfg, args.out, batch_size=args.batch_size, progress=not args.no_progress)
+    print(f"solved     {rep.solved} now ({rep.skipped} finished before) in {rep.batches} batches of {rep.lanes} "
+          f"lanes on {rep.devices} device(s): solve {rep.solve_s:.1f} s, compile {rep.compile_s:.1f} s")
+    print(summary_text(args.out))
+    return 0
+
+
+def cmd_library(args) -> int:
+    """Summarise a gait library and draw its heat maps."""
+    from .sweep import heatmaps, summary, summary_text
+
+    if args.json:
+        print(json.dumps(summary(args.lib), indent=2))
+    else:
+        print(summary_text(args.lib))
+    if not args.no_plots:
+        for name, path in heatmaps(args.lib).items():
+            if not args.json:
+                print(f"figure     {path}")
+    return 0
+
+
+def cmd_replay_library(args) -> int:
+    """Replay every converged gait of a library in MuJoCo (parallel processes); record survival."""
+    from .sweep import replay_library, summary_text
+
+    if args.workers is not None and args.workers < 1:
+        raise InputError(None, "--workers", args.workers, "must be at least 1")
+    replay_library(args.lib, seconds=args.seconds, workers=args.workers, force=args.force,
+                   progress=not args.no_progress)
+    print(summary_text(args.lib))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="qdz", description="Rapid quadruped gait generation by decomposition into two bipeds (Ma & Ames, ICRA 2020).")
@@ -213,6 +259,31 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true", help="replace existing results in --out")
     _cache_args(p)
     p.set_defaults(func=cmd_reproduce)
+
+    p = sub.add_parser("sweep", help="solve a grid of gaits as vmapped batches into a resumable library",
+                       description=cmd_sweep.__doc__)
+    p.add_argument("config", help="sweep config YAML (e.g. configs/sweeps/smoke.yaml)")
+    p.add_argument("--out", required=True, help="library directory (created, or resumed if made by this config)")
+    p.add_argument("--batch-size", type=int, default=None,
+                   help="lanes per vmapped solve (default: the config's; rounded up to a multiple of the devices)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _cache_args(p)
+    p.set_defaults(func=cmd_sweep)
+
+    p = sub.add_parser("library", help="summarise a gait library and draw heat maps", description=cmd_library.__doc__)
+    p.add_argument("lib", help="library directory (written by qdz sweep)")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.add_argument("--no-plots", action="store_true", help="do not write LIB/heatmaps/*.png")
+    p.set_defaults(func=cmd_library)
+
+    p = sub.add_parser("replay-library", help="replay every converged gait of a library in MuJoCo",
+                       description=cmd_replay_library.__doc__)
+    p.add_argument("lib", help="library directory (written by qdz sweep)")
+    p.add_argument("--seconds", type=float, default=20.0, help="simulated time per gait (default 20 s)")
+    p.add_argument("--workers", type=int, default=None, help="parallel processes (default: the CPU count)")
+    p.add_argument("--force", action="store_true", help="replay gaits already replayed")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_replay_library)
 
     from .bench import add_arguments
 

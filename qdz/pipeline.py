@@ -133,21 +133,34 @@ def _qdz_program(nlp: GaitNLP, z0, p, options: Options):
     return _program(nlp, z0, p, options, batched=False)
 
 
-def batch_program(nlp: GaitNLP, z0, params, options: Options):
+def batch_program(nlp: GaitNLP, z0, params, options: Options, mesh=None):
     """The compiled, vmapped solve of a batch of problems of this NLP, (z0 (B, size), params with
     a leading batch axis B) -> a Result with a leading axis B, and the compile time it took.
-    Cached per process by the NLP's static choices, the static options and the batch shape."""
-    return _program(nlp, z0, params, options, batched=True)
+
+    With ``mesh`` (a one-axis :class:`jax.sharding.Mesh`, axis name ``'batch'``), the batch axis
+    of the inputs and of the result is sharded over the mesh's devices (B must be a multiple of
+    their number) and the options are replicated; call it with inputs placed by
+    :func:`batch_shardings`.  Cached per process by the NLP's static choices, the static options,
+    the batch shape and the mesh."""
+    return _program(nlp, z0, params, options, batched=True, mesh=mesh)
 
 
-def _program(nlp: GaitNLP, z0, p, options: Options, batched: bool):
+def batch_shardings(mesh):
+    """(batch-axis sharding, replicated sharding) on a one-axis mesh named ``'batch'``."""
+    from jax.sharding import NamedSharding, PartitionSpec
+
+    return NamedSharding(mesh, PartitionSpec("batch")), NamedSharding(mesh, PartitionSpec())
+
+
+def _program(nlp: GaitNLP, z0, p, options: Options, batched: bool, mesh=None):
     import jax
 
     from .solver import solve
 
-    # The static options (iteration caps, curvature, damping) are the options' tree structure.
+    # The static options (iteration caps, curvature, phases) are the options' tree structure.
     key = (batched, id(nlp.robot), nlp.formulation.name, nlp.n_nodes, nlp.degree, jax.tree.structure(options),
-           tuple(z0.shape) if batched else None)
+           tuple(z0.shape) if batched else None,
+           None if mesh is None else tuple(d.id for d in mesh.devices.flat))
     if key in _COMPILED:
         return _COMPILED[key], 0.0
 
@@ -157,8 +170,13 @@ def _program(nlp: GaitNLP, z0, p, options: Options, batched: bool):
                      options=options, jac=nlp.jacobians(), typical=nlp.typical_scale(z0))
 
     fn = jax.vmap(one, in_axes=(0, 0, None)) if batched else one
+    if mesh is not None:
+        lanes, replicated = batch_shardings(mesh)
+        fn = jax.jit(fn, in_shardings=(lanes, lanes, replicated), out_shardings=lanes)
+    else:
+        fn = jax.jit(fn)
     t0 = time.perf_counter()
-    compiled = jax.jit(fn).lower(z0, p, options).compile()
+    compiled = fn.lower(z0, p, options).compile()
     _COMPILED[key] = compiled
     return compiled, time.perf_counter() - t0
 
@@ -213,8 +231,18 @@ def solve_spec(spec: GaitSpec, *, solver: str = "qdz", options: Options | None =
         stats = dict(status=out["status"], converged=bool(out["converged"]), iterations=int(out["iterations"]),
                      max_violation=float(out["max_violation"]), objective=float(out["objective"]),
                      stationarity=float("nan"))
-    violations = nlp.violations(z, p)
     timings = {"compile_s": compile_s, "solve_s": solve_s, "total_s": time.perf_counter() - t_start}
+    return solution_of(spec, robot, nlp, z, solver, stats, options, timings)
+
+
+def solution_of(spec: GaitSpec, robot: Robot, nlp: GaitNLP, z, solver: str, stats: dict, options: Options,
+                timings: dict) -> Solution:
+    """The :class:`Solution` of ``spec`` at the solver's point ``z``: the composed gait, its
+    metadata and the per-block violations.  ``stats``: status, converged, iterations,
+    max_violation, objective, stationarity."""
+    z = np.asarray(z)
+    p = spec.params()
+    violations = nlp.violations(z, p)
     meta = gait_metadata(spec, robot, nlp, solver, stats, options, timings)
     gait = compose(nlp, z, p, meta)
     return Solution(spec=spec, gait=gait, z=z, solver=solver, violations=violations, timings=timings, **stats)
@@ -252,15 +280,17 @@ def machine_info() -> dict:
             "backend": jax.default_backend()}
 
 
-def write_solution(solution: Solution, directory: str | os.PathLike, *, force: bool = False) -> Path:
+def write_solution(solution: Solution, directory: str | os.PathLike, *, force: bool = False,
+                   extra_files: dict[str, bytes] | None = None) -> Path:
     """Write the gait directory (atomically; refuses an existing one unless ``force``), with
-    ``diagnostics.json``: the worst violation of every constraint block at every node."""
+    ``diagnostics.json``: the worst violation of every constraint block at every node, and any
+    ``extra_files`` (name -> bytes)."""
     diag = {"status": solution.status, "converged": solution.converged, "max_violation": solution.max_violation,
             "violated_blocks": [name for name, _ in worst_blocks(solution.violations,
                                                                    solution.spec.options().tol_violation)],
             "blocks": {k: np.asarray(v).tolist() for k, v in solution.violations.items()}}
     return save_gait(directory, solution.gait, force=force,
-                     extra_files={DIAGNOSTICS: (json.dumps(diag, indent=2) + "\n").encode()})
+                     extra_files={DIAGNOSTICS: (json.dumps(diag, indent=2) + "\n").encode(), **(extra_files or {})})
 
 
 def robot_of_gait(gait: Gait, gait_dir: str | os.PathLike | None = None) -> Robot:

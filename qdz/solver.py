@@ -427,6 +427,38 @@ ACTIVE_FACTOR = 100.0
 PAIR_TOL = 1e-10
 
 
+def _cholesky_solve(A, b):
+    L, _ = jax.scipy.linalg.cho_factor(A, lower=True)
+    return jax.scipy.linalg.cho_solve((L, True), b)
+
+
+@jax.custom_batching.custom_vmap
+def cholesky_solve(A, b):
+    """A^-1 b for a symmetric positive definite A (n, n), b (n,), by Cholesky (NaN where A is
+    not positive definite).
+
+    Under ``vmap`` on the CPU the lanes are factorised one after another (``lax.map``); on other
+    back ends in one batched call.  The reason: jaxlib's batched CPU LAPACK kernels split the
+    batch over XLA's intra-op thread pool and wait for the parts from a pool thread; when two of
+    them run at once (the solver's LM step and its multiplier estimate are independent) every
+    pool thread can end up waiting, and on a 2-core machine the vmapped gait solve then hangs
+    for good (all threads parked in ``jax::ParallelBatchMap``, seen with gdb; jax 0.10.2).  A
+    per-lane factorisation does not use the pool."""
+    return _cholesky_solve(A, b)
+
+
+@cholesky_solve.def_vmap
+def _cholesky_solve_vmap(axis_size, in_batched, A, b):
+    A = A if in_batched[0] else jnp.broadcast_to(A, (axis_size,) + A.shape)
+    b = b if in_batched[1] else jnp.broadcast_to(b, (axis_size,) + b.shape)
+
+    def one_by_one(A, b):
+        return jax.lax.map(lambda ab: _cholesky_solve(*ab), (A, b))
+
+    out = jax.lax.platform_dependent(A, b, cpu=one_by_one, default=jax.vmap(_cholesky_solve))
+    return out, True
+
+
 def kkt_certificate(grad_f, Jc, Jgi, gi, z, lower, upper, act_tol):
     """See :func:`_ls_multipliers` (the certificate alone)."""
     return _ls_multipliers(grad_f, Jc, Jgi, gi, z, lower, upper, act_tol)[0]
@@ -455,8 +487,7 @@ def _ls_multipliers(grad_f, Jc, Jgi, gi, z, lower, upper, act_tol):
     A = rows * keep[None, :]
     G = A @ A.T
     ridge = LS_RIDGE * jnp.maximum(jnp.max(jnp.diag(G), initial=0.0), 1.0)
-    L = jax.scipy.linalg.cho_factor(G + ridge * jnp.eye(me + mi, dtype=G.dtype), lower=True)
-    lam = -jax.scipy.linalg.cho_solve(L, A @ (grad_f * keep))
+    lam = -cholesky_solve(G + ridge * jnp.eye(me + mi, dtype=G.dtype), A @ (grad_f * keep))
     r = grad_f + rows.T @ lam
     free = jnp.max(jnp.abs(r) * keep, initial=0.0)
     # A lower bound's row is -e_i (multiplier r_i must be >= 0), an upper bound's +e_i (-r_i >= 0).
@@ -515,8 +546,7 @@ def step(problem: _Problem, state: State, options: Options) -> State:
     scale = jnp.maximum(dH, 1.0 / problem.typical ** 2)
 
     def attempt(delta):
-        L, _ = jax.scipy.linalg.cho_factor(H + delta * jnp.diag(scale), lower=True)
-        dz = -jax.scipy.linalg.cho_solve((L, True), grad)
+        dz = -cholesky_solve(H + delta * jnp.diag(scale), grad)
         factor_ok = jnp.all(jnp.isfinite(dz))
         dz = jnp.where(factor_ok, dz, 0.0)
         merit_trial = problem.merit(s.z + dz, s.lam, s.nu, s.mu, mask, wf)
