@@ -20,6 +20,7 @@ from .pipeline import Solution, solve_spec, write_solution
 from .simulation import Replay, replay
 from .runtime import enable_compilation_cache, enable_float64
 from .spec import GaitParams, GaitSpec, load_spec
+from .sweep import SweepConfig, load_sweep, replay_library, run_sweep
 from .validation import Validation, validate
 
 __all__ = [
@@ -33,6 +34,7 @@ __all__ = [
     "Robot",
     "RobotConfig",
     "Solution",
+    "SweepConfig",
     "Validation",
     "Variables",
     "__version__",
@@ -44,8 +46,11 @@ __all__ = [
     "load_robot",
     "load_robot_config",
     "load_spec",
+    "load_sweep",
     "load_yaml",
     "replay",
+    "replay_library",
+    "run_sweep",
     "save_gait",
     "solve_spec",
     "validate",

@@ -229,7 +229,7 @@ def bench_batch(configs: Path, gait: str, sizes, repeat: int):
     base = None
     for B in sizes:
         nlp, z0, params = batch_problem(spec, B)
-        program, compile_s = batch_program(nlp, z0, params, options)
+        program, compile_s = batch_program(nlp, z0, params, options, lanes="vmap")
         times = []
         stats = _memory()
         for _ in range(repeat):

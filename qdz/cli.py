@@ -162,7 +162,7 @@ def cmd_bench(args) -> int:
 
 def cmd_sweep(args) -> int:
     """Solve a grid of gaits (a sweep config) as vmapped batches into a resumable gait library."""
-    from .sweep import load_sweep, summary_text, sweep
+    from .sweep import load_sweep, run_sweep, summary_text
 
     cfg = load_sweep(args.config)
     if args.batch_size is not None and args.batch_size < 1:
@@ -172,9 +172,9 @@ def cmd_sweep(args) -> int:
     print(f"sweep {cfg.name}: {cfg.size} points ({' x '.join(f'{len(v)} {a}' for a, v in cfg.axes)}) on "
           f"{jax.device_count()} {jax.default_backend()} device(s); the first batch compiles (minutes without "
           f"the compilation cache) ...", file=sys.stderr, flush=True)
-    rep = sweep(cfg, args.out, batch_size=args.batch_size, progress=not args.no_progress)
+    rep = run_sweep(cfg, args.out, batch_size=args.batch_size, progress=not args.no_progress, lanes=args.lanes)
     print(f"solved     {rep.solved} now ({rep.skipped} finished before) in {rep.batches} batches of {rep.lanes} "
-          f"lanes on {rep.devices} device(s): solve {rep.solve_s:.1f} s, compile {rep.compile_s:.1f} s")
+          f"lanes ({rep.lane_mode}) on {rep.devices} device(s): solve {rep.solve_s:.1f} s, compile {rep.compile_s:.1f} s")
     print(summary_text(args.out))
     return 0
 
@@ -266,6 +266,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="library directory (created, or resumed if made by this config)")
     p.add_argument("--batch-size", type=int, default=None,
                    help="lanes per vmapped solve (default: the config's; rounded up to a multiple of the devices)")
+    p.add_argument("--lanes", choices=("auto", "vmap", "map"), default="auto",
+                   help="how each device solves its lanes: vmapped in lockstep, or one by one in the program "
+                        "(default auto: map on the CPU, vmap on GPUs)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     _cache_args(p)
     p.set_defaults(func=cmd_sweep)

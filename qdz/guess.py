@@ -21,11 +21,12 @@ robot-independent constants, :data:`STANDING_HEIGHT` and :data:`SAMPLES`.
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import mujoco
 import numpy as np
 import jax.numpy as jnp
-from jax.flatten_util import ravel_pytree
 
 from . import bezier
 from .checks import c_terms
@@ -164,24 +165,44 @@ def initial_guess(nlp: GaitNLP, p: GaitParams, standing_height: float | None = N
     dq_plus = np.linalg.solve(f.relabel, dq[0])
 
     # Torques, forces and the connection wrench: least squares on the affine dynamics residual.
-    zero = dict(u=np.zeros(12), lam=np.zeros((2, 3)), lam_c=np.zeros(f.n_connection), dq_plus=dq_plus,
-                Lambda=np.zeros((2, 3)), Lambda_c=np.zeros(f.n_connection))
-    dyn = jax.jit(lambda t, a, b_, c_, u, lam, lam_c: f.algebra(t, a, b_, c_, u, lam, lam_c, zero["dq_plus"],
-                                                               zero["Lambda"], zero["Lambda_c"])["dynamics"])
-    imp = jax.jit(lambda t, a, b_, Lambda, Lambda_c: f.algebra(t, a, b_, b_, zero["u"], zero["lam"], zero["lam_c"],
-                                                              zero["dq_plus"], Lambda, Lambda_c)["impact"])
-    u = np.zeros((K, 12))
-    lam = np.zeros((K, 2, 3))
-    lam_c = np.zeros((K, f.n_connection))
-    for k in range(K):
-        t = _c_terms(f, q[k], dq[k])
-        x0 = (zero["u"], zero["lam"], zero["lam_c"])
-        x = _affine_lstsq(lambda *xs: dyn(t, q[k], dq[k], ddq[k], *xs), x0)
-        u[k], lam[k], lam_c[k] = x
-    t = _c_terms(f, q[-1], dq[-1])
-    Lambda, Lambda_c = _affine_lstsq(lambda *xs: imp(t, q[-1], dq[-1], *xs), (zero["Lambda"], zero["Lambda_c"]))
+    dyn, imp = _affine_parts(f)
+    terms = [_c_terms(f, q[k], dq[k]) for k in range(K)]
+    stacked = jax.tree.map(lambda *a: np.stack(a), *terms)
+    r0, G = (np.asarray(a) for a in dyn(stacked, q, dq, ddq))
+    x = np.stack([np.linalg.lstsq(G[k], -r0[k], rcond=None)[0] for k in range(K)])
+    u, lam, lam_c = x[:, :12], x[:, 12:18].reshape(K, 2, 3), x[:, 18:]
+    r0, G = (np.asarray(a) for a in imp(terms[-1], q[-1], dq[-1], dq_plus))
+    x = np.linalg.lstsq(G, -r0, rcond=None)[0]
+    Lambda, Lambda_c = x[:6].reshape(2, 3), x[6:]
     return Variables(q=q, dq=dq, ddq=ddq, u=u, lam=lam, lam_c=lam_c, alpha=alpha, T=np.asarray(T), dq_plus=dq_plus,
                      Lambda=Lambda, Lambda_c=Lambda_c)
+
+
+@functools.lru_cache(maxsize=None)
+def _affine_parts(f):
+    """Jitted (r0, G) of the formulation's dynamics and impact residuals, both affine in their
+    unknowns x: residual(x) = r0 + G x.  Dynamics: x = (u (12), lam (2, 3), lam_c), per node
+    (vmapped over the nodes); impact: x = (Lambda (2, 3), Lambda_c), at the given q'+.  Cached per formulation, so
+    that every guess after the first costs no tracing."""
+    nc = f.n_connection
+    n = f.n
+    zeros = lambda *shape: jnp.zeros(shape)  # noqa: E731
+
+    def dyn(t, q, dq, ddq):
+        def r(x):
+            return f.algebra(t, q, dq, ddq, x[:12], x[12:18].reshape(2, 3), x[18:], zeros(n), zeros(2, 3),
+                             zeros(nc))["dynamics"]
+        x0 = jnp.zeros(18 + nc)
+        return r(x0), jax.jacfwd(r)(x0)
+
+    def imp(t, q, dq, dq_plus):
+        def r(x):
+            return f.algebra(t, q, dq, dq, zeros(12), zeros(2, 3), zeros(nc), dq_plus, x[:6].reshape(2, 3),
+                             x[6:])["impact"]
+        x0 = jnp.zeros(6 + nc)
+        return r(x0), jax.jacfwd(r)(x0)
+
+    return jax.jit(jax.vmap(dyn)), jax.jit(imp)
 
 
 def _c_terms(f, q, dq):
@@ -190,13 +211,3 @@ def _c_terms(f, q, dq):
         return Terms(**c_terms(f.robot.quad, q, dq))
     A = f.A
     return (Terms(**c_terms(f.robot.front, q, dq)), Terms(**c_terms(f.robot.rear, A @ q, A @ dq)))
-
-
-def _affine_lstsq(fn, x0):
-    """Least-squares solution of the affine fn(*x) = 0 (x a tuple of arrays), starting from x0."""
-    flat0, unravel = ravel_pytree(x0)
-    g = lambda flat: fn(*unravel(flat))  # noqa: E731
-    r0 = np.asarray(g(flat0))
-    G = np.asarray(jax.jacfwd(g)(flat0))
-    x = np.linalg.lstsq(G, -r0, rcond=None)[0]
-    return jax.tree.map(np.asarray, unravel(jnp.asarray(flat0 + x)))

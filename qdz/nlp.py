@@ -758,11 +758,17 @@ class GaitNLP:
         node = self._node_values(z, p)
         return {"initial_stance_height": node["stance_height"][0], "initial_stance_velocity": node["stance_velocity"][0]}
 
+    @functools.cached_property
+    def _blocks(self):
+        """Both block dicts in one jitted call (compiled once per NLP; :meth:`violations`)."""
+        return jax.jit(lambda z, p: (self.eq_blocks(z, p), self.ineq_blocks(z, p)))
+
     def violations(self, z, p: GaitParams) -> dict[str, np.ndarray]:
         """Per block, the largest violation at each entry (node, interval or 1): |c| for equalities,
         max(g, 0) for inequalities, as numpy arrays (entries,); bounds as 'bounds' (1,)."""
-        out = {k: np.max(np.abs(np.asarray(b)), axis=-1) for k, b in self.eq_blocks(z, p).items()}
-        out.update({k: np.max(np.maximum(np.asarray(b), 0.0), axis=-1) for k, b in self.ineq_blocks(z, p).items()})
+        eq, ineq = jax.device_get(self._blocks(jnp.asarray(z, float), p))
+        out = {k: np.max(np.abs(np.asarray(b)), axis=-1) for k, b in eq.items()}
+        out.update({k: np.max(np.maximum(np.asarray(b), 0.0), axis=-1) for k, b in ineq.items()})
         lo, hi = (np.asarray(b) for b in self.bounds(p))
         zz = np.asarray(z)
         out["bounds"] = np.array([max(np.max(np.maximum(lo - zz, 0.0)), np.max(np.maximum(zz - hi, 0.0)))])

@@ -133,16 +133,41 @@ def _qdz_program(nlp: GaitNLP, z0, p, options: Options):
     return _program(nlp, z0, p, options, batched=False)
 
 
-def batch_program(nlp: GaitNLP, z0, params, options: Options, mesh=None):
-    """The compiled, vmapped solve of a batch of problems of this NLP, (z0 (B, size), params with
-    a leading batch axis B) -> a Result with a leading axis B, and the compile time it took.
+#: How the lanes of a batch are solved: 'vmap' (one batched program; lanes run in lockstep until
+#: the slowest is done) or 'map' (``lax.map``: one lane after another inside the program, each
+#: stopping at its own iteration count, with exactly the arithmetic of a single solve).
+LANE_MODES = ("vmap", "map")
+
+
+def lane_mode(mode: str = "auto", platform: str | None = None) -> str:
+    """'auto' -> 'map' on the CPU, 'vmap' elsewhere.
+
+    Why not vmap on the CPU: a 2-core CPU gains nothing from batching the lanes (a single solve
+    already keeps both cores busy), lockstep then wastes the iterations the slow lanes add (46 % on
+    the smoke sweep: 2,516 iterations of work, 3,672 run), and batched arithmetic rounds
+    differently from a single solve, which the gait NLP's flat cost amplifies into a different
+    iterate path (a lane of the smoke sweep took 382 iterations where its single solve took 316).
+    Mapped lanes are single solves, bit for bit.  GPUs need the batch: vmap there."""
+    import jax
+
+    if mode == "auto":
+        return "map" if (platform or jax.default_backend()) == "cpu" else "vmap"
+    if mode not in LANE_MODES:
+        raise InputError(None, "lanes", mode, f"must be one of auto, {', '.join(LANE_MODES)}")
+    return mode
+
+
+def batch_program(nlp: GaitNLP, z0, params, options: Options, mesh=None, lanes: str = "auto"):
+    """The compiled solve of a batch of problems of this NLP, (z0 (B, size), params with a leading
+    batch axis B) -> a Result with a leading axis B, and the compile time it took.  ``lanes``:
+    see :func:`lane_mode` (the lanes vmapped, or mapped one by one).
 
     With ``mesh`` (a one-axis :class:`jax.sharding.Mesh`, axis name ``'batch'``), the batch axis
-    of the inputs and of the result is sharded over the mesh's devices (B must be a multiple of
-    their number) and the options are replicated; call it with inputs placed by
-    :func:`batch_shardings`.  Cached per process by the NLP's static choices, the static options,
-    the batch shape and the mesh."""
-    return _program(nlp, z0, params, options, batched=True, mesh=mesh)
+    of the inputs and of the result is sharded over the mesh's devices (``shard_map``: each device
+    solves its own B / devices lanes; B must be a multiple of the device count) and the options
+    are replicated; call it with inputs placed by :func:`batch_shardings`.  Cached per process by
+    the NLP's static choices, the static options, the batch shape, the mesh and the lane mode."""
+    return _program(nlp, z0, params, options, batched=True, mesh=mesh, lanes=lanes)
 
 
 def batch_shardings(mesh):
@@ -152,13 +177,15 @@ def batch_shardings(mesh):
     return NamedSharding(mesh, PartitionSpec("batch")), NamedSharding(mesh, PartitionSpec())
 
 
-def _program(nlp: GaitNLP, z0, p, options: Options, batched: bool, mesh=None):
+def _program(nlp: GaitNLP, z0, p, options: Options, batched: bool, mesh=None, lanes: str = "auto"):
     import jax
+    from jax.sharding import PartitionSpec as P
 
     from .solver import solve
 
+    mode = lane_mode(lanes, mesh.devices.flat[0].platform if mesh is not None else None) if batched else None
     # The static options (iteration caps, curvature, phases) are the options' tree structure.
-    key = (batched, id(nlp.robot), nlp.formulation.name, nlp.n_nodes, nlp.degree, jax.tree.structure(options),
+    key = (batched, mode, id(nlp.robot), nlp.formulation.name, nlp.n_nodes, nlp.degree, jax.tree.structure(options),
            tuple(z0.shape) if batched else None,
            None if mesh is None else tuple(d.id for d in mesh.devices.flat))
     if key in _COMPILED:
@@ -169,10 +196,18 @@ def _program(nlp: GaitNLP, z0, p, options: Options, batched: bool, mesh=None):
         return solve(None, z0, residual=nlp.residual, eq=nlp.eq, ineq=nlp.ineq, lower=lo, upper=hi, params=p,
                      options=options, jac=nlp.jacobians(), typical=nlp.typical_scale(z0))
 
-    fn = jax.vmap(one, in_axes=(0, 0, None)) if batched else one
+    if not batched:
+        fn = one
+    elif mode == "vmap":
+        fn = jax.vmap(one, in_axes=(0, 0, None))
+    else:
+        def fn(z0, p, options):
+            return jax.lax.map(lambda zp: one(zp[0], zp[1], options), (z0, p))
     if mesh is not None:
-        lanes, replicated = batch_shardings(mesh)
-        fn = jax.jit(fn, in_shardings=(lanes, lanes, replicated), out_shardings=lanes)
+        lanes_sh, replicated = batch_shardings(mesh)
+        fn = jax.shard_map(fn, mesh=mesh, in_specs=(P("batch"), P("batch"), P()), out_specs=P("batch"),
+                           check_vma=False)
+        fn = jax.jit(fn, in_shardings=(lanes_sh, lanes_sh, replicated), out_shardings=lanes_sh)
     else:
         fn = jax.jit(fn)
     t0 = time.perf_counter()

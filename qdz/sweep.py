@@ -1,4 +1,4 @@
-"""Gait sweeps: grids of gait specs solved as vmapped batches into a resumable gait library.
+"""Gait sweeps: grids of gait specs solved in compiled, sharded batches into a resumable gait library.
 
 A sweep config (``configs/sweeps/*.yaml``) is a base gait spec and grid axes::
 
@@ -8,7 +8,7 @@ A sweep config (``configs/sweeps/*.yaml``) is a base gait spec and grid axes::
     grid:                              # one or more axes; the grid is their Cartesian product
       frequency: [2.5, 2.7]            # a list of values ...
       clearance: {start: 0.12, stop: 0.14, num: 2}   # ... or evenly spaced, ends included
-    batch_size: 4                      # lanes per vmapped solve; default 64 (the CLI may override)
+    batch_size: 4                      # lanes per batch (one compiled call); default 64 (the CLI may override)
     warm_start: none                   # 'none' (default) or 'neighbour' (see below)
 
 Axes (:data:`AXES`): ``frequency`` (gait-cycle frequency, Hz: the step duration T = 1 / (2 f) is
@@ -16,12 +16,15 @@ fixed), ``clearance`` (swing-toe height at mid-step, m, fixed), ``speed`` (m/s),
 (N m) and ``friction``.  Each value must lie in its physical range (:func:`axis_range`), which is
 checked before any compute; so are empty axes, repeated values and unknown names.
 
-**Batches.**  Every batch is one call of one compiled program: the solve of :mod:`qdz.solver`
-vmapped over the lanes (:func:`qdz.pipeline.batch_program`), its batch axis sharded with
-:mod:`jax.sharding` over all visible devices (the GPUs, or ``--xla_force_host_platform_device_count``
-host devices on the CPU).  The batch size is rounded up to a multiple of the device count, and the
-last, short batch is padded with copies of its last point (discarded), so one program serves all
-batches.  Lanes run in lockstep until the slowest has finished; a finished lane is frozen.
+**Batches.**  Every batch is one call of one compiled program (:func:`qdz.pipeline.batch_program`):
+its batch axis sharded with :mod:`jax.sharding` (``shard_map``) over all visible devices (the GPUs,
+or ``--xla_force_host_platform_device_count`` host devices on the CPU), and on each device the
+solve of :mod:`qdz.solver` vmapped over the device's lanes (GPUs: the lanes run in lockstep until
+the slowest is done; a finished lane is frozen) or, on the CPU, mapped over them one by one
+(``lax.map``: each lane stops at its own iteration count and is bit for bit its single solve;
+:func:`qdz.pipeline.lane_mode` says why).  The batch size is rounded up to a multiple of the device
+count, and the last, short batch is padded with copies of its last point (discarded), so one
+program serves all batches.
 
 **Warm starts** (``warm_start: neighbour``): a point starts from the solution of the nearest
 converged point already in the library (distance in grid steps), else from qdz's initial guess
@@ -370,7 +373,8 @@ def _clean_leftovers(lib: Path, man: dict) -> None:
 @dataclasses.dataclass
 class SweepReport:
     """What :func:`sweep` did: points solved now, already finished before, converged and failed
-    counts over the whole library, the batches run, compile and solve seconds, devices."""
+    counts over the whole library, the batches run, compile and solve seconds, devices, lanes per
+    batch and how they were solved ('vmap' or 'map')."""
 
     solved: int
     skipped: int
@@ -381,6 +385,7 @@ class SweepReport:
     solve_s: float
     devices: int
     lanes: int
+    lane_mode: str
 
 
 def _mesh():
@@ -405,16 +410,19 @@ def _neighbour_z(man: dict, lib: Path, point: dict) -> np.ndarray | None:
     return np.load(lib / best["path"] / Z_FILE, allow_pickle=False)
 
 
-def sweep(cfg: SweepConfig, lib: str | os.PathLike, *, batch_size: int | None = None, progress: bool = True,
-          max_batches: int | None = None, on_batch: Callable[[int], None] | None = None) -> SweepReport:
+def run_sweep(cfg: SweepConfig, lib: str | os.PathLike, *, batch_size: int | None = None, progress: bool = True,
+              max_batches: int | None = None, on_batch: Callable[[int], None] | None = None,
+              lanes: str = "auto") -> SweepReport:
     """Solve every pending point of ``cfg``'s grid into the library ``lib`` (see the module
     docstring), batch by batch; resumable.  ``max_batches`` stops after that many batches (the
-    rest stays PENDING); ``on_batch(k)`` is called after batch k is committed."""
+    rest stays PENDING); ``on_batch(k)`` is called after batch k is committed.  ``lanes``: how a
+    device solves its lanes (:func:`qdz.pipeline.lane_mode`: vmapped on GPUs, mapped one by one
+    on the CPU)."""
     import jax
     import jax.numpy as jnp
 
     from .guess import initial_guess
-    from .pipeline import batch_program, batch_shardings, nlp_for, robot_for, solution_of, write_solution
+    from .pipeline import batch_program, batch_shardings, lane_mode, nlp_for, robot_for, solution_of, write_solution
     from .solver import status_name
 
     lib = Path(lib)
@@ -422,6 +430,7 @@ def sweep(cfg: SweepConfig, lib: str | os.PathLike, *, batch_size: int | None = 
     _clean_leftovers(lib, man)
     mesh = _mesh()
     n_dev = mesh.devices.size
+    mode = lane_mode(lanes, mesh.devices.flat[0].platform)
     B = batch_size or cfg.batch_size
     if B < 1:
         raise InputError(None, "--batch-size", B, "must be at least 1")
@@ -463,7 +472,7 @@ def sweep(cfg: SweepConfig, lib: str | os.PathLike, *, batch_size: int | None = 
         z0 = jax.device_put(jnp.asarray(z0), lanes_sh)
         params = jax.device_put(params, lanes_sh)
         opts = jax.device_put(options, repl_sh)
-        program, compile_s = batch_program(nlp, z0, params, opts, mesh=mesh)
+        program, compile_s = batch_program(nlp, z0, params, opts, mesh=mesh, lanes=mode)
         t0 = time.perf_counter()
         res = jax.block_until_ready(program(z0, params, opts))
         solve_s = time.perf_counter() - t0
@@ -487,7 +496,8 @@ def sweep(cfg: SweepConfig, lib: str | os.PathLike, *, batch_size: int | None = 
                      stationarity=stats["stationarity"], peak_torque=float(np.max(np.abs(sol.gait.u))),
                      period=float(sol.gait.period), batch=len(man["batches"]))
         man["batches"].append({"index": len(man["batches"]), "points": [p["index"] for p in chunk], "lanes": B,
-                               "devices": n_dev, "backend": jax.default_backend(), "compile_s": compile_s,
+                               "devices": n_dev, "backend": mesh.devices.flat[0].platform, "lane_mode": mode,
+                               "compile_s": compile_s,
                                "solve_s": solve_s, "finished": _now()})
         write_json_atomic(lib / MANIFEST, man)  # the commit point of this batch
         done_batches += 1
@@ -500,7 +510,7 @@ def sweep(cfg: SweepConfig, lib: str | os.PathLike, *, batch_size: int | None = 
     bar.close()
     ok, bad = counts()
     return SweepReport(solved=solved, skipped=skipped, converged=ok, failed=bad, batches=done_batches,
-                       compile_s=compile_total, solve_s=solve_total, devices=n_dev, lanes=B)
+                       compile_s=compile_total, solve_s=solve_total, devices=n_dev, lanes=B, lane_mode=mode)
 
 
 # --------------------------------------------------------------------------------------------

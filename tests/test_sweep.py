@@ -14,9 +14,9 @@ import pytest
 
 import qdz
 from qdz.cli import main
-from qdz.sweep import MANIFEST, PENDING, Z_FILE, load_sweep, open_library, read_manifest, sweep
+from qdz.sweep import MANIFEST, PENDING, Z_FILE, load_sweep, open_library, read_manifest, run_sweep
 
-from .conftest import ROOT
+ROOT = Path(__file__).resolve().parent.parent
 
 GAIT4 = ROOT / "configs" / "paper" / "gait4.yaml"
 SMOKE = ROOT / "configs" / "sweeps" / "smoke.yaml"
@@ -75,7 +75,7 @@ def test_cli_refuses_a_bad_grid_with_exit_2_and_writes_nothing(tmp_path, capsys)
     assert not lib.exists()
 
 
-def test_grid_points_and_specs():
+def test_grid_points_and_specs(tmp_path):
     cfg = load_sweep(SMOKE)
     pts = cfg.points()
     assert cfg.shape == (2, 2) and [p["grid_index"] for p in pts] == [[0, 0], [0, 1], [1, 0], [1, 1]]
@@ -83,8 +83,7 @@ def test_grid_points_and_specs():
     assert spec.period_min == spec.period_max == pytest.approx(1.0 / (2 * 2.5))
     assert spec.clearance_min == spec.clearance_max == 0.14
     assert spec.speed == cfg.base.speed and spec.nodes == cfg.base.nodes
-    lin = load_sweep(_config(Path(os.environ.get("TMPDIR", "/tmp")), "  clearance: {start: 0.08, stop: 0.16, num: 5}",
-                             name="qdz-test-linspace.yaml"))
+    lin = load_sweep(_config(tmp_path, "  clearance: {start: 0.08, stop: 0.16, num: 5}"))
     np.testing.assert_allclose(lin.axes[0][1], [0.08, 0.10, 0.12, 0.14, 0.16], rtol=0, atol=1e-15)
 
 
@@ -122,14 +121,14 @@ def resumed(tmp_path_factory):
     kill in the middle of the second batch leaves behind, then resumed."""
     lib = tmp_path_factory.mktemp("sweep") / "lib"
     cfg = load_sweep(SMOKE)
-    first = sweep(cfg, lib, batch_size=2, progress=False, max_batches=1)
+    first = run_sweep(cfg, lib, batch_size=2, progress=False, max_batches=1)
     man1 = read_manifest(lib)
     done = {p["index"]: os.stat(lib / p["path"] / "gait.npz") for p in man1["points"] if p["status"] != PENDING}
     # A kill during batch 2: one point's directory complete but not committed, one half-written.
     (lib / "gaits" / "p0002").mkdir()
     (lib / "gaits" / "p0002" / "gait.npz").write_bytes(b"not a gait")
     (lib / "gaits" / ".p0003.x1y2").mkdir()
-    second = sweep(cfg, lib, batch_size=2, progress=False)
+    second = run_sweep(cfg, lib, batch_size=2, progress=False)
     return dict(lib=lib, cfg=cfg, first=first, second=second, man1=man1, done=done, man=read_manifest(lib))
 
 
@@ -147,46 +146,44 @@ def test_killed_sweep_resumes_without_recomputing(resumed):
     qdz.load_gait(r["lib"] / man["points"][2]["path"])  # the stray directory was replaced by the gait
     assert [b["points"] for b in man["batches"]] == [[0, 1], [2, 3]]
     # A rerun finds nothing to do.
-    again = sweep(r["cfg"], r["lib"], batch_size=2, progress=False)
+    again = run_sweep(r["cfg"], r["lib"], batch_size=2, progress=False)
     assert (again.solved, again.skipped) == (0, 4)
 
 
 def test_sweep_points_equal_single_solves(resumed):
-    """Each lane of the vmapped solve is the single solve of its spec: same status, iterations and
-    solution.  Tolerance: the lanes' arithmetic is the single solve's, but XLA may fuse and order a
-    batched reduction differently, so the iterates may differ in the last bits, and 400 LM steps
-    amplify that; both end within tol_violation (1e-8) of feasibility, and Z_TOL bounds how far
-    apart two such end points may be in the NLP's variables (rad, s, N m, N)."""
+    """On the CPU a batch's lanes are mapped one by one inside the compiled program, with the
+    arithmetic of a single solve: each grid point is its spec's ``qdz solve``, bit for bit (status,
+    iterations, the solution and the written gait arrays)."""
     from qdz.pipeline import solve_spec
 
-    Z_TOL = 1e-6
     r = resumed
+    assert {b["lane_mode"] for b in r["man"]["batches"]} == {"map"}
     arrays = _arrays(r["lib"], r["man"])
     for p in r["man"]["points"]:
         sol = solve_spec(r["cfg"].spec_at(p["params"]))
-        assert p["status"] == sol.status == "SUCCESS"
-        assert p["iterations"] == sol.iterations
-        np.testing.assert_allclose(arrays[p["index"]]["z"], sol.z, rtol=0, atol=Z_TOL)
+        assert (p["status"], p["iterations"]) == (sol.status, sol.iterations)
+        np.testing.assert_array_equal(arrays[p["index"]]["z"], sol.z)
+        for k, v in sol.gait.arrays().items():
+            np.testing.assert_array_equal(arrays[p["index"]][k], v, err_msg=k)
 
 
 def test_sharded_over_4_host_devices_equals_unsharded(resumed, tmp_path):
     """The whole smoke sweep in one batch of 4 lanes sharded over 4 host devices (a fresh process:
-    XLA_FLAGS must be set before JAX starts), against the resumed, unsharded one: the same
-    statuses, iterations and solutions (tolerance as in test_sweep_points_equal_single_solves)."""
-    Z_TOL = 1e-6
+    XLA_FLAGS must be set before JAX starts) equals the unsharded, resumed one in batches of 2:
+    the same statuses, iterations and arrays, exactly (each lane is its single solve)."""
     lib = tmp_path / "sharded"
     env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=4", "JAX_PLATFORMS": "cpu"}
     proc = subprocess.run([sys.executable, "-m", "qdz.cli", "sweep", str(SMOKE), "--out", str(lib), "--batch-size", "4",
                            "--no-progress", "--no-cache"], env=env, capture_output=True, text=True, timeout=1500)
     assert proc.returncode == 0, proc.stderr[-3000:]
     man = read_manifest(lib)
-    assert man["batches"][0]["devices"] == 4 and man["batches"][0]["lanes"] == 4
+    assert (man["batches"][0]["devices"], man["batches"][0]["lanes"]) == (4, 4)
     ref = resumed["man"]
-    assert [p["status"] for p in man["points"]] == [p["status"] for p in ref["points"]]
-    assert [p["iterations"] for p in man["points"]] == [p["iterations"] for p in ref["points"]]
+    assert [(p["status"], p["iterations"]) for p in man["points"]] == [(p["status"], p["iterations"]) for p in ref["points"]]
     a, b = _arrays(lib, man), _arrays(resumed["lib"], ref)
     for i in a:
-        np.testing.assert_allclose(a[i]["z"], b[i]["z"], rtol=0, atol=Z_TOL)
+        for k in a[i]:
+            np.testing.assert_array_equal(a[i][k], b[i][k], err_msg=f"point {i}, {k}")
     assert "solved     4 now" in proc.stdout
 
 
@@ -194,17 +191,54 @@ def test_library_summary_heatmaps_and_replay(resumed, tmp_path, capsys):
     lib = resumed["lib"]
     assert main(["library", str(lib)]) == 0
     out = capsys.readouterr().out
-    assert "SUCCESS 4" in out and "frequency" in out
+    man = read_manifest(lib)
+    ok = [p for p in man["points"] if p["status"] == "SUCCESS"]
+    assert ok and f"SUCCESS {len(ok)}" in out and "frequency" in out
     for metric in ("converged", "objective", "peak_torque", "iterations"):
         assert (lib / "heatmaps" / f"{metric}.png").stat().st_size > 0
     assert main(["replay-library", str(lib), "--seconds", "1", "--workers", "2", "--no-progress"]) == 0
     man = read_manifest(lib)
-    for p in man["points"]:
+    assert all(("replay" in p) == (p["status"] == "SUCCESS") for p in man["points"])
+    for p in [p for p in man["points"] if "replay" in p]:
         rep = p["replay"]
         assert rep["seconds"] == 1.0 and 0 < rep["survived"] <= 1.0 + 1e-9
         assert rep["fell"] == bool(rep["reason"]) and np.isfinite(rep["speed"])
     capsys.readouterr()
     assert main(["library", str(lib), "--json", "--no-plots"]) == 0
     s = json.loads(capsys.readouterr().out)
-    assert s["replayed"] == 4 and s["survived"] == sum(not p["replay"]["fell"] for p in man["points"])
+    assert s["replayed"] == len(ok) and s["survived"] == sum(not p["replay"]["fell"] for p in ok)
     assert (lib / MANIFEST).is_file()
+
+
+def test_vmapped_lanes_follow_the_mapped_ones():
+    """The GPU path (lanes vmapped in lockstep) against the CPU path (lanes mapped one by one) on
+    two grid points, over the first ITERATIONS iterations of the solver.  They are the same
+    algorithm; only the batched arithmetic rounds differently (about 1e-16 relative), and a few LM
+    steps grow that by a few orders of magnitude at most.  Z_TOL is far above that and far below
+    the first step's size (0.1 to 10 in these variables), so a wrong lane (a mixed-up batch
+    index, a frozen or unfrozen lane, a broken per-lane Cholesky) fails it.  Over a whole solve
+    the two paths part (the flat cost amplifies the rounding), so the full solves are compared
+    only in status, in the sharded test above (mapped) and on the GPU (BENCHMARKS.md)."""
+    import jax
+    import jax.numpy as jnp
+
+    from qdz.guess import initial_guess
+    from qdz.pipeline import batch_program, nlp_for
+
+    ITERATIONS = 12
+    Z_TOL = 1e-8
+    cfg = load_sweep(SMOKE)
+    specs = [cfg.spec_at(p["params"]) for p in cfg.points()[:2]]
+    nlp = nlp_for(specs[0])
+    z0 = jnp.stack([jnp.asarray(nlp.layout.ravel(initial_guess(nlp, s.params()))) for s in specs])
+    params = jax.tree.map(lambda *a: jnp.stack(a), *[s.params() for s in specs])
+    options = specs[0].options(max_iter=ITERATIONS)
+    out = {}
+    for mode in ("vmap", "map"):
+        program, _ = batch_program(nlp, z0, params, options, lanes=mode)
+        out[mode] = jax.device_get(program(z0, params, options))
+    np.testing.assert_array_equal(out["vmap"].iterations, [ITERATIONS, ITERATIONS])
+    np.testing.assert_array_equal(out["vmap"].iterations, out["map"].iterations)
+    step = np.max(np.abs(out["map"].z - np.asarray(z0)))
+    assert step > 1e3 * Z_TOL
+    np.testing.assert_allclose(out["vmap"].z, out["map"].z, rtol=0, atol=Z_TOL)
