@@ -170,9 +170,10 @@ def cmd_sweep(args) -> int:
     import jax
 
     print(f"sweep {cfg.name}: {cfg.size} points ({' x '.join(f'{len(v)} {a}' for a, v in cfg.axes)}) on "
-          f"{jax.device_count()} {jax.default_backend()} device(s); the first batch compiles (minutes without "
+          f"{args.devices or jax.device_count()} {jax.default_backend()} device(s); the first batch compiles (minutes without "
           f"the compilation cache) ...", file=sys.stderr, flush=True)
-    rep = run_sweep(cfg, args.out, batch_size=args.batch_size, progress=not args.no_progress, lanes=args.lanes)
+    rep = run_sweep(cfg, args.out, batch_size=args.batch_size, progress=not args.no_progress, lanes=args.lanes,
+                    devices=args.devices)
     print(f"solved     {rep.solved} now ({rep.skipped} finished before) in {rep.batches} batches of {rep.lanes} "
           f"lanes ({rep.lane_mode}) on {rep.devices} device(s): solve {rep.solve_s:.1f} s, compile {rep.compile_s:.1f} s")
     print(summary_text(args.out))
@@ -266,6 +267,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="library directory (created, or resumed if made by this config)")
     p.add_argument("--batch-size", type=int, default=None,
                    help="lanes per vmapped solve (default: the config's; rounded up to a multiple of the devices)")
+    p.add_argument("--devices", type=int, default=None,
+                   help="shard each batch over the first N visible devices (default: all of them)")
     p.add_argument("--lanes", choices=("auto", "vmap", "map"), default="auto",
                    help="how each device solves its lanes: vmapped in lockstep, or one by one in the program "
                         "(default auto: map on the CPU, vmap on GPUs)")

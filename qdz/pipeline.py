@@ -79,7 +79,8 @@ class Solution:
             f"solver     {self.solver}: {self.status} after {self.iterations} iterations",
             f"           max violation {self.max_violation:.2e}, stationarity {self.stationarity:.2e}, "
             f"cost {self.objective:.4e}",
-            f"time       compile {self.timings['compile_s']:.1f} s, solve {self.timings['solve_s']:.2f} s, "
+            f"time       compile {self.timings['compile_s']:.1f} s ({self.timings.get('program', '-')}), "
+            f"solve {self.timings['solve_s']:.2f} s, "
             f"total {self.timings['total_s']:.1f} s",
             f"gait       max |u| {np.max(np.abs(self.gait.u)):.1f} N m, base height {np.mean(self.gait.q[:, 2]):.3f} m, "
             f"speed {self.gait.speed:+.3f} m/s",
@@ -177,7 +178,80 @@ def batch_shardings(mesh):
     return NamedSharding(mesh, PartitionSpec("batch")), NamedSharding(mesh, PartitionSpec())
 
 
+class _Program:
+    """A compiled solver program taking and returning pytrees (z0, params, options) -> Result.
+
+    Built from a flat function of the leaves, so that it can be exported (:mod:`jax.export`) and
+    read back in another process without tracing: see :func:`_program`."""
+
+    def __init__(self, compiled, in_tree, source: str):
+        import dataclasses as dc
+
+        import jax
+
+        from .solver import Result
+
+        #: 'read back' (from the program cache), 'stored' (compiled and kept there) or 'compiled'.
+        self.compiled, self.in_tree, self.source = compiled, in_tree, source
+        self.out_tree = jax.tree.structure(Result(**{f.name: 0 for f in dc.fields(Result)}))
+
+    def __call__(self, z0, p, options):
+        import jax
+
+        leaves, tree = jax.tree.flatten((z0, p, options))
+        if tree != self.in_tree:
+            raise ValueError("arguments do not match the compiled program's structure")
+        return jax.tree.unflatten(self.out_tree, self.compiled(*leaves))
+
+
+_SOURCE_HASH: str | None = None
+
+
+def _source_hash() -> str:
+    """sha256 of qdz's own source files: an exported program is valid only for the code that made it."""
+    global _SOURCE_HASH
+    if _SOURCE_HASH is None:
+        import hashlib
+
+        h = hashlib.sha256()
+        for f in sorted(Path(__file__).resolve().parent.glob("*.py")):
+            h.update(f.name.encode() + b"\0" + f.read_bytes())
+        _SOURCE_HASH = h.hexdigest()
+    return _SOURCE_HASH
+
+
+def _program_file(nlp: GaitNLP, leaves, in_tree, batched, mode) -> Path | None:
+    """Where the exported program of this NLP and these arguments is kept, or None (no cache)."""
+    import hashlib
+
+    import jax
+    import jaxlib
+
+    from . import runtime
+
+    if runtime.PROGRAM_DIR is None:
+        return None
+    cfg = nlp.robot.config
+    ident = json.dumps({
+        "qdz": __version__, "source": _source_hash(), "jax": jax.__version__, "jaxlib": jaxlib.__version__,
+        "backend": jax.default_backend(), "device": jax.devices()[0].device_kind, "x64": bool(jax.config.jax_enable_x64),
+        "robot_asset": nlp.robot.asset_hash,
+        "robot_config": hashlib.sha256(Path(cfg.file).read_bytes()).hexdigest() if cfg.file else None,
+        "nlp": [nlp.formulation.name, nlp.n_nodes, nlp.degree], "batched": batched, "lanes": mode,
+        "in_tree": str(in_tree), "args": [[list(np.shape(x)), str(np.asarray(x).dtype)] for x in leaves]},
+        sort_keys=True)
+    return runtime.PROGRAM_DIR / (hashlib.sha256(ident.encode()).hexdigest()[:32] + ".jaxexport")
+
+
 def _program(nlp: GaitNLP, z0, p, options: Options, batched: bool, mesh=None, lanes: str = "auto"):
+    """The compiled solve (single or batched) and the seconds it took to get it.
+
+    Without a mesh, the program is a function of the arguments' leaves, exported with
+    :mod:`jax.export` into the program cache (``runtime.PROGRAM_DIR``, next to JAX's compilation
+    cache) keyed by everything it depends on (qdz's source, jax, the back end, the robot, the NLP's
+    static choices, the argument shapes and the static options).  A later process reads it back
+    and compiles it without tracing or lowering qdz's Python: with JAX's compilation cache warm, 5 s
+    instead of 30 s or more."""
     import jax
     from jax.sharding import PartitionSpec as P
 
@@ -190,6 +264,19 @@ def _program(nlp: GaitNLP, z0, p, options: Options, batched: bool, mesh=None, la
            None if mesh is None else tuple(d.id for d in mesh.devices.flat))
     if key in _COMPILED:
         return _COMPILED[key], 0.0
+    t0 = time.perf_counter()
+    leaves, in_tree = jax.tree.flatten((z0, p, options))
+    file = _program_file(nlp, leaves, in_tree, batched, mode) if mesh is None else None
+    if file is not None and file.is_file():
+        from jax import export
+
+        try:
+            exp = export.deserialize(bytearray(file.read_bytes()))
+            compiled = jax.jit(exp.call).lower(*leaves).compile()
+            _COMPILED[key] = _Program(compiled, in_tree, "read back")
+            return _COMPILED[key], time.perf_counter() - t0
+        except Exception:  # noqa: BLE001  (a stale or damaged entry: rebuilt below)
+            file.unlink(missing_ok=True)
 
     def one(z0, p, options):
         lo, hi = nlp.bounds(p)
@@ -207,13 +294,36 @@ def _program(nlp: GaitNLP, z0, p, options: Options, batched: bool, mesh=None, la
         lanes_sh, replicated = batch_shardings(mesh)
         fn = jax.shard_map(fn, mesh=mesh, in_specs=(P("batch"), P("batch"), P()), out_specs=P("batch"),
                            check_vma=False)
-        fn = jax.jit(fn, in_shardings=(lanes_sh, lanes_sh, replicated), out_shardings=lanes_sh)
+        in_sh = tuple(jax.tree.leaves((jax.tree.map(lambda _: lanes_sh, z0), jax.tree.map(lambda _: lanes_sh, p),
+                                       jax.tree.map(lambda _: replicated, options))))
     else:
-        fn = jax.jit(fn)
-    t0 = time.perf_counter()
-    compiled = fn.lower(z0, p, options).compile()
-    _COMPILED[key] = compiled
-    return compiled, time.perf_counter() - t0
+        in_sh = None
+
+    def flat(*leaves):
+        return jax.tree.leaves(fn(*jax.tree.unflatten(in_tree, leaves)))
+
+    jitted = jax.jit(flat, in_shardings=in_sh, out_shardings=lanes_sh if mesh is not None else None)
+    compiled = None
+    if file is not None:
+        from jax import export
+
+        exp = export.export(jitted)(*leaves)
+        file.parent.mkdir(parents=True, exist_ok=True)
+        tmp = file.with_name(f".{file.name}.{os.getpid()}")
+        try:
+            tmp.write_bytes(exp.serialize())
+            os.replace(tmp, file)
+        except (ImportError, OSError) as exc:  # no flatbuffers, or an unwritable cache: just compile
+            import warnings
+
+            tmp.unlink(missing_ok=True)
+            warnings.warn(f"qdz: the solver program is not kept for the next process ({exc})", stacklevel=3)
+            file = None
+        compiled = jax.jit(exp.call).lower(*leaves).compile()
+    else:
+        compiled = jitted.lower(*leaves).compile()
+    _COMPILED[key] = _Program(compiled, in_tree, "stored" if file is not None else "compiled")
+    return _COMPILED[key], time.perf_counter() - t0
 
 
 def nlp_for(spec: GaitSpec, robot: Robot | None = None) -> GaitNLP:
@@ -255,6 +365,7 @@ def solve_spec(spec: GaitSpec, *, solver: str = "qdz", options: Options | None =
         stats = dict(status=status_name(res.status), converged=bool(res.converged), iterations=int(res.iterations),
                      max_violation=float(res.max_violation), objective=float(res.objective),
                      stationarity=float(res.stationarity))
+        source = program.source
     else:
         from .ipopt import solve_ipopt
 
@@ -263,10 +374,12 @@ def solve_spec(spec: GaitSpec, *, solver: str = "qdz", options: Options | None =
                           options=options, max_iter=options.max_iter, jac=nlp.jacobians())
         z = np.asarray(out["z"])
         compile_s, solve_s = out["compile_time"], out["wall_time"]
+        source = "ipopt callbacks"
         stats = dict(status=out["status"], converged=bool(out["converged"]), iterations=int(out["iterations"]),
                      max_violation=float(out["max_violation"]), objective=float(out["objective"]),
                      stationarity=float("nan"))
-    timings = {"compile_s": compile_s, "solve_s": solve_s, "total_s": time.perf_counter() - t_start}
+    timings = {"compile_s": compile_s, "solve_s": solve_s, "total_s": time.perf_counter() - t_start,
+               "program": source}
     return solution_of(spec, robot, nlp, z, solver, stats, options, timings)
 
 

@@ -41,4 +41,14 @@ def enable_compilation_cache(path: str | os.PathLike | None = None) -> Path | No
     jax.config.update("jax_compilation_cache_dir", str(cache))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    global PROGRAM_DIR
+    PROGRAM_DIR = cache / PROGRAMS
     return cache
+
+
+#: Subdirectory of the compilation cache holding qdz's exported solver programs (see
+#: :mod:`qdz.pipeline`): JAX's cache skips XLA's compile but not tracing and lowering, which take
+#: 20 to 30 s for the gait solver; an exported program skips those too.
+PROGRAMS = "qdz-programs"
+#: Where exported programs are kept; None (the default, and with the cache off) keeps none.
+PROGRAM_DIR: Path | None = None

@@ -388,11 +388,15 @@ class SweepReport:
     lane_mode: str
 
 
-def _mesh():
+def _mesh(devices: int | None = None):
+    """A one-axis mesh ('batch') over the first ``devices`` visible devices (default: all)."""
     import jax
     from jax.sharding import Mesh
 
-    return Mesh(np.array(jax.devices()), ("batch",))
+    visible = jax.devices()
+    if devices is not None and not 1 <= devices <= len(visible):
+        raise InputError(None, "--devices", devices, f"must be between 1 and the {len(visible)} visible device(s)")
+    return Mesh(np.array(visible[:devices]), ("batch",))
 
 
 def _neighbour_z(man: dict, lib: Path, point: dict) -> np.ndarray | None:
@@ -412,12 +416,12 @@ def _neighbour_z(man: dict, lib: Path, point: dict) -> np.ndarray | None:
 
 def run_sweep(cfg: SweepConfig, lib: str | os.PathLike, *, batch_size: int | None = None, progress: bool = True,
               max_batches: int | None = None, on_batch: Callable[[int], None] | None = None,
-              lanes: str = "auto") -> SweepReport:
+              lanes: str = "auto", devices: int | None = None) -> SweepReport:
     """Solve every pending point of ``cfg``'s grid into the library ``lib`` (see the module
     docstring), batch by batch; resumable.  ``max_batches`` stops after that many batches (the
     rest stays PENDING); ``on_batch(k)`` is called after batch k is committed.  ``lanes``: how a
     device solves its lanes (:func:`qdz.pipeline.lane_mode`: vmapped on GPUs, mapped one by one
-    on the CPU)."""
+    on the CPU).  ``devices``: shard over the first that many visible devices (default all)."""
     import jax
     import jax.numpy as jnp
 
@@ -428,7 +432,7 @@ def run_sweep(cfg: SweepConfig, lib: str | os.PathLike, *, batch_size: int | Non
     lib = Path(lib)
     man = open_library(lib, cfg)
     _clean_leftovers(lib, man)
-    mesh = _mesh()
+    mesh = _mesh(devices)
     n_dev = mesh.devices.size
     mode = lane_mode(lanes, mesh.devices.flat[0].platform)
     B = batch_size or cfg.batch_size
@@ -469,10 +473,12 @@ def run_sweep(cfg: SweepConfig, lib: str | os.PathLike, *, batch_size: int | Non
         z0 = np.stack(z0s + [z0s[-1]] * pad)
         params = [s.params() for s in specs]
         params = jax.tree.map(lambda *a: jnp.stack(list(a) + [a[-1]] * pad), *params)
-        z0 = jax.device_put(jnp.asarray(z0), lanes_sh)
-        params = jax.device_put(params, lanes_sh)
-        opts = jax.device_put(options, repl_sh)
-        program, compile_s = batch_program(nlp, z0, params, opts, mesh=mesh, lanes=mode)
+        z0 = jnp.asarray(z0)
+        opts = options
+        if n_dev > 1:  # one device: a plain program (which the program cache can keep)
+            z0, params, opts = (jax.device_put(z0, lanes_sh), jax.device_put(params, lanes_sh),
+                                jax.device_put(options, repl_sh))
+        program, compile_s = batch_program(nlp, z0, params, opts, mesh=mesh if n_dev > 1 else None, lanes=mode)
         t0 = time.perf_counter()
         res = jax.block_until_ready(program(z0, params, opts))
         solve_s = time.perf_counter() - t0

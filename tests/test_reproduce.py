@@ -7,6 +7,8 @@ compile is paid once; ``--no-cache`` keeps the user's compilation cache out of t
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -121,3 +123,23 @@ def test_validate_detects_a_wrong_gait(solved, robot):
     gait = load_gait(solved[1])
     bad = validate(gait.replace(u=1.05 * gait.u), robot)
     assert not bad.passed and not next(c for c in bad.checks if c.name == "dynamics").passed
+
+
+def test_second_process_reads_the_solver_program_back(tmp_path):
+    """With the compilation cache on (the CLI's default), the first process exports the compiled
+    solver program next to JAX's cache; a second process reads it back instead of tracing and
+    lowering qdz's Python, and solves to the same arrays, bit for bit."""
+    cache = tmp_path / "cache"
+    metas, arrays = [], []
+    for k in range(2):
+        out = tmp_path / f"g{k}"
+        proc = subprocess.run([sys.executable, "-m", "qdz.cli", "solve", str(GAIT), "--out", str(out), "--cache-dir",
+                               str(cache)], capture_output=True, text=True, timeout=1500)
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        metas.append(json.loads((out / "gait.json").read_text()))
+        with np.load(out / "gait.npz", allow_pickle=False) as npz:
+            arrays.append({name: npz[name] for name in npz.files})
+    assert [m["timings"]["program"] for m in metas] == ["stored", "read back"]
+    assert len(list((cache / "qdz-programs").glob("*.jaxexport"))) == 1
+    for name in arrays[0]:
+        np.testing.assert_array_equal(arrays[0][name], arrays[1][name], err_msg=name)
