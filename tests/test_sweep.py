@@ -168,23 +168,42 @@ def test_sweep_points_equal_single_solves(resumed):
 
 
 def test_sharded_over_4_host_devices_equals_unsharded(resumed, tmp_path):
-    """The whole smoke sweep in one batch of 4 lanes sharded over 4 host devices (a fresh process:
-    XLA_FLAGS must be set before JAX starts) equals the unsharded, resumed one in batches of 2:
-    the same statuses, iterations and arrays, exactly (each lane is its single solve)."""
-    lib = tmp_path / "sharded"
+    """Two grid points in one batch of 4 lanes (2 of them padding) sharded over 4 host devices (a
+    fresh process: XLA_FLAGS must be set before JAX starts) against the same points unsharded.
+
+    Not bit for bit: XLA compiles a program over several devices differently from a one-device
+    program (measured: a lane that takes 316 iterations on one device takes 388 under shard_map or
+    pmap over 2 or 4 host devices, with Eigen's threading on or off; on one device of four
+    visible, 316), and the gait NLP's flat cost turns that rounding into another point of its
+    near-optimal set (costs within 2 %).  What sharding must get right is checked instead: each
+    point's status, and that each solution solves its own point's NLP (period and clearance of
+    that point, every constraint within the solver's tol_violation), so no lane was mixed up,
+    dropped or padded into the library."""
+    from qdz.pipeline import nlp_for
+
+    cfg_file = _config(tmp_path, "  frequency: [2.5, 2.7]\n  clearance: [0.12]")
     env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=4", "JAX_PLATFORMS": "cpu"}
-    proc = subprocess.run([sys.executable, "-m", "qdz.cli", "sweep", str(SMOKE), "--out", str(lib), "--batch-size", "4",
-                           "--no-progress", "--no-cache"], env=env, capture_output=True, text=True, timeout=1500)
+    lib4 = tmp_path / "sharded"
+    proc = subprocess.run([sys.executable, "-m", "qdz.cli", "sweep", str(cfg_file), "--out", str(lib4), "--batch-size",
+                           "4", "--no-progress", "--no-cache"], env=env, capture_output=True, text=True, timeout=1500)
     assert proc.returncode == 0, proc.stderr[-3000:]
-    man = read_manifest(lib)
-    assert (man["batches"][0]["devices"], man["batches"][0]["lanes"]) == (4, 4)
-    ref = resumed["man"]
-    assert [(p["status"], p["iterations"]) for p in man["points"]] == [(p["status"], p["iterations"]) for p in ref["points"]]
-    a, b = _arrays(lib, man), _arrays(resumed["lib"], ref)
-    for i in a:
-        for k in a[i]:
-            np.testing.assert_array_equal(a[i][k], b[i][k], err_msg=f"point {i}, {k}")
-    assert "solved     4 now" in proc.stdout
+    assert "solved     2 now" in proc.stdout
+    cfg = load_sweep(cfg_file)
+    lib1 = tmp_path / "unsharded"
+    run_sweep(cfg, lib1, batch_size=2, progress=False)
+    man4, man1 = read_manifest(lib4), read_manifest(lib1)
+    assert (man4["batches"][0]["devices"], man4["batches"][0]["lanes"], man4["batches"][0]["points"]) == (4, 4, [0, 1])
+    assert [p["status"] for p in man4["points"]] == [p["status"] for p in man1["points"]] == ["SUCCESS"] * 2
+    tol = cfg.base.options().tol_violation
+    nlp = nlp_for(cfg.base)
+    for p in man4["points"]:
+        spec = cfg.spec_at(p["params"])
+        z = np.load(lib4 / p["path"] / Z_FILE, allow_pickle=False)
+        worst = max(float(np.max(v)) for v in nlp.violations(z, spec.params()).values())
+        assert worst <= tol, (p["params"], worst)
+        gait = qdz.load_gait(lib4 / p["path"])
+        assert gait.period == pytest.approx(1.0 / (2.0 * p["params"]["frequency"]), abs=tol)  # T is bounded to it
+        assert gait.metadata["spec"]["clearance_min"] == p["params"]["clearance"]
 
 
 def test_library_summary_heatmaps_and_replay(resumed, tmp_path, capsys):
