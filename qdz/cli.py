@@ -161,7 +161,7 @@ def cmd_bench(args) -> int:
 
 
 def cmd_sweep(args) -> int:
-    """Solve a grid of gaits (a sweep config) as vmapped batches into a resumable gait library."""
+    """Solve a grid of gaits (a sweep config) in compiled, sharded batches into a resumable gait library."""
     from .sweep import load_sweep, run_sweep, summary_text
 
     cfg = load_sweep(args.config)
@@ -261,12 +261,12 @@ def build_parser() -> argparse.ArgumentParser:
     _cache_args(p)
     p.set_defaults(func=cmd_reproduce)
 
-    p = sub.add_parser("sweep", help="solve a grid of gaits as vmapped batches into a resumable library",
+    p = sub.add_parser("sweep", help="solve a grid of gaits in compiled, sharded batches into a resumable library",
                        description=cmd_sweep.__doc__)
     p.add_argument("config", help="sweep config YAML (e.g. configs/sweeps/smoke.yaml)")
     p.add_argument("--out", required=True, help="library directory (created, or resumed if made by this config)")
     p.add_argument("--batch-size", type=int, default=None,
-                   help="lanes per vmapped solve (default: the config's; rounded up to a multiple of the devices)")
+                   help="lanes per batch, one compiled call (default: the config's; rounded up to a multiple of the devices)")
     p.add_argument("--devices", type=int, default=None,
                    help="shard each batch over the first N visible devices (default: all of them)")
     p.add_argument("--lanes", choices=("auto", "vmap", "map"), default="auto",

@@ -48,7 +48,8 @@ def test_solve_writes_a_gait_and_reports_its_status(solved, capsys):
     assert meta["solver"]["converged"] == (code == 0)
     assert meta["joint_names"][:3] == ["fl_hip_roll", "fl_hip_pitch", "fl_knee"]
     assert meta["robot"]["asset_sha256"] == qdz.load_robot(ROOT / "configs/robots/vision60.yaml").asset_hash
-    assert set(meta["timings"]) == {"compile_s", "solve_s", "total_s"}
+    assert set(meta["timings"]) == {"compile_s", "solve_s", "total_s", "program"}
+    assert meta["timings"]["program"] == "compiled"  # --no-cache: no program kept for the next process
     gait = load_gait(out)
     assert gait.period == pytest.approx(1 / (2 * 2.5), rel=1e-9), "Table I: 2.5 Hz, T = 1 / (2 f)"
     diag = json.loads((out / "diagnostics.json").read_text())

@@ -225,7 +225,9 @@ def test_library_summary_heatmaps_and_replay(resumed, tmp_path, capsys):
     capsys.readouterr()
     assert main(["library", str(lib), "--json", "--no-plots"]) == 0
     s = json.loads(capsys.readouterr().out)
-    assert s["replayed"] == len(ok) and s["survived"] == sum(not p["replay"]["fell"] for p in ok)
+    replayed = [p for p in man["points"] if "replay" in p]
+    assert s["replayed"] == len(ok) == len(replayed)
+    assert s["survived"] == sum(not p["replay"]["fell"] for p in replayed)
     assert (lib / MANIFEST).is_file()
 
 
