@@ -164,12 +164,17 @@ class SweepConfig:
         return self.base.replace(name=f"{self.name}: {label}", **changes)
 
     def identity(self) -> dict:
-        """Every input that decides the library's results (JSON-ready).  The batch size is left
-        out (lanes are independent) unless warm starts make results depend on the batches."""
+        """Every input that decides the library's results (JSON-ready): the base spec's numbers,
+        the robot's asset hash, the grid, the solver options.  The batch size is left out (lanes
+        are independent) unless warm starts make results depend on the batches."""
         spec = self.base.to_dict()
         for key in ("file", "name", "description", "robot"):
             spec.pop(key, None)
-        ident = {"base": spec, "grid": {a: list(v) for a, v in self.axes}, "warm_start": self.warm_start,
+        from .pipeline import robot_for
+
+        robot = robot_for(self.base)
+        ident = {"base": spec, "robot": {"name": robot.name, "asset_sha256": robot.asset_hash},
+                 "grid": {a: list(v) for a, v in self.axes}, "warm_start": self.warm_start,
                  "solver": {f.name: getattr(self.base.options(), f.name)
                             for f in dataclasses.fields(self.base.options())}}
         if self.warm_start != "none":
