@@ -22,7 +22,9 @@ def _setup(args) -> None:
     from .runtime import enable_compilation_cache, enable_float64
 
     enable_float64()
-    if not getattr(args, "no_cache", False):
+    # Only the commands that compile JAX programs have the cache options (validate, replay and the
+    # library commands run MuJoCo's C engine): the others leave the cache alone.
+    if hasattr(args, "no_cache") and not args.no_cache:
         enable_compilation_cache(getattr(args, "cache_dir", None))
 
 
