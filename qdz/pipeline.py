@@ -303,7 +303,6 @@ def _program(nlp: GaitNLP, z0, p, options: Options, batched: bool, mesh=None, la
         return jax.tree.leaves(fn(*jax.tree.unflatten(in_tree, leaves)))
 
     jitted = jax.jit(flat, in_shardings=in_sh, out_shardings=lanes_sh if mesh is not None else None)
-    compiled = None
     if file is not None:
         from jax import export
 

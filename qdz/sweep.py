@@ -251,7 +251,8 @@ def load_sweep(path: str | os.PathLike) -> SweepConfig:
         axes.append((axis, vals))
     cfg = SweepConfig(file=path, name=name, base=base, axes=tuple(axes), batch_size=batch, warm_start=warm,
                       description=description)
-    for p in (cfg.points()[0], cfg.points()[-1]):  # the spec's own consistency checks (e.g. speed with clearance)
+    points = cfg.points()
+    for p in (points[0], points[-1]):  # the spec's own consistency checks (e.g. speed with clearance)
         try:
             cfg.spec_at(p["params"])
         except InputError as exc:
@@ -362,7 +363,7 @@ def _point_dir(index: int, size: int) -> str:
     return f"{GAITS}/p{index:0{max(4, len(str(size - 1)))}d}"
 
 
-def _clean_leftovers(lib: Path, man: dict) -> None:
+def _clean_leftovers(lib: Path) -> None:
     """Remove what a killed batch left: temporary directories of save_gait and manifest temp files."""
     gaits = lib / GAITS
     for d in list(gaits.iterdir()) if gaits.is_dir() else []:
@@ -436,7 +437,7 @@ def run_sweep(cfg: SweepConfig, lib: str | os.PathLike, *, batch_size: int | Non
 
     lib = Path(lib)
     man = open_library(lib, cfg)
-    _clean_leftovers(lib, man)
+    _clean_leftovers(lib)
     mesh = _mesh(devices)
     n_dev = mesh.devices.size
     mode = lane_mode(lanes, mesh.devices.flat[0].platform)
