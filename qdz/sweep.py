@@ -484,10 +484,16 @@ def run_sweep(cfg: SweepConfig, lib: str | os.PathLike, *, batch_size: int | Non
         if n_dev > 1:  # one device: a plain program (which the program cache can keep)
             z0, params, opts = (jax.device_put(z0, lanes_sh), jax.device_put(params, lanes_sh),
                                 jax.device_put(options, repl_sh))
+        k_batch = len(man["batches"])
+        say = bar.write if progress else (lambda msg: None)
+        say(f"batch {k_batch}: {len(chunk)} points, {B} lanes: guesses ready, compiling ...")
         program, compile_s = batch_program(nlp, z0, params, opts, mesh=mesh if n_dev > 1 else None, lanes=mode)
+        say(f"batch {k_batch}: program {program.source} in {compile_s:.1f} s; solving ...")
         t0 = time.perf_counter()
         res = jax.block_until_ready(program(z0, params, opts))
         solve_s = time.perf_counter() - t0
+        say(f"batch {k_batch}: solved in {solve_s:.1f} s (slowest lane {int(np.max(res.iterations))} iterations, "
+            f"{int(np.sum(np.asarray(res.converged)))}/{B} lanes converged); writing gaits ...")
         compile_total += compile_s
         solve_total += solve_s
         res = jax.tree.map(np.asarray, res)

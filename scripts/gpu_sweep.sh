@@ -15,7 +15,8 @@ python3 -c "import jax, mujoco; print('jax', jax.__version__, jax.devices(), 'mu
 CONFIG=${SWEEP_CONFIG:-configs/sweeps/frequency_clearance.yaml}
 LIB=${SWEEP_LIB:-/tmp/lib}
 if [ -n "${SWEEP:-1}" ] && [ "${SWEEP:-1}" != 0 ]; then
-  ( while sleep 15; do [ -f "$LIB/manifest.json" ] && cp "$LIB/manifest.json" "$OUT/manifest.json"; done ) &
+  ( while sleep 15; do [ -f "$LIB/manifest.json" ] && cp "$LIB/manifest.json" "$OUT/manifest.json";
+      echo "$(date +%T) $(nvidia-smi --query-gpu=utilization.gpu,memory.used --format=csv,noheader)" >> "$OUT/smi.log"; done ) &
   python3 -m qdz.cli sweep "$CONFIG" --out "$LIB" --no-cache ${SWEEP_ARGS:-} 2>&1 | tee "$OUT/sweep.log"
   cp "$LIB/manifest.json" "$OUT/manifest.json" 2>/dev/null
   python3 -m qdz.cli library "$LIB" 2>&1 | tee "$OUT/library.txt"
