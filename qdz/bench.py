@@ -217,14 +217,17 @@ def batch_problem(spec, lanes: int, spread: float = 0.1):
     return nlp, jnp.tile(z0, (lanes, 1)), params
 
 
-def bench_batch(configs: Path, gait: str, sizes, repeat: int):
-    """A vmapped batch of ``gait`` variants, one compiled program per batch size."""
+def bench_batch(configs: Path, gait: str, sizes, repeat: int, max_iter: int | None = None):
+    """A vmapped batch of ``gait`` variants, one compiled program per batch size; ``max_iter``
+    caps the iterations (the per-iteration cost of a batch without solving it to the end)."""
     import jax
 
     from .pipeline import batch_program
 
     spec = _spec(configs, gait)
     options = spec.options()
+    if max_iter is not None:
+        options = options.replace(max_iter=max_iter)
     rows, out = [], {}
     base = None
     for B in sizes:
@@ -243,12 +246,14 @@ def bench_batch(configs: Path, gait: str, sizes, repeat: int):
         ok = int(np.sum(status == 0))
         out[B] = dict(seconds=t, per_lane=t / B, compile_s=compile_s, converged=ok,
                       max_iterations=int(np.max(np.asarray(res.iterations))), peak_bytes=peak)
+        slowest = int(np.max(np.asarray(res.iterations)))
         rows.append([B, f"{t:.2f}", f"{1e3 * t / B:.1f}", f"{t / base:.2f}", f"{ok}/{B}",
-                     int(np.max(np.asarray(res.iterations))), f"{compile_s:.0f}",
+                     slowest, f"{1e6 * t / B / max(slowest, 1):.0f}", f"{compile_s:.0f}",
                      f"{peak / B / 2**20:.1f}" if peak else "-"])
         print(f"  batch {B}: {t:.2f} s ({1e3 * t / B:.1f} ms/lane), {ok}/{B} converged", file=sys.stderr, flush=True)
     return out, _table(["lanes", "batch solve (s)", "ms per lane", "time / time of 1 lane", "converged",
-                        "iterations (slowest lane)", "compile (s)", "peak device MiB per lane"], rows)
+                        "iterations (slowest lane)", "us per lane-iteration", "compile (s)",
+                        "peak device MiB per lane"], rows)
 
 
 def _memory(before=None):
@@ -274,6 +279,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="comma-separated subset of solvers,formulations,cold,nodes,batch")
     parser.add_argument("--gaits", default=",".join(PAPER_GAITS), help="gaits of the solver section")
     parser.add_argument("--batch", default=None, help="comma-separated batch sizes (default 1..1024, quick 1..16)")
+    parser.add_argument("--max-iter", type=int, default=None,
+                        help="cap the solver's iterations in the batch section (per-iteration costs)")
     parser.add_argument("--nodes", default=None, help="comma-separated node counts (default 11,21,41, quick 11,21)")
     parser.add_argument("--no-ipopt", action="store_true", help="leave IPOPT out")
     parser.add_argument("--out", default=None, help="append the report to this Markdown file (e.g. BENCHMARKS.md)")
@@ -307,7 +314,7 @@ def run(args: argparse.Namespace, command: str = "qdz bench") -> str:
         _, t = bench_nodes(configs, "gait4", nodes, repeat)
         parts += ["### Nodes (gait 4, decomposed, qdz)", "", t, ""]
     if "batch" in sections:
-        _, t = bench_batch(configs, "gait4", sizes, repeat)
+        _, t = bench_batch(configs, "gait4", sizes, repeat, args.max_iter)
         parts += ["### Batch (gait 4 with clearances spread by +-10 %, vmapped, one program per size)", "", t, ""]
     report = "\n".join(parts)
     print(report)
