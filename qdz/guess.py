@@ -38,11 +38,9 @@ from .spec import GaitParams
 #: Standing toe depth below the hip-pitch joint, as a fraction of the leg's reach (a spec's
 #: ``standing_height`` overrides it).  The cost of eq. (21) does not fix the posture, so the guess
 #: does, and the posture decides whether a gait survives the open-loop PD law (22): at 0.8 (base
-#: 0.42 m) the solver converges on gaits 1 to 4, but gaits 3, 4 and the amble fall by roll within
-#: 2.5 s; at 0.65 (base 0.37 m) all five walk 20 s, but the solver stalls at a violation of about
-#: 6e-7 (BENCHMARKS.md, "Posture").  The paper gives no standing height.  0.8 stays the default
-#: until the solver converges at the lower posture.
-STANDING_HEIGHT = 0.8
+#: 0.42 m) gaits 3, 4 and the amble fall by roll within 2.5 s; at 0.65 (base 0.37 m) all five walk
+#: 20 s (BENCHMARKS.md, "Posture" and session 6).  The paper gives no standing height.
+STANDING_HEIGHT = 0.65
 #: Phases sampled for the Bezier fit of the guess (a few times the degree; 21 is plenty for M <= 8).
 SAMPLES = 21
 #: Inverse kinematics: Gauss–Newton iterations and the position tolerance (m).

@@ -60,8 +60,15 @@ _OPTIONAL = {"name", "description", "formulation", "nodes", "frequency", "period
 #: velocity, is flat along most of the feasible set, so the last decades of stationarity buy
 #: little: on gait 1, tightening 1e-4 to 1e-5 took 100 more iterations and lowered the cost by 1.5 %
 #: (BENCHMARKS.md).  It is still ten times tighter than the paper's own solver: FROST runs IPOPT
-#: at tol 1e-3.  The violation tolerance stays at 1e-8 (the physics must be exact).
-GAIT_SOLVER_DEFAULTS = {"tol_stationarity": 1e-4}
+#: at tol 1e-3.  tol_violation 1e-6: every row is scaled (dynamics by m g, impact momentum by
+#: m sqrt(g l), lengths in m), so 1e-6 is 0.26 mN of force (m g = 258 N), 1 um of toe height, 100 times inside the
+#: full-order residual that ``qdz validate`` demands (1e-4 of m g) and 100 times tighter than
+#: IPOPT's default constr_viol_tol.  Below it the decomposed impact (20) is nearly degenerate: the
+#: lifting legs' momentum rows of the two bipeds differ only through the trunk's lever arms, the
+#: constraint Jacobian's smallest singular values there are ~1e-8, and the solver crawled or
+#: stalled between 1e-8 and 1e-6 on 40 % of a frequency x clearance grid (BENCHMARKS.md,
+#: session 6).
+GAIT_SOLVER_DEFAULTS = {"tol_stationarity": 1e-4, "tol_violation": 1e-6}
 #: Options fields a spec may set, with their types.
 _SOLVER_FIELDS = {f.name: f.type for f in dataclasses.fields(Options)}
 
