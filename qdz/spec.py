@@ -62,8 +62,9 @@ _OPTIONAL = {"name", "description", "formulation", "nodes", "frequency", "period
 #: (BENCHMARKS.md).  It is still ten times tighter than the paper's own solver: FROST runs IPOPT
 #: at tol 1e-3.  tol_violation 1e-6: every row is scaled (dynamics by m g, impact momentum by
 #: m sqrt(g l), lengths in m), so 1e-6 is 0.26 mN of force (m g = 258 N), 1 um of toe height, 100 times inside the
-#: full-order residual that ``qdz validate`` demands (1e-4 of m g) and 100 times tighter than
-#: IPOPT's default constr_viol_tol.  Below it the decomposed impact (20) is nearly degenerate: the
+#: full-order residual that ``qdz validate`` demands (1e-4 of m g), and ten times tighter than the
+#: paper's own setting (Sec. IV: "objective tolerance and equality constraint tolerance configured
+#: as 10^-8 and 10^-5").  Below it the decomposed impact (20) is nearly degenerate: the
 #: lifting legs' momentum rows of the two bipeds differ only through the trunk's lever arms, the
 #: constraint Jacobian's smallest singular values there are ~1e-8, and the solver crawled or
 #: stalled between 1e-8 and 1e-6 on 40 % of a frequency x clearance grid (BENCHMARKS.md,
