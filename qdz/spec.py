@@ -59,8 +59,8 @@ _OPTIONAL = {"name", "description", "formulation", "nodes", "frequency", "period
 #: ``solver:`` section overrides these).  tol_stationarity 1e-4: the cost of eq. (21), the base
 #: velocity, is flat along most of the feasible set, so the last decades of stationarity buy
 #: little: on gait 1, tightening 1e-4 to 1e-5 took 100 more iterations and lowered the cost by 1.5 %
-#: (BENCHMARKS.md).  The paper set IPOPT's tol to 1e-8 (Sec. IV), an error IPOPT scales down by
-#: the multipliers' size (s_d >= 100 here); FROST's own default is 1e-3.  tol_violation 1e-6: every row is scaled (dynamics by m g, impact momentum by
+#: (BENCHMARKS.md).  The paper set IPOPT's tol to 1e-8 (Sec. IV), an optimality error that IPOPT divides by
+#: a multiplier-size scale s_d >= 1; FROST's own default is 1e-3.  tol_violation 1e-6: every row is scaled (dynamics by m g, impact momentum by
 #: m sqrt(g l), lengths in m), so 1e-6 is 0.26 mN of force (m g = 258 N), 1 um of toe height, 100 times inside the
 #: full-order residual that ``qdz validate`` demands (1e-4 of m g), and ten times tighter than the
 #: paper's own setting (Sec. IV: "objective tolerance and equality constraint tolerance configured
