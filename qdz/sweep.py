@@ -420,6 +420,17 @@ def _neighbour_z(man: dict, lib: Path, point: dict) -> np.ndarray | None:
     return np.load(lib / best["path"] / Z_FILE, allow_pickle=False)
 
 
+def _host_device():
+    """The CPU device for the host-side work of a sweep (the default device where JAX_PLATFORMS
+    leaves no CPU back end)."""
+    import jax
+
+    try:
+        return jax.devices("cpu")[0]
+    except RuntimeError:
+        return jax.local_devices()[0]
+
+
 def run_sweep(cfg: SweepConfig, lib: str | os.PathLike, *, batch_size: int | None = None, progress: bool = True,
               max_batches: int | None = None, on_batch: Callable[[int], None] | None = None,
               lanes: str = "auto", devices: int | None = None) -> SweepReport:
@@ -464,49 +475,72 @@ def run_sweep(cfg: SweepConfig, lib: str | os.PathLike, *, batch_size: int | Non
     bar.set_postfix(converged=ok, failed=bad)
     compile_total = solve_total = 0.0
     done_batches = solved = 0
-    for start in range(0, len(pending), B):
-        if max_batches is not None and done_batches >= max_batches:
-            break
-        chunk = pending[start:start + B]
+    say = bar.write if progress else (lambda msg: None)
+    host = _host_device()
+    chunks = [pending[start:start + B] for start in range(0, len(pending), B)]
+    if max_batches is not None:
+        chunks = chunks[:max_batches]
+
+    def prepare(k: int) -> dict:
+        """Batch k's specs, guesses, stacked arguments and compiled program (host work)."""
+        chunk = chunks[k]
         specs = [cfg.spec_at(p["params"]) for p in chunk]
         z0s = []
-        for p, s in zip(chunk, specs):
-            z = _neighbour_z(man, lib, p) if cfg.warm_start == "neighbour" else None
-            if z is None:
-                z = nlp.layout.ravel(initial_guess(nlp, s.params(), s.standing_height))
-            z0s.append(np.asarray(z, float))
+        with jax.default_device(host):
+            for p, s in zip(chunk, specs):
+                z = _neighbour_z(man, lib, p) if cfg.warm_start == "neighbour" else None
+                if z is None:
+                    z = nlp.layout.ravel(initial_guess(nlp, s.params(), s.standing_height))
+                z0s.append(np.asarray(z, float))
         pad = B - len(chunk)
-        z0 = np.stack(z0s + [z0s[-1]] * pad)
-        params = [s.params() for s in specs]
-        params = jax.tree.map(lambda *a: jnp.stack(list(a) + [a[-1]] * pad), *params)
-        z0 = jnp.asarray(z0)
+        z0 = jnp.asarray(np.stack(z0s + [z0s[-1]] * pad))
+        params = jax.tree.map(lambda *a: jnp.stack(list(a) + [a[-1]] * pad), *[s.params() for s in specs])
         opts = options
         if n_dev > 1:  # one device: a plain program (which the program cache can keep)
             z0, params, opts = (jax.device_put(z0, lanes_sh), jax.device_put(params, lanes_sh),
                                 jax.device_put(options, repl_sh))
-        k_batch = len(man["batches"])
-        say = bar.write if progress else (lambda msg: None)
+        k_batch = len(man["batches"]) + (k - done_batches)
         say(f"batch {k_batch}: {len(chunk)} points, {B} lanes: guesses ready, compiling ...")
         program, compile_s = batch_program(nlp, z0, params, opts, mesh=mesh if n_dev > 1 else None, lanes=mode)
-        say(f"batch {k_batch}: program {program.source} in {compile_s:.1f} s; solving ...")
-        t0 = time.perf_counter()
-        res = jax.block_until_ready(program(z0, params, opts))
-        solve_s = time.perf_counter() - t0
-        say(f"batch {k_batch}: solved in {solve_s:.1f} s (slowest lane {int(np.max(res.iterations))} iterations, "
-            f"{int(np.sum(np.asarray(res.converged)))}/{B} lanes converged); writing gaits ...")
+        return dict(chunk=chunk, specs=specs, args=(z0, params, opts), program=program, compile_s=compile_s,
+                    k_batch=k_batch)
+
+    def launch(b: dict) -> dict:
+        """Dispatch batch b (asynchronously: the call returns before the device is done)."""
+        say(f"batch {b['k_batch']}: program {b['program'].source} in {b['compile_s']:.1f} s; solving ...")
+        b["t0"] = time.perf_counter()
+        b["out"] = b["program"](*b["args"])
+        return b
+
+    # While the device solves batch k, the host prepares batch k+1 (guesses) and then, once k+1 is
+    # dispatched, writes batch k's gaits: on a GPU that host work was 20 % of the wall time
+    # (BENCHMARKS.md).  Warm starts need batch k's solutions first, so there it stays serial.
+    # The host work runs on the CPU device: on a GPU it would queue behind the solve on the GPU.
+    overlap = cfg.warm_start != "neighbour"
+    current = launch(prepare(0)) if chunks else None
+    for k in range(len(chunks)):
+        nxt = prepare(k + 1) if overlap and k + 1 < len(chunks) else None
+        res = jax.block_until_ready(current["out"])
+        solve_s = time.perf_counter() - current["t0"]
+        if nxt is not None:
+            nxt = launch(nxt)
+        chunk, specs, compile_s = current["chunk"], current["specs"], current["compile_s"]
+        say(f"batch {current['k_batch']}: solved in {solve_s:.1f} s (slowest lane {int(np.max(res.iterations))} "
+            f"iterations, {int(np.sum(np.asarray(res.converged)))}/{B} lanes converged); writing gaits ...")
         compile_total += compile_s
         solve_total += solve_s
         res = jax.tree.map(np.asarray, res)
-        for k, (p, s) in enumerate(zip(chunk, specs)):
-            stats = dict(status=status_name(res.status[k]), converged=bool(res.converged[k]),
-                         iterations=int(res.iterations[k]), max_violation=float(res.max_violation[k]),
-                         objective=float(res.objective[k]), stationarity=float(res.stationarity[k]))
+        for i, (p, s) in enumerate(zip(chunk, specs)):
+            stats = dict(status=status_name(res.status[i]), converged=bool(res.converged[i]),
+                         iterations=int(res.iterations[i]), max_violation=float(res.max_violation[i]),
+                         objective=float(res.objective[i]), stationarity=float(res.stationarity[i]))
             timings = {"compile_s": compile_s, "solve_s": solve_s, "total_s": compile_s + solve_s,
                        "batch_lanes": B, "devices": n_dev}
-            sol = solution_of(s, robot, nlp, res.z[k], "qdz", stats, options, timings)
+            with jax.default_device(host):
+                sol = solution_of(s, robot, nlp, res.z[i], "qdz", stats, options, timings)
             rel = _point_dir(p["index"], len(man["points"]))
             buf = io.BytesIO()
-            np.save(buf, np.asarray(res.z[k]), allow_pickle=False)
+            np.save(buf, np.asarray(res.z[i]), allow_pickle=False)
             # A directory here is a killed batch's (the manifest does not list it): replaced.
             write_solution(sol, lib / rel, force=True, extra_files={Z_FILE: buf.getvalue()})
             p.update(status=stats["status"], path=rel, iterations=stats["iterations"],
@@ -525,6 +559,7 @@ def run_sweep(cfg: SweepConfig, lib: str | os.PathLike, *, batch_size: int | Non
         bar.set_postfix(converged=ok, failed=bad)
         if on_batch is not None:
             on_batch(done_batches)
+        current = nxt if nxt is not None else (launch(prepare(k + 1)) if k + 1 < len(chunks) else None)
     bar.close()
     ok, bad = counts()
     return SweepReport(solved=solved, skipped=skipped, converged=ok, failed=bad, batches=done_batches,

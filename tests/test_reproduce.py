@@ -51,7 +51,10 @@ def test_solve_writes_a_gait_and_reports_its_status(solved, capsys):
     assert set(meta["timings"]) == {"compile_s", "solve_s", "total_s", "program"}
     assert meta["timings"]["program"] == "compiled"  # --no-cache: no program kept for the next process
     gait = load_gait(out)
-    assert gait.period == pytest.approx(1 / (2 * 2.5), rel=1e-9), "Table I: 2.5 Hz, T = 1 / (2 f)"
+    # T is a decision variable pinned by its bounds T_min = T_max = 1 / (2 f), which the solver meets
+    # to its tol_violation (absolute, in s here).
+    tol = meta["solver"]["options"]["tol_violation"]
+    assert gait.period == pytest.approx(1 / (2 * 2.5), abs=tol), "Table I: 2.5 Hz, T = 1 / (2 f)"
     diag = json.loads((out / "diagnostics.json").read_text())
     assert diag["converged"] == (code == 0) and diag["max_violation"] == meta["solver"]["max_violation"]
     assert set(diag["blocks"]) >= {"dynamics", "impact", "friction", "clearance", "bounds"}
