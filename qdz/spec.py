@@ -14,8 +14,8 @@ A spec (``configs/paper/*.yaml``)::
     torque_limit: 50.0              # |u| bound for every joint, N m; default 50 (the paper's)
     friction: 0.6                   # friction coefficient of the pyramid; default 0.6
     bezier_degree: 5                # degree M of the virtual-constraint polynomials; default 5
-    standing_height: 0.8            # initial guess: toe depth below the hip, fraction of the leg's reach
-    solver: {tol_violation: 1.0e-8} # optional overrides of qdz.solver.Options
+    standing_height: 0.65           # initial guess: toe depth below the hip, fraction of the leg's reach
+    solver: {max_iter: 2000}        # optional overrides of qdz.solver.Options
 
 ``frequency`` is the gait-cycle (stride) frequency: one cycle of the periodic gait is two steps, the
 step of the NLP and its relabeled mirror image, so the step duration is T = 1 / (2 f).  (Table I of
