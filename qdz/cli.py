@@ -78,9 +78,15 @@ def cmd_solve(args) -> int:
         raise InputError(out, None, None, "already exists; pass --force to replace it")
     if args.formulation:
         spec = spec.replace(formulation=args.formulation)
+    z0 = None
+    if args.init_from:
+        from .gait import load_gait
+        from .pipeline import full_start, nlp_for
+
+        z0 = full_start(nlp_for(spec), load_gait(args.init_from), args.init_from)
     print(f"solving {spec.name} ({spec.formulation}) with {args.solver}; the first solve in a process compiles "
           f"(minutes without the compilation cache) ...", file=sys.stderr, flush=True)
-    sol = solve_spec(spec, solver=args.solver)
+    sol = solve_spec(spec, solver=args.solver, z0=z0)
     write_solution(sol, out, force=args.force)
     if args.json:
         meta = json.loads((out / JSON).read_text())
@@ -230,6 +236,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--solver", choices=("qdz", "ipopt"), default="qdz", help="qdz's AL/LM solver (default) or IPOPT")
     p.add_argument("--formulation", choices=("decomposed", "full"), default=None,
                    help="override the spec's formulation")
+    p.add_argument("--init-from", default=None, metavar="GAIT",
+                   help="start a full-body solve from this gait directory (e.g. the decomposed solution) "
+                        "instead of qdz's guess")
     p.add_argument("--force", action="store_true", help="replace an existing gait directory")
     p.add_argument("--json", action="store_true", help="print the solver statistics as JSON")
     _cache_args(p)

@@ -333,6 +333,29 @@ def nlp_for(spec: GaitSpec, robot: Robot | None = None) -> GaitNLP:
     return _NLPS[key]
 
 
+def full_start(nlp: GaitNLP, gait: Gait, source: Any = None) -> np.ndarray:
+    """The full-body NLP's variables z at the quadruped trajectory of ``gait`` (a gait of either
+    formulation, e.g. a decomposed solution): the start of a full-body solve refined from it.
+
+    A decomposed solution composed this way satisfies the full-body NLP's constraints to its own
+    tolerance (the decomposition is exact; tests/test_reproduce.py checks it), so the full-body
+    solve starts feasible, near the symmetric gait, instead of from qdz's guess.  ``source``
+    (the gait's directory) names the gait in errors."""
+    from .nlp import STANCE, SWING, Variables
+
+    if nlp.formulation.name != "full":
+        raise InputError(None, "--init-from", source, "starts a full-body solve only (formulation: full)")
+    K = nlp.n_nodes
+    if gait.q.shape != (K, 18) or gait.bezier.shape != (12, nlp.degree + 1):
+        raise InputError(None, "--init-from", source,
+                         f"gait has {gait.q.shape[0]} nodes and Bezier degree {gait.bezier.shape[1] - 1}, "
+                         f"the spec {K} and {nlp.degree}")
+    v = Variables(q=gait.q, dq=gait.dq, ddq=gait.ddq, u=gait.u, lam=gait.grf[:, list(STANCE)],
+                  lam_c=np.zeros((K, 0)), alpha=gait.bezier, T=np.asarray(gait.period), dq_plus=gait.dq_post,
+                  Lambda=gait.impulse[list(SWING)], Lambda_c=np.zeros(0))
+    return np.asarray(nlp.layout.ravel(v), float)
+
+
 def solve_spec(spec: GaitSpec, *, solver: str = "qdz", options: Options | None = None,
                robot: Robot | None = None, z0=None) -> Solution:
     """Solve the gait NLP of ``spec`` from qdz's initial guess (or ``z0``) and compose the gait.

@@ -53,7 +53,7 @@ def reproduce(configs, out, *, force: bool = False, seconds: float = 20.0, solve
     converged, validated and survived the replay (and the amble kept its speed)."""
     from tqdm.auto import tqdm
 
-    from .pipeline import machine_info, robot_for, solve_spec, write_solution
+    from .pipeline import full_start, machine_info, nlp_for, robot_for, solve_spec, write_solution
     from .plots import plot_all
     from .simulation import replay
     from .validation import validate
@@ -72,19 +72,28 @@ def reproduce(configs, out, *, force: bool = False, seconds: float = 20.0, solve
                 for s in specs for f in formulations]
     else:  # every spec with its own formulation
         jobs = [(s, out / s.name) for s in specs]
+    # Decomposed gaits first: a full-body spec with the same gait as a decomposed one is solved
+    # twice, from qdz's guess (the paper's baseline, ref. [22]) and refined from the decomposed
+    # solution (qdz.pipeline.full_start), which is feasible for it.
+    jobs.sort(key=lambda j: j[0].formulation != "decomposed")
+    decomposed = {_gait_key(s): d.name for s, d in jobs if s.formulation == "decomposed"}
+    refined = {d.name: (decomposed[_gait_key(s)], out / f"{d.name}-from-{decomposed[_gait_key(s)]}")
+               for s, d in jobs if s.formulation == "full" and _gait_key(s) in decomposed}
     if not force:
-        for path in [d for _, d in jobs] + [out / "report.md", out / "summary.json"]:
+        for path in [d for _, d in jobs] + [d for _, d in refined.values()] + [out / "report.md", out / "summary.json"]:
             if path.exists():
                 raise InputError(path, None, None, "already exists; pass --force to replace the results")
     out.mkdir(parents=True, exist_ok=True)
 
-    rows = []
-    bar = tqdm(total=3 * len(jobs), desc="reproduce", unit="task", dynamic_ncols=True)
-    for spec, gait_dir in jobs:
+    rows, gaits = [], {}
+    bar = tqdm(total=3 * (len(jobs) + len(refined)), desc="reproduce", unit="task", dynamic_ncols=True)
+
+    def run(spec, gait_dir, start="guess", z0=None):
         label = gait_dir.name
         bar.set_postfix_str(f"{label}: solve")
-        sol = solve_spec(spec, solver=solver)
+        sol = solve_spec(spec, solver=solver, z0=z0)
         write_solution(sol, gait_dir, force=True)
+        gaits[label] = sol.gait
         bar.update()
         bar.set_postfix_str(f"{label}: validate")
         robot = robot_for(spec)
@@ -100,6 +109,7 @@ def reproduce(configs, out, *, force: bool = False, seconds: float = 20.0, solve
         if abs(spec.speed) > 0:
             speed_ok = abs(rep.speed - spec.speed) <= SPEED_TOLERANCE * abs(spec.speed)
         rows.append({"name": spec.name, "label": label, "formulation": spec.formulation, "dir": gait_dir.name,
+                     "start": start, "baseline": False,
                      "frequency": spec.frequency[0], "period": sol.gait.period,
                      "clearance": spec.clearance_min, "speed": spec.speed,
                      "status": sol.status, "converged": sol.converged, "iterations": sol.iterations,
@@ -115,14 +125,28 @@ def reproduce(configs, out, *, force: bool = False, seconds: float = 20.0, solve
         tqdm.write(f"{label}: {sol.status} in {sol.iterations} it ({sol.timings['solve_s']:.2f} s), "
                    f"validation {'passed' if val.passed else 'FAILED'}, replay "
                    f"{'no fall' if not rep.fell else 'FELL at %.2f s' % rep.survived}, speed {rep.speed:+.3f} m/s")
+
+    for spec, gait_dir in jobs:
+        run(spec, gait_dir)
+        if gait_dir.name in refined:
+            rows[-1]["baseline"] = True  # judged by its refined solve below
+            source, refined_dir = refined[gait_dir.name]
+            z0 = full_start(nlp_for(spec, robot_for(spec)), gaits[source], source)
+            run(spec, refined_dir, start=f"from {source}", z0=z0)
     bar.close()
-    ok = all(r["converged"] and r["validated"] and not r["fell"] and r["speed_ok"] for r in rows)
+    ok = all(r["converged"] and r["validated"] and not r["fell"] and r["speed_ok"] for r in rows if not r["baseline"])
     summary = {"date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
                "machine": machine_info(), "solver": solver, "seconds": seconds, "passed": ok, "gaits": rows}
     _write(out / "summary.json", json.dumps(summary, indent=2) + "\n")
     _write(out / "report.md", report_markdown(summary))
     print(f"report: {out / 'report.md'}  ({'all gaits passed' if ok else 'SOME GAITS FAILED'})")
     return ok
+
+
+def _gait_key(spec) -> str:
+    """What a spec asks for, apart from its name and formulation (the same gait in both)."""
+    d = {k: v for k, v in spec.to_dict().items() if k not in ("name", "description", "formulation", "file")}
+    return json.dumps(d, sort_keys=True, default=str)
 
 
 def _write(path: Path, text: str) -> None:
@@ -148,24 +172,27 @@ def report_markdown(summary: dict) -> str:
         "Frequency is the gait-cycle frequency: a cycle is two steps, so the step lasts T = 1 / (2 f) "
         "(see `qdz.spec`).", "",
         "## Table I: gait generation", "",
-        "| gait | formulation | frequency (Hz) | T (s) | clearance (cm) | speed (m/s) | status | iterations | "
+        "| gait | formulation | start | frequency (Hz) | T (s) | clearance (cm) | speed (m/s) | status | iterations | "
         "solve (s) | compile (s) | paper: IPOPT iterations | paper: IPOPT (s) | paper: NLP (s) |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         p = TABLE_I.get(_paper_name(r["name"]))
         paper = f"{p[2]} | {p[3]:.2f} | {p[4]:.2f}" if p else "- | - | -"
-        lines.append(f"| {r['name']} | {r['formulation']} | {r['frequency']:.3g} | {r['period']:.4f} | "
+        lines.append(f"| {r['label']} | {r['formulation']} | {r.get('start', 'guess')} | {r['frequency']:.3g} | {r['period']:.4f} | "
                      f"{100 * r['clearance']:.3g} | {r['speed']:g} | {r['status']} | {r['iterations']} | "
                      f"{r['solve_s']:.2f} | {r['compile_s']:.1f} | {paper} |")
     lines += ["", "Solve time excludes compilation; the compile column is 0 when a compiled program was reused "
-              "(same formulation and node count).", "",
+              "(same formulation and node count). A full-body spec whose gait a decomposed spec also asks for "
+              "is solved twice: from qdz's guess (the paper's full-body baseline, ref. [22], for the timing "
+              "comparison) and refined from the decomposed solution (start 'from ...'), which is feasible for "
+              "the full-body NLP; the refined gait is the one the overall verdict judges.", "",
               "## Validation against the full quadruped (MuJoCo C, Fig. 5)", "",
               "| gait | formulation | eq. (1) residual / (m g) | max planned \\|u\\| (N m) | checks |",
               "|---|---|---|---|---|"]
     for r in rows:
         checks = "all passed" if r["validated"] else "failed: " + ", ".join(r["failed_checks"])
-        lines.append(f"| {r['name']} | {r['formulation']} | {r['dynamics_residual']:.1e} | "
+        lines.append(f"| {r['label']} | {r['formulation']} | {r['dynamics_residual']:.1e} | "
                      f"{r['planned_torque_peak']:.1f} | {checks} |")
     lines += ["", "## Replay under the PD law (22), Table II", "",
               "k_p = 230, 230, 300 and k_d = 5 (hip roll, hip pitch, knee); mean |u| in N m as qdz / paper's "
@@ -179,7 +206,7 @@ def report_markdown(summary: dict) -> str:
             ours = f"{r['replay_torque_mean'][k]:.2f}"
             cells.append(ours + (f" / {sim[k]:.2f} / {exp[k]:.2f}" if sim else ""))
         fell = f"{r['survived']:.2f} (fell: {r['fall_reason']})" if r["fell"] else f"{r['survived']:.1f}"
-        lines.append(f"| {r['name']} | {r['formulation']} | {fell} | {r['replay_speed']:+.3f} | "
+        lines.append(f"| {r['label']} | {r['formulation']} | {fell} | {r['replay_speed']:+.3f} | "
                      f"{r['height_band'][0]:.3f}..{r['height_band'][1]:.3f} | "
                      f"{r['roll_band'][0]:+.3f}..{r['roll_band'][1]:+.3f} | "
                      f"{r['pitch_band'][0]:+.3f}..{r['pitch_band'][1]:+.3f} | {' | '.join(cells)} |")

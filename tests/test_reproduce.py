@@ -122,6 +122,32 @@ def test_failed_solve_exits_1_with_diagnostics(tmp_path, capsys):
     assert "violated blocks" in capsys.readouterr().out, "the summary names the violated blocks"
 
 
+def test_decomposed_gait_is_feasible_for_the_full_body_nlp(solved):
+    """The decomposition is exact: the decomposed solution, composed (``full_start``), satisfies the
+    full-body NLP's constraints.  Each full-body row is one decomposed row or the sum of two (the
+    base rows of eq. (1) and of the impact: front plus rear biped), each within tol_violation, so
+    the bound is 2 tol_violation."""
+    from qdz.pipeline import full_start, nlp_for
+
+    _, out = solved
+    gait = load_gait(out)
+    spec = qdz.load_spec(GAIT).replace(formulation="full")
+    nlp = nlp_for(spec)
+    z = full_start(nlp, gait, out)
+    tol = json.loads((out / "gait.json").read_text())["solver"]["options"]["tol_violation"]
+    worst = {k: float(np.max(np.asarray(v))) for k, v in nlp.violations(z, spec.params()).items()}
+    assert max(worst.values()) <= 2 * tol, worst
+
+
+def test_init_from_refuses_a_decomposed_spec(solved, tmp_path, capsys):
+    """--init-from starts full-body solves only; on a decomposed spec: exit 2, nothing written."""
+    _, out = solved
+    assert main(["solve", str(GAIT), "--out", str(tmp_path / "x"), "--init-from", str(out), "--no-cache"]) == 2
+    err = capsys.readouterr().err
+    assert "--init-from" in err and str(out) in err and "full-body" in err
+    assert not (tmp_path / "x").exists()
+
+
 def test_validate_detects_a_wrong_gait(solved, robot):
     """Validation is not a formality: torques off by 5 % break eq. (1) far beyond its tolerance."""
     gait = load_gait(solved[1])
