@@ -131,7 +131,7 @@ def reproduce(configs, out, *, force: bool = False, seconds: float = 20.0, solve
         if gait_dir.name in refined:
             rows[-1]["baseline"] = True  # judged by its refined solve below
             source, refined_dir = refined[gait_dir.name]
-            z0 = full_start(nlp_for(spec, robot_for(spec)), gaits[source], source)
+            z0 = full_start(nlp_for(spec), gaits[source], source)
             run(spec, refined_dir, start=f"from {source}", z0=z0)
     bar.close()
     ok = all(r["converged"] and r["validated"] and not r["fell"] and r["speed_ok"] for r in rows if not r["baseline"])

@@ -480,6 +480,7 @@ def run_sweep(cfg: SweepConfig, lib: str | os.PathLike, *, batch_size: int | Non
     chunks = [pending[start:start + B] for start in range(0, len(pending), B)]
     if max_batches is not None:
         chunks = chunks[:max_batches]
+    first_batch = len(man["batches"])  # the library's index of chunks[0]
 
     def prepare(k: int) -> dict:
         """Batch k's specs, guesses, stacked arguments and compiled program (host work)."""
@@ -499,7 +500,7 @@ def run_sweep(cfg: SweepConfig, lib: str | os.PathLike, *, batch_size: int | Non
         if n_dev > 1:  # one device: a plain program (which the program cache can keep)
             z0, params, opts = (jax.device_put(z0, lanes_sh), jax.device_put(params, lanes_sh),
                                 jax.device_put(options, repl_sh))
-        k_batch = len(man["batches"]) + (k - done_batches)
+        k_batch = first_batch + k
         say(f"batch {k_batch}: {len(chunk)} points, {B} lanes: guesses ready, compiling ...")
         program, compile_s = batch_program(nlp, z0, params, opts, mesh=mesh if n_dev > 1 else None, lanes=mode)
         return dict(chunk=chunk, specs=specs, args=(z0, params, opts), program=program, compile_s=compile_s,
@@ -525,11 +526,11 @@ def run_sweep(cfg: SweepConfig, lib: str | os.PathLike, *, batch_size: int | Non
         if nxt is not None:
             nxt = launch(nxt)
         chunk, specs, compile_s = current["chunk"], current["specs"], current["compile_s"]
+        res = jax.tree.map(np.asarray, res)
         say(f"batch {current['k_batch']}: solved in {solve_s:.1f} s (slowest lane {int(np.max(res.iterations))} "
-            f"iterations, {int(np.sum(np.asarray(res.converged)))}/{B} lanes converged); writing gaits ...")
+            f"iterations, {int(np.sum(res.converged))}/{B} lanes converged); writing gaits ...")
         compile_total += compile_s
         solve_total += solve_s
-        res = jax.tree.map(np.asarray, res)
         for i, (p, s) in enumerate(zip(chunk, specs)):
             stats = dict(status=status_name(res.status[i]), converged=bool(res.converged[i]),
                          iterations=int(res.iterations[i]), max_violation=float(res.max_violation[i]),
