@@ -384,11 +384,17 @@ class _Problem:
         H = wf * H
         if self.structure is not None:
             st = self.structure
-            H = H + mu * (st.gram(Jc, jnp.ones_like(c), st.eq, n)
-                          + st.gram(Jgi, active[:mi].astype(z.dtype), st.ineq, n) + jnp.diag(bound_diag))
+
+            def ineq_gram(w):
+                return st.gram(Jgi, w, st.ineq, n)
+
+            gram_eq = st.gram(Jc, jnp.ones_like(c), st.eq, n)
         else:
-            Ja = jnp.where(active[:mi, None], Jgi, 0.0)
-            H = H + mu * (Jc.T @ Jc + Ja.T @ Ja + jnp.diag(bound_diag))
+            def ineq_gram(w):
+                return (Jgi * w[:, None]).T @ Jgi
+
+            gram_eq = Jc.T @ Jc
+        H = H + mu * (gram_eq + ineq_gram(active[:mi].astype(z.dtype)) + jnp.diag(bound_diag))
         constraint_grad = Jc.T @ lam_new + jg_t(nu_new)
         grad = wf * grad_f + constraint_grad
         viol = _violation(c, g, mask)
@@ -400,7 +406,7 @@ class _Problem:
         if Jc.shape[0] + mi > 0:
             def certify():
                 cert, lam_ls, nu_ls = _ls_multipliers(grad_f, Jc, Jgi, gi, z, self.lower, self.upper,
-                                                      ACTIVE_FACTOR * tol_violation)
+                                                      ACTIVE_FACTOR * tol_violation, gram_eq, ineq_gram)
                 return cert / gscale, lam_ls, nu_ls
 
             def skip():
@@ -464,7 +470,7 @@ def kkt_certificate(grad_f, Jc, Jgi, gi, z, lower, upper, act_tol):
     return _ls_multipliers(grad_f, Jc, Jgi, gi, z, lower, upper, act_tol)[0]
 
 
-def _ls_multipliers(grad_f, Jc, Jgi, gi, z, lower, upper, act_tol):
+def _ls_multipliers(grad_f, Jc, Jgi, gi, z, lower, upper, act_tol, gram_eq=None, ineq_gram=None):
     """(certificate, lambda (m_e,), nu (m_i + 2 n,)).  The certificate is an upper bound on min ||grad f + J_c^T lambda + J_g^T nu - nu_lo + nu_hi||_inf over free
     lambda and nonnegative nu, nu_lo, nu_hi supported on the active rows (g_i > -act_tol, bounds
     within act_tol): the stationarity of the best multipliers, independent of the AL's estimates.
@@ -477,7 +483,15 @@ def _ls_multipliers(grad_f, Jc, Jgi, gi, z, lower, upper, act_tol):
 
     The multipliers are those least-squares ones made admissible (negative inequality and bound
     multipliers set to zero), in the layout of the solver's nu: inequalities, lower, upper bounds.
-    They start the optimality phase after the feasibility phase (:func:`step`)."""
+    They start the optimality phase after the feasibility phase (:func:`step`).
+
+    The ridged least-squares multipliers lambda = -(A A^T + eps I)^-1 A g (A: the rows with the
+    held coordinates zeroed, g the kept gradient) are computed in the primal space, as
+    lambda = -A (A^T A + eps I)^-1 g (the same vector: A (A^T A + eps)^-1 = (A A^T + eps)^-1 A).
+    A^T A is the Gauss–Newton matrix the step assembles anyway (``gram_eq`` = J_c^T J_c and
+    ``ineq_gram(w)`` = J_g^T diag(w) J_g, blockwise for the gait NLP; dense products when not
+    given), so the certificate costs one n x n factorization instead of forming and factorizing
+    the (m_e + m_i)-square A A^T: for the gait NLP about 1.3 GFLOP less per call."""
     n, me, mi = z.size, Jc.shape[0], Jgi.shape[0]
     act = gi > -act_tol
     lo_act = jnp.isfinite(lower) & (z - lower <= act_tol)
@@ -485,9 +499,16 @@ def _ls_multipliers(grad_f, Jc, Jgi, gi, z, lower, upper, act_tol):
     keep = (~(lo_act | hi_act)).astype(z.dtype)
     rows = jnp.concatenate([Jc, jnp.where(act[:, None], Jgi, 0.0)])
     A = rows * keep[None, :]
-    G = A @ A.T
-    ridge = LS_RIDGE * jnp.maximum(jnp.max(jnp.diag(G), initial=0.0), 1.0)
-    lam = -cholesky_solve(G + ridge * jnp.eye(me + mi, dtype=G.dtype), A @ (grad_f * keep))
+    if gram_eq is None:
+        gram_eq = Jc.T @ Jc
+    if ineq_gram is None:
+        def ineq_gram(w):
+            return (Jgi * w[:, None]).T @ Jgi
+    AtA = (gram_eq + ineq_gram(act.astype(z.dtype))) * keep[:, None] * keep[None, :]
+    # The ridge relative to the largest diagonal entry of A A^T (the rows' squared norms).
+    ridge = LS_RIDGE * jnp.maximum(jnp.max(jnp.sum(A * A, axis=1), initial=0.0), 1.0)
+    y = cholesky_solve(AtA + ridge * jnp.eye(n, dtype=AtA.dtype), grad_f * keep)
+    lam = -(A @ y)
     r = grad_f + rows.T @ lam
     free = jnp.max(jnp.abs(r) * keep, initial=0.0)
     # A lower bound's row is -e_i (multiplier r_i must be >= 0), an upper bound's +e_i (-r_i >= 0).

@@ -162,7 +162,7 @@ def test_kkt_certificate_on_dependent_rows_pairs_and_bounds():
     ones) is cancelled to round-off; an orthogonal component remains; an equality written as two
     opposite inequalities accepts either sign; a lone inequality with the wrong sign, or a bound
     pushed the wrong way, is charged."""
-    from qdz.solver import kkt_certificate
+    from qdz.solver import LS_RIDGE, kkt_certificate
 
     rng = np.random.default_rng(0)
     n = 7
@@ -178,8 +178,12 @@ def test_kkt_certificate_on_dependent_rows_pairs_and_bounds():
     assert float(kkt_certificate(w, Jc, Jg, inactive, z, -inf, inf, tol)) <= scale
     q, _ = np.linalg.qr(np.asarray(jnp.concatenate([Jc[:3], a[None]]).T), mode="complete")
     perp = jnp.asarray(q[:, 4:] @ rng.normal(size=n - 4))  # orthogonal to the rows and to a
+    # The multipliers are computed in the primal space (A^T A + eps I)^-1, which amplifies a
+    # gradient component orthogonal to every row by 1 / eps: the recomputed residual then carries a
+    # relative round-off of machine epsilon / LS_RIDGE (2e-4) in that component (it is still the
+    # exact residual of the multipliers returned, so still an honest certificate).
     np.testing.assert_allclose(kkt_certificate(w + perp, Jc, Jg, inactive, z, -inf, inf, tol),
-                               jnp.max(jnp.abs(perp)), rtol=1e-6)
+                               jnp.max(jnp.abs(perp)), rtol=np.finfo(float).eps / LS_RIDGE)
     for sign in (1.0, -1.0):  # the pair cancels a along either direction
         assert float(kkt_certificate(w + sign * a, Jc, Jg, active_pair, z, -inf, inf, tol)) <= scale
     # The lone row alone active: it may push only one way (grad f = -m g3 with m >= 0).
