@@ -256,6 +256,80 @@ def bench_batch(configs: Path, gait: str, sizes, repeat: int, max_iter: int | No
                         "peak device MiB per lane"], rows)
 
 
+def bench_step(configs: Path, gait: str, sizes, repeat: int):
+    """Where one solver iteration's time goes, for a vmapped batch of ``gait`` variants at its
+    initial guess: the linearization (constraint values and Jacobians, the blockwise Gauss–Newton
+    matrix, the merit's gradient), the KKT certificate (:func:`qdz.solver.kkt_certificate`'s
+    multipliers, computed when an iterate is feasible; under vmap, on every lane and every
+    iteration), one factorization and solve of the LM system, and one merit evaluation (each
+    damping tried costs the last two)."""
+    import jax
+    import jax.numpy as jnp
+
+    from . import solver
+
+    spec = _spec(configs, gait)
+    options = spec.options()
+    rows, out = [], {}
+    for B in sizes:
+        nlp, z0, params = batch_problem(spec, B)
+
+        def problem(z, p):
+            lo, hi = nlp.bounds(p)
+            return solver._problem(None, nlp.residual, nlp.eq, nlp.ineq, lo, hi, p, z, nlp.jacobians(),
+                                   nlp.typical_scale(z))
+
+        def lin(z, p, tol):
+            prob = problem(z, p)
+            s = solver.init(prob, z, options)
+            return prob.linearize(z, s.lam, s.nu, s.mu, prob.gmask(z), options.curvature, tol, 1.0)
+
+        def pieces(z, p):  # what the linearization hands the certificate
+            prob = problem(z, p)
+            c, gi, Jc, Jg = prob.linear_constraints(z)
+            grad_f = prob.jac(prob.residual_jac, lambda x: prob.residual(x, p), z).T @ prob.residual(z, p)
+            st = prob.structure
+            return grad_f, Jc, Jg, gi, st.gram(Jc, jnp.ones_like(c), st.eq, z.size)
+
+        def certificate(z, p, grad_f, Jc, Jg, gi, gram_eq):
+            prob = problem(z, p)
+            st = prob.structure
+            return solver._ls_multipliers(grad_f, Jc, Jg, gi, z, prob.lower, prob.upper, 1e-4, gram_eq,
+                                          lambda w: st.gram(Jg, w, st.ineq, z.size))
+
+        def factor(H, g):
+            return solver.cholesky_solve(H, g)
+
+        def merit(z, p):
+            prob = problem(z, p)
+            s = solver.init(prob, z, options)
+            return prob.merit(z, s.lam, s.nu, s.mu, prob.gmask(z), 1.0)
+
+        lin_b = jax.jit(jax.vmap(lambda z, p: lin(z, p, -1.0)))
+        L = jax.block_until_ready(lin_b(z0, params))
+        H = L["H"] + 1e-3 * jnp.eye(z0.shape[1])
+        parts = [("linearize", lin_b, (z0, params)),
+                 ("certificate", jax.jit(jax.vmap(certificate)),
+                  (z0, params) + tuple(jax.block_until_ready(jax.jit(jax.vmap(pieces))(z0, params)))),
+                 ("factorize + solve", jax.jit(jax.vmap(factor)), (H, L["grad"])),
+                 ("merit", jax.jit(jax.vmap(merit)), (z0, params))]
+        out[B] = {}
+        for name, fn, args in parts:
+            t0 = time.perf_counter()
+            jax.block_until_ready(fn(*args))
+            compile_s = time.perf_counter() - t0
+            times = []
+            for _ in range(repeat):
+                t0 = time.perf_counter()
+                jax.block_until_ready(fn(*args))
+                times.append(time.perf_counter() - t0)
+            t = _median(times)
+            out[B][name] = t
+            rows.append([B, name, f"{1e3 * t:.2f}", f"{1e6 * t / B:.1f}", f"{compile_s:.0f}"])
+            print(f"  batch {B} {name}: {1e3 * t:.2f} ms", file=sys.stderr, flush=True)
+    return out, _table(["lanes", "part of an iteration", "batch (ms)", "us per lane", "first call (s)"], rows)
+
+
 def _memory(before=None):
     """Peak device memory in use (bytes), where the backend reports it (GPUs do; CPUs do not)."""
     import jax
@@ -276,7 +350,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="2 repeats, nodes 11 and 21, batches up to 16 lanes")
     parser.add_argument("--repeat", type=int, default=None, help="timed runs per measurement (default 5, quick 2)")
     parser.add_argument("--sections", default="solvers,formulations,cold,nodes,batch",
-                        help="comma-separated subset of solvers,formulations,cold,nodes,batch")
+                        help="comma-separated subset of solvers,formulations,cold,nodes,batch,step "
+                             "(step: where one iteration's time goes, at the batch sizes; not in the default)")
     parser.add_argument("--gaits", default=",".join(PAPER_GAITS), help="gaits of the solver section")
     parser.add_argument("--batch", default=None, help="comma-separated batch sizes (default 1..1024, quick 1..16)")
     parser.add_argument("--max-iter", type=int, default=None,
@@ -291,11 +366,12 @@ def run(args: argparse.Namespace, command: str = "qdz bench") -> str:
     configs = Path(args.configs)
     repeat = args.repeat or (2 if args.quick else 5)
     sections = [s.strip() for s in args.sections.split(",") if s.strip()]
-    unknown = set(sections) - {"solvers", "formulations", "cold", "nodes", "batch"}
+    unknown = set(sections) - {"solvers", "formulations", "cold", "nodes", "batch", "step"}
     if unknown:
         from .errors import InputError
 
-        raise InputError(None, "--sections", args.sections, "must be among solvers, formulations, cold, nodes, batch")
+        raise InputError(None, "--sections", args.sections,
+                         "must be among solvers, formulations, cold, nodes, batch, step")
     gaits = [g.strip() for g in args.gaits.split(",") if g.strip()]
     sizes = [int(b) for b in (args.batch or ("1,4,16" if args.quick else "1,4,16,64,256,1024")).split(",")]
     nodes = [int(k) for k in (args.nodes or ("11,21" if args.quick else "11,21,41")).split(",")]
@@ -316,6 +392,9 @@ def run(args: argparse.Namespace, command: str = "qdz bench") -> str:
     if "batch" in sections:
         _, t = bench_batch(configs, "gait4", sizes, repeat, args.max_iter)
         parts += ["### Batch (gait 4 with clearances spread by +-10 %, vmapped, one program per size)", "", t, ""]
+    if "step" in sections:
+        _, t = bench_step(configs, "gait4", sizes, repeat)
+        parts += ["### One iteration's parts (gait 4, vmapped at its initial guess)", "", t, ""]
     report = "\n".join(parts)
     print(report)
     if args.out:

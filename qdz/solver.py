@@ -151,6 +151,7 @@ class State:
       inner: () int, LM iterations in the current outer iteration.
       outer: () int, outer iterations done.
       iterations: () int, LM iterations done in total.
+      factorizations: () int, LM systems factorized in total (one per damping tried).
       status: () int, a :class:`Status` code (RUNNING until done).
       phase: () int, 0 while finding a feasible point (objective left out), 1 after.
     """
@@ -170,6 +171,7 @@ class State:
     inner: jax.Array
     outer: jax.Array
     iterations: jax.Array
+    factorizations: jax.Array
     status: jax.Array
     phase: jax.Array
 
@@ -188,6 +190,7 @@ class Result:
         (zero where a bound is infinite).
       iterations: () int, LM (inner) iterations in total.
       outer_iterations: () int.
+      factorizations: () int, LM systems factorized (each rejected damping costs one more).
       penalty: () final mu.
       status: () int :class:`Status` code; :func:`status_name` gives its name.
       converged: () bool, status == SUCCESS.
@@ -202,6 +205,7 @@ class Result:
     multipliers_ineq: jax.Array
     iterations: jax.Array
     outer_iterations: jax.Array
+    factorizations: jax.Array
     penalty: jax.Array
     status: jax.Array
     converged: jax.Array
@@ -548,7 +552,7 @@ def init(problem: _Problem, z0, options: Options) -> State:
                  delta_factor=jnp.asarray(2.0, z0.dtype), omega=jnp.asarray(options.omega0, z0.dtype),
                  violation=viol, violation_ref=jnp.asarray(jnp.inf, z0.dtype), objective=f,
                  stationarity=jnp.asarray(jnp.inf, z0.dtype),
-                 accepted=jnp.asarray(False), inner=zero, outer=zero, iterations=zero,
+                 accepted=jnp.asarray(False), inner=zero, outer=zero, iterations=zero, factorizations=zero,
                  status=jnp.asarray(status, jnp.int32),
                  phase=jnp.asarray(0 if options.feasibility_first else 1, jnp.int32))
 
@@ -590,7 +594,7 @@ def step(problem: _Problem, state: State, options: Options) -> State:
     zero = jnp.zeros_like(s.z)
     init_carry = (jnp.zeros((), jnp.int32), s.delta, s.delta_factor, zero, jnp.zeros_like(s.delta),
                   jnp.asarray(False), jnp.asarray(False))
-    _, delta, factor, dz, rho, accept, factor_ok = jax.lax.while_loop(again, retry, init_carry)
+    tries, delta, factor, dz, rho, accept, factor_ok = jax.lax.while_loop(again, retry, init_carry)
     tiny = jnp.max(jnp.abs(dz), initial=0.0) <= 1e-15 * (1.0 + jnp.max(jnp.abs(s.z), initial=0.0))
     delta_acc = delta * jnp.maximum(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
     new_delta = jnp.where(accept, jnp.maximum(delta_acc, options.delta_min), delta)
@@ -639,7 +643,8 @@ def step(problem: _Problem, state: State, options: Options) -> State:
     inner_done = jnp.where(s.phase == 0, feasible, lin["stationarity"] <= s.omega) | (s.inner >= options.max_inner) \
         | (s.delta >= options.delta_max) | (tiny & factor_ok)
     new = jax.tree.map(lambda a, b: jnp.where(inner_done, a, b), outer, lm)
-    new = new.replace(violation=viol, objective=f, stationarity=lin["stationarity"])
+    new = new.replace(violation=viol, objective=f, stationarity=lin["stationarity"],
+                      factorizations=s.factorizations + tries)
     capped = (new.iterations >= options.max_iter) | (new.outer >= options.max_outer)
     status = jnp.where(~lin["finite"], Status.NONFINITE,
                        jnp.where((new.status == Status.RUNNING) & capped, Status.MAX_ITERATIONS, new.status))
@@ -659,7 +664,7 @@ def _result(problem: _Problem, s: State, wall_time) -> Result:
     viol = _violation(c, g, mask)
     return Result(z=s.z, objective=problem.f(s.z), max_violation=viol, stationarity=s.stationarity,
                   multipliers_eq=s.lam, multipliers_ineq=s.nu,
-                  iterations=s.iterations, outer_iterations=s.outer,
+                  iterations=s.iterations, outer_iterations=s.outer, factorizations=s.factorizations,
                   penalty=s.mu, status=s.status, converged=s.status == Status.SUCCESS,
                   wall_time=jnp.asarray(wall_time, s.z.dtype))
 
@@ -754,7 +759,7 @@ def solve_with_history(objective, z0, *, verbose: bool = False, **kwargs) -> tup
         history.append({"iteration": int(state.iterations), "outer": int(state.outer),
                         "violation": float(state.violation), "objective": float(state.objective),
                         "stationarity": float(state.stationarity), "penalty": float(state.mu),
-                        "damping": float(state.delta), "active": int(act.sum()),
+                        "damping": float(state.delta), "factorizations": int(state.factorizations), "active": int(act.sum()),
                         "active_changed": int((act != last).sum()), "status": status_name(state.status)})
         last = act
         if verbose:
