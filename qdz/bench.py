@@ -306,7 +306,9 @@ def bench_step(configs: Path, gait: str, sizes, repeat: int):
             return prob.merit(z, s.lam, s.nu, s.mu, prob.gmask(z), 1.0)
 
         lin_b = jax.jit(jax.vmap(lambda z, p: lin(z, p, -1.0)))
+        t0 = time.perf_counter()
         L = jax.block_until_ready(lin_b(z0, params))
+        first = {"linearize": time.perf_counter() - t0}
         H = L["H"] + 1e-3 * jnp.eye(z0.shape[1])
         parts = [("linearize", lin_b, (z0, params)),
                  ("certificate", jax.jit(jax.vmap(certificate)),
@@ -317,7 +319,7 @@ def bench_step(configs: Path, gait: str, sizes, repeat: int):
         for name, fn, args in parts:
             t0 = time.perf_counter()
             jax.block_until_ready(fn(*args))
-            compile_s = time.perf_counter() - t0
+            compile_s = first.get(name, time.perf_counter() - t0)
             times = []
             for _ in range(repeat):
                 t0 = time.perf_counter()

@@ -30,6 +30,10 @@ Algorithm (Powell–Hestenes–Rockafellar augmented Lagrangian around Levenberg
   delta then shrinks by max(1/3, 1 - (2 rho - 1)^3), else grows by a factor that doubles on each
   consecutive rejection (Nielsen's rule).  The inner solve ends when ||grad Phi||_inf <=
   omega_k, after ``max_inner`` steps, or when delta exceeds ``delta_max`` (no acceptable step).
+* Feasibility phase (``feasibility_first``): the iterations start on the constraints alone (the
+  objective weighted 0) until the iterate is feasible or ``max_feasibility`` LM iterations have
+  passed; the augmented Lagrangian then starts there, with the least-squares multipliers of
+  :func:`kkt_certificate` when the point is feasible.
 * Outer update: lambda += mu c, nu = max(0, nu + mu g); if the violation did not fall below
   ``eta`` times the last one and is above ``tol_violation``, mu *= ``mu_growth`` (capped at
   ``mu_max``).  omega_k tightens by a
@@ -106,6 +110,8 @@ class Options:
       omega0: initial inner stationarity tolerance (on ||grad Phi||_inf).
       max_iter: cap on LM iterations in total (static).
       max_inner: cap on LM iterations per outer iteration (static).
+      max_feasibility: cap on LM iterations of the feasibility phase (static; see above).
+      feasibility_first: start with the feasibility phase (static).
       max_outer: cap on outer iterations (static).
       max_tries: cap on damping increases within one iteration (static).
       curvature: 'gauss-newton' or 'exact' (static; see the module docstring).
@@ -125,6 +131,7 @@ class Options:
     omega0: float = 1e-2
     max_iter: int = struct.field(pytree_node=False, default=1000)
     max_inner: int = struct.field(pytree_node=False, default=100)
+    max_feasibility: int = struct.field(pytree_node=False, default=100)
     max_outer: int = struct.field(pytree_node=False, default=40)
     max_tries: int = struct.field(pytree_node=False, default=8)
     curvature: str = struct.field(pytree_node=False, default="gauss-newton")
@@ -640,7 +647,8 @@ def step(problem: _Problem, state: State, options: Options) -> State:
         status=jnp.asarray(jnp.where(converged, Status.SUCCESS, Status.RUNNING), jnp.int32))
     outer = jax.tree.map(lambda a, b: jnp.where(s.phase == 0, a, b), start, outer)
 
-    inner_done = jnp.where(s.phase == 0, feasible, lin["stationarity"] <= s.omega) | (s.inner >= options.max_inner) \
+    inner_done = jnp.where(s.phase == 0, feasible | (s.inner >= options.max_feasibility),
+                           lin["stationarity"] <= s.omega) | (s.inner >= options.max_inner) \
         | (s.delta >= options.delta_max) | (tiny & factor_ok)
     new = jax.tree.map(lambda a, b: jnp.where(inner_done, a, b), outer, lm)
     new = new.replace(violation=viol, objective=f, stationarity=lin["stationarity"],

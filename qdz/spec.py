@@ -69,7 +69,12 @@ _OPTIONAL = {"name", "description", "formulation", "nodes", "frequency", "period
 #: constraint Jacobian's smallest singular values there are ~1e-8, and the solver crawled or
 #: stalled between 1e-8 and 1e-6 on 40 % of a frequency x clearance grid (BENCHMARKS.md,
 #: session 6).
-GAIT_SOLVER_DEFAULTS = {"tol_stationarity": 1e-4, "tol_violation": 1e-6}
+#: ``max_feasibility`` 25: from qdz's guess the feasibility phase (constraints alone) reaches
+#: violations of ~2.5e-3 within 25 LM iterations and then crawls (the same near-dependent impact
+#: rows) to its cap; handing over to the augmented Lagrangian there instead of after 100 iterations
+#: cut the paper's gaits 1-4 from 374/316/322/387 to 286/239/250/255 iterations, all converged, at
+#: costs within the spread of local optima (BENCHMARKS.md, session 7).
+GAIT_SOLVER_DEFAULTS = {"tol_stationarity": 1e-4, "tol_violation": 1e-6, "max_feasibility": 25}
 #: Options fields a spec may set, with their types.
 _SOLVER_FIELDS = {f.name: f.type for f in dataclasses.fields(Options)}
 
