@@ -180,8 +180,10 @@ def cmd_sweep(args) -> int:
     print(f"sweep {cfg.name}: {cfg.size} points ({' x '.join(f'{len(v)} {a}' for a, v in cfg.axes)}) on "
           f"{args.devices or jax.device_count()} {jax.default_backend()} device(s); the first batch compiles (minutes without "
           f"the compilation cache) ...", file=sys.stderr, flush=True)
+    if args.pool_lanes is not None and args.pool_lanes < 1:
+        raise InputError(None, "--pool-lanes", args.pool_lanes, "must be at least 1")
     rep = run_sweep(cfg, args.out, batch_size=args.batch_size, progress=not args.no_progress, lanes=args.lanes,
-                    devices=args.devices)
+                    devices=args.devices, pool_lanes=args.pool_lanes)
     print(f"solved     {rep.solved} now ({rep.skipped} finished before) in {rep.batches} batches of {rep.lanes} "
           f"lanes ({rep.lane_mode}) on {rep.devices} device(s): solve {rep.solve_s:.1f} s, compile {rep.compile_s:.1f} s")
     print(summary_text(args.out))
@@ -280,9 +282,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="lanes per batch, one compiled call (default: the config's; rounded up to a multiple of the devices)")
     p.add_argument("--devices", type=int, default=None,
                    help="shard each batch over the first N visible devices (default: all of them)")
-    p.add_argument("--lanes", choices=("auto", "vmap", "map"), default="auto",
-                   help="how each device solves its lanes: vmapped in lockstep, or one by one in the program "
-                        "(default auto: map on the CPU, vmap on GPUs)")
+    p.add_argument("--lanes", choices=("auto", "vmap", "map", "pool"), default="auto",
+                   help="how each device solves its lanes: vmapped in lockstep, one by one in the program, or "
+                        "pool: the batch's points on --pool-lanes vmapped lanes, each refilled with the next "
+                        "point when its own is done (default auto: map on the CPU, vmap on GPUs)")
+    p.add_argument("--pool-lanes", type=int, default=None,
+                   help="with --lanes pool: vmapped lanes in all (default: a quarter of the batch size)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     _cache_args(p)
     p.set_defaults(func=cmd_sweep)

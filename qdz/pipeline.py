@@ -135,9 +135,11 @@ def _qdz_program(nlp: GaitNLP, z0, p, options: Options):
 
 
 #: How the lanes of a batch are solved: 'vmap' (one batched program; lanes run in lockstep until
-#: the slowest is done) or 'map' (``lax.map``: one lane after another inside the program, each
-#: stopping at its own iteration count, with exactly the arithmetic of a single solve).
-LANE_MODES = ("vmap", "map")
+#: the slowest is done), 'map' (``lax.map``: one lane after another inside the program, each
+#: stopping at its own iteration count, with exactly the arithmetic of a single solve) or 'pool'
+#: (:func:`qdz.solver.solve_pool`: the batch's points on fewer vmapped lanes, each lane taking the
+#: next point as soon as its own is done, inside the program).
+LANE_MODES = ("vmap", "map", "pool")
 
 
 def lane_mode(mode: str = "auto", platform: str | None = None) -> str:
@@ -158,7 +160,8 @@ def lane_mode(mode: str = "auto", platform: str | None = None) -> str:
     return mode
 
 
-def batch_program(nlp: GaitNLP, z0, params, options: Options, mesh=None, lanes: str = "auto"):
+def batch_program(nlp: GaitNLP, z0, params, options: Options, mesh=None, lanes: str = "auto",
+                  pool_lanes: int | None = None):
     """The compiled solve of a batch of problems of this NLP, (z0 (B, size), params with a leading
     batch axis B) -> a Result with a leading axis B, and the compile time it took.  ``lanes``:
     see :func:`lane_mode` (the lanes vmapped, or mapped one by one).
@@ -167,8 +170,10 @@ def batch_program(nlp: GaitNLP, z0, params, options: Options, mesh=None, lanes: 
     of the inputs and of the result is sharded over the mesh's devices (``shard_map``: each device
     solves its own B / devices lanes; B must be a multiple of the device count) and the options
     are replicated; call it with inputs placed by :func:`batch_shardings`.  Cached per process by
-    the NLP's static choices, the static options, the batch shape, the mesh and the lane mode."""
-    return _program(nlp, z0, params, options, batched=True, mesh=mesh, lanes=lanes)
+    the NLP's static choices, the static options, the batch shape, the mesh and the lane mode.
+    ``pool_lanes``: with ``lanes='pool'``, the vmapped lanes in all (split over the mesh's devices;
+    default a quarter of the batch)."""
+    return _program(nlp, z0, params, options, batched=True, mesh=mesh, lanes=lanes, pool_lanes=pool_lanes)
 
 
 def batch_shardings(mesh):
@@ -220,7 +225,7 @@ def _source_hash() -> str:
     return _SOURCE_HASH
 
 
-def _program_file(nlp: GaitNLP, leaves, in_tree, batched, mode) -> Path | None:
+def _program_file(nlp: GaitNLP, leaves, in_tree, batched, mode, pool_lanes=None) -> Path | None:
     """Where the exported program of this NLP and these arguments is kept, or None (no cache)."""
     import hashlib
 
@@ -237,13 +242,14 @@ def _program_file(nlp: GaitNLP, leaves, in_tree, batched, mode) -> Path | None:
         "backend": jax.default_backend(), "device": jax.devices()[0].device_kind, "x64": bool(jax.config.jax_enable_x64),
         "robot_asset": nlp.robot.asset_hash,
         "robot_config": hashlib.sha256(Path(cfg.file).read_bytes()).hexdigest() if cfg.file else None,
-        "nlp": [nlp.formulation.name, nlp.n_nodes, nlp.degree], "batched": batched, "lanes": mode,
+        "nlp": [nlp.formulation.name, nlp.n_nodes, nlp.degree], "batched": batched, "lanes": mode, "pool_lanes": pool_lanes,
         "in_tree": str(in_tree), "args": [[list(np.shape(x)), str(np.asarray(x).dtype)] for x in leaves]},
         sort_keys=True)
     return runtime.PROGRAM_DIR / (hashlib.sha256(ident.encode()).hexdigest()[:32] + ".jaxexport")
 
 
-def _program(nlp: GaitNLP, z0, p, options: Options, batched: bool, mesh=None, lanes: str = "auto"):
+def _program(nlp: GaitNLP, z0, p, options: Options, batched: bool, mesh=None, lanes: str = "auto",
+             pool_lanes: int | None = None):
     """The compiled solve (single or batched) and the seconds it took to get it.
 
     Without a mesh, the program is a function of the arguments' leaves, exported with
@@ -255,18 +261,25 @@ def _program(nlp: GaitNLP, z0, p, options: Options, batched: bool, mesh=None, la
     import jax
     from jax.sharding import PartitionSpec as P
 
-    from .solver import solve
+    from .solver import problem, solve_pool, solve_problem
 
     mode = lane_mode(lanes, mesh.devices.flat[0].platform if mesh is not None else None) if batched else None
+    n_dev = 1 if mesh is None else mesh.devices.size
+    if mode == "pool":
+        pool_lanes = int(pool_lanes or n_dev * max(1, z0.shape[0] // (4 * n_dev)))
+        if pool_lanes < 1 or pool_lanes % n_dev:
+            raise InputError(None, "pool lanes", pool_lanes, f"must be a positive multiple of the {n_dev} device(s)")
+    else:
+        pool_lanes = None
     # The static options (iteration caps, curvature, phases) are the options' tree structure.
     key = (batched, mode, id(nlp.robot), nlp.formulation.name, nlp.n_nodes, nlp.degree, jax.tree.structure(options),
-           tuple(z0.shape) if batched else None,
+           tuple(z0.shape) if batched else None, pool_lanes,
            None if mesh is None else tuple(d.id for d in mesh.devices.flat))
     if key in _COMPILED:
         return _COMPILED[key], 0.0
     t0 = time.perf_counter()
     leaves, in_tree = jax.tree.flatten((z0, p, options))
-    file = _program_file(nlp, leaves, in_tree, batched, mode) if mesh is None else None
+    file = _program_file(nlp, leaves, in_tree, batched, mode, pool_lanes) if mesh is None else None
     if file is not None and file.is_file():
         from jax import export
 
@@ -278,13 +291,19 @@ def _program(nlp: GaitNLP, z0, p, options: Options, batched: bool, mesh=None, la
         except Exception:  # noqa: BLE001  (a stale or damaged entry: rebuilt below)
             file.unlink(missing_ok=True)
 
-    def one(z0, p, options):
+    def build(z0, p):
         lo, hi = nlp.bounds(p)
-        return solve(None, z0, residual=nlp.residual, eq=nlp.eq, ineq=nlp.ineq, lower=lo, upper=hi, params=p,
-                     options=options, jac=nlp.jacobians(), typical=nlp.typical_scale(z0))
+        return problem(None, z0, residual=nlp.residual, eq=nlp.eq, ineq=nlp.ineq, lower=lo, upper=hi, params=p,
+                       jac=nlp.jacobians(), typical=nlp.typical_scale(z0))
+
+    def one(z0, p, options):
+        return solve_problem(build(z0, p), z0, options)
 
     if not batched:
         fn = one
+    elif mode == "pool":
+        def fn(z0, p, options):
+            return solve_pool(build, z0, p, options, pool_lanes // n_dev)
     elif mode == "vmap":
         fn = jax.vmap(one, in_axes=(0, 0, None))
     else:

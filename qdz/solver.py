@@ -698,6 +698,14 @@ def _problem(objective, residual, eq, ineq, lower, upper, params, z0, jac, typic
 JAC_KEYS = ("residual", "eq", "ineq", "constraints", "constraints_jac", "lagrangian_hessian", "structure")
 
 
+def problem(objective: Callable | None, z0, *, residual: Callable | None = None, eq: Callable | None = None,
+            ineq: Callable | None = None, lower=None, upper=None, params=None, jac: dict | None = None,
+            typical=None) -> _Problem:
+    """The problem :func:`solve` would solve (same arguments, no options), for :func:`init`,
+    :func:`step` and :func:`solve_pool`."""
+    return _problem(objective, residual, eq, ineq, lower, upper, params, z0, jac, typical)
+
+
 def solve(objective: Callable | None, z0, *, residual: Callable | None = None, eq: Callable | None = None,
           ineq: Callable | None = None, lower=None, upper=None, params=None, options: Options | None = None,
           jac: dict[str, Callable] | None = None, typical=None) -> Result:
@@ -726,8 +734,12 @@ def solve(objective: Callable | None, z0, *, residual: Callable | None = None, e
     Returns:
       :class:`Result`.  ``wall_time`` is measured only for an eager (un-jitted) call.
     """
-    options = options or Options()
-    problem = _problem(objective, residual, eq, ineq, lower, upper, params, z0, jac, typical)
+    return solve_problem(_problem(objective, residual, eq, ineq, lower, upper, params, z0, jac, typical), z0,
+                         options or Options())
+
+
+def solve_problem(problem: _Problem, z0, options: Options) -> Result:
+    """:func:`solve` of a problem built by :func:`problem`."""
     traced = isinstance(jnp.asarray(z0), jax.core.Tracer)
     t0 = time.perf_counter()
     state = init(problem, z0, options)
@@ -736,6 +748,68 @@ def solve(objective: Callable | None, z0, *, residual: Callable | None = None, e
         return _result(problem, state, jnp.nan)
     jax.block_until_ready(state)
     return _result(problem, state, time.perf_counter() - t0)
+
+
+def solve_pool(build: Callable, z0s, params, options: Options, lanes: int) -> Result:
+    """Solve N problems on ``lanes`` vmapped lanes, each lane taking the next unsolved problem as
+    soon as its own is done (a work pool), instead of all lanes running until the slowest is done.
+
+    A batch vmapped in lockstep costs (lanes x the slowest lane's iterations); on the gait sweep
+    that wasted ~44 % of the lane-iterations (BENCHMARKS.md).  Here the lanes are refilled inside
+    the compiled loop (no host round trip): after each iteration the lanes that finished write
+    their :class:`Result` into the output at their problem's index and are re-initialised
+    (:func:`init`) with the next problems, so the cost is about (the sum of all iterations /
+    lanes).  A lane's arithmetic does not depend on the other lanes, so each problem's result is
+    the one a vmapped batch of the same lane count gives it.
+
+    Args:
+      build: ``(z0 (n,), params) -> problem`` for one problem (see :func:`problem`).
+      z0s: (N, n) starting points.  params: a pytree with a leading axis N.
+      options: :class:`Options` (shared).  lanes: static lane count (at most N are used).
+
+    Returns:
+      :class:`Result` with a leading axis N; ``wall_time`` is NaN.
+    """
+    n_problems = z0s.shape[0]
+    lanes = max(1, min(int(lanes), n_problems))
+
+    def lane_problem(i):
+        return build(z0s[i], jax.tree.map(lambda a: a[i], params))
+
+    def init_lanes(points):
+        return jax.vmap(lambda i: init(lane_problem(i), z0s[i], options))(jnp.minimum(points, n_problems - 1))
+
+    def result_of(states, points):
+        return jax.vmap(lambda s, i: _result(lane_problem(i), s, jnp.nan))(states, jnp.minimum(points, n_problems - 1))
+
+    points = jnp.arange(lanes)
+    states = init_lanes(points)
+    template = jax.eval_shape(result_of, states, points)
+    results = jax.tree.map(lambda a: jnp.zeros((n_problems,) + a.shape[1:], a.dtype), template)
+
+    def body(carry):
+        states, points, next_point, results = carry
+        states = jax.vmap(lambda s, i: step(lane_problem(i), s, options))(states, jnp.minimum(points, n_problems - 1))
+        done = terminate(states) & (points < n_problems)
+
+        def harvest(carry):
+            states, points, next_point, results = carry
+            out = result_of(states, points)
+            where = jnp.where(done, points, n_problems)  # out of range: dropped
+            results = jax.tree.map(lambda r, o: r.at[where].set(o, mode="drop"), results, out)
+            new_points = next_point + jnp.cumsum(done) - 1
+            refill = done & (new_points < n_problems)
+            fresh = init_lanes(jnp.where(refill, new_points, 0))
+            states = jax.tree.map(lambda f, s: jnp.where(refill.reshape((-1,) + (1,) * (f.ndim - 1)), f, s),
+                                  fresh, states)
+            points = jnp.where(done, jnp.where(refill, new_points, n_problems), points)
+            return states, points, next_point + jnp.sum(done), results
+
+        return jax.lax.cond(jnp.any(done), harvest, lambda c: c, (states, points, next_point, results))
+
+    carry = (states, points, jnp.asarray(lanes), results)
+    carry = jax.lax.while_loop(lambda c: jnp.any(c[1] < n_problems), body, carry)
+    return carry[3]
 
 
 def solve_with_history(objective, z0, *, verbose: bool = False, **kwargs) -> tuple[Result, list[dict[str, float]]]:

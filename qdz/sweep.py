@@ -433,12 +433,13 @@ def _host_device():
 
 def run_sweep(cfg: SweepConfig, lib: str | os.PathLike, *, batch_size: int | None = None, progress: bool = True,
               max_batches: int | None = None, on_batch: Callable[[int], None] | None = None,
-              lanes: str = "auto", devices: int | None = None) -> SweepReport:
+              lanes: str = "auto", devices: int | None = None, pool_lanes: int | None = None) -> SweepReport:
     """Solve every pending point of ``cfg``'s grid into the library ``lib`` (see the module
     docstring), batch by batch; resumable.  ``max_batches`` stops after that many batches (the
     rest stays PENDING); ``on_batch(k)`` is called after batch k is committed.  ``lanes``: how a
     device solves its lanes (:func:`qdz.pipeline.lane_mode`: vmapped on GPUs, mapped one by one
-    on the CPU).  ``devices``: shard over the first that many visible devices (default all)."""
+    on the CPU; or 'pool': ``pool_lanes`` vmapped lanes refilled from the batch's points, default a
+    quarter of the batch).  ``devices``: shard over the first that many visible devices (default all)."""
     import jax
     import jax.numpy as jnp
 
@@ -456,6 +457,8 @@ def run_sweep(cfg: SweepConfig, lib: str | os.PathLike, *, batch_size: int | Non
     if B < 1:
         raise InputError(None, "--batch-size", B, "must be at least 1")
     B = n_dev * math.ceil(B / n_dev)
+    if mode == "pool":
+        pool_lanes = pool_lanes or n_dev * max(1, B // (4 * n_dev))
     pending = [p for p in man["points"] if p["status"] == PENDING]
     skipped = len(man["points"]) - len(pending)
     robot = robot_for(cfg.base)
@@ -502,7 +505,8 @@ def run_sweep(cfg: SweepConfig, lib: str | os.PathLike, *, batch_size: int | Non
                                 jax.device_put(options, repl_sh))
         k_batch = first_batch + k
         say(f"batch {k_batch}: {len(chunk)} points, {B} lanes: guesses ready, compiling ...")
-        program, compile_s = batch_program(nlp, z0, params, opts, mesh=mesh if n_dev > 1 else None, lanes=mode)
+        program, compile_s = batch_program(nlp, z0, params, opts, mesh=mesh if n_dev > 1 else None, lanes=mode,
+                                           pool_lanes=pool_lanes)
         return dict(chunk=chunk, specs=specs, args=(z0, params, opts), program=program, compile_s=compile_s,
                     k_batch=k_batch)
 
@@ -550,6 +554,7 @@ def run_sweep(cfg: SweepConfig, lib: str | os.PathLike, *, batch_size: int | Non
                      period=float(sol.gait.period), batch=len(man["batches"]))
         man["batches"].append({"index": len(man["batches"]), "points": [p["index"] for p in chunk], "lanes": B,
                                "devices": n_dev, "backend": mesh.devices.flat[0].platform, "lane_mode": mode,
+                               "pool_lanes": pool_lanes if mode == "pool" else None,
                                "compile_s": compile_s,
                                "solve_s": solve_s, "finished": _now()})
         write_json_atomic(lib / MANIFEST, man)  # the commit point of this batch

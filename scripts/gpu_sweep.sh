@@ -1,6 +1,8 @@
 #!/usr/bin/env bash
 # The GPU benchmarks of issues 6 and 7 on one device machine (see BENCHMARKS.md): the 32 x 32
 # frequency x clearance sweep, then (with BENCH_BATCH set, e.g. "1,64,256") the batch curve of
+# gait 4 (BENCH_SECTIONS: bench sections, default batch; BENCH_ARGS: more bench options, e.g.
+# "--max-iter 40").  SWEEP=0 skips the sweep; SWEEP_ARGS adds sweep options.
 # gait 4.  Wheels for the packages the machine lacks in .whl/ (DESIGN.md section 8).  Writes the
 # log, the library's manifest, summary and heat maps under $OUT (default ./gpu-out).
 set -uo pipefail
@@ -24,5 +26,6 @@ if [ -n "${SWEEP:-1}" ] && [ "${SWEEP:-1}" != 0 ]; then
   kill %1 2>/dev/null
 fi
 if [ -n "${BENCH_BATCH:-}" ]; then
-  python3 -m qdz.bench --sections batch --batch "$BENCH_BATCH" --repeat "${BENCH_REPEAT:-3}" --no-ipopt 2>&1 | tee "$OUT/bench.log"
+  python3 -m qdz.bench --sections "${BENCH_SECTIONS:-batch}" --batch "$BENCH_BATCH" --repeat "${BENCH_REPEAT:-3}" \
+    --no-ipopt ${BENCH_ARGS:-} 2>&1 | tee "$OUT/bench.log"
 fi

@@ -95,6 +95,39 @@ def test_vmapped_batch_equals_lanes_alone():
     np.testing.assert_allclose(batch.z[2], [-1.0, 0.0], atol=Z_TOL, err_msg="the bound y >= 0 is active")
 
 
+def test_pool_equals_the_vmapped_batch_lane_by_lane():
+    """Seven problems on two refilled lanes: each problem's result is the one a two-lane vmapped
+    batch gives it (lanes do not interact); a NaN problem ends NONFINITE in its own slot."""
+    from qdz.solver import problem, solve_pool
+
+    def kwargs(target):
+        return dict(eq=lambda z, p: jnp.array([z[0] ** 2 + z[1] ** 2 - 1.0]), lower=jnp.array([-jnp.inf, 0.0]),
+                    params=target)
+
+    def f(z, p):
+        return jnp.sum((z - p) ** 2) + jnp.log(p[0] + 10.0)
+
+    def one(z0, target):
+        return solve(f, z0, **kwargs(target))
+
+    targets = jnp.array([[2.0, 1.0], [0.3, 0.1], [-1.0, -0.5], [0.0, 3.0], [50.0, -20.0], [jnp.nan, 0.0],
+                         [0.9, 0.2]])
+    z0 = jnp.tile(jnp.array([0.5, 0.5]), (7, 1))
+    pool = jax.jit(lambda z0, t: solve_pool(lambda z, p: problem(f, z, **kwargs(p)), z0, t, Options(), lanes=2))(
+        z0, targets)
+    pairs = jax.jit(jax.vmap(one))
+    for i in range(7):
+        j = (i + 1) % 7  # any partner: lanes do not interact
+        ref = jax.tree.map(lambda a: a[0], pairs(z0[jnp.array([i, j])], targets[jnp.array([i, j])]))
+        assert int(pool.status[i]) == int(ref.status), f"problem {i}"
+        assert int(pool.iterations[i]) == int(ref.iterations), f"problem {i}"
+        if int(ref.status) == Status.SUCCESS:
+            np.testing.assert_allclose(pool.z[i], ref.z, rtol=0, atol=BATCH_ATOL, err_msg=f"problem {i}")
+    assert status_name(pool.status[5]) == "NONFINITE"
+    assert int(np.sum(np.asarray(pool.status) == Status.SUCCESS)) == 6
+    np.testing.assert_allclose(pool.z[0], np.array([2.0, 1.0]) / np.sqrt(5.0), atol=Z_TOL)
+
+
 def test_infeasible_problem_ends_infeasible():
     res = jax.jit(lambda z: solve(lambda z, p: z @ z, z, eq=lambda z, p: jnp.array([z[0], z[0] - 1.0])))(jnp.zeros(1))
     assert res.status_name() == "INFEASIBLE" and not bool(res.converged)

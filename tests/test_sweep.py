@@ -232,8 +232,8 @@ def test_library_summary_heatmaps_and_replay(resumed, tmp_path, capsys):
 
 
 def test_vmapped_lanes_follow_the_mapped_ones():
-    """The GPU path (lanes vmapped in lockstep) against the CPU path (lanes mapped one by one) on
-    two grid points, over the first ITERATIONS iterations of the solver.  They are the same
+    """The GPU paths (lanes vmapped in lockstep, or a pool of refilled lanes) against the CPU path
+    (lanes mapped one by one) on two grid points, over the first ITERATIONS iterations of the solver.  They are the same
     algorithm; only the batched arithmetic rounds differently (about 1e-16 relative), and a few LM
     steps grow that by a few orders of magnitude at most.  Z_TOL is far above that and far below
     the first step's size (0.1 to 10 in these variables), so a wrong lane (a mixed-up batch
@@ -255,11 +255,13 @@ def test_vmapped_lanes_follow_the_mapped_ones():
     params = jax.tree.map(lambda *a: jnp.stack(a), *[s.params() for s in specs])
     options = specs[0].options(max_iter=ITERATIONS)
     out = {}
-    for mode in ("vmap", "map"):
-        program, _ = batch_program(nlp, z0, params, options, lanes=mode)
+    # pool: both points through one vmapped lane, the second started when the first is done.
+    for mode in ("vmap", "map", "pool"):
+        program, _ = batch_program(nlp, z0, params, options, lanes=mode, pool_lanes=1)
         out[mode] = jax.device_get(program(z0, params, options))
     np.testing.assert_array_equal(out["vmap"].iterations, [ITERATIONS, ITERATIONS])
-    np.testing.assert_array_equal(out["vmap"].iterations, out["map"].iterations)
     step = np.max(np.abs(out["map"].z - np.asarray(z0)))
     assert step > 1e3 * Z_TOL
-    np.testing.assert_allclose(out["vmap"].z, out["map"].z, rtol=0, atol=Z_TOL)
+    for mode in ("vmap", "pool"):
+        np.testing.assert_array_equal(out[mode].iterations, out["map"].iterations)
+        np.testing.assert_allclose(out[mode].z, out["map"].z, rtol=0, atol=Z_TOL, err_msg=mode)
