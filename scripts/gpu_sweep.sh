@@ -3,7 +3,8 @@
 # frequency x clearance sweep, then (with BENCH_BATCH set, e.g. "1,64,256") the batch curve of
 # gait 4 (BENCH_SECTIONS: bench sections, default batch; BENCH_ARGS: more bench options, e.g.
 # "--max-iter 40").  SWEEP=0 skips the sweep; SWEEP_ARGS adds sweep options.
-# Wheels for the packages the machine lacks in .whl/ (DESIGN.md section 8).  Writes the log, the library's manifest, summary and heat maps under $OUT (default ./gpu-out).
+# Wheels for the packages the machine lacks in .whl/ (DESIGN.md section 8).  Writes the log, the
+# library's manifest, summary and heat maps under $OUT (default ./gpu-out).
 set -uo pipefail
 OUT=${OUT:-gpu-out}; mkdir -p "$OUT"
 if ls .whl/*.whl >/dev/null 2>&1; then
