@@ -448,8 +448,6 @@ def run_sweep(cfg: SweepConfig, lib: str | os.PathLike, *, batch_size: int | Non
     from .solver import status_name
 
     lib = Path(lib)
-    man = open_library(lib, cfg)
-    _clean_leftovers(lib)
     mesh = _mesh(devices)
     n_dev = mesh.devices.size
     mode = lane_mode(lanes, mesh.devices.flat[0].platform)
@@ -459,6 +457,10 @@ def run_sweep(cfg: SweepConfig, lib: str | os.PathLike, *, batch_size: int | Non
     B = n_dev * math.ceil(B / n_dev)
     if mode == "pool":
         pool_lanes = pool_lanes or n_dev * max(1, B // (4 * n_dev))
+        if pool_lanes < 1 or pool_lanes % n_dev:
+            raise InputError(None, "--pool-lanes", pool_lanes, f"must be a positive multiple of the {n_dev} device(s)")
+    man = open_library(lib, cfg)
+    _clean_leftovers(lib)
     pending = [p for p in man["points"] if p["status"] == PENDING]
     skipped = len(man["points"]) - len(pending)
     robot = robot_for(cfg.base)

@@ -75,6 +75,14 @@ def test_cli_refuses_a_bad_grid_with_exit_2_and_writes_nothing(tmp_path, capsys)
     assert not lib.exists()
 
 
+def test_cli_refuses_a_bad_pool_lane_count(tmp_path, capsys):
+    lib = tmp_path / "lib"
+    assert main(["sweep", str(SMOKE), "--out", str(lib), "--lanes", "pool", "--pool-lanes", "0", "--no-cache"]) == 2
+    err = capsys.readouterr().err
+    assert "--pool-lanes" in err and "Traceback" not in err
+    assert not lib.exists()
+
+
 def test_grid_points_and_specs(tmp_path):
     cfg = load_sweep(SMOKE)
     pts = cfg.points()
