@@ -666,6 +666,17 @@ class GaitNLP:
                 "lagrangian_hessian": self.lagrangian_hessian, "structure": self.jacobian_structure()}
 
     def jacobian_structure(self) -> "solver.JacobianStructure":
+        """:meth:`_jacobian_structure`, built once per NLP: the solver's and IPOPT's compiled
+        callbacks are cached by the ``jac`` hooks, the structure among them by identity (a new
+        one per call recompiled IPOPT's derivatives on every solve, until the process ran out of
+        memory mappings)."""
+        st = self.__dict__.get("_structure")
+        if st is None:
+            st = self._jacobian_structure()
+            object.__setattr__(self, "_structure", st)
+        return st
+
+    def _jacobian_structure(self) -> "solver.JacobianStructure":
         """Which rows of the equality and inequality Jacobians touch which columns, as groups
         of (rows, columns): every row is in one group and is zero outside the group's columns.
         The solver assembles J^T W J group by group (:class:`qdz.solver.JacobianStructure`)
