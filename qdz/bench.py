@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import datetime
+import functools
 import os
 import platform
 import statistics
@@ -267,6 +268,7 @@ def bench_step(configs: Path, gait: str, sizes, repeat: int):
     import jax.numpy as jnp
 
     from . import solver
+    from .pipeline import gait_problem
 
     spec = _spec(configs, gait)
     options = spec.options()
@@ -274,10 +276,7 @@ def bench_step(configs: Path, gait: str, sizes, repeat: int):
     for B in sizes:
         nlp, z0, params = batch_problem(spec, B)
 
-        def problem(z, p):
-            lo, hi = nlp.bounds(p)
-            return solver._problem(None, nlp.residual, nlp.eq, nlp.ineq, lo, hi, p, z, nlp.jacobians(),
-                                   nlp.typical_scale(z))
+        problem = functools.partial(gait_problem, nlp)
 
         def lin(z, p, tol):
             prob = problem(z, p)

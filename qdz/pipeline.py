@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import dataclasses
 import datetime
+import functools
 import json
 import os
 import platform
@@ -176,6 +177,25 @@ def batch_program(nlp: GaitNLP, z0, params, options: Options, mesh=None, lanes: 
     return _program(nlp, z0, params, options, batched=True, mesh=mesh, lanes=lanes, pool_lanes=pool_lanes)
 
 
+def pool_lane_count(requested: int | None, batch: int, n_dev: int, key: str = "pool_lanes") -> int:
+    """The pool's vmapped lanes in all: ``requested``, or a quarter of ``batch`` (at least one per
+    device); a positive multiple of the ``n_dev`` devices, else :class:`InputError` under ``key``."""
+    lanes = int(requested or n_dev * max(1, batch // (4 * n_dev)))
+    if lanes < 1 or lanes % n_dev:
+        raise InputError(None, key, lanes, f"must be a positive multiple of the {n_dev} device(s)")
+    return lanes
+
+
+def gait_problem(nlp: GaitNLP, z0, p):
+    """The solver's problem (:func:`qdz.solver.problem`) for this NLP at ``p``, started at ``z0``:
+    bounds, node-wise Jacobians and the typical scale from the NLP."""
+    from .solver import problem
+
+    lo, hi = nlp.bounds(p)
+    return problem(None, z0, residual=nlp.residual, eq=nlp.eq, ineq=nlp.ineq, lower=lo, upper=hi, params=p,
+                   jac=nlp.jacobians(), typical=nlp.typical_scale(z0))
+
+
 def batch_shardings(mesh):
     """(batch-axis sharding, replicated sharding) on a one-axis mesh named ``'batch'``."""
     from jax.sharding import NamedSharding, PartitionSpec
@@ -261,16 +281,11 @@ def _program(nlp: GaitNLP, z0, p, options: Options, batched: bool, mesh=None, la
     import jax
     from jax.sharding import PartitionSpec as P
 
-    from .solver import problem, solve_pool, solve_problem
+    from .solver import solve_pool, solve_problem
 
     mode = lane_mode(lanes, mesh.devices.flat[0].platform if mesh is not None else None) if batched else None
     n_dev = 1 if mesh is None else mesh.devices.size
-    if mode == "pool":
-        pool_lanes = int(pool_lanes or n_dev * max(1, z0.shape[0] // (4 * n_dev)))
-        if pool_lanes < 1 or pool_lanes % n_dev:
-            raise InputError(None, "pool lanes", pool_lanes, f"must be a positive multiple of the {n_dev} device(s)")
-    else:
-        pool_lanes = None
+    pool_lanes = pool_lane_count(pool_lanes, z0.shape[0], n_dev) if mode == "pool" else None
     # The static options (iteration caps, curvature, phases) are the options' tree structure.
     key = (batched, mode, id(nlp.robot), nlp.formulation.name, nlp.n_nodes, nlp.degree, jax.tree.structure(options),
            tuple(z0.shape) if batched else None, pool_lanes,
@@ -291,10 +306,7 @@ def _program(nlp: GaitNLP, z0, p, options: Options, batched: bool, mesh=None, la
         except Exception:  # noqa: BLE001  (a stale or damaged entry: rebuilt below)
             file.unlink(missing_ok=True)
 
-    def build(z0, p):
-        lo, hi = nlp.bounds(p)
-        return problem(None, z0, residual=nlp.residual, eq=nlp.eq, ineq=nlp.ineq, lower=lo, upper=hi, params=p,
-                       jac=nlp.jacobians(), typical=nlp.typical_scale(z0))
+    build = functools.partial(gait_problem, nlp)
 
     def one(z0, p, options):
         return solve_problem(build(z0, p), z0, options)

@@ -772,15 +772,16 @@ def solve_pool(build: Callable, z0s, params, options: Options, lanes: int) -> Re
     """
     n_problems = z0s.shape[0]
     lanes = max(1, min(int(lanes), n_problems))
+    problems = jax.vmap(build)(z0s, params)  # every problem's data, built once (leading axis N)
 
-    def lane_problem(i):
-        return build(z0s[i], jax.tree.map(lambda a: a[i], params))
+    def held(points):  # the lanes' problems (a lane past the end holds the last one, frozen)
+        return jax.tree.map(lambda a: a[jnp.minimum(points, n_problems - 1)], problems)
 
     def init_lanes(points):
-        return jax.vmap(lambda i: init(lane_problem(i), z0s[i], options))(jnp.minimum(points, n_problems - 1))
+        return jax.vmap(lambda pr, z: init(pr, z, options))(held(points), z0s[jnp.minimum(points, n_problems - 1)])
 
     def result_of(states, points):
-        return jax.vmap(lambda s, i: _result(lane_problem(i), s, jnp.nan))(states, jnp.minimum(points, n_problems - 1))
+        return jax.vmap(lambda pr, s: _result(pr, s, jnp.nan))(held(points), states)
 
     points = jnp.arange(lanes)
     states = init_lanes(points)
@@ -789,7 +790,7 @@ def solve_pool(build: Callable, z0s, params, options: Options, lanes: int) -> Re
 
     def body(carry):
         states, points, next_point, results = carry
-        states = jax.vmap(lambda s, i: step(lane_problem(i), s, options))(states, jnp.minimum(points, n_problems - 1))
+        states = jax.vmap(lambda pr, s: step(pr, s, options))(held(points), states)
         done = terminate(states) & (points < n_problems)
 
         def harvest(carry):

@@ -444,7 +444,8 @@ def run_sweep(cfg: SweepConfig, lib: str | os.PathLike, *, batch_size: int | Non
     import jax.numpy as jnp
 
     from .guess import initial_guess
-    from .pipeline import batch_program, batch_shardings, lane_mode, nlp_for, robot_for, solution_of, write_solution
+    from .pipeline import (batch_program, batch_shardings, lane_mode, nlp_for, pool_lane_count, robot_for, solution_of,
+                           write_solution)
     from .solver import status_name
 
     lib = Path(lib)
@@ -456,9 +457,7 @@ def run_sweep(cfg: SweepConfig, lib: str | os.PathLike, *, batch_size: int | Non
         raise InputError(None, "--batch-size", B, "must be at least 1")
     B = n_dev * math.ceil(B / n_dev)
     if mode == "pool":
-        pool_lanes = pool_lanes or n_dev * max(1, B // (4 * n_dev))
-        if pool_lanes < 1 or pool_lanes % n_dev:
-            raise InputError(None, "--pool-lanes", pool_lanes, f"must be a positive multiple of the {n_dev} device(s)")
+        pool_lanes = pool_lane_count(pool_lanes, B, n_dev, "--pool-lanes")
     man = open_library(lib, cfg)
     _clean_leftovers(lib)
     pending = [p for p in man["points"] if p["status"] == PENDING]
