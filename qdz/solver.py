@@ -26,9 +26,18 @@ Algorithm (Powell–Hestenes–Rockafellar augmented Lagrangian around Levenberg
   Gauss–Newton is the default.  H may be indefinite: a failed Cholesky factorization counts as
   a rejected step.  Within one iteration the step is retried with a larger delta (up to
   ``max_tries`` times) until it is accepted, so that each linearization is used until it yields
-  a step.  A step is accepted when the ratio rho of actual to predicted decrease exceeds 1e-4;
-  delta then shrinks by max(1/3, 1 - (2 rho - 1)^3), else grows by a factor that doubles on each
-  consecutive rejection (Nielsen's rule).  The inner solve ends when ||grad Phi||_inf <=
+  a step.  A step is accepted when the ratio rho of actual to predicted decrease exceeds 1e-4.
+  With ``backtrack`` = k > 0, the step's halvings dz/2, ..., dz/2^k are tried along with it (a
+  merit evaluation each, no new factorization) and the longest acceptable one is taken.  After a
+  full step delta shrinks by max(``delta_shrink``, 1 - (2 rho - 1)^3) (Nielsen's rule; his cap is
+  1/3); a shortened step keeps delta; when no step is acceptable delta grows by a factor that
+  doubles on each consecutive rejection.  Why the gait specs set k = 3 and a cap of 1/100
+  (BENCHMARKS.md, session 8): on the gait NLP the damping that yields an acceptable step swings
+  over five decades within a few iterations (a narrow curved valley of the merit, left by nearly
+  dependent impact rows).  Under Nielsen's rule every rejection there cost a refactorization and
+  multiplied delta by up to 2^15, and the ten iterations that brought it back down at 1/3 each made
+  almost no progress; halving the step keeps delta small and costs about 0.4 ms a merit instead of
+  a 5.5 ms factorization.  The inner solve ends when ||grad Phi||_inf <=
   omega_k, after ``max_inner`` steps, or when delta exceeds ``delta_max`` (no acceptable step).
 * Feasibility phase (``feasibility_first``): the iterations start on the constraints alone (the
   objective weighted 0) until the iterate is feasible or ``max_feasibility`` LM iterations have
@@ -108,12 +117,14 @@ class Options:
       delta_max: LM damping at which the inner solve gives up.
       delta_min: the smallest LM damping (relative to the curvature's diagonal).
       omega0: initial inner stationarity tolerance (on ||grad Phi||_inf).
+      delta_shrink: the smallest factor by which delta shrinks after a full accepted step.
       max_iter: cap on LM iterations in total (static).
       max_inner: cap on LM iterations per outer iteration (static).
       max_feasibility: cap on LM iterations of the feasibility phase (static; see above).
       feasibility_first: start with the feasibility phase (static).
       max_outer: cap on outer iterations (static).
       max_tries: cap on damping increases within one iteration (static).
+      backtrack: halvings of a rejected step tried before the damping grows (static; 0: none).
       curvature: 'gauss-newton' or 'exact' (static; see the module docstring).
     """
 
@@ -129,11 +140,13 @@ class Options:
     delta_max: float = 1e12
     delta_min: float = 1e-12
     omega0: float = 1e-2
+    delta_shrink: float = 1.0 / 3.0
     max_iter: int = struct.field(pytree_node=False, default=1000)
     max_inner: int = struct.field(pytree_node=False, default=100)
     max_feasibility: int = struct.field(pytree_node=False, default=100)
     max_outer: int = struct.field(pytree_node=False, default=40)
     max_tries: int = struct.field(pytree_node=False, default=8)
+    backtrack: int = struct.field(pytree_node=False, default=0)
     curvature: str = struct.field(pytree_node=False, default="gauss-newton")
     feasibility_first: bool = struct.field(pytree_node=False, default=True)
 
@@ -577,33 +590,50 @@ def step(problem: _Problem, state: State, options: Options) -> State:
     dH = jnp.abs(jnp.diag(H))
     scale = jnp.maximum(dH, 1.0 / problem.typical ** 2)
 
+    alphas = 0.5 ** jnp.arange(options.backtrack + 1, dtype=s.z.dtype)
+
     def attempt(delta):
         dz = -cholesky_solve(H + delta * jnp.diag(scale), grad)
         factor_ok = jnp.all(jnp.isfinite(dz))
         dz = jnp.where(factor_ok, dz, 0.0)
-        merit_trial = problem.merit(s.z + dz, s.lam, s.nu, s.mu, mask, wf)
-        predicted = -(grad @ dz + 0.5 * dz @ H @ dz)
-        rho = (lin["merit"] - merit_trial) / jnp.where(predicted > 0, predicted, jnp.inf)
-        accept = factor_ok & jnp.isfinite(merit_trial) & (predicted > 0) & (rho > 1e-4)
-        return dz, rho, accept, factor_ok
+        gdz, dHd = grad @ dz, dz @ H @ dz
+
+        def trial(a):  # rho and acceptance of the step a dz
+            merit_trial = problem.merit(s.z + a * dz, s.lam, s.nu, s.mu, mask, wf)
+            predicted = -(a * gdz + 0.5 * a ** 2 * dHd)
+            rho = (lin["merit"] - merit_trial) / jnp.where(predicted > 0, predicted, jnp.inf)
+            return rho, factor_ok & jnp.isfinite(merit_trial) & (predicted > 0) & (rho > 1e-4)
+
+        rho, ok = trial(alphas[0])
+        if options.backtrack == 0:
+            return dz, rho, ok, factor_ok, jnp.asarray(True)
+
+        def halvings():  # along the same direction: merit evaluations, no new factorization
+            rhos, oks = jax.vmap(trial)(alphas[1:])
+            k = jnp.argmax(oks)  # the longest acceptable one
+            return alphas[1:][k], rhos[k], oks[k]
+
+        alpha, rho, ok = jax.lax.cond(ok | ~factor_ok, lambda: (alphas[0], rho, ok), halvings)
+        return alpha * dz, rho, ok, factor_ok, alpha == 1.0
 
     def retry(carry):
-        tries, delta, factor, _, _, _, _ = carry
-        dz, rho, accept, factor_ok = attempt(delta)
+        tries, delta, factor, _, _, _, _, _ = carry
+        dz, rho, accept, factor_ok, full = attempt(delta)
         next_delta = jnp.where(accept, delta, delta * factor)
         next_factor = jnp.where(accept, factor, factor * 2.0)
-        return tries + 1, next_delta, next_factor, dz, rho, accept, factor_ok
+        return tries + 1, next_delta, next_factor, dz, rho, accept, factor_ok, full
 
     def again(carry):
-        tries, delta, _, _, _, accept, _ = carry
+        tries, delta, _, _, _, accept, _, _ = carry
         return ~accept & (tries < options.max_tries) & (delta < options.delta_max)
 
     zero = jnp.zeros_like(s.z)
     init_carry = (jnp.zeros((), jnp.int32), s.delta, s.delta_factor, zero, jnp.zeros_like(s.delta),
-                  jnp.asarray(False), jnp.asarray(False))
-    tries, delta, factor, dz, rho, accept, factor_ok = jax.lax.while_loop(again, retry, init_carry)
+                  jnp.asarray(False), jnp.asarray(False), jnp.asarray(True))
+    tries, delta, factor, dz, rho, accept, factor_ok, full = jax.lax.while_loop(again, retry, init_carry)
     tiny = jnp.max(jnp.abs(dz), initial=0.0) <= 1e-15 * (1.0 + jnp.max(jnp.abs(s.z), initial=0.0))
-    delta_acc = delta * jnp.maximum(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
+    # Nielsen's rule after a full step; a shortened step keeps the damping.
+    delta_acc = jnp.where(full, delta * jnp.maximum(options.delta_shrink, 1.0 - (2.0 * rho - 1.0) ** 3), delta)
     new_delta = jnp.where(accept, jnp.maximum(delta_acc, options.delta_min), delta)
     new_factor = jnp.where(accept, 2.0, factor)
     lm = s.replace(z=jnp.where(accept, s.z + dz, s.z), delta=new_delta, delta_factor=new_factor,

@@ -74,7 +74,12 @@ _OPTIONAL = {"name", "description", "formulation", "nodes", "frequency", "period
 #: rows) to its cap; handing over to the augmented Lagrangian there instead of after 100 iterations
 #: cut the paper's gaits 1-4 from 374/316/322/387 to 286/239/250/255 iterations, all converged, at
 #: costs within the spread of local optima (BENCHMARKS.md, session 7).
-GAIT_SOLVER_DEFAULTS = {"tol_stationarity": 1e-4, "tol_violation": 1e-6, "max_feasibility": 25}
+#: ``backtrack`` 3 and ``delta_shrink`` 0.01: halve a rejected LM step (up to 3 times) before
+#: raising the damping, and let the damping fall 100x (not 3x) after a step its model predicted
+#: well.  Over a 4 x 4 frequency x clearance grid and the paper's gaits 1-4 (20 solves, one process):
+#: median 296 -> 182 iterations, 444 -> 252 factorizations, all converged (BENCHMARKS.md, session 8).
+GAIT_SOLVER_DEFAULTS = {"tol_stationarity": 1e-4, "tol_violation": 1e-6, "max_feasibility": 25,
+                        "backtrack": 3, "delta_shrink": 0.01}
 #: Options fields a spec may set, with their types.
 _SOLVER_FIELDS = {f.name: f.type for f in dataclasses.fields(Options)}
 

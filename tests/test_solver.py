@@ -19,6 +19,9 @@ OPTS = Options()
 #: is ~4 tol (a solve at the default 1e-6 stops 3.5e-6 from x*), so 1e-7 puts it ~4e-7 away.  Much
 #: tighter is not resolvable: the merit's decrease, ~tol^2, must exceed its round-off, ~1e-16 |f|.
 KNOWN_OPTS = Options(tol_stationarity=1e-7)
+#: The same with the gait specs' LM rule (step halving, fast damping decrease): the optima must not
+#: depend on how the inner solve gets there.
+LM_RULES = {"nielsen": KNOWN_OPTS, "backtracking": KNOWN_OPTS.replace(backtrack=3, delta_shrink=0.01)}
 #: A lane solved inside a vmapped batch against the same problem alone: the same iterations (checked
 #: exactly), but batched kernels may round differently.  The last steps are limited by the
 #: tolerances (the iterate is accurate to ~Z_TOL, a few 1e-7 off the optimum in the last lane) and a
@@ -53,11 +56,11 @@ PROBLEMS = {
 }
 
 
-def _solve(name, mode):
+def _solve(name, mode, options=KNOWN_OPTS):
     kwargs, z0, _ = PROBLEMS[name]
     kwargs = dict(kwargs)
     objective = kwargs.pop("objective")
-    fn = lambda z: solve(objective, z, options=KNOWN_OPTS, **kwargs)
+    fn = lambda z: solve(objective, z, options=options, **kwargs)
     if mode == "vmap":  # a batch of three copies; every lane must solve
         res = jax.jit(jax.vmap(fn))(jnp.tile(jnp.asarray(z0), (3, 1)))
         assert np.all(np.asarray(res.status) == res.status[0])
@@ -66,9 +69,11 @@ def _solve(name, mode):
 
 
 @pytest.mark.parametrize("name", list(PROBLEMS))
-@pytest.mark.parametrize("mode", ["eager", "jit", "vmap"])
-def test_known_optima(name, mode):
-    res = _solve(name, mode)
+# The backtracking rule under jit and vmap only: eager mode repeats jit's arithmetic, slowly.
+@pytest.mark.parametrize("mode, rule", [("eager", "nielsen"), ("jit", "nielsen"), ("vmap", "nielsen"),
+                                        ("jit", "backtracking"), ("vmap", "backtracking")])
+def test_known_optima(name, mode, rule):
+    res = _solve(name, mode, LM_RULES[rule])
     assert res.status_name() == "SUCCESS", f"{name}: {res.status_name()}"
     assert bool(res.converged)
     assert float(res.max_violation) <= OPTS.tol_violation
@@ -126,6 +131,28 @@ def test_pool_equals_the_vmapped_batch_lane_by_lane():
     assert status_name(pool.status[5]) == "NONFINITE"
     assert int(np.sum(np.asarray(pool.status) == Status.SUCCESS)) == 6
     np.testing.assert_allclose(pool.z[0], np.array([2.0, 1.0]) / np.sqrt(5.0), atol=Z_TOL)
+
+
+def test_rejected_step_is_halved_and_keeps_the_damping():
+    """r(z) = atan(z) from z = 2: the damped Gauss-Newton step (to -3.4) raises |r|, half of it
+    (to -0.70) lowers it (rho 0.94).  With backtrack = 1 one iteration takes the half step on one factorization
+    and keeps delta; with backtrack = 0 the full step is rejected, so delta grows and it refactorizes."""
+    from qdz.solver import init, problem, step
+
+    prob = problem(None, jnp.array([2.0]), residual=lambda z, p: jnp.arctan(z))
+    for k in (0, 1):
+        opts = Options(backtrack=k, feasibility_first=False)
+        s0 = init(prob, jnp.array([2.0]), opts)
+        s1 = jax.jit(lambda s: step(prob, s, opts))(s0)
+        H = 1.0 / 25.0  # J^T J at z = 2, J = 1 / (1 + z^2)
+        # The damped step at delta0; the damping's scale is max(H_ii, 1 / typical^2) = 1.
+        full = -(np.arctan(2.0) / 5.0) / (H + opts.delta0 * max(H, 1.0))
+        if k:
+            np.testing.assert_allclose(float(s1.z[0]), 2.0 + 0.5 * full, rtol=1e-12)
+            assert int(s1.factorizations) == 1 and float(s1.delta) == opts.delta0
+        else:
+            assert int(s1.factorizations) > 1 and float(s1.delta) > opts.delta0
+            assert abs(np.arctan(float(s1.z[0]))) < np.arctan(2.0)
 
 
 def test_infeasible_problem_ends_infeasible():
