@@ -135,8 +135,9 @@ def test_pool_equals_the_vmapped_batch_lane_by_lane():
 
 def test_rejected_step_is_halved_and_keeps_the_damping():
     """r(z) = atan(z) from z = 2: the damped Gauss-Newton step (to -3.4) raises |r|, half of it
-    (to -0.70) lowers it (rho 0.94).  With backtrack = 1 one iteration takes the half step on one factorization
-    and keeps delta; with backtrack = 0 the full step is rejected, so delta grows and it refactorizes."""
+    (to -0.70) lowers it (rho 0.94).  With backtrack = 1 one iteration takes the half step on one
+    factorization and keeps delta; with backtrack = 0 the full step is rejected, so delta grows and
+    it refactorizes."""
     from qdz.solver import init, problem, step
 
     prob = problem(None, jnp.array([2.0]), residual=lambda z, p: jnp.arctan(z))
