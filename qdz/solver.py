@@ -444,10 +444,14 @@ class _Problem:
                     lam_new=lam_new, nu_new=jnp.maximum(0.0, nu + mu * g) * mask, ls_lam=ls_lam, ls_nu=ls_nu)
 
 
-#: Relative ridge on the least-squares system of :func:`kkt_certificate`: the gait NLP has
-#: dependent equality rows (the system is singular), and the ridge picks near-minimum-norm
-#: multipliers.  It cannot flatter the test: the residual is recomputed with the multipliers used.
-LS_RIDGE = 1e-12
+#: Relative ridges on the least-squares system of :func:`kkt_certificate`, each tried, the best
+#: certificate kept.  The gait NLP has exactly dependent equality rows (the system is singular),
+#: where a ridge picks near-minimum-norm multipliers, and also nearly dependent ones (the amble's
+#: impact rows: singular values 1e-10 of the largest), whose multipliers a ridge of 1e-12 cuts off
+#: and 1e-16 resolves: at IPOPT's amble solution the certificate is 1.6e-2 with 1e-12 alone, 8.8e-5
+#: with 1e-16 (BENCHMARKS.md, session 8).  A smaller ridge cannot flatter the test: the residual is
+#: recomputed with the multipliers used, plus a bound on the rounding of that product.
+LS_RIDGES = (1e-12, 1e-14, 1e-16)
 #: An inequality or bound within ACTIVE_FACTOR * tol_violation of its limit counts as active in the
 #: certificate; its multiplier then carries a complementarity error of at most that times itself.
 ACTIVE_FACTOR = 100.0
@@ -529,23 +533,34 @@ def _ls_multipliers(grad_f, Jc, Jgi, gi, z, lower, upper, act_tol, gram_eq=None,
         def ineq_gram(w):
             return (Jgi * w[:, None]).T @ Jgi
     AtA = (gram_eq + ineq_gram(act.astype(z.dtype))) * keep[:, None] * keep[None, :]
-    # The ridge relative to the largest diagonal entry of A A^T (the rows' squared norms).
-    ridge = LS_RIDGE * jnp.maximum(jnp.max(jnp.sum(A * A, axis=1), initial=0.0), 1.0)
-    y = cholesky_solve(AtA + ridge * jnp.eye(n, dtype=AtA.dtype), grad_f * keep)
-    lam = -(A @ y)
-    r = grad_f + rows.T @ lam
-    free = jnp.max(jnp.abs(r) * keep, initial=0.0)
-    # A lower bound's row is -e_i (multiplier r_i must be >= 0), an upper bound's +e_i (-r_i >= 0).
-    wrong = jnp.where(lo_act & hi_act, 0.0, jnp.where(lo_act, jnp.maximum(0.0, -r),
-                                                         jnp.where(hi_act, jnp.maximum(0.0, r), 0.0)))
-    bounds = jnp.max(wrong, initial=0.0)
-    m = lam[me:]
+    # The ridges relative to the largest diagonal entry of A A^T (the rows' squared norms).
+    top = jnp.maximum(jnp.max(jnp.sum(A * A, axis=1), initial=0.0), 1.0)
     norms = jnp.max(jnp.abs(Jgi), axis=1, initial=0.0)
     # Opposite pairs by two fixed random projections (exact negatives agree in both).
     proj = Jgi @ jax.random.normal(jax.random.PRNGKey(0), (n, 2), Jgi.dtype)
     opposite = jnp.all(jnp.abs(proj[:, None, :] + proj[None, :, :])
                        <= PAIR_TOL * (jnp.abs(proj[:, None, :]) + jnp.abs(proj[None, :, :]) + 1e-300), axis=-1)
     partnered = jnp.any(opposite & act[:, None] & act[None, :] & ~jnp.eye(mi, dtype=bool), axis=1)
+    # |fl(rows^T lam) - rows^T lam| <= gamma |rows|^T |lam| (the standard bound for a sum of m terms).
+    gamma = (me + mi) * jnp.finfo(z.dtype).eps
+    best = None
+    for rel in LS_RIDGES:
+        y = cholesky_solve(AtA + rel * top * jnp.eye(n, dtype=AtA.dtype), grad_f * keep)
+        cand = _certify(-(A @ y), grad_f, rows, keep, lo_act, hi_act, act, partnered, norms, me, gamma)
+        best = cand if best is None else jax.tree.map(lambda a, b: jnp.where(cand[0] < best[0], a, b), cand, best)
+    return best
+
+
+def _certify(lam, grad_f, rows, keep, lo_act, hi_act, act, partnered, norms, me, gamma):
+    """(certificate, lambda, nu) for the multipliers ``lam`` (see :func:`_ls_multipliers`)."""
+    r = grad_f + rows.T @ lam
+    err = gamma * (jnp.abs(rows).T @ jnp.abs(lam))  # bounds the rounding of r: the test never flatters
+    free = jnp.max((jnp.abs(r) + err) * keep, initial=0.0)
+    # A lower bound's row is -e_i (multiplier r_i must be >= 0), an upper bound's +e_i (-r_i >= 0).
+    wrong = jnp.where(lo_act & hi_act, 0.0, jnp.where(lo_act, jnp.maximum(0.0, err - r),
+                                                         jnp.where(hi_act, jnp.maximum(0.0, r + err), 0.0)))
+    bounds = jnp.max(wrong, initial=0.0)
+    m = lam[me:]
     ineq = jnp.sum(jnp.where(act & ~partnered, jnp.maximum(0.0, -m), 0.0) * norms)
     out = jnp.maximum(free, bounds) + ineq
     nu = jnp.concatenate([jnp.where(act, jnp.maximum(m, 0.0), 0.0), jnp.where(lo_act, jnp.maximum(r, 0.0), 0.0),

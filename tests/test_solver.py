@@ -223,7 +223,7 @@ def test_kkt_certificate_on_dependent_rows_pairs_and_bounds():
     ones) is cancelled to round-off; an orthogonal component remains; an equality written as two
     opposite inequalities accepts either sign; a lone inequality with the wrong sign, or a bound
     pushed the wrong way, is charged."""
-    from qdz.solver import LS_RIDGE, kkt_certificate
+    from qdz.solver import LS_RIDGES, kkt_certificate
 
     rng = np.random.default_rng(0)
     n = 7
@@ -239,12 +239,14 @@ def test_kkt_certificate_on_dependent_rows_pairs_and_bounds():
     assert float(kkt_certificate(w, Jc, Jg, inactive, z, -inf, inf, tol)) <= scale
     q, _ = np.linalg.qr(np.asarray(jnp.concatenate([Jc[:3], a[None]]).T), mode="complete")
     perp = jnp.asarray(q[:, 4:] @ rng.normal(size=n - 4))  # orthogonal to the rows and to a
-    # The multipliers are computed in the primal space (A^T A + eps I)^-1, which amplifies a
-    # gradient component orthogonal to every row by 1 / eps: the recomputed residual then carries a
-    # relative round-off of machine epsilon / LS_RIDGE (2e-4) in that component (it is still the
-    # exact residual of the multipliers returned, so still an honest certificate).
-    np.testing.assert_allclose(kkt_certificate(w + perp, Jc, Jg, inactive, z, -inf, inf, tol),
-                               jnp.max(jnp.abs(perp)), rtol=np.finfo(float).eps / LS_RIDGE)
+    # A component orthogonal to every row cannot be cancelled: no multipliers get the residual's
+    # 2-norm below |perp|_2, so its inf-norm not below |perp|_2 / sqrt(n).  From above: the largest
+    # ridge's multipliers leave perp itself, up to a relative round-off of machine epsilon / ridge
+    # (2e-4: the primal-space solve (A^T A + eps I)^-1 amplifies that component by 1 / eps), and
+    # the certificate is the best over the ridges.
+    cert = float(kkt_certificate(w + perp, Jc, Jg, inactive, z, -inf, inf, tol))
+    assert cert >= float(jnp.linalg.norm(perp)) / np.sqrt(n)
+    assert cert <= float(jnp.max(jnp.abs(perp))) * (1.0 + np.finfo(float).eps / LS_RIDGES[0])
     for sign in (1.0, -1.0):  # the pair cancels a along either direction
         assert float(kkt_certificate(w + sign * a, Jc, Jg, active_pair, z, -inf, inf, tol)) <= scale
     # The lone row alone active: it may push only one way (grad f = -m g3 with m >= 0).
