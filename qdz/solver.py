@@ -518,8 +518,9 @@ def _ls_multipliers(grad_f, Jc, Jgi, gi, z, lower, upper, act_tol, gram_eq=None,
     lambda = -A (A^T A + eps I)^-1 g (the same vector: A (A^T A + eps)^-1 = (A A^T + eps)^-1 A).
     A^T A is the Gauss–Newton matrix the step assembles anyway (``gram_eq`` = J_c^T J_c and
     ``ineq_gram(w)`` = J_g^T diag(w) J_g, blockwise for the gait NLP; dense products when not
-    given), so the certificate costs one n x n factorization instead of forming and factorizing
-    the (m_e + m_i)-square A A^T: for the gait NLP about 1.3 GFLOP less per call."""
+    given), so the certificate costs one n x n factorization per ridge (:data:`LS_RIDGES`)
+    instead of forming and factorizing the (m_e + m_i)-square A A^T: for the gait NLP about
+    1.3 GFLOP less per ridge."""
     n, me, mi = z.size, Jc.shape[0], Jgi.shape[0]
     act = gi > -act_tol
     lo_act = jnp.isfinite(lower) & (z - lower <= act_tol)
