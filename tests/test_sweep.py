@@ -247,7 +247,13 @@ def test_vmapped_lanes_follow_the_mapped_ones():
     the first step's size (0.1 to 10 in these variables), so a wrong lane (a mixed-up batch
     index, a frozen or unfrozen lane, a broken per-lane Cholesky) fails it.  Over a whole solve
     the two paths part (the flat cost amplifies the rounding), so the full solves are compared
-    only in status, in the sharded test above (mapped) and on the GPU (BENCHMARKS.md)."""
+    only in status, in the sharded test above (mapped) and on the GPU (BENCHMARKS.md).
+
+    The damping falls by Nielsen's 1/3 here, not by the gait specs' 1/100: that bound on the growth
+    holds for damped steps, and the specs' rule reaches nearly undamped Gauss-Newton steps within
+    three iterations, whose ill-conditioned systems amplify the rounding past Z_TOL (6e-8 measured
+    after 12 iterations) without any lane being wrong.  The step halving (``backtrack`` 3, a
+    ``lax.cond`` that vmap turns into a select) stays on."""
     import jax
     import jax.numpy as jnp
 
@@ -261,7 +267,8 @@ def test_vmapped_lanes_follow_the_mapped_ones():
     nlp = nlp_for(specs[0])
     z0 = jnp.stack([jnp.asarray(nlp.layout.ravel(initial_guess(nlp, s.params()))) for s in specs])
     params = jax.tree.map(lambda *a: jnp.stack(a), *[s.params() for s in specs])
-    options = specs[0].options(max_iter=ITERATIONS)
+    options = specs[0].options(max_iter=ITERATIONS, delta_shrink=1.0 / 3.0)
+    assert options.backtrack > 0
     out = {}
     # pool: both points through one vmapped lane, the second started when the first is done.
     for mode in ("vmap", "map", "pool"):
