@@ -688,7 +688,11 @@ class GaitNLP:
           variables and the shared ones (alpha, T and the impact variables);
         * interval i: its four Hermite–Simpson defect blocks; columns: q, q', q'' of its three
           nodes and T;
-        * the periodicity and origin rows; columns: q and q' at node 0, q at node K-1, q'+, T.
+        * the periodicity and origin rows; columns: q and q' at node 0, q at node K-1, q'+, T;
+        * the cost residual's rows at node k (:meth:`residual`); columns: q_b' at node k.
+
+        With the residual's groups the solver solves its LM systems by block elimination
+        (:mod:`qdz.elimination`).
 
         A test checks the claim against the dense Jacobian at random points."""
         from .solver import JacobianStructure
@@ -731,7 +735,9 @@ class GaitNLP:
         rows = np.concatenate([er["periodic_q"][0], er["periodic_dq"][0], er["origin"][0]])
         cols = np.concatenate([idx.q[0], idx.dq[0], idx.q[K - 1], idx.dq_plus, [int(idx.T)]])
         eq_groups.append((rows, cols))
-        return JacobianStructure.create(eq_groups, ineq_groups, self.layout.size)
+        # The cost residual sqrt(2) q_b' (6 rows per node, :meth:`residual`).
+        residual_groups = [(6 * k + np.arange(6), idx.dq[k, :6]) for k in range(K)]
+        return JacobianStructure.create(eq_groups, ineq_groups, self.layout.size, residual_groups)
 
     def typical_scale(self, z0):
         """(size,) a typical magnitude of each variable: per field of :class:`Variables`, the

@@ -254,15 +254,44 @@ class JacobianStructure:
     about 20 MFLOP instead of 370).  Groups are padded to a common size (padding masked), so
     the assembly is one batched product and one scatter-add.
 
+    With ``residual`` groups too (the least-squares objective's Jacobian J_r), every matrix the
+    solver factorizes (J_r^T J_r + mu J^T W J + diagonals, and the constraint curvature, whose
+    rows' Hessians live inside their groups' columns x columns) has its nonzeros inside the
+    union of the groups' column blocks, and :attr:`elimination` solves it by block elimination
+    (:mod:`qdz.elimination`) instead of a dense Cholesky.
+
     Compared by identity (a static part of the compiled program)."""
 
-    def __init__(self, eq, ineq, n):
-        self.eq, self.ineq, self.n = eq, ineq, n
+    def __init__(self, eq, ineq, n, residual=None):
+        self.eq, self.ineq, self.n, self.residual = eq, ineq, n, residual
+        self.elimination = None
+        if residual is not None:
+            from .elimination import Elimination
+            self.elimination = Elimination.plan(self.pattern())
 
     @classmethod
-    def create(cls, eq_groups, ineq_groups, n: int) -> "JacobianStructure":
-        """From lists of (rows, cols) integer arrays, for the equality and inequality rows."""
-        return cls(cls._pack(eq_groups), cls._pack(ineq_groups), n)
+    def create(cls, eq_groups, ineq_groups, n: int, residual_groups=None) -> "JacobianStructure":
+        """From lists of (rows, cols) integer arrays, for the equality and inequality rows (and,
+        optionally, the objective's residual rows: then the solves use block elimination)."""
+        return cls(cls._pack(eq_groups), cls._pack(ineq_groups), n,
+                   cls._pack(residual_groups) if residual_groups is not None else None)
+
+    def pattern(self) -> np.ndarray:
+        """(n, n) bool: the union of the groups' columns x columns and the diagonal."""
+        P = np.eye(self.n, dtype=bool)
+        for packed in (self.eq, self.ineq, self.residual):
+            if packed is None:
+                continue
+            for c, m in zip(packed[2], packed[3]):
+                P[np.ix_(c[m], c[m])] = True
+        return P
+
+    def solve(self, A, b):
+        """A^-1 b for an SPD A with its nonzeros inside :meth:`pattern` (NaN where A is not
+        positive definite): block elimination when planned, else a dense Cholesky."""
+        if self.elimination is None:
+            return cholesky_solve(A, b)
+        return self.elimination.solve(A, b, cholesky_solve)
 
     @staticmethod
     def _pack(groups):
@@ -280,14 +309,32 @@ class JacobianStructure:
         return rows, rmask, cols, cmask
 
     @staticmethod
+    def _blocks(J, w, packed):
+        """(flat indices into an (n, n) matrix, values) of the groups' J_g^T diag(w_g) J_g."""
+        rows, rmask, cols, cmask = packed
+        sub = J[rows[:, :, None], cols[:, None, :]] * (rmask[:, :, None] & cmask[:, None, :])
+        wsub = sub * (w[rows] * rmask)[:, :, None]
+        return cols, jnp.einsum("grc,grd->gcd", wsub, sub)
+
+    def gram_sum(self, terms, n, diag):
+        """sum of J^T diag(w) J over ``terms`` [(J, w, packed), ...] plus diag(``diag``), (n, n),
+        assembled with one scatter-add (padding adds zeros at (0, 0))."""
+        idx, vals = [np.arange(n) * (n + 1)], [diag]
+        for J, w, packed in terms:
+            if packed is None or J.shape[0] == 0:
+                continue
+            cols, blocks = self._blocks(J, w, packed)
+            idx.append((cols[:, :, None] * n + cols[:, None, :]).reshape(-1))
+            vals.append(blocks.reshape(-1))
+        flat = jnp.zeros(n * n, diag.dtype).at[np.concatenate(idx)].add(jnp.concatenate(vals))
+        return flat.reshape(n, n)
+
+    @staticmethod
     def gram(J, w, packed, n):
         """J^T diag(w) J (n, n) from the groups ``packed`` (J zero outside them)."""
         if packed is None or J.shape[0] == 0:
             return jnp.zeros((n, n), J.dtype)
-        rows, rmask, cols, cmask = packed
-        sub = J[rows[:, :, None], cols[:, None, :]] * (rmask[:, :, None] & cmask[:, None, :])
-        wsub = sub * (w[rows] * rmask)[:, :, None]
-        blocks = jnp.einsum("grc,grd->gcd", wsub, sub)
+        cols, blocks = JacobianStructure._blocks(J, w, packed)
         return jnp.zeros((n, n), J.dtype).at[cols[:, :, None], cols[:, None, :]].add(blocks)
 
 
@@ -344,6 +391,13 @@ class _Problem:
         m = jax.eval_shape(self._ineq, z).shape[0]
         return jnp.concatenate([jnp.ones(m, bool), jnp.isfinite(self.lower), jnp.isfinite(self.upper)])
 
+    def solve(self, A, b):
+        """A^-1 b for the SPD systems of the step and the certificate (see
+        :meth:`JacobianStructure.solve`)."""
+        if self.structure is not None and self.residual is not None:
+            return self.structure.solve(A, b)
+        return cholesky_solve(A, b)
+
     def jac(self, fn_jac, fn, z):
         return fn_jac(z, self.params) if fn_jac is not None else jax.jacfwd(fn)(z)
 
@@ -391,7 +445,9 @@ class _Problem:
             Jr = self.jac(self.residual_jac, lambda x: self.residual(x, self.params), z)
             f = 0.5 * r @ r
             grad_f = Jr.T @ r
-            H = Jr.T @ Jr
+            st = self.structure
+            # With the residual's groups J_r^T J_r joins the constraints' blockwise Gram below.
+            H = None if st is not None and st.residual is not None else Jr.T @ Jr
             finite = jnp.all(jnp.isfinite(r)) & jnp.all(jnp.isfinite(Jr))
         else:
             f, grad_f = jax.value_and_grad(self.f)(z)
@@ -401,24 +457,35 @@ class _Problem:
             # Weighted by the current multiplier estimates, not by lambda + mu c: the penalty's own
             # curvature mu c . grad^2 c vanishes at a feasible point and, kept far from one, makes
             # the feasibility part of the step an indefinite Newton step instead of Gauss–Newton.
-            H = H + self.constraint_curvature(z, lam, jnp.where(active[:mi], nu[:mi], 0.0))
+            curv = self.constraint_curvature(z, lam, jnp.where(active[:mi], nu[:mi], 0.0))
+            H = curv if H is None else H + curv
         elif curvature != "gauss-newton":
             raise ValueError(f"curvature must be 'exact' or 'gauss-newton', got {curvature!r}")
-        finite = finite & jnp.all(jnp.isfinite(H))
-        H = wf * H
+        act_i = active[:mi].astype(z.dtype)
         if self.structure is not None:
             st = self.structure
 
             def ineq_gram(w):
                 return st.gram(Jgi, w, st.ineq, n)
 
-            gram_eq = st.gram(Jc, jnp.ones_like(c), st.eq, n)
+            def eq_gram():
+                return st.gram(Jc, jnp.ones_like(c), st.eq, n)
+
+            # One scatter for every term: wf J_r^T J_r + mu (J_c^T J_c + J_g^T A J_g + bounds).
+            terms = [(Jc, jnp.full_like(c, mu), st.eq), (Jgi, mu * act_i, st.ineq)]
+            if self.residual is not None and st.residual is not None:
+                terms.append((Jr, jnp.full((Jr.shape[0],), wf, z.dtype), st.residual))
+            gram = st.gram_sum(terms, n, mu * bound_diag)
+            H = gram if H is None else gram + wf * H
         else:
             def ineq_gram(w):
                 return (Jgi * w[:, None]).T @ Jgi
 
-            gram_eq = Jc.T @ Jc
-        H = H + mu * (gram_eq + ineq_gram(active[:mi].astype(z.dtype)) + jnp.diag(bound_diag))
+            def eq_gram():
+                return Jc.T @ Jc
+
+            H = wf * H + mu * (eq_gram() + ineq_gram(act_i) + jnp.diag(bound_diag))
+        finite = finite & jnp.all(jnp.isfinite(H))
         constraint_grad = Jc.T @ lam_new + jg_t(nu_new)
         grad = wf * grad_f + constraint_grad
         viol = _violation(c, g, mask)
@@ -430,7 +497,8 @@ class _Problem:
         if Jc.shape[0] + mi > 0:
             def certify():
                 cert, lam_ls, nu_ls = _ls_multipliers(grad_f, Jc, Jgi, gi, z, self.lower, self.upper,
-                                                      ACTIVE_FACTOR * tol_violation, gram_eq, ineq_gram)
+                                                      ACTIVE_FACTOR * tol_violation, eq_gram(), ineq_gram,
+                                                      self.solve)
                 return cert / gscale, lam_ls, nu_ls
 
             def skip():
@@ -498,7 +566,8 @@ def kkt_certificate(grad_f, Jc, Jgi, gi, z, lower, upper, act_tol):
     return _ls_multipliers(grad_f, Jc, Jgi, gi, z, lower, upper, act_tol)[0]
 
 
-def _ls_multipliers(grad_f, Jc, Jgi, gi, z, lower, upper, act_tol, gram_eq=None, ineq_gram=None):
+def _ls_multipliers(grad_f, Jc, Jgi, gi, z, lower, upper, act_tol, gram_eq=None, ineq_gram=None,
+                    solve=None):
     """(certificate, lambda (m_e,), nu (m_i + 2 n,)).  The certificate is an upper bound on min ||grad f + J_c^T lambda + J_g^T nu - nu_lo + nu_hi||_inf over free
     lambda and nonnegative nu, nu_lo, nu_hi supported on the active rows (g_i > -act_tol, bounds
     within act_tol): the stationarity of the best multipliers, independent of the AL's estimates.
@@ -534,6 +603,7 @@ def _ls_multipliers(grad_f, Jc, Jgi, gi, z, lower, upper, act_tol, gram_eq=None,
         def ineq_gram(w):
             return (Jgi * w[:, None]).T @ Jgi
     AtA = (gram_eq + ineq_gram(act.astype(z.dtype))) * keep[:, None] * keep[None, :]
+    solve = cholesky_solve if solve is None else solve
     # The ridges relative to the largest diagonal entry of A A^T (the rows' squared norms).
     top = jnp.maximum(jnp.max(jnp.sum(A * A, axis=1), initial=0.0), 1.0)
     norms = jnp.max(jnp.abs(Jgi), axis=1, initial=0.0)
@@ -546,7 +616,7 @@ def _ls_multipliers(grad_f, Jc, Jgi, gi, z, lower, upper, act_tol, gram_eq=None,
     gamma = (me + mi) * jnp.finfo(z.dtype).eps
     best = None
     for rel in LS_RIDGES:
-        y = cholesky_solve(AtA + rel * top * jnp.eye(n, dtype=AtA.dtype), grad_f * keep)
+        y = solve(AtA + rel * top * jnp.eye(n, dtype=AtA.dtype), grad_f * keep)
         cand = _certify(-(A @ y), grad_f, rows, keep, lo_act, hi_act, act, partnered, norms, me, gamma)
         best = cand if best is None else jax.tree.map(lambda a, b: jnp.where(cand[0] < best[0], a, b), cand, best)
     return best
@@ -609,7 +679,7 @@ def step(problem: _Problem, state: State, options: Options) -> State:
     alphas = 0.5 ** jnp.arange(options.backtrack + 1, dtype=s.z.dtype)
 
     def attempt(delta):
-        dz = -cholesky_solve(H + delta * jnp.diag(scale), grad)
+        dz = -problem.solve(H + delta * jnp.diag(scale), grad)
         factor_ok = jnp.all(jnp.isfinite(dz))
         dz = jnp.where(factor_ok, dz, 0.0)
         gdz, dHd = grad @ dz, dz @ H @ dz
@@ -639,9 +709,16 @@ def step(problem: _Problem, state: State, options: Options) -> State:
         next_factor = jnp.where(accept, factor, factor * 2.0)
         return tries + 1, next_delta, next_factor, dz, rho, accept, factor_ok, full
 
+    # An iteration that ends the inner solve (known from the linearization alone) makes an outer
+    # update instead of a step: no LM system is solved for it.
+    feasible = lin["viol"] <= options.tol_violation
+    ends_inner = jnp.where(s.phase == 0, feasible | (s.inner >= options.max_feasibility),
+                           lin["stationarity"] <= s.omega) | (s.inner >= options.max_inner) \
+        | (s.delta >= options.delta_max)
+
     def again(carry):
         tries, delta, _, _, _, accept, _, _ = carry
-        return ~accept & (tries < options.max_tries) & (delta < options.delta_max)
+        return ~accept & (tries < options.max_tries) & (delta < options.delta_max) & ~ends_inner
 
     zero = jnp.zeros_like(s.z)
     init_carry = (jnp.zeros((), jnp.int32), s.delta, s.delta_factor, zero, jnp.zeros_like(s.delta),
@@ -684,7 +761,6 @@ def step(problem: _Problem, state: State, options: Options) -> State:
 
     # ---- feasibility phase: least squares on the constraints alone, then the AL starts from the
     # feasible point with the least-squares multipliers (or from where the phase stagnated).
-    feasible = viol <= options.tol_violation
     start = s.replace(
         lam=jnp.where(feasible, lin["ls_lam"], s.lam), nu=jnp.where(feasible, lin["ls_nu"], s.nu),
         phase=jnp.ones((), jnp.int32), omega=jnp.asarray(options.omega0, s.omega.dtype), violation_ref=viol,
@@ -693,9 +769,7 @@ def step(problem: _Problem, state: State, options: Options) -> State:
         status=jnp.asarray(jnp.where(converged, Status.SUCCESS, Status.RUNNING), jnp.int32))
     outer = jax.tree.map(lambda a, b: jnp.where(s.phase == 0, a, b), start, outer)
 
-    inner_done = jnp.where(s.phase == 0, feasible | (s.inner >= options.max_feasibility),
-                           lin["stationarity"] <= s.omega) | (s.inner >= options.max_inner) \
-        | (s.delta >= options.delta_max) | (tiny & factor_ok)
+    inner_done = ends_inner | (tiny & factor_ok)
     new = jax.tree.map(lambda a, b: jnp.where(inner_done, a, b), outer, lm)
     new = new.replace(violation=viol, objective=f, stationarity=lin["stationarity"],
                       factorizations=s.factorizations + tries)

@@ -69,16 +69,18 @@ _OPTIONAL = {"name", "description", "formulation", "nodes", "frequency", "period
 #: constraint Jacobian's smallest singular values there are ~1e-8, and the solver crawled or
 #: stalled between 1e-8 and 1e-6 on 40 % of a frequency x clearance grid (BENCHMARKS.md,
 #: session 6).
-#: ``max_feasibility`` 25: from qdz's guess the feasibility phase (constraints alone) reaches
-#: violations of ~2.5e-3 within 25 LM iterations and then crawls (the same near-dependent impact
-#: rows) to its cap; handing over to the augmented Lagrangian there instead of after 100 iterations
-#: cut the paper's gaits 1-4 from 374/316/322/387 to 286/239/250/255 iterations, all converged, at
-#: costs within the spread of local optima (BENCHMARKS.md, session 7).
+#: ``max_feasibility`` 10: from qdz's guess the feasibility phase (constraints alone) reaches
+#: violations of ~2.5e-3 within 10 LM iterations (gait 1: 2.9e-3 at iteration 9, 2.5e-3 at 25) and
+#: then crawls (the same near-dependent impact rows) to its cap; handing over to the augmented
+#: Lagrangian there instead of after 100 iterations cut the paper's gaits 1-4 from
+#: 374/316/322/387 to 286/239/250/255 iterations at a cap of 25 (BENCHMARKS.md, session 7), and
+#: 25 -> 10 cut the 4 x 4 grid's median from 190 to 171 iterations, 16 of 16 converged (session
+#: 9).  Skipping the phase (``feasibility_first`` False) gave 180 and 3x costlier optima.
 #: ``backtrack`` 3 and ``delta_shrink`` 0.01: halve a rejected LM step (up to 3 times) before
 #: raising the damping, and let the damping fall 100x (not 3x) after a step its model predicted
 #: well.  Over a 4 x 4 frequency x clearance grid and the paper's gaits 1-4 (20 solves, one process):
 #: median 296 -> 182 iterations, 444 -> 252 factorizations, all converged (BENCHMARKS.md, session 8).
-GAIT_SOLVER_DEFAULTS = {"tol_stationarity": 1e-4, "tol_violation": 1e-6, "max_feasibility": 25,
+GAIT_SOLVER_DEFAULTS = {"tol_stationarity": 1e-4, "tol_violation": 1e-6, "max_feasibility": 10,
                         "backtrack": 3, "delta_shrink": 0.01}
 #: Options fields a spec may set, with their types.
 _SOLVER_FIELDS = {f.name: f.type for f in dataclasses.fields(Options)}

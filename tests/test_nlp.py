@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from qdz.checks import c_terms
+from qdz.elimination import Elimination
 from qdz.guess import initial_guess, standing_pose
 from qdz.nlp import EQ_BLOCKS, INEQ_BLOCKS, STANCE, GaitNLP
 from qdz.spec import load_spec
@@ -107,6 +108,23 @@ def test_nodewise_jacobians_equal_jacfwd(nlps, formulation):
         dense = J.T @ (ww[:, None] * J)
         blockwise = np.asarray(st.gram(jnp.asarray(J), jnp.asarray(ww), packed, J.shape[1]))
         assert np.max(np.abs(blockwise - dense)) <= JAC_RTOL * np.max(np.abs(dense))
+    # The cost residual's groups, which complete the pattern the LM systems are solved in by block
+    # elimination (every J^T J term lies inside the union of the groups' columns x columns).
+    Jr = np.asarray(nlp.residual_jac(z, p))
+    rows, rmask, cols, cmask = st.residual
+    inside = np.zeros(Jr.shape, bool)
+    for r, rm, cc, cm in zip(rows, rmask, cols, cmask):
+        inside[np.ix_(r[rm], cc[cm])] = True
+    assert np.all(Jr[~inside] == 0.0) and np.all(inside.sum(axis=0)[Jr.any(axis=0)] > 0)
+    P = st.pattern()
+    for J in (np.asarray(Jc_ref), np.asarray(Jg_ref), Jr):
+        assert not np.any((J.T @ J != 0.0) & ~P), f"{formulation}: J^T J outside the elimination pattern"
+    # Planned down to any saving (these test NLPs are small), the first level eliminates every
+    # node's torques and contact forces.
+    first = Elimination.plan(P, min_saving=0.0).levels[0]
+    assert first.blocks.shape[0] == nlp.n_nodes
+    local = nlp._node_local_index()[:, 3 * nlp.formulation.n:3 * nlp.formulation.n + first.blocks.shape[1]]
+    assert sorted(map(tuple, np.sort(first.blocks, axis=1))) == sorted(map(tuple, np.sort(local, axis=1)))
 
 
 def _close(name, a, b):
