@@ -296,8 +296,8 @@ def bench_step(configs: Path, gait: str, sizes, repeat: int):
             return solver._ls_multipliers(grad_f, Jc, Jg, gi, z, prob.lower, prob.upper, 1e-4, gram_eq,
                                           lambda w: st.gram(Jg, w, st.ineq, z.size))
 
-        def factor(H, g):
-            return solver.cholesky_solve(H, g)
+        def factor(H, g):  # the step's solve: block elimination for the gait NLP (qdz.elimination)
+            return nlp.jacobian_structure().solve(H, g)
 
         def merit(z, p):
             prob = problem(z, p)
@@ -312,7 +312,7 @@ def bench_step(configs: Path, gait: str, sizes, repeat: int):
         parts = [("linearize", lin_b, (z0, params)),
                  ("certificate", jax.jit(jax.vmap(certificate)),
                   (z0, params) + tuple(jax.block_until_ready(jax.jit(jax.vmap(pieces))(z0, params)))),
-                 ("factorize + solve", jax.jit(jax.vmap(factor)), (H, L["grad"])),
+                 ("LM solve (block elimination)", jax.jit(jax.vmap(factor)), (H, L["grad"])),
                  ("merit", jax.jit(jax.vmap(merit)), (z0, params))]
         out[B] = {}
         for name, fn, args in parts:
