@@ -23,8 +23,10 @@ Algorithm (Powell–Hestenes–Rockafellar augmented Lagrangian around Levenberg
   ``lagrangian_hessian`` hook, or ``jax.hessian``); the penalty's own curvature mu c . grad^2 c
   is left out (far from feasibility it makes the step indefinite).  On the gait NLP this did
   not pay (BENCHMARKS.md): it costs 10x per linearization and converged no faster, so
-  Gauss–Newton is the default.  H may be indefinite: a failed Cholesky factorization counts as
-  a rejected step.  Within one iteration the step is retried with a larger delta (up to
+  Gauss–Newton is the default.  The system is solved by Cholesky, or, when the problem declares
+  its sparsity (a :class:`JacobianStructure` with the residual's groups, as the gait NLP does),
+  by block elimination (:mod:`qdz.elimination`: the same factorization in another order).  H may
+  be indefinite: a failed factorization counts as a rejected step.  Within one iteration the step is retried with a larger delta (up to
   ``max_tries`` times) until it is accepted, so that each linearization is used until it yields
   a step.  A step is accepted when the ratio rho of actual to predicted decrease exceeds 1e-4.
   With ``backtrack`` = k > 0, the step's halvings dz/2, ..., dz/2^k are tried along with it (a
@@ -38,7 +40,8 @@ Algorithm (Powell–Hestenes–Rockafellar augmented Lagrangian around Levenberg
   multiplied delta by up to 2^15, and the ten iterations that brought it back down at 1/3 each made
   almost no progress; halving the step keeps delta small and costs about 0.4 ms a merit instead of
   a 5.5 ms factorization.  The inner solve ends when ||grad Phi||_inf <=
-  omega_k, after ``max_inner`` steps, or when delta exceeds ``delta_max`` (no acceptable step).
+  omega_k, after ``max_inner`` steps, or when delta exceeds ``delta_max`` (no acceptable step);
+  an iteration that ends it this way (known from the linearization) solves no LM system.
 * Feasibility phase (``feasibility_first``): the iterations start on the constraints alone (the
   objective weighted 0) until the iterate is feasible or ``max_feasibility`` LM iterations have
   passed; the augmented Lagrangian then starts there, with the least-squares multipliers of
