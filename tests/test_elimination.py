@@ -11,7 +11,8 @@ from qdz.elimination import Elimination
 from qdz.solver import JacobianStructure, cholesky_solve
 
 #: Backward error of a Cholesky solve in any order: ||A x - b|| <= c n eps ||A|| ||x|| with c a
-#: small constant; c = 10 (the measured ratios are ~1e-2 of this bound for both solves here).
+#: small constant; c = 10.  Measured here: 5e-4 to 7e-4 n eps for the elimination, 2e-4 to 4e-4
+#: for the dense solve; a wrong solve (a dropped Schur term) is of order 1 / (n eps) ~ 1e13.
 BACKWARD_C = 10.0
 
 
