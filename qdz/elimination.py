@@ -76,7 +76,7 @@ class Level:
             self.neighbours[i, :len(ngh)], self.nmask[i, :len(ngh)] = ngh, True
             assert np.all(where[ngh] >= 0), "a neighbour of an eliminated group was eliminated"
             self.next_neighbours[i, :len(ngh)] = where[ngh]
-        # Padded block entries scatter past the end (dropped).
+        # Padded block entries scatter to an extra last slot, cut off after the scatter.
         self.block_targets = np.where(self.bmask, self.blocks, size)
 
 
@@ -132,9 +132,8 @@ class Elimination:
                 break
             level = Level(blocks, neighbours, keep, r)
             Q = P[np.ix_(keep, keep)].copy()
-            for ngh in neighbours:  # the fill of each Schur update
-                nn = level_positions(keep, ngh)
-                Q[np.ix_(nn, nn)] = True
+            for nn, m in zip(level.next_neighbours, level.nmask):  # the fill of each Schur update
+                Q[np.ix_(nn[m], nn[m])] = True
             levels.append(level)
             P = Q
         return cls(levels, P.shape[0], n)
@@ -168,15 +167,10 @@ class Elimination:
         xn = jnp.where(nm, jnp.concatenate([x2, jnp.zeros(1, x2.dtype)])[nn], 0.0)
         xe = X[:, :, -1] - jnp.einsum("bem,bm->be", X[:, :, :-1], xn)
         x = jnp.zeros(lv.size + 1, x2.dtype).at[keep].set(x2)
-        return x.at[lv.block_targets].set(xe, mode="drop")[:-1]
+        return x.at[lv.block_targets].set(xe)[:-1]
 
 
 def _barrier(x):
     # XLA's CPU fusion otherwise merges a level's gathers and scatter-adds with the next level's
     # and recomputes them per element (a 1-level solve took 0.7 s instead of milliseconds).
     return jax.lax.optimization_barrier(x)
-
-
-def level_positions(keep: np.ndarray, idx: np.ndarray) -> np.ndarray:
-    """Positions of the indices ``idx`` (into the current set) in the next set ``keep``."""
-    return np.searchsorted(keep, idx)
