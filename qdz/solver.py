@@ -467,13 +467,6 @@ class _Problem:
         act_i = active[:mi].astype(z.dtype)
         if self.structure is not None:
             st = self.structure
-
-            def ineq_gram(w):
-                return st.gram(Jgi, w, st.ineq, n)
-
-            def eq_gram():
-                return st.gram(Jc, jnp.ones_like(c), st.eq, n)
-
             # One scatter for every term: wf J_r^T J_r + mu (J_c^T J_c + J_g^T A J_g + bounds).
             terms = [(Jc, jnp.full_like(c, mu), st.eq), (Jgi, mu * act_i, st.ineq)]
             if self.residual is not None and st.residual is not None:
@@ -498,16 +491,28 @@ class _Problem:
         stationarity = jnp.max(jnp.abs(grad_f + constraint_grad), initial=0.0) / gscale
         ls_lam, ls_nu = jnp.zeros_like(c), jnp.zeros_like(g)
         if Jc.shape[0] + mi > 0:
-            def certify():
-                cert, lam_ls, nu_ls = _ls_multipliers(grad_f, Jc, Jgi, gi, z, self.lower, self.upper,
-                                                      ACTIVE_FACTOR * tol_violation, eq_gram(), ineq_gram,
-                                                      self.solve)
+            def certify(ops):
+                grad_f, Jc, Jgi, gi, z, lower, upper, act_tol, gscale = ops
+                if self.structure is not None:
+                    gram_eq = st.gram(Jc, jnp.ones((Jc.shape[0],), z.dtype), st.eq, n)
+
+                    def ineq_gram(w):
+                        return st.gram(Jgi, w, st.ineq, n)
+                else:
+                    gram_eq, ineq_gram = Jc.T @ Jc, None
+                cert, lam_ls, nu_ls = _ls_multipliers(grad_f, Jc, Jgi, gi, z, lower, upper, act_tol, gram_eq,
+                                                      ineq_gram, self.solve)
                 return cert / gscale, lam_ls, nu_ls
 
-            def skip():
-                return jnp.asarray(jnp.inf, z.dtype), ls_lam, ls_nu
+            def skip(ops):
+                z = ops[4]
+                return (jnp.asarray(jnp.inf, z.dtype), jnp.zeros((ops[1].shape[0],), z.dtype),
+                        jnp.zeros((ops[3].shape[0] + 2 * z.size,), z.dtype))
 
-            cert, ls_lam, ls_nu = jax.lax.cond(viol <= tol_violation, certify, skip)
+            # Every traced input is an operand (lane_cond's functions may close over no lane's data).
+            ops = (grad_f, Jc, Jgi, gi, z, self.lower, self.upper,
+                   jnp.asarray(ACTIVE_FACTOR * tol_violation, z.dtype), gscale)
+            cert, ls_lam, ls_nu = lane_cond(viol <= tol_violation, certify, skip, ops)
             stationarity = jnp.minimum(stationarity, cert)
         merit = _merit(wf * f, c, g, lam, nu, mu, mask)
         return dict(f=f, c=c, g=g, grad=grad, H=H, viol=viol, finite=finite, merit=merit,
@@ -562,6 +567,57 @@ def _cholesky_solve_vmap(axis_size, in_batched, A, b):
 
     out = jax.lax.platform_dependent(A, b, cpu=one_by_one, default=jax.vmap(_cholesky_solve))
     return out, True
+
+
+#: Lanes per chunk of :func:`lane_cond` under vmap, as a fraction of the batch.  The gait
+#: sweep's certificate is due on a few per cent of the lane-iterations (BENCHMARKS.md, session 10),
+#: so one chunk of an eighth of the lanes serves nearly every iteration.
+LANE_COND_CHUNK = 1 / 8
+
+
+def lane_cond(pred, true_fn, false_fn, operands):
+    """``lax.cond(pred, true_fn, false_fn, operands)``, except under ``vmap``, where ``lax.cond``
+    with a batched predicate becomes a select that evaluates both branches on every lane: here
+    ``true_fn`` runs only on the lanes whose ``pred`` is true, gathered into chunks of
+    ``ceil(LANE_COND_CHUNK * lanes)`` lanes (as many chunks as needed, none when no lane's
+    predicate holds), and its results are scattered back; the other lanes get ``false_fn``.  Each
+    lane's result is what ``lax.cond`` gives it.  Worth it when ``true_fn`` is expensive and
+    rarely due (the solver's KKT certificate, due only at feasible iterates).
+
+    The functions must take every traced value they use from ``operands`` (closing over a traced
+    value is refused by :func:`jax.custom_batching.custom_vmap`)."""
+
+    @jax.custom_batching.custom_vmap
+    def cond(pred, operands):
+        return jax.lax.cond(pred, true_fn, false_fn, operands)
+
+    @cond.def_vmap
+    def _rule(axis_size, in_batched, pred, operands):
+        operands = jax.tree.map(lambda x, b: x if b else jnp.broadcast_to(x, (axis_size,) + jnp.shape(x)),
+                                operands, in_batched[1])
+        batched_true, batched_false = jax.vmap(true_fn), jax.vmap(false_fn)
+        if not in_batched[0]:
+            out = jax.lax.cond(pred, batched_true, batched_false, operands)
+            return out, jax.tree.map(lambda _: True, out)
+        k = max(1, min(axis_size, int(np.ceil(LANE_COND_CHUNK * axis_size))))
+        n_chunks = -(-axis_size // k)
+        # The lanes whose predicate holds first (stable), padded to whole chunks.
+        order = jnp.argsort(~pred, stable=True)
+        order = jnp.concatenate([order, jnp.zeros(n_chunks * k - axis_size, order.dtype)])
+        count = jnp.sum(pred.astype(jnp.int32))
+        out = batched_false(operands)
+
+        def body(carry):
+            i, out = carry
+            lanes = jax.lax.dynamic_slice(order, (i * k,), (k,))
+            res = batched_true(jax.tree.map(lambda x: x[lanes], operands))
+            where = jnp.where(i * k + jnp.arange(k) < count, lanes, axis_size)  # out of range: dropped
+            return i + 1, jax.tree.map(lambda o, r: o.at[where].set(r, mode="drop"), out, res)
+
+        _, out = jax.lax.while_loop(lambda c: c[0] * k < count, body, (jnp.zeros((), jnp.int32), out))
+        return out, jax.tree.map(lambda _: True, out)
+
+    return cond(pred, operands)
 
 
 def kkt_certificate(grad_f, Jc, Jgi, gi, z, lower, upper, act_tol):

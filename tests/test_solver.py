@@ -270,3 +270,36 @@ def test_stuck_near_feasibility_is_stalled_not_infeasible():
     fn = jax.jit(lambda z, o: solve(lambda z, p: z @ z, z, eq=lambda z, p: jnp.array([z[0], z[0] - 1e-6]), options=o))
     assert status_name(fn(jnp.zeros(1), Options()).status) == "STALLED"
     assert status_name(fn(jnp.zeros(1), Options(tol_infeasible=1e-8)).status) == "INFEASIBLE"
+
+
+def test_lane_cond_runs_the_true_branch_only_on_its_lanes():
+    """lane_cond under vmap: each lane's result is lax.cond's, and the true branch is traced at the
+    chunk's lane count (not the batch's), inside a loop that runs no chunk when no lane needs it."""
+    from qdz.solver import LANE_COND_CHUNK, lane_cond
+
+    def true_fn(ops):
+        x, y = ops
+        return jnp.sin(x) * y, jnp.sum(x)
+
+    def false_fn(ops):
+        x, _ = ops
+        return jnp.zeros_like(x), jnp.asarray(-1.0, x.dtype)
+
+    rng = np.random.default_rng(0)
+    y = rng.standard_normal(3)
+    for B in (1, 5, 16, 17):
+        fn = jax.jit(jax.vmap(lambda p, x: lane_cond(p, true_fn, false_fn, (x, y))))
+        for pred in (np.zeros(B, bool), np.ones(B, bool), rng.random(B) < 0.3):
+            x = rng.standard_normal((B, 3))
+            out = fn(pred, x)
+            for i in range(B):
+                ref = jax.lax.cond(pred[i], true_fn, false_fn, (x[i], y))
+                # The same arithmetic on the same lane: equal to the last bit.
+                np.testing.assert_array_equal(out[0][i], ref[0])
+                np.testing.assert_array_equal(out[1][i], ref[1])
+    B = 16
+    k = int(np.ceil(LANE_COND_CHUNK * B))
+    jaxpr = str(jax.make_jaxpr(jax.vmap(lambda p, x: lane_cond(p, true_fn, false_fn, (x, y))))(
+        np.zeros(B, bool), np.zeros((B, 3))))
+    assert f"f64[{k},3] = sin" in jaxpr and f"f64[{B},3] = sin" not in jaxpr
+    assert "while" in jaxpr
