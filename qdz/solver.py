@@ -451,7 +451,7 @@ class _Problem:
             st = self.structure
             # With the residual's groups J_r^T J_r joins the constraints' blockwise Gram below.
             H = None if st is not None and st.residual is not None else Jr.T @ Jr
-            finite = jnp.all(jnp.isfinite(r)) & jnp.all(jnp.isfinite(Jr))
+            finite = jnp.all(jnp.isfinite(r))
         else:
             f, grad_f = jax.value_and_grad(self.f)(z)
             H = jax.hessian(self.f)(z)
@@ -481,12 +481,19 @@ class _Problem:
                 return Jc.T @ Jc
 
             H = wf * H + mu * (eq_gram() + ineq_gram(act_i) + jnp.diag(bound_diag))
-        finite = finite & jnp.all(jnp.isfinite(H))
         constraint_grad = Jc.T @ lam_new + jg_t(nu_new)
         grad = wf * grad_f + constraint_grad
         viol = _violation(c, g, mask)
-        finite = finite & jnp.all(jnp.isfinite(c)) & jnp.all(jnp.isfinite(g)) & jnp.all(jnp.isfinite(Jc)) \
-            & jnp.all(jnp.isfinite(Jgi))
+        finite = finite & jnp.all(jnp.isfinite(c)) & jnp.all(jnp.isfinite(g)) & jnp.all(jnp.isfinite(grad))
+        if self.structure is not None and curvature == "gauss-newton":
+            # H is then a Gram matrix of every row of J_c, J_g and J_r, each weighted >= 0, and each
+            # entry J_rc of a row's group enters H_cc as w J_rc^2 (0 inf and 0 NaN are NaN too): the
+            # diagonal stands for the 4 MB of Jacobians and for H (their scans cost ~1 ms an iteration).
+            finite = finite & jnp.all(jnp.isfinite(jnp.diagonal(H)))
+        else:
+            finite = finite & jnp.all(jnp.isfinite(H)) & jnp.all(jnp.isfinite(Jc)) & jnp.all(jnp.isfinite(Jgi))
+            if self.residual is not None:
+                finite = finite & jnp.all(jnp.isfinite(Jr))
         gscale = jnp.maximum(1.0, jnp.max(jnp.abs(grad_f), initial=0.0))
         stationarity = jnp.max(jnp.abs(grad_f + constraint_grad), initial=0.0) / gscale
         ls_lam, ls_nu = jnp.zeros_like(c), jnp.zeros_like(g)

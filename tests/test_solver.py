@@ -303,3 +303,24 @@ def test_lane_cond_runs_the_true_branch_only_on_its_lanes():
         np.zeros(B, bool), np.zeros((B, 3))))
     assert f"f64[{k},3] = sin" in jaxpr and f"f64[{B},3] = sin" not in jaxpr
     assert "while" in jaxpr
+
+
+@pytest.mark.parametrize("where", ["eq", "ineq", "residual"])
+def test_nonfinite_jacobian_is_detected_with_a_structure(where):
+    """With a JacobianStructure the solver checks diag(H) instead of scanning the Jacobians: one
+    non-finite entry of any of them (value finite, derivative not: sqrt at 0) still ends NONFINITE."""
+    from qdz.solver import JacobianStructure
+
+    kink = {w: (lambda z: jnp.sqrt(jnp.abs(z[1]))) if w == where else (lambda z: z[1]) for w in ("eq", "ineq", "residual")}
+    n = 3
+    st = JacobianStructure.create([(np.arange(1), np.array([0, 1]))], [(np.arange(1), np.array([1, 2]))], n,
+                                  [(np.arange(2), np.array([1, 2]))])
+    res = solve(None, jnp.zeros(n), residual=lambda z, p: jnp.array([kink["residual"](z) - 1.0, z[2]]),
+                eq=lambda z, p: jnp.array([z[0] + kink["eq"](z) - 1.0]),
+                ineq=lambda z, p: jnp.array([kink["ineq"](z) + z[2] - 5.0]), jac={"structure": st})
+    assert res.status_name() == "NONFINITE"
+    # The same problem without the kink solves.
+    ok = solve(None, jnp.zeros(n), residual=lambda z, p: jnp.array([z[1] - 1.0, z[2]]),
+               eq=lambda z, p: jnp.array([z[0] + z[1] - 1.0]), ineq=lambda z, p: jnp.array([z[1] + z[2] - 5.0]),
+               jac={"structure": st})
+    assert ok.status_name() == "SUCCESS"
