@@ -574,54 +574,6 @@ class GaitNLP:
                 "periodic_dq": (R @ v.dq_plus - v.dq[0])[None],
                 "origin": v.q[:1, :1]}
 
-    def _global_eq_jac(self, z, p):
-        """Jacobian of :meth:`_global_eq` by block, each (entries, rows, size), without pushing
-        ``size`` tangents through it.  The blocks are affine in every variable but T, with
-        coefficients affine in T (the Hermite–Simpson defects (9) weigh the derivatives by
-        h = T / N; the periodicity is linear), so off T's column J = J_0 + T J_1 with J_0 and J_1
-        constant (:meth:`_global_eq_parts`, sparse: ~2 entries a row), and T's column is one jvp."""
-        iT = int(self.layout.index.T)
-        rows, cols, j0, j1, shapes = self._global_eq_parts()
-        T = z[iT]
-        _, dT = jax.jvp(lambda x: self._global_eq(x, p), (z,), (jnp.zeros_like(z).at[iT].set(1.0),))
-        out, off = {}, 0
-        for name, shape in shapes.items():
-            m = int(np.prod(shape))
-            sel = (rows >= off) & (rows < off + m)
-            J = jnp.zeros((m, z.size), z.dtype).at[rows[sel] - off, cols[sel]].add(j0[sel] + T * j1[sel])
-            out[name] = J.at[:, iT].set(dT[name].reshape(-1)).reshape(shape + (z.size,))
-            off += m
-        return out
-
-    def _global_eq_parts(self):
-        """(rows, cols, J_0 entries, J_1 entries, block shapes) of :meth:`_global_eq_jac`, in the
-        rows of the blocks stacked in order; built once per NLP from ``jax.jacfwd`` at T = 0, 1
-        (and checked at T = 2: the affine claim is exact up to the rounding of T / N / 6)."""
-        parts = self.__dict__.get("_glob_parts")
-        if parts is not None:
-            return parts
-
-        iT = int(self.layout.index.T)
-        p0 = GaitParams(*([0.0] * len(dataclasses.fields(GaitParams))))
-        with jax.ensure_compile_time_eval():
-            def dense(T):
-                z = np.zeros(self.layout.size)
-                z[iT] = T
-                J = jax.jacfwd(self._global_eq)(jnp.asarray(z), p0)
-                shapes = {k: tuple(v.shape[:-1]) for k, v in J.items()}
-                M = np.concatenate([np.asarray(v).reshape(-1, self.layout.size) for v in J.values()])
-                M[:, iT] = 0.0
-                return M, shapes
-
-            (A, shapes), (B, _), (C, _) = dense(0.0), dense(1.0), dense(2.0)
-        J1 = B - A
-        if not np.allclose(C, A + 2.0 * J1, rtol=0.0, atol=1e-14 * max(1.0, np.abs(C).max())):
-            raise AssertionError("_global_eq is not affine in T off T's column; _global_eq_jac does not apply")
-        rows, cols = np.nonzero((A != 0) | (J1 != 0))
-        parts = (rows, cols, A[rows, cols], J1[rows, cols], shapes)
-        object.__setattr__(self, "_glob_parts", parts)
-        return parts
-
     # ---- selections: which node rows make which block --------------------------------------
     def _select_eq(self, node, glob):
         K = self.n_nodes
@@ -698,7 +650,7 @@ class GaitNLP:
         """(eq, ineq, eq_jac, ineq_jac) at z from one node-wise linearization."""
         node, dense = self._node_jacobians(z, p)
         glob = self._global_eq(z, p)
-        glob_jac = self._global_eq_jac(z, p)
+        glob_jac = jax.jacfwd(self._global_eq)(z, p)
         size = self.layout.size
         Je = self._select_eq(dense, glob_jac)
         Ji = self._select_ineq(dense, p, jacobian=True)
