@@ -84,6 +84,8 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from .lanes import lane_cond, lane_while
+
 
 class Status(enum.IntEnum):
     """Per-lane solver status (the ``status`` field of :class:`Result`)."""
@@ -576,57 +578,6 @@ def _cholesky_solve_vmap(axis_size, in_batched, A, b):
     return out, True
 
 
-#: Lanes per chunk of :func:`lane_cond` under vmap, as a fraction of the batch.  The gait
-#: sweep's certificate is due on a few per cent of the lane-iterations (BENCHMARKS.md, session 10),
-#: so one chunk of an eighth of the lanes serves nearly every iteration.
-LANE_COND_CHUNK = 1 / 8
-
-
-def lane_cond(pred, true_fn, false_fn, operands):
-    """``lax.cond(pred, true_fn, false_fn, operands)``, except under ``vmap``, where ``lax.cond``
-    with a batched predicate becomes a select that evaluates both branches on every lane: here
-    ``true_fn`` runs only on the lanes whose ``pred`` is true, gathered into chunks of
-    ``ceil(LANE_COND_CHUNK * lanes)`` lanes (as many chunks as needed, none when no lane's
-    predicate holds), and its results are scattered back; the other lanes get ``false_fn``.  Each
-    lane's result is what ``lax.cond`` gives it.  Worth it when ``true_fn`` is expensive and
-    rarely due (the solver's KKT certificate, due only at feasible iterates).
-
-    The functions must take every traced value they use from ``operands`` (closing over a traced
-    value is refused by :func:`jax.custom_batching.custom_vmap`)."""
-
-    @jax.custom_batching.custom_vmap
-    def cond(pred, operands):
-        return jax.lax.cond(pred, true_fn, false_fn, operands)
-
-    @cond.def_vmap
-    def _rule(axis_size, in_batched, pred, operands):
-        operands = jax.tree.map(lambda x, b: x if b else jnp.broadcast_to(x, (axis_size,) + jnp.shape(x)),
-                                operands, in_batched[1])
-        batched_true, batched_false = jax.vmap(true_fn), jax.vmap(false_fn)
-        if not in_batched[0]:
-            out = jax.lax.cond(pred, batched_true, batched_false, operands)
-            return out, jax.tree.map(lambda _: True, out)
-        k = max(1, min(axis_size, int(np.ceil(LANE_COND_CHUNK * axis_size))))
-        n_chunks = -(-axis_size // k)
-        # The lanes whose predicate holds first (stable), padded to whole chunks.
-        order = jnp.argsort(~pred, stable=True)
-        order = jnp.concatenate([order, jnp.zeros(n_chunks * k - axis_size, order.dtype)])
-        count = jnp.sum(pred.astype(jnp.int32))
-        out = batched_false(operands)
-
-        def body(carry):
-            i, out = carry
-            lanes = jax.lax.dynamic_slice(order, (i * k,), (k,))
-            res = batched_true(jax.tree.map(lambda x: x[lanes], operands))
-            where = jnp.where(i * k + jnp.arange(k) < count, lanes, axis_size)  # out of range: dropped
-            return i + 1, jax.tree.map(lambda o, r: o.at[where].set(r, mode="drop"), out, res)
-
-        _, out = jax.lax.while_loop(lambda c: c[0] * k < count, body, (jnp.zeros((), jnp.int32), out))
-        return out, jax.tree.map(lambda _: True, out)
-
-    return cond(pred, operands)
-
-
 def kkt_certificate(grad_f, Jc, Jgi, gi, z, lower, upper, act_tol):
     """See :func:`_ls_multipliers` (the certificate alone)."""
     return _ls_multipliers(grad_f, Jc, Jgi, gi, z, lower, upper, act_tol)[0]
@@ -765,7 +716,8 @@ def step(problem: _Problem, state: State, options: Options) -> State:
             k = jnp.argmax(oks)  # the longest acceptable one
             return alphas[1:][k], rhos[k], oks[k]
 
-        alpha, rho, ok = jax.lax.cond(ok | ~factor_ok, lambda: (alphas[0], rho, ok), halvings)
+        # Under vmap only the lanes whose full step failed evaluate the halvings (qdz.lanes).
+        alpha, rho, ok = lane_cond(ok | ~factor_ok, lambda _: (alphas[0], rho, ok), lambda _: halvings(), None)
         return alpha * dz, rho, ok, factor_ok, alpha == 1.0
 
     def retry(carry):
@@ -789,7 +741,8 @@ def step(problem: _Problem, state: State, options: Options) -> State:
     zero = jnp.zeros_like(s.z)
     init_carry = (jnp.zeros((), jnp.int32), s.delta, s.delta_factor, zero, jnp.zeros_like(s.delta),
                   jnp.asarray(False), jnp.asarray(False), jnp.asarray(True))
-    tries, delta, factor, dz, rho, accept, factor_ok, full = jax.lax.while_loop(again, retry, init_carry)
+    # Under vmap the retries run only on the lanes still retrying (qdz.lanes), not the whole batch.
+    tries, delta, factor, dz, rho, accept, factor_ok, full = lane_while(again, retry, init_carry)
     tiny = jnp.max(jnp.abs(dz), initial=0.0) <= 1e-15 * (1.0 + jnp.max(jnp.abs(s.z), initial=0.0))
     # Nielsen's rule after a full step; a shortened step keeps the damping.
     delta_acc = jnp.where(full, delta * jnp.maximum(options.delta_shrink, 1.0 - (2.0 * rho - 1.0) ** 3), delta)

@@ -272,37 +272,47 @@ def test_stuck_near_feasibility_is_stalled_not_infeasible():
     assert status_name(fn(jnp.zeros(1), Options(tol_infeasible=1e-8)).status) == "INFEASIBLE"
 
 
-def test_lane_cond_runs_the_true_branch_only_on_its_lanes():
-    """lane_cond under vmap: each lane's result is lax.cond's, and the true branch is traced at the
-    chunk's lane count (not the batch's), inside a loop that runs no chunk when no lane needs it."""
-    from qdz.solver import LANE_COND_CHUNK, lane_cond
-
-    def true_fn(ops):
-        x, y = ops
-        return jnp.sin(x) * y, jnp.sum(x)
-
-    def false_fn(ops):
-        x, _ = ops
-        return jnp.zeros_like(x), jnp.asarray(-1.0, x.dtype)
+def test_lane_cond_and_lane_while_equal_cond_and_while_lane_by_lane():
+    """qdz.lanes under vmap: each lane's result is lax.cond's or lax.while_loop's to the last bit
+    (the same arithmetic on the same lane), for batches smaller than, equal to and not divisible by
+    a chunk, with no, some and all lanes taking the expensive branch, and with closures over batched
+    values (hoisted into operands); the expensive branch is traced at the chunk's lane count."""
+    from qdz.lanes import CHUNK, lane_cond, lane_while
 
     rng = np.random.default_rng(0)
     y = rng.standard_normal(3)
+
+    def true_fn(ops):
+        x, a = ops
+        return jnp.sin(x) * y * a, jnp.sum(x)
+
+    def false_fn(ops):
+        x, a = ops
+        return jnp.zeros_like(x) - a, jnp.asarray(-1.0, x.dtype)
+
+    def lanes(p, x, a):  # a: closed over by the loop, an operand of the cond
+        def body(c):
+            return c[0] * 1.5 + a, c[1] + 1
+        loop = lane_while(lambda c: (jnp.sum(c[0]) < 20.0) & (c[1] < 40), body, (x, 0))
+        return lane_cond(p, true_fn, false_fn, (x, a)), loop
+
+    def reference(p, x, a):
+        loop = jax.lax.while_loop(lambda c: (jnp.sum(c[0]) < 20.0) & (c[1] < 40),
+                                  lambda c: (c[0] * 1.5 + a, c[1] + 1), (x, 0))
+        return jax.lax.cond(p, true_fn, false_fn, (x, a)), loop
+
     for B in (1, 5, 16, 17):
-        fn = jax.jit(jax.vmap(lambda p, x: lane_cond(p, true_fn, false_fn, (x, y))))
+        fn = jax.jit(jax.vmap(lanes))
         for pred in (np.zeros(B, bool), np.ones(B, bool), rng.random(B) < 0.3):
-            x = rng.standard_normal((B, 3))
-            out = fn(pred, x)
+            x, a = rng.random((B, 3)), rng.random(B)
+            out = fn(pred, x, a)
             for i in range(B):
-                ref = jax.lax.cond(pred[i], true_fn, false_fn, (x[i], y))
-                # The same arithmetic on the same lane: equal to the last bit.
-                np.testing.assert_array_equal(out[0][i], ref[0])
-                np.testing.assert_array_equal(out[1][i], ref[1])
+                ref = reference(pred[i], x[i], a[i])
+                jax.tree.map(lambda o, r: np.testing.assert_array_equal(o[i], r), out, ref)
     B = 16
-    k = int(np.ceil(LANE_COND_CHUNK * B))
-    jaxpr = str(jax.make_jaxpr(jax.vmap(lambda p, x: lane_cond(p, true_fn, false_fn, (x, y))))(
-        np.zeros(B, bool), np.zeros((B, 3))))
-    assert f"f64[{k},3] = sin" in jaxpr and f"f64[{B},3] = sin" not in jaxpr
-    assert "while" in jaxpr
+    k = int(np.ceil(CHUNK * B))
+    jaxpr = str(jax.make_jaxpr(jax.vmap(lanes))(np.zeros(B, bool), np.zeros((B, 3)), np.zeros(B)))
+    assert f"f64[{k},3] = sin" in jaxpr
 
 
 @pytest.mark.parametrize("where", ["eq", "ineq", "residual"])
