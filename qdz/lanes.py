@@ -33,17 +33,21 @@ CHUNK = 1 / 8
 
 
 def _hoist(fn: Callable, *example):
-    """``fn`` as a function of ``(args, consts)`` and the values it closes over (``consts``, a
-    list): tracers of an enclosing transformation among them become explicit operands."""
+    """``fn`` as a function of ``(args, hoisted)`` and the tracers it closes over (``hoisted``, a
+    list): values of an enclosing transformation become explicit operands; concrete constants
+    stay constants of the program (where XLA can fold them)."""
     closed, shape = jax.make_jaxpr(fn, return_shape=True)(*example)
     out_tree = jax.tree.structure(shape)
-    jaxpr = closed.jaxpr
+    jaxpr, consts = closed.jaxpr, list(closed.consts)
+    traced = [isinstance(c, jax.core.Tracer) for c in consts]
 
-    def run(args, consts):
-        out = jaxpr_as_fun(ClosedJaxpr(jaxpr, list(consts)))(*jax.tree.leaves(args))
+    def run(args, hoisted):
+        it = iter(hoisted)
+        merged = [next(it) if t else c for c, t in zip(consts, traced)]
+        out = jaxpr_as_fun(ClosedJaxpr(jaxpr, merged))(*jax.tree.leaves(args))
         return jax.tree.unflatten(out_tree, out)
 
-    return run, list(closed.consts)
+    return run, [c for c, t in zip(consts, traced) if t]
 
 
 def _chunking(axis_size: int):
