@@ -11,8 +11,8 @@ session 10).
 :func:`lane_cond` and :func:`lane_while` are ``lax.cond`` and ``lax.while_loop`` everywhere
 except under ``vmap`` with a batched predicate, where the lanes that need the expensive branch
 (or another loop step) are gathered, in chunks of ``ceil(CHUNK * lanes)``, run as a smaller
-vmapped batch, and scattered back; when more than half the lanes need it the whole batch runs
-as ``vmap`` would.  Each lane's result is the unbatched function's.  Implemented with
+vmapped batch, and scattered back (a loop's first step, which nearly every lane takes, runs on
+the whole batch).  Each lane's result is the unbatched function's.  Implemented with
 :func:`jax.custom_batching.custom_vmap`; values the functions close over are hoisted into
 operands first (``custom_vmap`` refuses closures over batched values).
 """
@@ -70,8 +70,7 @@ def _broadcast(x, axis_size):
 
 def _on_lanes(active, fn, args, in_batched, axis_size, out):
     """``out`` with the lanes where ``active`` holds replaced by ``fn`` of theirs (``fn`` from
-    :func:`_batched`), computed in chunks of the active lanes; the whole batch at once when more
-    than half are active."""
+    :func:`_batched`), computed in chunks of the active lanes (none when no lane is active)."""
     k, n_chunks = _chunking(axis_size)
     order = jnp.argsort(~active, stable=True)  # the active lanes first
     order = jnp.concatenate([order, jnp.zeros(n_chunks * k - axis_size, order.dtype)])
@@ -85,14 +84,11 @@ def _on_lanes(active, fn, args, in_batched, axis_size, out):
         where = jnp.where(i * k + jnp.arange(k) < count, lanes, axis_size)  # out of range: dropped
         return i + 1, jax.tree.map(lambda o, r: o.at[where].set(r, mode="drop"), out, res)
 
-    def chunked(out):
-        return jax.lax.while_loop(lambda c: c[0] * k < count, body, (jnp.zeros((), jnp.int32), out))[1]
+    return jax.lax.while_loop(lambda c: c[0] * k < count, body, (jnp.zeros((), jnp.int32), out))[1]
 
-    def whole(out):
-        res = fn(args, axis_size)
-        return jax.tree.map(lambda o, r: jnp.where(active.reshape((-1,) + (1,) * (o.ndim - 1)), r, o), out, res)
 
-    return jax.lax.cond(2 * count > axis_size, whole, chunked, out)
+def _select(active, new, old):
+    return jax.tree.map(lambda n, o: jnp.where(active.reshape((-1,) + (1,) * (o.ndim - 1)), n, o), new, old)
 
 
 def lane_cond(pred, true_fn: Callable, false_fn: Callable, operands: Any):
@@ -149,6 +145,10 @@ def lane_while(cond_fun: Callable, body_fun: Callable, init_val: Any):
         def step(v):
             return _on_lanes(active(v), b_fn, (v, bc), (val_b, bc_b), axis_size, v)
 
+        # The first step on the whole batch (every lane usually takes it), the rest in chunks of
+        # the lanes still looping: two copies of the body in the program, not one per case.
+        first = active(val)
+        val = jax.lax.cond(jnp.any(first), lambda v: _select(first, b_fn((v, bc), axis_size), v), lambda v: v, val)
         out = jax.lax.while_loop(lambda v: jnp.any(active(v)), step, val)
         return out, jax.tree.map(lambda _: True, out)
 

@@ -882,9 +882,7 @@ def solve_problem(problem: _Problem, z0, options: Options) -> Result:
     traced = isinstance(jnp.asarray(z0), jax.core.Tracer)
     t0 = time.perf_counter()
     state = init(problem, z0, options)
-    # Under vmap the lanes that are done are not stepped (qdz.lanes): once fewer than half the
-    # lanes run, the rest are gathered into smaller batches instead of stepping every frozen lane.
-    state = lane_while(lambda s: ~terminate(s), lambda s: step(problem, s, options), state)
+    state = jax.lax.while_loop(lambda s: ~terminate(s), lambda s: step(problem, s, options), state)
     if traced:
         return _result(problem, state, jnp.nan)
     jax.block_until_ready(state)
