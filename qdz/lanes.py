@@ -153,3 +153,4 @@ def lane_while(cond_fun: Callable, body_fun: Callable, init_val: Any):
         return out, jax.tree.map(lambda _: True, out)
 
     return loop((init_val, c_consts, b_consts))
+
