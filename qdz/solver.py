@@ -518,7 +518,7 @@ class _Problem:
                 return (jnp.asarray(jnp.inf, z.dtype), jnp.zeros((ops[1].shape[0],), z.dtype),
                         jnp.zeros((ops[3].shape[0] + 2 * z.size,), z.dtype))
 
-            # Every traced input is an operand (lane_cond's functions may close over no lane's data).
+            # Under vmap only the feasible lanes are certified (qdz.lanes), not every lane.
             ops = (grad_f, Jc, Jgi, gi, z, self.lower, self.upper,
                    jnp.asarray(ACTIVE_FACTOR * tol_violation, z.dtype), gscale)
             cert, ls_lam, ls_nu = lane_cond(viol <= tol_violation, certify, skip, ops)
@@ -717,7 +717,7 @@ def step(problem: _Problem, state: State, options: Options) -> State:
             return alphas[1:][k], rhos[k], oks[k]
 
         # Under vmap only the lanes whose full step failed evaluate the halvings (qdz.lanes).
-        alpha, rho, ok = lane_cond(ok | ~factor_ok, lambda _: (alphas[0], rho, ok), lambda _: halvings(), None)
+        alpha, rho, ok = lane_cond(~ok & factor_ok, lambda _: halvings(), lambda _: (alphas[0], rho, ok), None)
         return alpha * dz, rho, ok, factor_ok, alpha == 1.0
 
     def retry(carry):
