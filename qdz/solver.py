@@ -469,6 +469,13 @@ class _Problem:
         act_i = active[:mi].astype(z.dtype)
         if self.structure is not None:
             st = self.structure
+
+            def ineq_gram(w):
+                return st.gram(Jgi, w, st.ineq, n)
+
+            def eq_gram():
+                return st.gram(Jc, jnp.ones_like(c), st.eq, n)
+
             # One scatter for every term: wf J_r^T J_r + mu (J_c^T J_c + J_g^T A J_g + bounds).
             terms = [(Jc, jnp.full_like(c, mu), st.eq), (Jgi, mu * act_i, st.ineq)]
             if self.residual is not None and st.residual is not None:
@@ -500,28 +507,17 @@ class _Problem:
         stationarity = jnp.max(jnp.abs(grad_f + constraint_grad), initial=0.0) / gscale
         ls_lam, ls_nu = jnp.zeros_like(c), jnp.zeros_like(g)
         if Jc.shape[0] + mi > 0:
-            def certify(ops):
-                grad_f, Jc, Jgi, gi, z, lower, upper, act_tol, gscale = ops
-                if self.structure is not None:
-                    gram_eq = st.gram(Jc, jnp.ones((Jc.shape[0],), z.dtype), st.eq, n)
-
-                    def ineq_gram(w):
-                        return st.gram(Jgi, w, st.ineq, n)
-                else:
-                    gram_eq, ineq_gram = Jc.T @ Jc, None
-                cert, lam_ls, nu_ls = _ls_multipliers(grad_f, Jc, Jgi, gi, z, lower, upper, act_tol, gram_eq,
-                                                      ineq_gram, self.solve)
+            def certify():
+                cert, lam_ls, nu_ls = _ls_multipliers(grad_f, Jc, Jgi, gi, z, self.lower, self.upper,
+                                                      ACTIVE_FACTOR * tol_violation, eq_gram(), ineq_gram,
+                                                      self.solve)
                 return cert / gscale, lam_ls, nu_ls
 
-            def skip(ops):
-                z = ops[4]
-                return (jnp.asarray(jnp.inf, z.dtype), jnp.zeros((ops[1].shape[0],), z.dtype),
-                        jnp.zeros((ops[3].shape[0] + 2 * z.size,), z.dtype))
+            def skip():
+                return jnp.asarray(jnp.inf, z.dtype), ls_lam, ls_nu
 
             # Under vmap only the feasible lanes are certified (qdz.lanes), not every lane.
-            ops = (grad_f, Jc, Jgi, gi, z, self.lower, self.upper,
-                   jnp.asarray(ACTIVE_FACTOR * tol_violation, z.dtype), gscale)
-            cert, ls_lam, ls_nu = lane_cond(viol <= tol_violation, certify, skip, ops)
+            cert, ls_lam, ls_nu = lane_cond(viol <= tol_violation, lambda _: certify(), lambda _: skip(), None)
             stationarity = jnp.minimum(stationarity, cert)
         merit = _merit(wf * f, c, g, lam, nu, mu, mask)
         return dict(f=f, c=c, g=g, grad=grad, H=H, viol=viol, finite=finite, merit=merit,
