@@ -162,7 +162,7 @@ def lane_mode(mode: str = "auto", platform: str | None = None) -> str:
 
 
 def batch_program(nlp: GaitNLP, z0, params, options: Options, mesh=None, lanes: str = "auto",
-                  pool_lanes: int | None = None):
+                  pool_lanes: int | None = None, parent_slots: int = 1):
     """The compiled solve of a batch of problems of this NLP, (z0 (B, size), params with a leading
     batch axis B) -> a Result with a leading axis B, and the compile time it took.  ``lanes``:
     see :func:`lane_mode` (the lanes vmapped, or mapped one by one).
@@ -173,8 +173,11 @@ def batch_program(nlp: GaitNLP, z0, params, options: Options, mesh=None, lanes: 
     are replicated; call it with inputs placed by :func:`batch_shardings`.  Cached per process by
     the NLP's static choices, the static options, the batch shape, the mesh and the lane mode.
     ``pool_lanes``: with ``lanes='pool'``, the vmapped lanes in all (split over the mesh's devices;
-    default a quarter of the batch)."""
-    return _program(nlp, z0, params, options, batched=True, mesh=mesh, lanes=lanes, pool_lanes=pool_lanes)
+    default a quarter of the batch); ``parent_slots``: the width of a pool program's ``parents``
+    argument (continuation, :func:`qdz.solver.solve_pool`; with a mesh, each device's parents
+    index its own lanes)."""
+    return _program(nlp, z0, params, options, batched=True, mesh=mesh, lanes=lanes, pool_lanes=pool_lanes,
+                    parent_slots=parent_slots)
 
 
 def pool_lane_count(requested: int | None, batch: int, n_dev: int, key: str = "pool_lanes") -> int:
@@ -209,7 +212,7 @@ class _Program:
     Built from a flat function of the leaves, so that it can be exported (:mod:`jax.export`) and
     read back in another process without tracing: see :func:`_program`."""
 
-    def __init__(self, compiled, in_tree, source: str):
+    def __init__(self, compiled, in_tree, source: str, parents_shape: tuple | None = None):
         import dataclasses as dc
 
         import jax
@@ -218,12 +221,21 @@ class _Program:
 
         #: 'read back' (from the program cache), 'stored' (compiled and kept there) or 'compiled'.
         self.compiled, self.in_tree, self.source = compiled, in_tree, source
+        #: (B, slots) of a pool program's parents argument (see :func:`qdz.solver.solve_pool`), else None.
+        self.parents_shape = parents_shape
         self.out_tree = jax.tree.structure(Result(**{f.name: 0 for f in dc.fields(Result)}))
 
-    def __call__(self, z0, p, options):
+    def __call__(self, z0, p, options, parents=None):
+        """The solve from z0 at p; a pool program also takes its problems' ``parents`` ((B, slots)
+        ints, -1 padded; default none: every problem starts from its own z0)."""
         import jax
 
-        leaves, tree = jax.tree.flatten((z0, p, options))
+        args = (z0, p, options)
+        if self.parents_shape is not None:
+            args += (np.full(self.parents_shape, -1, np.int32) if parents is None else parents,)
+        elif parents is not None:
+            raise ValueError("only a pool program (lanes='pool') takes parents")
+        leaves, tree = jax.tree.flatten(args)
         if tree != self.in_tree:
             raise ValueError("arguments do not match the compiled program's structure")
         return jax.tree.unflatten(self.out_tree, self.compiled(*leaves))
@@ -269,7 +281,7 @@ def _program_file(nlp: GaitNLP, leaves, in_tree, batched, mode, pool_lanes=None)
 
 
 def _program(nlp: GaitNLP, z0, p, options: Options, batched: bool, mesh=None, lanes: str = "auto",
-             pool_lanes: int | None = None):
+             pool_lanes: int | None = None, parent_slots: int = 1):
     """The compiled solve (single or batched) and the seconds it took to get it.
 
     Without a mesh, the program is a function of the arguments' leaves, exported with
@@ -286,14 +298,16 @@ def _program(nlp: GaitNLP, z0, p, options: Options, batched: bool, mesh=None, la
     mode = lane_mode(lanes, mesh.devices.flat[0].platform if mesh is not None else None) if batched else None
     n_dev = 1 if mesh is None else mesh.devices.size
     pool_lanes = pool_lane_count(pool_lanes, z0.shape[0], n_dev) if mode == "pool" else None
+    parents_shape = (z0.shape[0], int(parent_slots)) if mode == "pool" else None
     # The static options (iteration caps, curvature, phases) are the options' tree structure.
     key = (batched, mode, id(nlp.robot), nlp.formulation.name, nlp.n_nodes, nlp.degree, jax.tree.structure(options),
-           tuple(z0.shape) if batched else None, pool_lanes,
+           tuple(z0.shape) if batched else None, pool_lanes, parents_shape,
            None if mesh is None else tuple(d.id for d in mesh.devices.flat))
     if key in _COMPILED:
         return _COMPILED[key], 0.0
     t0 = time.perf_counter()
-    leaves, in_tree = jax.tree.flatten((z0, p, options))
+    args = (z0, p, options) + ((np.full(parents_shape, -1, np.int32),) if parents_shape else ())
+    leaves, in_tree = jax.tree.flatten(args)
     file = _program_file(nlp, leaves, in_tree, batched, mode, pool_lanes) if mesh is None else None
     if file is not None and file.is_file():
         from jax import export
@@ -301,7 +315,7 @@ def _program(nlp: GaitNLP, z0, p, options: Options, batched: bool, mesh=None, la
         try:
             exp = export.deserialize(bytearray(file.read_bytes()))
             compiled = jax.jit(exp.call).lower(*leaves).compile()
-            _COMPILED[key] = _Program(compiled, in_tree, "read back")
+            _COMPILED[key] = _Program(compiled, in_tree, "read back", parents_shape)
             return _COMPILED[key], time.perf_counter() - t0
         except Exception:  # noqa: BLE001  (a stale or damaged entry: rebuilt below)
             file.unlink(missing_ok=True)
@@ -314,8 +328,8 @@ def _program(nlp: GaitNLP, z0, p, options: Options, batched: bool, mesh=None, la
     if not batched:
         fn = one
     elif mode == "pool":
-        def fn(z0, p, options):
-            return solve_pool(build, z0, p, options, pool_lanes // n_dev)
+        def fn(z0, p, options, parents):
+            return solve_pool(build, z0, p, options, pool_lanes // n_dev, parents)
     elif mode == "vmap":
         fn = jax.vmap(one, in_axes=(0, 0, None))
     else:
@@ -323,10 +337,11 @@ def _program(nlp: GaitNLP, z0, p, options: Options, batched: bool, mesh=None, la
             return jax.lax.map(lambda zp: one(zp[0], zp[1], options), (z0, p))
     if mesh is not None:
         lanes_sh, replicated = batch_shardings(mesh)
-        fn = jax.shard_map(fn, mesh=mesh, in_specs=(P("batch"), P("batch"), P()), out_specs=P("batch"),
-                           check_vma=False)
+        in_specs = (P("batch"), P("batch"), P()) + ((P("batch"),) if parents_shape else ())
+        fn = jax.shard_map(fn, mesh=mesh, in_specs=in_specs, out_specs=P("batch"), check_vma=False)
         in_sh = tuple(jax.tree.leaves((jax.tree.map(lambda _: lanes_sh, z0), jax.tree.map(lambda _: lanes_sh, p),
-                                       jax.tree.map(lambda _: replicated, options))))
+                                       jax.tree.map(lambda _: replicated, options))
+                                      + ((lanes_sh,) if parents_shape else ())))
     else:
         in_sh = None
 
@@ -352,7 +367,7 @@ def _program(nlp: GaitNLP, z0, p, options: Options, batched: bool, mesh=None, la
         compiled = jax.jit(exp.call).lower(*leaves).compile()
     else:
         compiled = jitted.lower(*leaves).compile()
-    _COMPILED[key] = _Program(compiled, in_tree, "stored" if file is not None else "compiled")
+    _COMPILED[key] = _Program(compiled, in_tree, "stored" if file is not None else "compiled", parents_shape)
     return _COMPILED[key], time.perf_counter() - t0
 
 

@@ -885,7 +885,7 @@ def solve_problem(problem: _Problem, z0, options: Options) -> Result:
     return _result(problem, state, time.perf_counter() - t0)
 
 
-def solve_pool(build: Callable, z0s, params, options: Options, lanes: int) -> Result:
+def solve_pool(build: Callable, z0s, params, options: Options, lanes: int, parents=None) -> Result:
     """Solve N problems on ``lanes`` vmapped lanes, each lane taking the next unsolved problem as
     soon as its own is done (a work pool), instead of all lanes running until the slowest is done.
 
@@ -897,10 +897,22 @@ def solve_pool(build: Callable, z0s, params, options: Options, lanes: int) -> Re
     lanes).  A lane's arithmetic does not depend on the other lanes, so each problem's result is
     the one a vmapped batch of the same lane count gives it.
 
+    **Continuation** (``parents``): problem i may list other problems of the pool as its parents
+    (indices, -1 for none).  It waits until all of them are done and then starts from the
+    solution of the first one in its list that converged (a warm start), or from ``z0s[i]`` if
+    none did.  A problem without parents starts at once from ``z0s[i]``.  Free lanes take the
+    problems that may start, lowest index first.  Waiting for every parent, not just the first to
+    converge, makes each start (and so each result) independent of the lane count and of which
+    lane finishes first.  The parent graph must be acyclic (a parent's index need not be lower):
+    a cycle would leave its problems unsolved forever, so :func:`qdz.sweep.continuation_parents`
+    builds it from a grid's distances to its seed points.  Without ``parents`` every problem
+    starts from its own z0, in index order.
+
     Args:
       build: ``(z0 (n,), params) -> problem`` for one problem (see :func:`problem`).
       z0s: (N, n) starting points.  params: a pytree with a leading axis N.
       options: :class:`Options` (shared).  lanes: static lane count (at most N are used).
+      parents: optional (N, P) int array of parent indices, -1 padded.
 
     Returns:
       :class:`Result` with a leading axis N; ``wall_time`` is NaN.
@@ -908,44 +920,70 @@ def solve_pool(build: Callable, z0s, params, options: Options, lanes: int) -> Re
     n_problems = z0s.shape[0]
     lanes = max(1, min(int(lanes), n_problems))
     problems = jax.vmap(build)(z0s, params)  # every problem's data, built once (leading axis N)
+    if parents is None:
+        parents = jnp.full((n_problems, 1), -1, jnp.int32)
+    parents = jnp.asarray(parents, jnp.int32)
+    has_parent = parents >= 0
+    safe_parents = jnp.where(has_parent, parents, 0)
 
     def held(points):  # the lanes' problems (a lane past the end holds the last one, frozen)
         return jax.tree.map(lambda a: a[jnp.minimum(points, n_problems - 1)], problems)
 
-    def init_lanes(points):
-        return jax.vmap(lambda pr, z: init(pr, z, options))(held(points), z0s[jnp.minimum(points, n_problems - 1)])
+    def init_lanes(points, z_start):
+        return jax.vmap(lambda pr, z: init(pr, z, options))(held(points), z_start)
 
     def result_of(states, points):
         return jax.vmap(lambda pr, s: _result(pr, s, jnp.nan))(held(points), states)
 
-    points = jnp.arange(lanes)
-    states = init_lanes(points)
-    template = jax.eval_shape(result_of, states, points)
+    def assign(free, taken, finished, results):
+        """The problems the free lanes take (N for none) and where each starts."""
+        conv = finished & results.converged
+        parent_conv = has_parent & conv[safe_parents]
+        may_start = ~taken & jnp.all(~has_parent | finished[safe_parents], axis=1)
+        ready = jnp.nonzero(may_start, size=lanes, fill_value=n_problems)[0]
+        rank = jnp.cumsum(free) - 1
+        points = jnp.where(free, ready[jnp.clip(rank, 0, lanes - 1)], n_problems)
+        row = jnp.minimum(points, n_problems - 1)
+        first = jnp.argmax(parent_conv[row], axis=1)  # the first converged parent, if any
+        warm = jnp.any(parent_conv[row], axis=1)
+        z_start = jnp.where(warm[:, None], results.z[safe_parents[row, first]], z0s[row])
+        taken = taken.at[jnp.where(points < n_problems, points, n_problems)].set(True, mode="drop")
+        return points, z_start, taken
+
+    template = jax.eval_shape(result_of, jax.eval_shape(init_lanes, jnp.zeros(lanes, jnp.int32),
+                                                        jnp.zeros((lanes,) + z0s.shape[1:], z0s.dtype)),
+                              jnp.zeros(lanes, jnp.int32))
     results = jax.tree.map(lambda a: jnp.zeros((n_problems,) + a.shape[1:], a.dtype), template)
+    taken = jnp.zeros(n_problems, bool)
+    finished = jnp.zeros(n_problems, bool)
+    points, z_start, taken = assign(jnp.ones(lanes, bool), taken, finished, results)
+    states = init_lanes(points, z_start)
 
     def body(carry):
-        states, points, next_point, results = carry
+        states, points, taken, finished, results = carry
         states = jax.vmap(lambda pr, s: step(pr, s, options))(held(points), states)
         done = terminate(states) & (points < n_problems)
 
         def harvest(carry):
-            states, points, next_point, results = carry
+            states, points, taken, finished, results = carry
             out = result_of(states, points)
             where = jnp.where(done, points, n_problems)  # out of range: dropped
             results = jax.tree.map(lambda r, o: r.at[where].set(o, mode="drop"), results, out)
-            new_points = next_point + jnp.cumsum(done) - 1
-            refill = done & (new_points < n_problems)
-            fresh = init_lanes(jnp.where(refill, new_points, 0))
+            finished = finished.at[where].set(True, mode="drop")
+            free = done | (points >= n_problems)
+            new_points, z_start, taken = assign(free, taken, finished, results)
+            refill = free & (new_points < n_problems)
+            fresh = init_lanes(jnp.where(refill, new_points, 0), z_start)
             states = jax.tree.map(lambda f, s: jnp.where(refill.reshape((-1,) + (1,) * (f.ndim - 1)), f, s),
                                   fresh, states)
-            points = jnp.where(done, jnp.where(refill, new_points, n_problems), points)
-            return states, points, next_point + jnp.sum(done), results
+            points = jnp.where(free, new_points, points)
+            return states, points, taken, finished, results
 
-        return jax.lax.cond(jnp.any(done), harvest, lambda c: c, (states, points, next_point, results))
+        return jax.lax.cond(jnp.any(done), harvest, lambda c: c, (states, points, taken, finished, results))
 
-    carry = (states, points, jnp.asarray(lanes), results)
+    carry = (states, points, taken, finished, results)
     carry = jax.lax.while_loop(lambda c: jnp.any(c[1] < n_problems), body, carry)
-    return carry[3]
+    return carry[4]
 
 
 def solve_with_history(objective, z0, *, verbose: bool = False, **kwargs) -> tuple[Result, list[dict[str, float]]]:

@@ -9,7 +9,8 @@ A sweep config (``configs/sweeps/*.yaml``) is a base gait spec and grid axes::
       frequency: [2.5, 2.7]            # a list of values ...
       clearance: {start: 0.12, stop: 0.14, num: 2}   # ... or evenly spaced, ends included
     batch_size: 4                      # lanes per batch (one compiled call); default 64 (the CLI may override)
-    warm_start: none                   # 'none' (default) or 'neighbour' (see below)
+    warm_start: none                   # 'none' (default), 'neighbour' or 'continuation' (see below)
+    seed_stride: 8                     # with 'continuation': grid steps between seed points (default 8)
 
 Axes (:data:`AXES`): ``frequency`` (gait-cycle frequency, Hz: the step duration T = 1 / (2 f) is
 fixed), ``clearance`` (swing-toe height at mid-step, m, fixed), ``speed`` (m/s), ``torque_limit``
@@ -33,6 +34,19 @@ mostly in the batch before.  This changes which solution a point converges to (t
 is flat, so its optima are not isolated) and makes the result depend on the order of the batches;
 with ``none`` every point is solved exactly as ``qdz solve`` would solve its spec.  BENCHMARKS.md
 ("Sweeps") records what warm starts bought on the paper's grid.
+
+**Continuation** (``warm_start: continuation``, pool lanes only): every ``seed_stride``-th point
+of each axis (the middle of each block of that many) is a *seed*, solved from qdz's guess; every
+other point starts from the solution of a grid neighbour one step nearer the seeds (8-connected
+steps: a diagonal neighbour counts), inside the same compiled pool as its parents
+(:func:`qdz.solver.solve_pool`, :func:`continuation_parents`): a point waits until its parents
+are done and starts from the first of them (axis neighbours before diagonal ones) that converged,
+else from the guess.  Points go in order of their distance from the seeds, so a parent is in the
+same batch or an earlier one (then read from the library).  What it buys: at the spacing of the
+32 x 32 grid a point started from a solved neighbour needs 30 to 90 iterations against 65 to 350
+from the guess (BENCHMARKS.md, session 11).  The start of each point, and so its result, depends
+on the seeds and on which parents share its batch, but not on the pool's lane count or on timing;
+with several devices a parent counts only when it is in the same device's part of the batch.
 
 **The library** ``LIB``:
 
@@ -78,7 +92,9 @@ Z_FILE = "z.npy"
 FORMAT = "qdz-gait-library"
 FORMAT_VERSION = 1
 PENDING = "PENDING"
-WARM_STARTS = ("none", "neighbour")
+WARM_STARTS = ("none", "neighbour", "continuation")
+#: Grid steps between continuation seeds (``seed_stride``) unless the config says otherwise.
+DEFAULT_SEED_STRIDE = 8
 DEFAULT_BATCH = 64
 #: Grid axes and the spec fields each one sets.
 AXES = {"frequency": ("period_min", "period_max"), "clearance": ("clearance_min", "clearance_max"),
@@ -123,7 +139,8 @@ class SweepConfig:
       file: the config file (or None).  name, description: strings.
       base: the base :class:`~qdz.spec.GaitSpec`.  axes: ((axis name, (values...)), ...) in the
       file's order; the grid is their Cartesian product, the last axis fastest.
-      batch_size: lanes per batch.  warm_start: 'none' or 'neighbour'.
+      batch_size: lanes per batch.  warm_start: 'none', 'neighbour' or 'continuation'.
+      seed_stride: grid steps between the seeds of a continuation.
     """
 
     file: Path | None
@@ -133,6 +150,7 @@ class SweepConfig:
     batch_size: int = DEFAULT_BATCH
     warm_start: str = "none"
     description: str = ""
+    seed_stride: int = DEFAULT_SEED_STRIDE
 
     @property
     def shape(self) -> tuple[int, ...]:
@@ -179,6 +197,8 @@ class SweepConfig:
                             for f in dataclasses.fields(self.base.options())}}
         if self.warm_start != "none":
             ident["batch_size"] = self.batch_size
+        if self.warm_start == "continuation":
+            ident["seed_stride"] = self.seed_stride
         return ident
 
 
@@ -217,7 +237,8 @@ def load_sweep(path: str | os.PathLike) -> SweepConfig:
     value are checked before any compute."""
     path = Path(path)
     data = load_yaml(path)
-    check_keys(path, data, "", {"base", "grid"}, {"name", "description", "batch_size", "warm_start"})
+    check_keys(path, data, "", {"base", "grid"},
+               {"name", "description", "batch_size", "warm_start", "seed_stride"})
     name = expect(path, "name", data.get("name", path.stem), str, "a string")
     description = expect(path, "description", data.get("description", ""), str, "a string")
     base_value = expect(path, "base", data["base"], str, "a path to a gait spec")
@@ -231,6 +252,12 @@ def load_sweep(path: str | os.PathLike) -> SweepConfig:
     warm = data.get("warm_start", "none")
     if warm not in WARM_STARTS:
         raise InputError(path, "warm_start", warm, f"must be one of {', '.join(WARM_STARTS)}")
+    stride = data.get("seed_stride", DEFAULT_SEED_STRIDE)
+    if "seed_stride" in data and warm != "continuation":
+        raise InputError(path, "seed_stride", stride, "applies only with warm_start: continuation")
+    stride = expect(path, "seed_stride", stride, int, "an integer")
+    if stride < 1:
+        raise InputError(path, "seed_stride", stride, "must be at least 1")
     grid = data["grid"]
     if not isinstance(grid, dict) or not grid:
         raise InputError(path, "grid", grid, f"must be a mapping of one or more axes ({', '.join(AXES)})")
@@ -250,7 +277,7 @@ def load_sweep(path: str | os.PathLike) -> SweepConfig:
                                  f"outside the physical range {rng} of {axis} (see qdz.sweep.axis_range)")
         axes.append((axis, vals))
     cfg = SweepConfig(file=path, name=name, base=base, axes=tuple(axes), batch_size=batch, warm_start=warm,
-                      description=description)
+                      description=description, seed_stride=stride)
     points = cfg.points()
     for p in (points[0], points[-1]):  # the spec's own consistency checks (e.g. speed with clearance)
         try:
@@ -420,6 +447,55 @@ def _neighbour_z(man: dict, lib: Path, point: dict) -> np.ndarray | None:
     return np.load(lib / best["path"] / Z_FILE, allow_pickle=False)
 
 
+def _continuation_start(man: dict, lib: Path, chunk: list[dict], i: int, parents: np.ndarray,
+                        per_device: int) -> tuple[np.ndarray | None, np.ndarray]:
+    """Where point ``chunk[i]`` of a continuation starts: (z from the library, or None) and its
+    parents in the pool (positions in the batch, -1 padded).  With every grid parent solved in an
+    earlier batch (or on another device), the first of them that converged (else None: the guess);
+    otherwise its grid parents in this batch on the same device (positions within ``i``'s block
+    of ``per_device``)."""
+    by_index = man["points"]
+    grid = [int(j) for j in parents if j >= 0]
+    block = i // per_device
+    where = {p["index"]: b % per_device for b, p in enumerate(chunk) if b // per_device == block}
+    local = [where[j] for j in grid if j in where]
+    if local:
+        return None, np.array(local + [-1] * (len(parents) - len(local)))
+    for j in grid:  # the parents are solved (or on another device): the first converged one
+        if by_index[j]["status"] == "SUCCESS":
+            return np.load(lib / by_index[j]["path"] / Z_FILE, allow_pickle=False), np.full(len(parents), -1)
+    return None, np.full(len(parents), -1)
+
+
+def continuation_parents(shape: tuple[int, ...], stride: int) -> tuple[np.ndarray, np.ndarray]:
+    """The continuation schedule of a grid of this shape (row-major point indices): (depth (N,),
+    parents (N, P)).  Seeds (depth 0) are the middles of each axis's blocks of ``stride`` points;
+    a point's depth is its distance from the nearest seed in 8-connected grid steps (the
+    Chebyshev distance), and its parents are its neighbours one step nearer (depth - 1), axis
+    neighbours first, -1 padded.  Every parent has a smaller depth, so the graph is acyclic."""
+    shape = tuple(int(n) for n in shape)
+    centres = [np.array(sorted({(b + min(b + stride, n) - 1) // 2 for b in range(0, n, stride)})) for n in shape]
+    grid = np.stack(np.meshgrid(*[np.arange(n) for n in shape], indexing="ij"), axis=-1).reshape(-1, len(shape))
+    depth = np.zeros(len(grid), int)
+    for k, c in enumerate(centres):  # the Chebyshev distance to the seed lattice is a max over axes
+        depth = np.maximum(depth, np.min(np.abs(grid[:, k:k + 1] - c[None, :]), axis=1))
+    steps = [o for o in itertools.product((-1, 0, 1), repeat=len(shape)) if any(o)]
+    steps.sort(key=lambda o: (sum(abs(x) for x in o), o))  # axis neighbours first
+    parents = [[] for _ in grid]
+    for i, g in enumerate(grid):
+        for o in steps:
+            q = g + np.asarray(o)
+            if np.all(q >= 0) and np.all(q < shape):
+                j = int(np.ravel_multi_index(tuple(q), shape))
+                if depth[j] == depth[i] - 1:
+                    parents[i].append(j)
+    width = max(1, max(len(ps) for ps in parents))
+    out = np.full((len(grid), width), -1, np.int32)
+    for i, ps in enumerate(parents):
+        out[i, :len(ps)] = ps
+    return depth, out
+
+
 def _host_device():
     """The CPU device for the host-side work of a sweep (the default device where JAX_PLATFORMS
     leaves no CPU back end)."""
@@ -451,16 +527,26 @@ def run_sweep(cfg: SweepConfig, lib: str | os.PathLike, *, batch_size: int | Non
     lib = Path(lib)
     mesh = _mesh(devices)
     n_dev = mesh.devices.size
+    continuation = cfg.warm_start == "continuation"
+    if continuation:  # the parents are solved in the same compiled pool as their children
+        if lanes not in ("auto", "pool"):
+            raise InputError(cfg.file, "warm_start", cfg.warm_start, f"needs pool lanes (--lanes pool), not {lanes!r}")
+        lanes = "pool"
     mode = lane_mode(lanes, mesh.devices.flat[0].platform)
     B = batch_size or cfg.batch_size
     if B < 1:
         raise InputError(None, "--batch-size", B, "must be at least 1")
     B = n_dev * math.ceil(B / n_dev)
     if mode == "pool":
+        if continuation and pool_lanes is None and mesh.devices.flat[0].platform == "cpu":
+            pool_lanes = n_dev  # a CPU gains nothing from vmapped lanes (lane_mode): one per device
         pool_lanes = pool_lane_count(pool_lanes, B, n_dev, "--pool-lanes")
     man = open_library(lib, cfg)
     _clean_leftovers(lib)
     pending = [p for p in man["points"] if p["status"] == PENDING]
+    if continuation:  # nearest the seeds first: a point's parents are in its batch or an earlier one
+        depth, grid_parents = continuation_parents(cfg.shape, cfg.seed_stride)
+        pending.sort(key=lambda p: (depth[p["index"]], p["index"]))
     skipped = len(man["points"]) - len(pending)
     robot = robot_for(cfg.base)
     nlp = nlp_for(cfg.base, robot)
@@ -491,24 +577,30 @@ def run_sweep(cfg: SweepConfig, lib: str | os.PathLike, *, batch_size: int | Non
         chunk = chunks[k]
         specs = [cfg.spec_at(p["params"]) for p in chunk]
         z0s = []
+        parents = np.full((B, grid_parents.shape[1] if continuation else 1), -1, np.int32)
         with jax.default_device(host):
-            for p, s in zip(chunk, specs):
+            for i, (p, s) in enumerate(zip(chunk, specs)):
                 z = _neighbour_z(man, lib, p) if cfg.warm_start == "neighbour" else None
+                if continuation:
+                    z, parents[i] = _continuation_start(man, lib, chunk, i, grid_parents[p["index"]], B // n_dev)
                 if z is None:
                     z = nlp.layout.ravel(initial_guess(nlp, s.params(), s.standing_height))
                 z0s.append(np.asarray(z, float))
         pad = B - len(chunk)
         z0 = jnp.asarray(np.stack(z0s + [z0s[-1]] * pad))
+        pool_parents = jnp.asarray(parents)
         params = jax.tree.map(lambda *a: jnp.stack(list(a) + [a[-1]] * pad), *[s.params() for s in specs])
         opts = options
         if n_dev > 1:  # one device: a plain program (which the program cache can keep)
             z0, params, opts = (jax.device_put(z0, lanes_sh), jax.device_put(params, lanes_sh),
                                 jax.device_put(options, repl_sh))
+            pool_parents = jax.device_put(pool_parents, lanes_sh)
         k_batch = first_batch + k
         say(f"batch {k_batch}: {len(chunk)} points, {B} lanes: guesses ready, compiling ...")
         program, compile_s = batch_program(nlp, z0, params, opts, mesh=mesh if n_dev > 1 else None, lanes=mode,
-                                           pool_lanes=pool_lanes)
-        return dict(chunk=chunk, specs=specs, args=(z0, params, opts), program=program, compile_s=compile_s,
+                                           pool_lanes=pool_lanes, parent_slots=parents.shape[1])
+        args = (z0, params, opts) + ((pool_parents,) if mode == "pool" else ())
+        return dict(chunk=chunk, specs=specs, args=args, program=program, compile_s=compile_s,
                     k_batch=k_batch)
 
     def launch(b: dict) -> dict:
@@ -522,7 +614,7 @@ def run_sweep(cfg: SweepConfig, lib: str | os.PathLike, *, batch_size: int | Non
     # dispatched, writes batch k's gaits: on a GPU that host work was 20 % of the wall time
     # (BENCHMARKS.md).  Warm starts need batch k's solutions first, so there it stays serial.
     # The host work runs on the CPU device: on a GPU it would queue behind the solve on the GPU.
-    overlap = cfg.warm_start != "neighbour"
+    overlap = cfg.warm_start == "none"
     current = launch(prepare(0)) if chunks else None
     for k in range(len(chunks)):
         nxt = prepare(k + 1) if overlap and k + 1 < len(chunks) else None

@@ -133,6 +133,40 @@ def test_pool_equals_the_vmapped_batch_lane_by_lane():
     np.testing.assert_allclose(pool.z[0], np.array([2.0, 1.0]) / np.sqrt(5.0), atol=Z_TOL)
 
 
+def test_pool_continuation_starts_each_problem_from_its_first_converged_parent():
+    """Parents in the pool: a problem waits for all its parents and starts from the solution of the
+    first of them that converged, or from its own z0 when none did; its result is then the one a
+    two-lane vmapped batch gives it from that start.  Problem 2 lists 1 (itself 0's child) before
+    0, problem 4's parent comes later in the pool (6), problem 3's parent is the NaN problem 5."""
+    from qdz.solver import problem, solve_pool
+
+    def kwargs(target):
+        return dict(eq=lambda z, p: jnp.array([z[0] ** 2 + z[1] ** 2 - 1.0]), lower=jnp.array([-jnp.inf, 0.0]),
+                    params=target)
+
+    def f(z, p):
+        return jnp.sum((z - p) ** 2) + jnp.log(p[0] + 10.0)
+
+    targets = jnp.array([[2.0, 1.0], [1.8, 1.1], [2.2, 0.8], [0.0, 3.0], [0.5, 0.4], [jnp.nan, 0.0],
+                         [0.6, 0.3]])
+    parents = jnp.array([[-1, -1], [0, -1], [1, 0], [5, -1], [6, -1], [-1, -1], [-1, -1]])
+    z0 = jnp.tile(jnp.array([0.5, 0.5]), (7, 1))
+    pool = jax.jit(lambda z0, t, par: solve_pool(lambda z, p: problem(f, z, **kwargs(p)), z0, t, Options(), lanes=2,
+                                                 parents=par))(z0, targets, parents)
+    pairs = jax.jit(jax.vmap(lambda z, t: solve(f, z, **kwargs(t))))
+    start = {1: 0, 2: 1, 4: 6}
+    for i in range(7):
+        zi = pool.z[start[i]] if i in start else z0[i]
+        j = (i + 1) % 7
+        ref = jax.tree.map(lambda a: a[0], pairs(jnp.stack([zi, z0[j]]), targets[jnp.array([i, j])]))
+        assert int(pool.status[i]) == int(ref.status), f"problem {i}"
+        assert int(pool.iterations[i]) == int(ref.iterations), f"problem {i}"
+        if int(ref.status) == Status.SUCCESS:
+            np.testing.assert_allclose(pool.z[i], ref.z, rtol=0, atol=BATCH_ATOL, err_msg=f"problem {i}")
+    assert status_name(pool.status[5]) == "NONFINITE"
+    assert int(np.sum(np.asarray(pool.status) == Status.SUCCESS)) == 6
+
+
 def test_rejected_step_is_halved_and_keeps_the_damping():
     """r(z) = atan(z) from z = 2: the damped Gauss-Newton step (to -3.4) raises |r|, half of it
     (to -0.70) lowers it (rho 0.94).  With backtrack = 1 one iteration takes the half step on one

@@ -59,6 +59,11 @@ def test_other_config_errors(tmp_path):
         load_sweep(_config(tmp_path, "  clearance: [0.1]", "warm_start: nearest\n"))
     with pytest.raises(qdz.InputError, match="batch_size"):
         load_sweep(_config(tmp_path, "  clearance: [0.1]", "batch_size: 0\n"))
+    with pytest.raises(qdz.InputError, match="only with warm_start: continuation") as exc:
+        load_sweep(_config(tmp_path, "  clearance: [0.1]", "seed_stride: 4\n"))
+    assert exc.value.key == "seed_stride"
+    with pytest.raises(qdz.InputError, match="at least 1"):
+        load_sweep(_config(tmp_path, "  clearance: [0.1]", "warm_start: continuation\nseed_stride: 0\n"))
     f = tmp_path / "nobase.yaml"
     f.write_text("base: missing.yaml\ngrid: {clearance: [0.1]}\n")
     with pytest.raises(qdz.InputError, match="gait spec not found") as exc:
@@ -73,6 +78,75 @@ def test_cli_refuses_a_bad_grid_with_exit_2_and_writes_nothing(tmp_path, capsys)
     err = capsys.readouterr().err
     assert "grid.frequency" in err and str(f) in err and "Traceback" not in err
     assert not lib.exists()
+
+
+def test_continuation_parents_are_one_step_nearer_a_seed():
+    """The schedule of a 32 x 32 grid with seeds every 8 points: 16 seeds in the middles of the
+    blocks, depth = Chebyshev distance to the nearest seed, every parent a grid neighbour with
+    depth one less (so the graph is acyclic), axis neighbours listed first."""
+    from qdz.sweep import continuation_parents
+
+    depth, parents = continuation_parents((32, 32), 8)
+    grid = np.stack(np.unravel_index(np.arange(1024), (32, 32)), axis=1)
+    seeds = np.flatnonzero(depth == 0)
+    assert sorted(map(tuple, grid[seeds])) == [(i, j) for i in (3, 11, 19, 27) for j in (3, 11, 19, 27)]
+    cheb = np.min(np.max(np.abs(grid[:, None, :] - grid[None, seeds, :]), axis=2), axis=1)
+    np.testing.assert_array_equal(depth, cheb)
+    for i in range(1024):
+        ps = [j for j in parents[i] if j >= 0]
+        assert bool(ps) == (depth[i] > 0), i
+        steps = [np.abs(grid[j] - grid[i]) for j in ps]
+        assert all(st.max() == 1 for st in steps) and all(depth[j] == depth[i] - 1 for j in ps), i
+        assert [int(st.sum()) for st in steps] == sorted(int(st.sum()) for st in steps), i
+    d, p = continuation_parents((2, 2), 8)  # the smoke grid: one seed, three children
+    np.testing.assert_array_equal(d, [0, 1, 1, 1])
+    np.testing.assert_array_equal(p[:, 0], [-1, 0, 0, 0])
+
+
+def test_continuation_needs_pool_lanes(tmp_path):
+    f = _config(tmp_path, "  clearance: [0.12, 0.14]", "warm_start: continuation\n")
+    with pytest.raises(qdz.InputError, match="pool lanes") as exc:
+        run_sweep(load_sweep(f), tmp_path / "lib", lanes="map", progress=False)
+    assert exc.value.key == "warm_start"
+    assert not (tmp_path / "lib").exists()
+
+
+def test_continuation_sweep_starts_each_point_from_its_parents_solution(tmp_path):
+    """The smoke grid by continuation: point 0 is the seed, points 1-3 its children.  The library
+    equals the same compiled pool program run with point 0's solution as the children's starts
+    (no parents), bit for bit; from the guess the children end elsewhere, so the warm starts
+    were used."""
+    import jax
+    import jax.numpy as jnp
+
+    from qdz.guess import initial_guess
+    from qdz.pipeline import batch_program, nlp_for
+    from qdz.solver import status_name
+
+    f = tmp_path / "smoke.yaml"
+    f.write_text(SMOKE.read_text().replace(f"base: ../paper/gait4.yaml", f"base: {GAIT4}")
+                 .replace("warm_start: none", "warm_start: continuation"))
+    cfg = load_sweep(f)
+    lib = tmp_path / "lib"
+    report = run_sweep(cfg, lib, progress=False)
+    man = read_manifest(lib)
+    assert report.lane_mode == "pool" and man["batches"][0]["pool_lanes"] == 1
+    assert man["points"][0]["status"] == "SUCCESS"
+    zs = [np.load(lib / p["path"] / Z_FILE, allow_pickle=False) for p in man["points"]]
+    specs = [cfg.spec_at(p["params"]) for p in man["points"]]
+    nlp = nlp_for(specs[0])
+    guess = [np.asarray(nlp.layout.ravel(initial_guess(nlp, s.params(), s.standing_height))) for s in specs]
+    params = jax.tree.map(lambda *a: jnp.stack(a), *[s.params() for s in specs])
+    options = cfg.base.options()
+    z0 = jnp.asarray(np.stack([guess[0]] + [zs[0]] * 3))
+    program, compile_s = batch_program(nlp, z0, params, options, lanes="pool", pool_lanes=1)
+    assert compile_s == 0.0  # the sweep's own program
+    warm = jax.device_get(program(z0, params, options))
+    cold = jax.device_get(program(jnp.asarray(np.stack(guess)), params, options))
+    for i, p in enumerate(man["points"]):
+        assert p["status"] == status_name(warm.status[i]) and p["iterations"] == int(warm.iterations[i]), i
+        np.testing.assert_array_equal(zs[i], warm.z[i])
+    assert all(int(cold.iterations[i]) != p["iterations"] for i, p in enumerate(man["points"]) if i > 0)
 
 
 def test_cli_refuses_a_bad_pool_lane_count(tmp_path, capsys):

@@ -1,0 +1,13 @@
+# The 32 x 32 frequency x clearance map of frequency_clearance.yaml, solved by continuation: the
+# 16 seeds (every 8th point of each axis) start from qdz's guess, every other point from a solved
+# neighbour one grid step nearer a seed, inside the same compiled pool (qdz.sweep, "Continuation";
+# BENCHMARKS.md, session 11).  Sized for one GPU: one batch of 1,024 points on pool lanes
+# (--pool-lanes, default a quarter of the batch).
+description: "32 x 32 frequency x clearance, stepping in place, by continuation from 16 seeds"
+base: ../paper/gait4.yaml
+grid:
+  frequency: {start: 2.0, stop: 3.0, num: 32}
+  clearance: {start: 0.08, stop: 0.16, num: 32}
+batch_size: 1024
+warm_start: continuation
+seed_stride: 8
