@@ -909,7 +909,9 @@ def solve_pool(build: Callable, z0s, params, options: Options, lanes: int, paren
     starts from its own z0, in index order.
 
     Args:
-      build: ``(z0 (n,), params) -> problem`` for one problem (see :func:`problem`).
+      build: ``(z0 (n,), params) -> problem`` for one problem (see :func:`problem`), called with
+        the point each lane starts from; its functions (the problem's static part) must not
+        depend on the arguments.
       z0s: (N, n) starting points.  params: a pytree with a leading axis N.
       options: :class:`Options` (shared).  lanes: static lane count (at most N are used).
       parents: optional (N, P) int array of parent indices, -1 padded.
@@ -919,21 +921,21 @@ def solve_pool(build: Callable, z0s, params, options: Options, lanes: int, paren
     """
     n_problems = z0s.shape[0]
     lanes = max(1, min(int(lanes), n_problems))
-    problems = jax.vmap(build)(z0s, params)  # every problem's data, built once (leading axis N)
     if parents is None:
         parents = jnp.full((n_problems, 1), -1, jnp.int32)
     parents = jnp.asarray(parents, jnp.int32)
     has_parent = parents >= 0
     safe_parents = jnp.where(has_parent, parents, 0)
 
-    def held(points):  # the lanes' problems (a lane past the end holds the last one, frozen)
-        return jax.tree.map(lambda a: a[jnp.minimum(points, n_problems - 1)], problems)
+    def build_lanes(points, z_start):  # each lane's problem, built from where it starts (as solve does)
+        at = jnp.minimum(points, n_problems - 1)  # a lane past the end holds the last one, frozen
+        return jax.vmap(build)(z_start, jax.tree.map(lambda a: a[at], params))
 
-    def init_lanes(points, z_start):
-        return jax.vmap(lambda pr, z: init(pr, z, options))(held(points), z_start)
+    def init_lanes(lane_problems, z_start):
+        return jax.vmap(lambda pr, z: init(pr, z, options))(lane_problems, z_start)
 
-    def result_of(states, points):
-        return jax.vmap(lambda pr, s: _result(pr, s, jnp.nan))(held(points), states)
+    def result_of(lane_problems, states):
+        return jax.vmap(lambda pr, s: _result(pr, s, jnp.nan))(lane_problems, states)
 
     def assign(free, taken, finished, results):
         """The problems the free lanes take (N for none) and where each starts."""
@@ -950,40 +952,51 @@ def solve_pool(build: Callable, z0s, params, options: Options, lanes: int, paren
         taken = taken.at[jnp.where(points < n_problems, points, n_problems)].set(True, mode="drop")
         return points, z_start, taken
 
-    template = jax.eval_shape(result_of, jax.eval_shape(init_lanes, jnp.zeros(lanes, jnp.int32),
-                                                        jnp.zeros((lanes,) + z0s.shape[1:], z0s.dtype)),
-                              jnp.zeros(lanes, jnp.int32))
-    results = jax.tree.map(lambda a: jnp.zeros((n_problems,) + a.shape[1:], a.dtype), template)
+    def blank(shape):
+        return jax.tree.map(lambda a: jnp.zeros((n_problems,) + a.shape[1:], a.dtype), shape)
+
+    lane_shape = jax.eval_shape(build_lanes, jnp.zeros(lanes, jnp.int32), jnp.zeros((lanes,) + z0s.shape[1:], z0s.dtype))
+    results = blank(jax.eval_shape(result_of, lane_shape, jax.eval_shape(init_lanes, lane_shape, jnp.zeros(
+        (lanes,) + z0s.shape[1:], z0s.dtype))))
     taken = jnp.zeros(n_problems, bool)
     finished = jnp.zeros(n_problems, bool)
     points, z_start, taken = assign(jnp.ones(lanes, bool), taken, finished, results)
-    states = init_lanes(points, z_start)
+    lane_problems = build_lanes(points, z_start)
+    states = init_lanes(lane_problems, z_start)
 
     def body(carry):
-        states, points, taken, finished, results = carry
-        states = jax.vmap(lambda pr, s: step(pr, s, options))(held(points), states)
+        lane_problems, states, points, taken, finished, results = carry
+        states = jax.vmap(lambda pr, s: step(pr, s, options))(lane_problems, states)
         done = terminate(states) & (points < n_problems)
 
         def harvest(carry):
-            states, points, taken, finished, results = carry
-            out = result_of(states, points)
+            lane_problems, states, points, taken, finished, results = carry
+            out = result_of(lane_problems, states)
             where = jnp.where(done, points, n_problems)  # out of range: dropped
             results = jax.tree.map(lambda r, o: r.at[where].set(o, mode="drop"), results, out)
             finished = finished.at[where].set(True, mode="drop")
             free = done | (points >= n_problems)
             new_points, z_start, taken = assign(free, taken, finished, results)
             refill = free & (new_points < n_problems)
-            fresh = init_lanes(jnp.where(refill, new_points, 0), z_start)
-            states = jax.tree.map(lambda f, s: jnp.where(refill.reshape((-1,) + (1,) * (f.ndim - 1)), f, s),
-                                  fresh, states)
+
+            def refilled(fresh, old):
+                return jnp.where(refill.reshape((-1,) + (1,) * (fresh.ndim - 1)), fresh, old)
+
+            fresh_problems = build_lanes(new_points, z_start)
+            states = jax.tree.map(refilled, init_lanes(fresh_problems, z_start), states)
+            # Leaf by leaf: a build may return new (equivalent) function objects, the problem's
+            # static part, which therefore stays the first build's.
+            lane_problems = jax.tree.unflatten(jax.tree.structure(lane_problems), [
+                refilled(f, o) for f, o in zip(jax.tree.leaves(fresh_problems), jax.tree.leaves(lane_problems))])
             points = jnp.where(free, new_points, points)
-            return states, points, taken, finished, results
+            return lane_problems, states, points, taken, finished, results
 
-        return jax.lax.cond(jnp.any(done), harvest, lambda c: c, (states, points, taken, finished, results))
+        return jax.lax.cond(jnp.any(done), harvest, lambda c: c,
+                            (lane_problems, states, points, taken, finished, results))
 
-    carry = (states, points, taken, finished, results)
-    carry = jax.lax.while_loop(lambda c: jnp.any(c[1] < n_problems), body, carry)
-    return carry[4]
+    carry = (lane_problems, states, points, taken, finished, results)
+    carry = jax.lax.while_loop(lambda c: jnp.any(c[2] < n_problems), body, carry)
+    return carry[5]
 
 
 def solve_with_history(objective, z0, *, verbose: bool = False, **kwargs) -> tuple[Result, list[dict[str, float]]]:
