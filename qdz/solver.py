@@ -964,9 +964,15 @@ def solve_pool(build: Callable, z0s, params, options: Options, lanes: int, paren
     lane_problems = build_lanes(points, z_start)
     states = init_lanes(lane_problems, z_start)
 
+    def steps(lane_problems, states):
+        if lanes == 1:  # one lane: the single solve's step, not a vmapped batch of one
+            one = jax.tree.map(lambda a: a[0], (lane_problems, states))
+            return jax.tree.map(lambda a: a[None], step(*one, options))
+        return jax.vmap(lambda pr, s: step(pr, s, options))(lane_problems, states)
+
     def body(carry):
         lane_problems, states, points, taken, finished, results = carry
-        states = jax.vmap(lambda pr, s: step(pr, s, options))(lane_problems, states)
+        states = steps(lane_problems, states)
         done = terminate(states) & (points < n_problems)
 
         def harvest(carry):
