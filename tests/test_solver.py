@@ -100,36 +100,45 @@ def test_vmapped_batch_equals_lanes_alone():
     np.testing.assert_allclose(batch.z[2], [-1.0, 0.0], atol=Z_TOL, err_msg="the bound y >= 0 is active")
 
 
-def test_pool_equals_the_vmapped_batch_lane_by_lane():
-    """Seven problems on two refilled lanes: each problem's result is the one a two-lane vmapped
-    batch gives it (lanes do not interact); a NaN problem ends NONFINITE in its own slot."""
+def _pool_kwargs(target):  # the pool tests' problem: the unit circle, y >= 0, nearest to target
+    return dict(eq=lambda z, p: jnp.array([z[0] ** 2 + z[1] ** 2 - 1.0]), lower=jnp.array([-jnp.inf, 0.0]),
+                params=target)
+
+
+def _pool_f(z, p):
+    return jnp.sum((z - p) ** 2) + jnp.log(p[0] + 10.0)
+
+
+def _pool(z0, targets, **kwargs):
     from qdz.solver import problem, solve_pool
 
-    def kwargs(target):
-        return dict(eq=lambda z, p: jnp.array([z[0] ** 2 + z[1] ** 2 - 1.0]), lower=jnp.array([-jnp.inf, 0.0]),
-                    params=target)
+    return jax.jit(lambda z0, t: solve_pool(lambda z, p: problem(_pool_f, z, **_pool_kwargs(p)), z0, t, Options(),
+                                            lanes=2, **kwargs))(z0, targets)
 
-    def f(z, p):
-        return jnp.sum((z - p) ** 2) + jnp.log(p[0] + 10.0)
 
-    def one(z0, target):
-        return solve(f, z0, **kwargs(target))
-
-    targets = jnp.array([[2.0, 1.0], [0.3, 0.1], [-1.0, -0.5], [0.0, 3.0], [50.0, -20.0], [jnp.nan, 0.0],
-                         [0.9, 0.2]])
-    z0 = jnp.tile(jnp.array([0.5, 0.5]), (7, 1))
-    pool = jax.jit(lambda z0, t: solve_pool(lambda z, p: problem(f, z, **kwargs(p)), z0, t, Options(), lanes=2))(
-        z0, targets)
-    pairs = jax.jit(jax.vmap(one))
-    for i in range(7):
-        j = (i + 1) % 7  # any partner: lanes do not interact
-        ref = jax.tree.map(lambda a: a[0], pairs(z0[jnp.array([i, j])], targets[jnp.array([i, j])]))
+def _assert_lanes_are_pairs(pool, starts, z0, targets):
+    """Each problem i's result is the one a two-lane vmapped batch gives it from starts[i] (its
+    partner, problem i + 1, is any: lanes do not interact); problem 5 (NaN) alone fails."""
+    pairs = jax.jit(jax.vmap(lambda z, t: solve(_pool_f, z, **_pool_kwargs(t))))
+    for i in range(len(targets)):
+        j = (i + 1) % len(targets)
+        ref = jax.tree.map(lambda a: a[0], pairs(jnp.stack([starts[i], z0[j]]), targets[jnp.array([i, j])]))
         assert int(pool.status[i]) == int(ref.status), f"problem {i}"
         assert int(pool.iterations[i]) == int(ref.iterations), f"problem {i}"
         if int(ref.status) == Status.SUCCESS:
             np.testing.assert_allclose(pool.z[i], ref.z, rtol=0, atol=BATCH_ATOL, err_msg=f"problem {i}")
     assert status_name(pool.status[5]) == "NONFINITE"
-    assert int(np.sum(np.asarray(pool.status) == Status.SUCCESS)) == 6
+    assert int(np.sum(np.asarray(pool.status) == Status.SUCCESS)) == len(targets) - 1
+
+
+def test_pool_equals_the_vmapped_batch_lane_by_lane():
+    """Seven problems on two refilled lanes: each problem's result is the one a two-lane vmapped
+    batch gives it (lanes do not interact); a NaN problem ends NONFINITE in its own slot."""
+    targets = jnp.array([[2.0, 1.0], [0.3, 0.1], [-1.0, -0.5], [0.0, 3.0], [50.0, -20.0], [jnp.nan, 0.0],
+                         [0.9, 0.2]])
+    z0 = jnp.tile(jnp.array([0.5, 0.5]), (7, 1))
+    pool = _pool(z0, targets)
+    _assert_lanes_are_pairs(pool, z0, z0, targets)
     np.testing.assert_allclose(pool.z[0], np.array([2.0, 1.0]) / np.sqrt(5.0), atol=Z_TOL)
 
 
@@ -138,33 +147,13 @@ def test_pool_continuation_starts_each_problem_from_its_first_converged_parent()
     first of them that converged, or from its own z0 when none did; its result is then the one a
     two-lane vmapped batch gives it from that start.  Problem 2 lists 1 (itself 0's child) before
     0, problem 4's parent comes later in the pool (6), problem 3's parent is the NaN problem 5."""
-    from qdz.solver import problem, solve_pool
-
-    def kwargs(target):
-        return dict(eq=lambda z, p: jnp.array([z[0] ** 2 + z[1] ** 2 - 1.0]), lower=jnp.array([-jnp.inf, 0.0]),
-                    params=target)
-
-    def f(z, p):
-        return jnp.sum((z - p) ** 2) + jnp.log(p[0] + 10.0)
-
     targets = jnp.array([[2.0, 1.0], [1.8, 1.1], [2.2, 0.8], [0.0, 3.0], [0.5, 0.4], [jnp.nan, 0.0],
                          [0.6, 0.3]])
     parents = jnp.array([[-1, -1], [0, -1], [1, 0], [5, -1], [6, -1], [-1, -1], [-1, -1]])
     z0 = jnp.tile(jnp.array([0.5, 0.5]), (7, 1))
-    pool = jax.jit(lambda z0, t, par: solve_pool(lambda z, p: problem(f, z, **kwargs(p)), z0, t, Options(), lanes=2,
-                                                 parents=par))(z0, targets, parents)
-    pairs = jax.jit(jax.vmap(lambda z, t: solve(f, z, **kwargs(t))))
+    pool = _pool(z0, targets, parents=parents)
     start = {1: 0, 2: 1, 4: 6}
-    for i in range(7):
-        zi = pool.z[start[i]] if i in start else z0[i]
-        j = (i + 1) % 7
-        ref = jax.tree.map(lambda a: a[0], pairs(jnp.stack([zi, z0[j]]), targets[jnp.array([i, j])]))
-        assert int(pool.status[i]) == int(ref.status), f"problem {i}"
-        assert int(pool.iterations[i]) == int(ref.iterations), f"problem {i}"
-        if int(ref.status) == Status.SUCCESS:
-            np.testing.assert_allclose(pool.z[i], ref.z, rtol=0, atol=BATCH_ATOL, err_msg=f"problem {i}")
-    assert status_name(pool.status[5]) == "NONFINITE"
-    assert int(np.sum(np.asarray(pool.status) == Status.SUCCESS)) == 6
+    _assert_lanes_are_pairs(pool, [pool.z[start[i]] if i in start else z0[i] for i in range(7)], z0, targets)
 
 
 def test_rejected_step_is_halved_and_keeps_the_damping():
