@@ -931,16 +931,19 @@ def solve_pool(build: Callable, z0s, params, options: Options, lanes: int, paren
         at = jnp.minimum(points, n_problems - 1)  # a lane past the end holds the last one, frozen
         return jax.vmap(build)(z_start, jax.tree.map(lambda a: a[at], params))
 
-    def init_lanes(lane_problems, z_start):
-        return jax.vmap(lambda pr, z: init(pr, z, options))(lane_problems, z_start)
+    def start(points, z_start):  # the lanes' problems and initial states
+        lane_problems = build_lanes(points, z_start)
+        return lane_problems, jax.vmap(lambda pr, z: init(pr, z, options))(lane_problems, z_start)
 
     def result_of(lane_problems, states):
         return jax.vmap(lambda pr, s: _result(pr, s, jnp.nan))(lane_problems, states)
 
-    def assign(free, taken, finished, results):
+    def assign(free, points, finished, results):
         """The problems the free lanes take (N for none) and where each starts."""
         conv = finished & results.converged
         parent_conv = has_parent & conv[safe_parents]
+        # Taken: finished, or held by a lane that is not free.
+        taken = finished.at[jnp.where(free, n_problems, points)].set(True, mode="drop")
         may_start = ~taken & jnp.all(~has_parent | finished[safe_parents], axis=1)
         ready = jnp.nonzero(may_start, size=lanes, fill_value=n_problems)[0]
         rank = jnp.cumsum(free) - 1
@@ -949,20 +952,14 @@ def solve_pool(build: Callable, z0s, params, options: Options, lanes: int, paren
         first = jnp.argmax(parent_conv[row], axis=1)  # the first converged parent, if any
         warm = jnp.any(parent_conv[row], axis=1)
         z_start = jnp.where(warm[:, None], results.z[safe_parents[row, first]], z0s[row])
-        taken = taken.at[jnp.where(points < n_problems, points, n_problems)].set(True, mode="drop")
-        return points, z_start, taken
+        return points, z_start
 
-    def blank(shape):
-        return jax.tree.map(lambda a: jnp.zeros((n_problems,) + a.shape[1:], a.dtype), shape)
-
-    lane_shape = jax.eval_shape(build_lanes, jnp.zeros(lanes, jnp.int32), jnp.zeros((lanes,) + z0s.shape[1:], z0s.dtype))
-    results = blank(jax.eval_shape(result_of, lane_shape, jax.eval_shape(init_lanes, lane_shape, jnp.zeros(
-        (lanes,) + z0s.shape[1:], z0s.dtype))))
-    taken = jnp.zeros(n_problems, bool)
+    template = jax.eval_shape(lambda pz: result_of(*start(*pz)),
+                              (jnp.zeros(lanes, jnp.int32), jnp.zeros((lanes,) + z0s.shape[1:], z0s.dtype)))
+    results = jax.tree.map(lambda a: jnp.zeros((n_problems,) + a.shape[1:], a.dtype), template)
     finished = jnp.zeros(n_problems, bool)
-    points, z_start, taken = assign(jnp.ones(lanes, bool), taken, finished, results)
-    lane_problems = build_lanes(points, z_start)
-    states = init_lanes(lane_problems, z_start)
+    points, z_start = assign(jnp.ones(lanes, bool), jnp.full(lanes, n_problems), finished, results)
+    lane_problems, states = start(points, z_start)
 
     def steps(lane_problems, states):
         if lanes == 1:  # one lane: the single solve's step, not a vmapped batch of one
@@ -971,38 +968,37 @@ def solve_pool(build: Callable, z0s, params, options: Options, lanes: int, paren
         return jax.vmap(lambda pr, s: step(pr, s, options))(lane_problems, states)
 
     def body(carry):
-        lane_problems, states, points, taken, finished, results = carry
+        lane_problems, states, points, finished, results = carry
         states = steps(lane_problems, states)
         done = terminate(states) & (points < n_problems)
 
         def harvest(carry):
-            lane_problems, states, points, taken, finished, results = carry
+            lane_problems, states, points, finished, results = carry
             out = result_of(lane_problems, states)
             where = jnp.where(done, points, n_problems)  # out of range: dropped
             results = jax.tree.map(lambda r, o: r.at[where].set(o, mode="drop"), results, out)
             finished = finished.at[where].set(True, mode="drop")
             free = done | (points >= n_problems)
-            new_points, z_start, taken = assign(free, taken, finished, results)
+            new_points, z_start = assign(free, points, finished, results)
             refill = free & (new_points < n_problems)
 
             def refilled(fresh, old):
                 return jnp.where(refill.reshape((-1,) + (1,) * (fresh.ndim - 1)), fresh, old)
 
-            fresh_problems = build_lanes(new_points, z_start)
-            states = jax.tree.map(refilled, init_lanes(fresh_problems, z_start), states)
+            fresh_problems, fresh_states = start(new_points, z_start)
+            states = jax.tree.map(refilled, fresh_states, states)
             # Leaf by leaf: a build may return new (equivalent) function objects, the problem's
             # static part, which therefore stays the first build's.
             lane_problems = jax.tree.unflatten(jax.tree.structure(lane_problems), [
                 refilled(f, o) for f, o in zip(jax.tree.leaves(fresh_problems), jax.tree.leaves(lane_problems))])
             points = jnp.where(free, new_points, points)
-            return lane_problems, states, points, taken, finished, results
+            return lane_problems, states, points, finished, results
 
-        return jax.lax.cond(jnp.any(done), harvest, lambda c: c,
-                            (lane_problems, states, points, taken, finished, results))
+        return jax.lax.cond(jnp.any(done), harvest, lambda c: c, (lane_problems, states, points, finished, results))
 
-    carry = (lane_problems, states, points, taken, finished, results)
+    carry = (lane_problems, states, points, finished, results)
     carry = jax.lax.while_loop(lambda c: jnp.any(c[2] < n_problems), body, carry)
-    return carry[5]
+    return carry[4]
 
 
 def solve_with_history(objective, z0, *, verbose: bool = False, **kwargs) -> tuple[Result, list[dict[str, float]]]:

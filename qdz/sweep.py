@@ -447,18 +447,16 @@ def _neighbour_z(man: dict, lib: Path, point: dict) -> np.ndarray | None:
     return np.load(lib / best["path"] / Z_FILE, allow_pickle=False)
 
 
-def _continuation_start(man: dict, lib: Path, chunk: list[dict], i: int, parents: np.ndarray,
+def _continuation_start(man: dict, lib: Path, position: dict[int, int], i: int, parents: np.ndarray,
                         per_device: int) -> tuple[np.ndarray | None, np.ndarray]:
-    """Where point ``chunk[i]`` of a continuation starts: (z from the library, or None) and its
-    parents in the pool (positions in the batch, -1 padded).  With every grid parent solved in an
-    earlier batch (or on another device), the first of them that converged (else None: the guess);
-    otherwise its grid parents in this batch on the same device (positions within ``i``'s block
-    of ``per_device``)."""
+    """Where the point at position ``i`` of a continuation's batch starts (``position``: each of
+    the batch's point indices to its position): (z from the library, or None) and its parents in
+    the pool (-1 padded).  With every grid parent solved in an earlier batch (or on another
+    device), the first of them that converged (else None: the guess); otherwise its grid parents
+    in this batch on the same device (positions within ``i``'s block of ``per_device``)."""
     by_index = man["points"]
     grid = [int(j) for j in parents if j >= 0]
-    block = i // per_device
-    where = {p["index"]: b % per_device for b, p in enumerate(chunk) if b // per_device == block}
-    local = [where[j] for j in grid if j in where]
+    local = [position[j] % per_device for j in grid if j in position and position[j] // per_device == i // per_device]
     if local:
         return None, np.array(local + [-1] * (len(parents) - len(local)))
     for j in grid:  # the parents are solved (or on another device): the first converged one
@@ -579,10 +577,11 @@ def run_sweep(cfg: SweepConfig, lib: str | os.PathLike, *, batch_size: int | Non
         z0s = []
         parents = np.full((B, grid_parents.shape[1] if continuation else 1), -1, np.int32)
         with jax.default_device(host):
+            position = {p["index"]: b for b, p in enumerate(chunk)}
             for i, (p, s) in enumerate(zip(chunk, specs)):
                 z = _neighbour_z(man, lib, p) if cfg.warm_start == "neighbour" else None
                 if continuation:
-                    z, parents[i] = _continuation_start(man, lib, chunk, i, grid_parents[p["index"]], B // n_dev)
+                    z, parents[i] = _continuation_start(man, lib, position, i, grid_parents[p["index"]], B // n_dev)
                 if z is None:
                     z = nlp.layout.ravel(initial_guess(nlp, s.params(), s.standing_height))
                 z0s.append(np.asarray(z, float))
