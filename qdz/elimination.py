@@ -138,36 +138,52 @@ class Elimination:
             P = Q
         return cls(levels, P.shape[0], n)
 
-    def solve(self, A, b, dense_solve: Callable):
-        """A^-1 b for A (n, n) SPD with nonzeros inside the plan's pattern, b (n,).
-        ``dense_solve(M, rhs)`` solves one SPD system (rhs a vector or a matrix); it is called on
-        each small block, one after another (``lax.map``), and on the remainder.  NaN where A is
-        not positive definite, as a Cholesky gives."""
-        return self._solve(0, A, b, dense_solve)
+    def solve(self, A, b, dense_factor: Callable, dense_solve: Callable):
+        """A^-1 b for A (n, n) SPD with nonzeros inside the plan's pattern, b (n,): :meth:`factor`,
+        then :meth:`solve_factored`.  NaN where A is not positive definite, as a Cholesky gives."""
+        return self.solve_factored(self.factor(A, dense_factor, dense_solve), b, dense_solve)
 
-    def _solve(self, i, M, v, dense_solve):
-        if i == len(self.levels):
-            return dense_solve(M, v)
-        lv = self.levels[i]
-        E, em, N, nm = lv.blocks, lv.bmask, lv.neighbours, lv.nmask
-        eye = jnp.eye(E.shape[1], dtype=M.dtype)
-        Ab = jnp.where(em[:, :, None] & em[:, None, :], M[E[:, :, None], E[:, None, :]], eye)
-        Bb = jnp.where(em[:, :, None] & nm[:, None, :], M[E[:, :, None], N[:, None, :]], 0.0)
-        vb = jnp.where(em, v[E], 0.0)
-        rhs = jnp.concatenate([Bb, vb[:, :, None]], axis=2)
-        X = jax.lax.map(lambda ar: dense_solve(*ar), (Ab, rhs))  # (nb, e, m + 1): A_b^-1 [B_b, v_b]
-        S = jnp.matmul(jnp.swapaxes(Bb, 1, 2), X)  # (nb, m, m + 1): B_b^T A_b^-1 [B_b, v_b]
-        X, S = _barrier((X, S))
-        keep = lv.keep
-        nn = lv.next_neighbours
-        M2 = M[keep[:, None], keep[None, :]].at[nn[:, :, None], nn[:, None, :]].add(-S[:, :, :-1], mode="drop")
-        v2 = v[keep].at[nn].add(-S[:, :, -1], mode="drop")
-        M2, v2 = _barrier((M2, v2))
-        x2 = _barrier(self._solve(i + 1, M2, v2, dense_solve))
-        xn = jnp.where(nm, jnp.concatenate([x2, jnp.zeros(1, x2.dtype)])[nn], 0.0)
-        xe = X[:, :, -1] - jnp.einsum("bem,bm->be", X[:, :, :-1], xn)
-        x = jnp.zeros(lv.size + 1, x2.dtype).at[keep].set(x2)
-        return x.at[lv.block_targets].set(xe)[:-1]
+    def factor(self, A, dense_factor: Callable, dense_solve: Callable):
+        """The factorization of A (n, n) SPD with nonzeros inside the plan's pattern, for
+        :meth:`solve_factored`: per level the blocks' factors, B_b and A_b^-1 B_b, and the
+        remainder's factor (a list of arrays).  ``dense_factor(M)`` factorizes one dense SPD
+        matrix (its Cholesky factor) and ``dense_solve(L, rhs)`` solves with it (rhs a vector or a
+        matrix); both are called on each small block, one after another (``lax.map``), and on the
+        remainder."""
+        factors = []
+        M = A
+        for lv in self.levels:
+            E, em, N, nm = lv.blocks, lv.bmask, lv.neighbours, lv.nmask
+            eye = jnp.eye(E.shape[1], dtype=M.dtype)
+            Ab = jnp.where(em[:, :, None] & em[:, None, :], M[E[:, :, None], E[:, None, :]], eye)
+            Bb = jnp.where(em[:, :, None] & nm[:, None, :], M[E[:, :, None], N[:, None, :]], 0.0)
+            Lb = jax.lax.map(dense_factor, Ab)
+            X = jax.lax.map(lambda lb: dense_solve(*lb), (Lb, Bb))  # (nb, e, m): A_b^-1 B_b
+            S = jnp.matmul(jnp.swapaxes(Bb, 1, 2), X)  # (nb, m, m): B_b^T A_b^-1 B_b
+            Lb, X, S = _barrier((Lb, X, S))
+            keep, nn = lv.keep, lv.next_neighbours
+            M = _barrier(M[keep[:, None], keep[None, :]].at[nn[:, :, None], nn[:, None, :]].add(-S, mode="drop"))
+            factors.append((Lb, Bb, X))
+        return factors + [dense_factor(M)]
+
+    def solve_factored(self, factors, b, dense_solve: Callable):
+        """A^-1 b from :meth:`factor`'s result, b (n,): block forward elimination level by level,
+        the remainder's solve, then back substitution.  Costs a few small triangular solves, no
+        factorization."""
+        ys = []
+        v = b
+        for lv, (Lb, Bb, _) in zip(self.levels, factors[:-1]):
+            vb = jnp.where(lv.bmask, v[lv.blocks], 0.0)
+            yb = jax.lax.map(lambda lb: dense_solve(*lb), (Lb, vb))  # (nb, e): A_b^-1 v_b
+            v = _barrier(v[lv.keep].at[lv.next_neighbours].add(-jnp.einsum("bem,be->bm", Bb, yb), mode="drop"))
+            ys.append(yb)
+        x = dense_solve(factors[-1], v)
+        for lv, (_, _, X), yb in zip(reversed(self.levels), reversed(factors[:-1]), reversed(ys)):
+            nn, nm = lv.next_neighbours, lv.nmask
+            xn = jnp.where(nm, jnp.concatenate([x, jnp.zeros(1, x.dtype)])[nn], 0.0)
+            xe = yb - jnp.einsum("bem,bm->be", X, xn)
+            x = _barrier(jnp.zeros(lv.size + 1, x.dtype).at[lv.keep].set(x).at[lv.block_targets].set(xe)[:-1])
+        return x
 
 
 def _barrier(x):

@@ -42,6 +42,18 @@ Algorithm (Powell–Hestenes–Rockafellar augmented Lagrangian around Levenberg
   a 5.5 ms factorization.  The inner solve ends when ||grad Phi||_inf <=
   omega_k, after ``max_inner`` steps, or when delta exceeds ``delta_max`` (no acceptable step);
   an iteration that ends it this way (known from the linearization) solves no LM system.
+* Geodesic acceleration (``geodesic``; Transtrum & Sethna, "Improvements to the
+  Levenberg-Marquardt algorithm for nonlinear least-squares minimization", 2012): in a narrow
+  curved valley of Phi an LM step v is accurate only over a short distance, because the residual
+  R bends along it (on the gait NLP the steps are then accepted undamped and still converge
+  linearly; the constraints' exact curvature does not change that: BENCHMARKS.md, session 12).
+  The acceleration a = -(H + delta D)^-1 J_R^T R''(v, v), with R''(v, v) the second directional
+  derivative of R along v (two forward-mode passes through r, c and the active g; the bounds are
+  linear), is the next term of the path R follows; the step is v + a / 2, solved with v's
+  factorization, and its halvings follow the parabola t v + t^2 a / 2.  a is used only when
+  2 ||a|| <= ``geodesic_alpha`` ||v|| in the damping's norm (else the plain step v), and the
+  acceptance ratio rho compares with the quadratic model's decrease at the step taken.  For a
+  scalar objective only the constraints' part of R is accelerated.
 * Feasibility phase (``feasibility_first``): the iterations start on the constraints alone (the
   objective weighted 0) until the iterate is feasible or ``max_feasibility`` LM iterations have
   passed; the augmented Lagrangian then starts there, with the least-squares multipliers of
@@ -76,6 +88,7 @@ tolerances and all problem data are traced, so a sweep over them compiles once.
 from __future__ import annotations
 
 import enum
+import functools
 import time
 from typing import Any, Callable
 
@@ -130,7 +143,10 @@ class Options:
       max_outer: cap on outer iterations (static).
       max_tries: cap on damping increases within one iteration (static).
       backtrack: halvings of a rejected step tried before the damping grows (static; 0: none).
+      geodesic_alpha: the largest 2 ||a|| / ||v|| (in the damping's norm) at which a geodesic
+        acceleration a is used (Transtrum & Sethna's 0.75; see the module docstring).
       curvature: 'gauss-newton' or 'exact' (static; see the module docstring).
+      geodesic: add the geodesic acceleration to each LM step (static; module docstring).
     """
 
     tol_violation: float = 1e-8
@@ -152,8 +168,10 @@ class Options:
     max_outer: int = struct.field(pytree_node=False, default=40)
     max_tries: int = struct.field(pytree_node=False, default=8)
     backtrack: int = struct.field(pytree_node=False, default=0)
+    geodesic_alpha: float = 0.75
     curvature: str = struct.field(pytree_node=False, default="gauss-newton")
     feasibility_first: bool = struct.field(pytree_node=False, default=True)
+    geodesic: bool = struct.field(pytree_node=False, default=False)
 
 
 @struct.dataclass
@@ -294,9 +312,19 @@ class JacobianStructure:
     def solve(self, A, b):
         """A^-1 b for an SPD A with its nonzeros inside :meth:`pattern` (NaN where A is not
         positive definite): block elimination when planned, else a dense Cholesky."""
+        return self.solve_factored(self.factor(A), b)
+
+    def factor(self, A):
+        """A's factorization for :meth:`solve_factored` (block elimination when planned)."""
         if self.elimination is None:
-            return cholesky_solve(A, b)
-        return self.elimination.solve(A, b, cholesky_solve)
+            return cholesky_factor(A)
+        return self.elimination.factor(A, cholesky_factor, cholesky_solve_factored)
+
+    def solve_factored(self, F, b):
+        """A^-1 b from :meth:`factor`'s F: no factorization, a few triangular solves."""
+        if self.elimination is None:
+            return cholesky_solve_factored(F, b)
+        return self.elimination.solve_factored(F, b, cholesky_solve_factored)
 
     @staticmethod
     def _pack(groups):
@@ -399,9 +427,19 @@ class _Problem:
     def solve(self, A, b):
         """A^-1 b for the SPD systems of the step and the certificate (see
         :meth:`JacobianStructure.solve`)."""
+        return self.solve_factored(self.factor(A), b)
+
+    def factor(self, A):
+        """A's factorization (block elimination when the structure has a plan, else Cholesky)."""
         if self.structure is not None and self.residual is not None:
-            return self.structure.solve(A, b)
-        return cholesky_solve(A, b)
+            return self.structure.factor(A)
+        return cholesky_factor(A)
+
+    def solve_factored(self, F, b):
+        """A^-1 b from :meth:`factor`'s F."""
+        if self.structure is not None and self.residual is not None:
+            return self.structure.solve_factored(F, b)
+        return cholesky_solve_factored(F, b)
 
     def jac(self, fn_jac, fn, z):
         return fn_jac(z, self.params) if fn_jac is not None else jax.jacfwd(fn)(z)
@@ -419,6 +457,22 @@ class _Problem:
     def merit(self, z, lam, nu, mu, mask, wf=1.0):
         c, g = self.cg(z)
         return _merit(wf * self.f(z), c, g, lam, nu, mu, mask)
+
+    def second_directional(self, z, v):
+        """(r'', c'', g_ineq'') along v: d^2/dt^2 of the residual (None for a scalar objective),
+        the equalities and the inequalities at z + t v, t = 0 (forward over forward mode)."""
+        def pieces(x):
+            if self.constraints is not None:
+                c, gi = self.constraints(x, self.params)
+            else:
+                c, gi = self.c(x), self._ineq(x)
+            r = self.residual(x, self.params) if self.residual is not None else None
+            return r, c, gi
+
+        def tangent(x):
+            return jax.jvp(pieces, (x,), (v,))[1]
+
+        return jax.jvp(tangent, (z,), (v,))[1]
 
     def constraint_curvature(self, z, w_eq, w_ineq):
         """Hessian of w_eq . c(z) + w_ineq . g_ineq(z) (the bounds are linear)."""
@@ -521,6 +575,7 @@ class _Problem:
             stationarity = jnp.minimum(stationarity, cert)
         merit = _merit(wf * f, c, g, lam, nu, mu, mask)
         return dict(f=f, c=c, g=g, grad=grad, H=H, viol=viol, finite=finite, merit=merit,
+                    Jc=Jc, Jgi=Jgi, Jr=Jr if self.residual is not None else None, act_i=act_i,
                     stationarity=stationarity, merit_gradient=jnp.max(jnp.abs(grad), initial=0.0),
                     lam_new=lam_new, nu_new=jnp.maximum(0.0, nu + mu * g) * mask, ls_lam=ls_lam, ls_nu=ls_nu)
 
@@ -542,36 +597,45 @@ ACTIVE_FACTOR = 100.0
 PAIR_TOL = 1e-10
 
 
-def _cholesky_solve(A, b):
-    L, _ = jax.scipy.linalg.cho_factor(A, lower=True)
+def _lanewise_on_cpu(fn):
+    """``fn`` under ``vmap``: on the CPU the lanes one after another (``lax.map``), on other back
+    ends one batched call.  The reason: jaxlib's batched CPU LAPACK kernels split the batch over
+    XLA's intra-op thread pool and wait for the parts from a pool thread; when two of them run at
+    once (the solver's LM step and its multiplier estimate are independent) every pool thread can
+    end up waiting, and on a 2-core machine the vmapped gait solve then hangs for good (all
+    threads parked in ``jax::ParallelBatchMap``, seen with gdb; jax 0.10.2).  A per-lane call does
+    not use the pool."""
+    wrapped = jax.custom_batching.custom_vmap(fn)
+
+    @wrapped.def_vmap
+    def _vmap(axis_size, in_batched, *args):
+        args = [a if batched else jnp.broadcast_to(a, (axis_size,) + a.shape) for a, batched in zip(args, in_batched)]
+
+        def one_by_one(*args):
+            return jax.lax.map(lambda a: fn(*a), args)
+
+        return jax.lax.platform_dependent(*args, cpu=one_by_one, default=jax.vmap(fn)), True
+
+    return functools.wraps(fn)(wrapped)
+
+
+@_lanewise_on_cpu
+def cholesky_factor(A):
+    """The lower Cholesky factor of a symmetric positive definite A (n, n) (NaN where A is not
+    positive definite); per lane on the CPU under ``vmap`` (:func:`_lanewise_on_cpu`)."""
+    return jax.scipy.linalg.cho_factor(A, lower=True)[0]
+
+
+@_lanewise_on_cpu
+def cholesky_solve_factored(L, b):
+    """A^-1 b from A's lower Cholesky factor L (:func:`cholesky_factor`), b (n,) or (n, k)."""
     return jax.scipy.linalg.cho_solve((L, True), b)
 
 
-@jax.custom_batching.custom_vmap
 def cholesky_solve(A, b):
-    """A^-1 b for a symmetric positive definite A (n, n), b (n,), by Cholesky (NaN where A is
-    not positive definite).
-
-    Under ``vmap`` on the CPU the lanes are factorised one after another (``lax.map``); on other
-    back ends in one batched call.  The reason: jaxlib's batched CPU LAPACK kernels split the
-    batch over XLA's intra-op thread pool and wait for the parts from a pool thread; when two of
-    them run at once (the solver's LM step and its multiplier estimate are independent) every
-    pool thread can end up waiting, and on a 2-core machine the vmapped gait solve then hangs
-    for good (all threads parked in ``jax::ParallelBatchMap``, seen with gdb; jax 0.10.2).  A
-    per-lane factorisation does not use the pool."""
-    return _cholesky_solve(A, b)
-
-
-@cholesky_solve.def_vmap
-def _cholesky_solve_vmap(axis_size, in_batched, A, b):
-    A = A if in_batched[0] else jnp.broadcast_to(A, (axis_size,) + A.shape)
-    b = b if in_batched[1] else jnp.broadcast_to(b, (axis_size,) + b.shape)
-
-    def one_by_one(A, b):
-        return jax.lax.map(lambda ab: _cholesky_solve(*ab), (A, b))
-
-    out = jax.lax.platform_dependent(A, b, cpu=one_by_one, default=jax.vmap(_cholesky_solve))
-    return out, True
+    """A^-1 b for a symmetric positive definite A (n, n), b (n,) or (n, k), by Cholesky (NaN where A
+    is not positive definite)."""
+    return cholesky_solve_factored(cholesky_factor(A), b)
 
 
 def kkt_certificate(grad_f, Jc, Jgi, gi, z, lower, upper, act_tol):
@@ -692,29 +756,48 @@ def step(problem: _Problem, state: State, options: Options) -> State:
     alphas = 0.5 ** jnp.arange(options.backtrack + 1, dtype=s.z.dtype)
 
     def attempt(delta):
-        dz = -problem.solve(H + delta * jnp.diag(scale), grad)
-        factor_ok = jnp.all(jnp.isfinite(dz))
-        dz = jnp.where(factor_ok, dz, 0.0)
-        gdz, dHd = grad @ dz, dz @ H @ dz
+        F = problem.factor(H + delta * jnp.diag(scale))
+        v = -problem.solve_factored(F, grad)
+        factor_ok = jnp.all(jnp.isfinite(v))
+        v = jnp.where(factor_ok, v, 0.0)
+        gv, vHv = grad @ v, v @ H @ v
+        if options.geodesic:
+            # Geodesic acceleration: the step t v + t^2 / 2 a follows the merit's residual R along
+            # its second directional derivative, a = -A^-1 J_R^T R''(v, v) (module docstring).
+            r2, c2, g2 = problem.second_directional(s.z, v)
+            rhs = s.mu * (lin["Jc"].T @ c2 + lin["Jgi"].T @ (lin["act_i"] * g2))
+            if r2 is not None:
+                rhs = rhs + wf * (lin["Jr"].T @ r2)
+            a = -problem.solve_factored(F, rhs)  # the same factorization
+            norm_v = jnp.sqrt(jnp.sum(scale * v * v))
+            use = jnp.all(jnp.isfinite(a)) & (2.0 * jnp.sqrt(jnp.sum(scale * a * a)) <= options.geodesic_alpha * norm_v)
+            a = jnp.where(use, a, 0.0)
+            ga, vHa, aHa = grad @ a, (H @ v) @ a, a @ H @ a
+        else:
+            a = jnp.zeros_like(v)
+            ga = vHa = aHa = jnp.zeros_like(gv)
 
-        def trial(a):  # rho and acceptance of the step a dz
-            merit_trial = problem.merit(s.z + a * dz, s.lam, s.nu, s.mu, mask, wf)
-            predicted = -(a * gdz + 0.5 * a ** 2 * dHd)
+        def trial(t):  # rho and acceptance of the step t v + t^2 / 2 a
+            dz = t * v + 0.5 * t ** 2 * a
+            merit_trial = problem.merit(s.z + dz, s.lam, s.nu, s.mu, mask, wf)
+            # The quadratic model's decrease at dz: -(grad . dz + dz^T H dz / 2).
+            predicted = -(t * gv + 0.5 * t ** 2 * ga
+                          + 0.5 * (t ** 2 * vHv + t ** 3 * vHa + 0.25 * t ** 4 * aHa))
             rho = (lin["merit"] - merit_trial) / jnp.where(predicted > 0, predicted, jnp.inf)
             return rho, factor_ok & jnp.isfinite(merit_trial) & (predicted > 0) & (rho > 1e-4)
 
         rho, ok = trial(alphas[0])
         if options.backtrack == 0:
-            return dz, rho, ok, factor_ok, jnp.asarray(True)
+            return v + 0.5 * a, rho, ok, factor_ok, jnp.asarray(True)
 
-        def halvings():  # along the same direction: merit evaluations, no new factorization
+        def halvings():  # along the same path: merit evaluations, no new factorization
             rhos, oks = jax.vmap(trial)(alphas[1:])
             k = jnp.argmax(oks)  # the longest acceptable one
             return alphas[1:][k], rhos[k], oks[k]
 
         # Under vmap only the lanes whose full step failed evaluate the halvings (qdz.lanes).
-        alpha, rho, ok = lane_cond(~ok & factor_ok, lambda _: halvings(), lambda _: (alphas[0], rho, ok), None)
-        return alpha * dz, rho, ok, factor_ok, alpha == 1.0
+        t, rho, ok = lane_cond(~ok & factor_ok, lambda _: halvings(), lambda _: (alphas[0], rho, ok), None)
+        return t * v + 0.5 * t ** 2 * a, rho, ok, factor_ok, t == 1.0
 
     def retry(carry):
         tries, delta, factor, _, _, _, _, _ = carry

@@ -80,8 +80,12 @@ _OPTIONAL = {"name", "description", "formulation", "nodes", "frequency", "period
 #: raising the damping, and let the damping fall 100x (not 3x) after a step its model predicted
 #: well.  Over a 4 x 4 frequency x clearance grid and the paper's gaits 1-4 (20 solves, one process):
 #: median 296 -> 182 iterations, 444 -> 252 factorizations, all converged (BENCHMARKS.md, session 8).
+#: ``geodesic``: LM steps with geodesic acceleration (:mod:`qdz.solver`).  The same 21 solves
+#: (gaits 1-4, the amble, the 4 x 4 grid), interleaved in one process: median 170 -> 111
+#: iterations (the slowest 337 -> 204), 23.3 -> 30.4 ms an iteration, the median solve 1.11x
+#: faster, 20 of 21 converged either way (the amble neither; BENCHMARKS.md, session 12).
 GAIT_SOLVER_DEFAULTS = {"tol_stationarity": 1e-4, "tol_violation": 1e-6, "max_feasibility": 10,
-                        "backtrack": 3, "delta_shrink": 0.01}
+                        "backtrack": 3, "delta_shrink": 0.01, "geodesic": True}
 #: Options fields a spec may set, with their types.
 _SOLVER_FIELDS = {f.name: f.type for f in dataclasses.fields(Options)}
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from qdz.elimination import Elimination
-from qdz.solver import JacobianStructure, cholesky_solve
+from qdz.solver import JacobianStructure, cholesky_factor, cholesky_solve, cholesky_solve_factored
 
 #: Backward error of a Cholesky solve in any order: ||A x - b|| <= c n eps ||A|| ||x|| with c a
 #: small constant; c = 10.  Measured here: 5e-4 to 7e-4 n eps for the elimination, 2e-4 to 4e-4
@@ -78,7 +78,7 @@ def test_elimination_solves_like_a_dense_cholesky(ridge):
     A = _spd_with_pattern(st, rng, ridge)
     b = rng.standard_normal(n)
     plan = _plan(st)
-    x = np.asarray(jax.jit(lambda A, b: plan.solve(A, b, cholesky_solve))(jnp.asarray(A), jnp.asarray(b)))
+    x = np.asarray(jax.jit(lambda A, b: plan.solve(A, b, cholesky_factor, cholesky_solve_factored))(jnp.asarray(A), jnp.asarray(b)))
     x_dense = np.asarray(jax.jit(cholesky_solve)(jnp.asarray(A), jnp.asarray(b)))
     assert _backward_error(A, x, b) <= BACKWARD_C
     assert _backward_error(A, x_dense, b) <= BACKWARD_C
@@ -96,7 +96,7 @@ def test_elimination_under_vmap_and_not_positive_definite():
     plan = _plan(st)
 
     def solve(A, b):
-        return plan.solve(A, b, cholesky_solve)
+        return plan.solve(A, b, cholesky_factor, cholesky_solve_factored)
 
     one = np.asarray(jax.jit(solve)(A, b))
     bad = A.copy()
@@ -127,3 +127,28 @@ def test_structure_solves_by_its_plan():
     b = rng.standard_normal(n)
     x = np.asarray(jax.jit(st.solve)(A, b))
     assert _backward_error(A, x, b) <= BACKWARD_C
+
+
+@pytest.mark.parametrize("planned", [True, False])
+def test_one_factorization_solves_several_right_hand_sides(planned):
+    """JacobianStructure.factor once, then solve_factored for each of two right-hand sides (what
+    the LM step does for its step and its geodesic acceleration): each equal to its own solve to
+    rounding (the same arithmetic), under vmap too, planned (block elimination) or dense."""
+    st, n = _banded_arrow()
+    st.elimination = _plan(st) if planned else None
+    rng = np.random.default_rng(4)
+    A = _spd_with_pattern(st, rng, 1e-3)
+    B = rng.standard_normal((2, n))
+
+    def twice(A, b1, b2):
+        F = st.factor(A)
+        return st.solve_factored(F, b1), st.solve_factored(F, b2)
+
+    x1, x2 = (np.asarray(x) for x in jax.jit(twice)(A, B[0], B[1]))
+    for x, b in ((x1, B[0]), (x2, B[1])):
+        assert _backward_error(A, x, b) <= BACKWARD_C
+        np.testing.assert_allclose(x, np.asarray(jax.jit(st.solve)(A, b)), rtol=0, atol=0)
+    X1, X2 = (np.asarray(x) for x in jax.jit(jax.vmap(twice))(np.stack([A, 2 * A]), B, B[::-1]))
+    bound = BACKWARD_C * n * np.finfo(float).eps * np.linalg.cond(A)
+    np.testing.assert_allclose(X1[0], x1, rtol=0, atol=bound * np.max(np.abs(x1)))
+    np.testing.assert_allclose(2 * X2[1], x1, rtol=0, atol=bound * np.max(np.abs(x1)))

@@ -21,7 +21,8 @@ OPTS = Options()
 KNOWN_OPTS = Options(tol_stationarity=1e-7)
 #: The same with the gait specs' LM rule (step halving, fast damping decrease): the optima must not
 #: depend on how the inner solve gets there.
-LM_RULES = {"nielsen": KNOWN_OPTS, "backtracking": KNOWN_OPTS.replace(backtrack=3, delta_shrink=0.01)}
+LM_RULES = {"nielsen": KNOWN_OPTS, "backtracking": KNOWN_OPTS.replace(backtrack=3, delta_shrink=0.01),
+            "geodesic": KNOWN_OPTS.replace(backtrack=3, delta_shrink=0.01, geodesic=True)}
 #: A lane solved inside a vmapped batch against the same problem alone: the same iterations (checked
 #: exactly), but batched kernels may round differently.  The last steps are limited by the
 #: tolerances (the iterate is accurate to ~Z_TOL, a few 1e-7 off the optimum in the last lane) and a
@@ -71,7 +72,8 @@ def _solve(name, mode, options=KNOWN_OPTS):
 @pytest.mark.parametrize("name", list(PROBLEMS))
 # The backtracking rule under jit and vmap only: eager mode repeats jit's arithmetic, slowly.
 @pytest.mark.parametrize("mode, rule", [("eager", "nielsen"), ("jit", "nielsen"), ("vmap", "nielsen"),
-                                        ("jit", "backtracking"), ("vmap", "backtracking")])
+                                        ("jit", "backtracking"), ("vmap", "backtracking"),
+                                        ("jit", "geodesic"), ("vmap", "geodesic")])
 def test_known_optima(name, mode, rule):
     res = _solve(name, mode, LM_RULES[rule])
     assert res.status_name() == "SUCCESS", f"{name}: {res.status_name()}"
@@ -177,6 +179,60 @@ def test_rejected_step_is_halved_and_keeps_the_damping():
         else:
             assert int(s1.factorizations) > 1 and float(s1.delta) > opts.delta0
             assert abs(np.arctan(float(s1.z[0]))) < np.arctan(2.0)
+
+
+def _rosenbrock_residual(z, p):
+    return jnp.array([1 - z[0], 10 * (z[1] - z[0] ** 2)])
+
+
+@pytest.mark.parametrize("z0, accelerated", [([2.0, 2.0], True), ([0.5, 0.0], False)])
+def test_geodesic_step_is_velocity_plus_half_the_acceleration(z0, accelerated):
+    """Rosenbrock's residual r = (1 - x, 10 (y - x^2)), one LM step with geodesic acceleration,
+    against the formulas by hand: v = -A^-1 J^T r, a = -A^-1 J^T r''(v, v) with r''(v, v) =
+    (0, -20 v_x^2), A = J^T J + delta0 D.  From (2, 2) 2 ||a||_D / ||v||_D is 0.31 and the step
+    is v + a / 2; from (0.5, 0) it is 0.76, above geodesic_alpha 0.75, and the step is v alone."""
+    from qdz.solver import init, problem, step
+
+    z0 = jnp.asarray(z0)
+    prob = problem(None, z0, residual=_rosenbrock_residual)
+    opts = Options(feasibility_first=False, geodesic=True)
+    s1 = jax.jit(lambda s: step(prob, s, opts))(init(prob, z0, opts))
+    z = np.asarray(z0)
+    J = np.array([[-1.0, 0.0], [-20 * z[0], 10.0]])
+    H = J.T @ J
+    D = np.maximum(np.diag(H), 1.0)  # the damping's scale, typical size 1
+    A = H + opts.delta0 * np.diag(D)
+    v = -np.linalg.solve(A, J.T @ np.asarray(_rosenbrock_residual(z0, None)))
+    a = -np.linalg.solve(A, J.T @ np.array([0.0, -20 * v[0] ** 2]))
+    ratio = 2 * np.sqrt(np.sum(D * a * a) / np.sum(D * v * v))
+    assert (ratio <= opts.geodesic_alpha) == accelerated
+    expected = z + v + 0.5 * a if accelerated else z + v
+    assert int(s1.factorizations) == 1 and int(s1.iterations) == 1  # accepted at the first try
+    # Two 2 x 2 solves in float64 against LAPACK's: rounding of order eps * cond(A) (~1e3 here).
+    np.testing.assert_allclose(np.asarray(s1.z), expected, rtol=1e-12)
+
+
+def test_second_directional_derivative_against_finite_differences():
+    """_Problem.second_directional (forward over forward mode) against a central second
+    difference of r, c and g along v, h = 1e-4: truncation ~h^2 |f^(4)| and rounding
+    ~eps |f| / h^2, both below 1e-7 for these smooth functions of size ~1; checked to 1e-6."""
+    from qdz.solver import problem
+
+    z0 = jnp.array([0.3, -0.7, 1.1])
+    v = jnp.array([0.5, 1.0, -2.0])
+    prob = problem(None, z0, residual=lambda z, p: jnp.array([jnp.sin(z[0] * z[1]), z[2] ** 3]),
+                   eq=lambda z, p: jnp.array([jnp.exp(z[0]) * z[2] - 1.0]),
+                   ineq=lambda z, p: jnp.array([z @ z - 4.0, z[0] * z[1] * z[2]]))
+    r2, c2, g2 = prob.second_directional(z0, v)
+
+    def pieces(t):
+        z = z0 + t * v
+        return np.concatenate([np.asarray(prob.residual(z, None)), np.asarray(prob.c(z)),
+                               np.asarray(prob._ineq(z))])
+
+    h = 1e-4
+    fd = (pieces(h) - 2 * pieces(0.0) + pieces(-h)) / h ** 2
+    np.testing.assert_allclose(np.concatenate([r2, c2, g2]), fd, rtol=0, atol=1e-6)
 
 
 def test_infeasible_problem_ends_infeasible():
