@@ -83,9 +83,11 @@ _OPTIONAL = {"name", "description", "formulation", "nodes", "frequency", "period
 #: ``geodesic``: LM steps with geodesic acceleration (:mod:`qdz.solver`).  The same 21 solves
 #: (gaits 1-4, the amble, the 4 x 4 grid), interleaved in one process: median 170 -> 111
 #: iterations (the slowest 337 -> 204), 23.3 -> 30.4 ms an iteration, the median solve 1.11x
-#: faster, 20 of 21 converged either way (the amble neither; BENCHMARKS.md, session 12).
+#: faster, 20 of 21 converged either way (the amble neither; BENCHMARKS.md, session 12).  Not on by
+#: default yet: with it the vmapped batch program's XLA CPU compile crashed (segfault) in CI's
+#: test_vmapped_lanes_follow_the_mapped_ones; a spec may set ``solver: {geodesic: true}``.
 GAIT_SOLVER_DEFAULTS = {"tol_stationarity": 1e-4, "tol_violation": 1e-6, "max_feasibility": 10,
-                        "backtrack": 3, "delta_shrink": 0.01, "geodesic": True}
+                        "backtrack": 3, "delta_shrink": 0.01}
 #: Options fields a spec may set, with their types.
 _SOLVER_FIELDS = {f.name: f.type for f in dataclasses.fields(Options)}
 
@@ -256,7 +258,9 @@ def _solver_options(path, section) -> tuple[tuple[str, Any], ...]:
     out = []
     for key, value in section.items():
         default = getattr(Options(), key)
-        if isinstance(default, int):
+        if isinstance(default, bool):  # before int: a bool is an int
+            expect(path, f"solver.{key}", value, bool, "true or false")
+        elif isinstance(default, int):
             value = _integer(path, f"solver.{key}", value)
             if value < 1:
                 raise InputError(path, f"solver.{key}", value, "must be at least 1")

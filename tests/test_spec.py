@@ -45,6 +45,8 @@ def test_defaults_and_ranges(tmp_path):
     assert (spec.period_min, spec.period_max, spec.clearance_min, spec.clearance_max) == (0.3, 0.5, 0.05, 0.2)
     assert spec.options().max_iter == 50 and spec.options().tol_violation == 1e-9
     assert spec.options().tol_stationarity == 1e-4  # the gait default under the file's overrides
+    assert not spec.options().geodesic
+    assert load_spec(_spec(tmp_path, "solver: {geodesic: true}\n")).options().geodesic
     assert spec.standing_height is None and load_spec(_spec(tmp_path, "standing_height: 0.6\n")).standing_height == 0.6
     p = spec.params()
     assert float(p.period_max) == 0.5 and float(p.speed) == 0.2
@@ -63,6 +65,7 @@ def test_defaults_and_ranges(tmp_path):
     ("standing_height: 0\n", BASE, "standing_height", "positive"),
     ("solver: {max_iters: 5}\n", BASE, "solver.max_iters", "unknown key"),
     ("solver: {max_iter: 0}\n", BASE, "solver.max_iter", "at least 1"),
+    ("solver: {geodesic: 1}\n", BASE, "solver.geodesic", "true or false"),
     ("speed: .nan\n", BASE, "speed", "finite"),
     ("", "robot: {robot}\nclearance: -0.1\nfrequency: 2\n", "clearance", "negative"),
     ("", "robot: {robot}\nclearance: {{min: 0.2, max: 0.1}}\nfrequency: 2\n", "clearance.min", "greater"),
