@@ -411,11 +411,14 @@ class _Problem:
 
     def cg(self, z):
         """(c, g): equalities and the inequalities followed by the bounds."""
-        if self.constraints is not None:
-            c, gi = self.constraints(z, self.params)
-        else:
-            c, gi = self.c(z), self._ineq(z)
+        c, gi = self._c_gi(z)
         return c, jnp.concatenate([gi, self.bound_g(z)])
+
+    def _c_gi(self, z):
+        """(c, g_ineq): the equalities and the inequalities without the bounds."""
+        if self.constraints is not None:
+            return self.constraints(z, self.params)
+        return self.c(z), self._ineq(z)
 
     def g(self, z):
         return self.cg(z)[1]
@@ -462,12 +465,8 @@ class _Problem:
         """(r'', c'', g_ineq'') along v: d^2/dt^2 of the residual (None for a scalar objective),
         the equalities and the inequalities at z + t v, t = 0 (forward over forward mode)."""
         def pieces(x):
-            if self.constraints is not None:
-                c, gi = self.constraints(x, self.params)
-            else:
-                c, gi = self.c(x), self._ineq(x)
             r = self.residual(x, self.params) if self.residual is not None else None
-            return r, c, gi
+            return (r, *self._c_gi(x))
 
         def tangent(x):
             return jax.jvp(pieces, (x,), (v,))[1]
