@@ -48,9 +48,12 @@ Algorithm (Powell–Hestenes–Rockafellar augmented Lagrangian around Levenberg
   R bends along it (on the gait NLP the steps are then accepted undamped and still converge
   linearly; the constraints' exact curvature does not change that: BENCHMARKS.md, session 12).
   The acceleration a = -(H + delta D)^-1 J_R^T R''(v, v), with R''(v, v) the second directional
-  derivative of R along v (two forward-mode passes through r, c and the active g; the bounds are
-  linear), is the next term of the path R follows; the step is v + a / 2, solved with v's
-  factorization, and its halvings follow the parabola t v + t^2 a / 2.  a is used only when
+  derivative of R along v (through r, c and the active g; the bounds are linear), is the next term
+  of the path R follows.  R''(v, v) comes by default from a central second difference of R's values
+  along v (``geodesic_derivative='difference'``, as Transtrum & Sethna suggest: two more
+  evaluations, no second-order program through the dynamics), else by forward over forward mode
+  (``'forward-mode'``).  The step is v + a / 2, solved with v's factorization, and its halvings
+  follow the parabola t v + t^2 a / 2.  a is used only when
   2 ||a|| <= ``geodesic_alpha`` ||v|| in the damping's norm (else the plain step v), and the
   acceptance ratio rho compares with the quadratic model's decrease at the step taken.  For a
   scalar objective only the constraints' part of R is accelerated.
@@ -147,6 +150,8 @@ class Options:
         acceleration a is used (Transtrum & Sethna's 0.75; see the module docstring).
       curvature: 'gauss-newton' or 'exact' (static; see the module docstring).
       geodesic: add the geodesic acceleration to each LM step (static; module docstring).
+      geodesic_derivative: R''(v, v) by 'difference' (a central second difference of R's
+        values) or 'forward-mode' (forward over forward mode through the dynamics) (static).
     """
 
     tol_violation: float = 1e-8
@@ -172,6 +177,7 @@ class Options:
     curvature: str = struct.field(pytree_node=False, default="gauss-newton")
     feasibility_first: bool = struct.field(pytree_node=False, default=True)
     geodesic: bool = struct.field(pytree_node=False, default=False)
+    geodesic_derivative: str = struct.field(pytree_node=False, default="difference")
 
 
 @struct.dataclass
@@ -461,17 +467,33 @@ class _Problem:
         c, g = self.cg(z)
         return _merit(wf * self.f(z), c, g, lam, nu, mu, mask)
 
-    def second_directional(self, z, v):
-        """(r'', c'', g_ineq'') along v: d^2/dt^2 of the residual (None for a scalar objective),
-        the equalities and the inequalities at z + t v, t = 0 (forward over forward mode)."""
-        def pieces(x):
-            r = self.residual(x, self.params) if self.residual is not None else None
-            return (r, *self._c_gi(x))
+    def _pieces(self, x):
+        """(r, c, g_ineq) at x: the residual (None for a scalar objective), the equalities and the
+        inequalities without the bounds: the parts of the merit's residual R that can bend."""
+        r = self.residual(x, self.params) if self.residual is not None else None
+        return (r, *self._c_gi(x))
 
+    def second_directional(self, z, v):
+        """(r'', c'', g_ineq'') along v: d^2/dt^2 of :meth:`_pieces` at z + t v, t = 0 (forward
+        over forward mode)."""
         def tangent(x):
-            return jax.jvp(pieces, (x,), (v,))[1]
+            return jax.jvp(self._pieces, (x,), (v,))[1]
 
         return jax.jvp(tangent, (z,), (v,))[1]
+
+    def second_difference(self, z, v, at_z):
+        """(r'', c'', g_ineq'') along v by a central second difference, from ``at_z`` (the pieces at
+        z) and two more evaluations at z +- k v: (P(z + k v) + P(z - k v) - 2 P(z)) / k^2.
+
+        The probe k v reaches GEODESIC_PROBE times the step's largest move in typical units, but
+        at least GEODESIC_PROBE_MIN typical units: the truncation error is ~(k / 12) of the
+        curvature's change over k v, and the rounding ~4 eps |P| / k^2 stays below that.  Only
+        values: no second-order program through the dynamics (BENCHMARKS.md, session 13)."""
+        sigma = jnp.max(jnp.abs(v) / self.typical, initial=0.0)
+        reach = jnp.maximum(GEODESIC_PROBE * sigma, GEODESIC_PROBE_MIN)
+        k = reach / jnp.where(sigma > 0, sigma, 1.0)
+        plus, minus = self._pieces(z + k * v), self._pieces(z - k * v)
+        return jax.tree.map(lambda p, m, o: (p + m - 2.0 * o) / k ** 2, plus, minus, at_z)
 
     def constraint_curvature(self, z, w_eq, w_ineq):
         """Hessian of w_eq . c(z) + w_ineq . g_ineq(z) (the bounds are linear)."""
@@ -573,7 +595,7 @@ class _Problem:
             cert, ls_lam, ls_nu = lane_cond(viol <= tol_violation, lambda _: certify(), lambda _: skip(), None)
             stationarity = jnp.minimum(stationarity, cert)
         merit = _merit(wf * f, c, g, lam, nu, mu, mask)
-        return dict(f=f, c=c, g=g, grad=grad, H=H, viol=viol, finite=finite, merit=merit,
+        return dict(f=f, r=r if self.residual is not None else None, c=c, g=g, grad=grad, H=H, viol=viol, finite=finite, merit=merit,
                     Jc=Jc, Jgi=Jgi, Jr=Jr if self.residual is not None else None, act_i=act_i,
                     stationarity=stationarity, merit_gradient=jnp.max(jnp.abs(grad), initial=0.0),
                     lam_new=lam_new, nu_new=jnp.maximum(0.0, nu + mu * g) * mask, ls_lam=ls_lam, ls_nu=ls_nu)
@@ -587,6 +609,12 @@ class _Problem:
 #: with 1e-16 (BENCHMARKS.md, session 8).  A smaller ridge cannot flatter the test: the residual is
 #: recomputed with the multipliers used, plus a bound on the rounding of that product.
 LS_RIDGES = (1e-12, 1e-14, 1e-16)
+#: The geodesic acceleration's second difference probes GEODESIC_PROBE times the LM step, at least
+#: GEODESIC_PROBE_MIN in typical units (:meth:`_Problem.second_difference`).  0.1: Transtrum &
+#: Sethna's choice for the step; 1e-4: the rounding 4 eps |P| / k^2 of a probe that short is ~1e-8
+#: of |P| times (step / probe)^2, below the acceleration test's resolution.
+GEODESIC_PROBE = 0.1
+GEODESIC_PROBE_MIN = 1e-4
 #: An inequality or bound within ACTIVE_FACTOR * tol_violation of its limit counts as active in the
 #: certificate; its multiplier then carries a complementarity error of at most that times itself.
 ACTIVE_FACTOR = 100.0
@@ -741,6 +769,8 @@ def init(problem: _Problem, z0, options: Options) -> State:
 
 def step(problem: _Problem, state: State, options: Options) -> State:
     """One iteration: an LM step on the merit, or, when the inner solve is done, an outer update."""
+    if options.geodesic_derivative not in ("difference", "forward-mode"):
+        raise ValueError(f"geodesic_derivative must be 'difference' or 'forward-mode', got {options.geodesic_derivative!r}")
     s = state
     mask = problem.gmask(s.z)
     wf = (s.phase == 1).astype(s.z.dtype)
@@ -763,7 +793,10 @@ def step(problem: _Problem, state: State, options: Options) -> State:
         if options.geodesic:
             # Geodesic acceleration: the step t v + t^2 / 2 a follows the merit's residual R along
             # its second directional derivative, a = -A^-1 J_R^T R''(v, v) (module docstring).
-            r2, c2, g2 = problem.second_directional(s.z, v)
+            if options.geodesic_derivative == "difference":
+                r2, c2, g2 = problem.second_difference(s.z, v, (lin["r"], lin["c"], lin["g"][:lin["act_i"].shape[0]]))
+            else:
+                r2, c2, g2 = problem.second_directional(s.z, v)
             rhs = s.mu * (lin["Jc"].T @ c2 + lin["Jgi"].T @ (lin["act_i"] * g2))
             if r2 is not None:
                 rhs = rhs + wf * (lin["Jr"].T @ r2)

@@ -80,12 +80,14 @@ _OPTIONAL = {"name", "description", "formulation", "nodes", "frequency", "period
 #: raising the damping, and let the damping fall 100x (not 3x) after a step its model predicted
 #: well.  Over a 4 x 4 frequency x clearance grid and the paper's gaits 1-4 (20 solves, one process):
 #: median 296 -> 182 iterations, 444 -> 252 factorizations, all converged (BENCHMARKS.md, session 8).
-#: ``geodesic``: LM steps with geodesic acceleration (:mod:`qdz.solver`).  The same 21 solves
-#: (gaits 1-4, the amble, the 4 x 4 grid), interleaved in one process: median 170 -> 111
-#: iterations (the slowest 337 -> 204), 23.3 -> 30.4 ms an iteration, the median solve 1.11x
-#: faster, 20 of 21 converged either way (the amble neither; BENCHMARKS.md, session 12).  Not on by
-#: default yet: with it the vmapped batch program's XLA CPU compile crashed (segfault) in CI's
-#: test_vmapped_lanes_follow_the_mapped_ones; a spec may set ``solver: {geodesic: true}``.
+#: ``geodesic``: LM steps with geodesic acceleration (:mod:`qdz.solver`), off.  The same 21 solves
+#: (gaits 1-4, the amble, the 4 x 4 grid), interleaved in one process, R''(v, v) by forward over
+#: forward mode: median 170 -> 111 iterations, 23.3 -> 30.4 ms an iteration, the median solve
+#: 1.11x faster, compile 102 -> 186 s, and the vmapped batch program's XLA CPU compile crashed
+#: (segfault) in CI (session 12); by the second difference (the default since session 13): 170 ->
+#: 121 iterations, 21.9 -> 26.3 ms, 1.07x, compile 106 -> 153 s.  20 of 21 converge either way
+#: (the amble neither).  A 7-11 % faster solve does not pay for ~50 s more compile on issue 6's
+#: cold start; a spec may set ``solver: {geodesic: true}`` (BENCHMARKS.md, sessions 12 and 13).
 GAIT_SOLVER_DEFAULTS = {"tol_stationarity": 1e-4, "tol_violation": 1e-6, "max_feasibility": 10,
                         "backtrack": 3, "delta_shrink": 0.01}
 #: Options fields a spec may set, with their types.

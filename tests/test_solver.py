@@ -235,6 +235,67 @@ def test_second_directional_derivative_against_finite_differences():
     np.testing.assert_allclose(np.concatenate([r2, c2, g2]), fd, rtol=0, atol=1e-6)
 
 
+def _smooth_problem(residual, eq, ineq, z0):
+    from qdz.solver import problem
+
+    return problem(None, z0, residual=residual, eq=eq, ineq=ineq)
+
+
+def test_second_difference_is_exact_on_cubics():
+    """The central second difference of the geodesic step (``geodesic_derivative='difference'``)
+    has no truncation error on polynomials of degree 3 (its error term is the fourth derivative):
+    against forward over forward mode it differs by rounding alone, ~4 eps |P| / k^2 with the
+    probe k = 0.1 (|P| ~ 10 here: ~2e-12); checked to 1e-10."""
+    z0 = jnp.array([0.3, -0.7, 1.1])
+    v = jnp.array([0.5, 1.0, -2.0])
+    prob = _smooth_problem(lambda z, p: jnp.array([z[0] ** 2 * z[1], z[2] ** 3 - z[0]]),
+                           lambda z, p: jnp.array([z[0] * z[1] * z[2] - 1.0]),
+                           lambda z, p: jnp.array([z @ z - 4.0, z[1] ** 3]), z0)
+    exact = prob.second_directional(z0, v)
+    diff = prob.second_difference(z0, v, prob._pieces(z0))
+    np.testing.assert_allclose(np.concatenate(diff), np.concatenate(exact), rtol=0, atol=1e-10)
+
+
+def test_second_difference_truncation_is_the_fourth_derivative():
+    """On smooth non-polynomial pieces the second difference's error is k^2 / 12 times the fourth
+    directional derivative (plus O(k^4)) for the probe k v, k = GEODESIC_PROBE (the step's largest
+    move, 2, exceeds GEODESIC_PROBE_MIN / GEODESIC_PROBE): the error against forward over forward
+    mode must match that leading term to within 10 % of it, the size of the next term
+    (k^2 / 30 times the sixth derivative over the fourth, ~1e-3 here)."""
+    from qdz.solver import GEODESIC_PROBE
+
+    z0 = jnp.array([0.3, -0.7, 1.1])
+    v = jnp.array([0.5, 1.0, -2.0])
+    prob = _smooth_problem(lambda z, p: jnp.array([jnp.sin(z[0] * z[1]), jnp.exp(0.3 * z[2])]),
+                           lambda z, p: jnp.array([jnp.exp(z[0]) * z[2] - 1.0]),
+                           lambda z, p: jnp.array([jnp.cos(z[1] + z[2])]), z0)
+
+    def pieces(z):
+        return jnp.concatenate(prob._pieces(z))
+
+    def derivative(order):
+        fn = pieces
+        for _ in range(order):
+            fn = (lambda f: lambda z: jax.jvp(f, (z,), (v,))[1])(fn)
+        return fn(z0)
+
+    exact, fourth = derivative(2), derivative(4)
+    diff = jnp.concatenate(prob.second_difference(z0, v, prob._pieces(z0)))
+    k = GEODESIC_PROBE
+    np.testing.assert_allclose(np.asarray(diff - exact), np.asarray(k ** 2 / 12 * fourth), rtol=0.1, atol=1e-12)
+
+
+def test_geodesic_derivative_is_checked():
+    """A misspelt ``geodesic_derivative`` fails when the step is traced, naming the choices."""
+    from qdz.solver import init, problem, step
+
+    z0 = jnp.array([2.0, 2.0])
+    prob = problem(None, z0, residual=_rosenbrock_residual)
+    opts = Options(feasibility_first=False, geodesic=True, geodesic_derivative="fd")
+    with pytest.raises(ValueError, match="'difference' or 'forward-mode'"):
+        step(prob, init(prob, z0, opts), opts)
+
+
 def test_infeasible_problem_ends_infeasible():
     res = jax.jit(lambda z: solve(lambda z, p: z @ z, z, eq=lambda z, p: jnp.array([z[0], z[0] - 1.0])))(jnp.zeros(1))
     assert res.status_name() == "INFEASIBLE" and not bool(res.converged)
