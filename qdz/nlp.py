@@ -168,8 +168,9 @@ class Layout:
         return cls(shapes=shapes, size=int(offsets[-1]), index=index)
 
     def unravel(self, z) -> Variables:
-        """z (..., size) -> Variables (leading batch axes kept)."""
-        z = jnp.asarray(z)
+        """z (..., size) -> Variables (leading batch axes kept); numpy in, numpy out (no eager
+        dispatch of ~25 small device programs when a solution is composed: ~1 s on a fresh CPU)."""
+        z = z if isinstance(z, np.ndarray) else jnp.asarray(z)
         batch = z.shape[:-1]
         return jax.tree.map(lambda idx: z[..., idx.reshape(-1)].reshape(batch + idx.shape), self.index)
 
@@ -404,17 +405,19 @@ class GaitNLP:
         return np.linspace(0.0, 1.0, self.n_nodes)
 
     @functools.cached_property
+    def _block_shapes(self):
+        """Both blocks' shapes from one abstract evaluation of :meth:`blocks`."""
+        eq, ineq = jax.eval_shape(self.blocks, jax.ShapeDtypeStruct((self.layout.size,), float), _params_template())
+        return {k: eq[k].shape for k in EQ_BLOCKS}, {k: ineq[k].shape for k in INEQ_BLOCKS}
+
+    @property
     def eq_shapes(self) -> dict[str, tuple[int, ...]]:
         """Block name -> (entries, rows per entry): entries are nodes, intervals, or 1."""
-        out = jax.eval_shape(lambda z, p: self.eq_blocks(z, p), jax.ShapeDtypeStruct((self.layout.size,), float),
-                             _params_template())
-        return {k: out[k].shape for k in EQ_BLOCKS}
+        return self._block_shapes[0]
 
-    @functools.cached_property
+    @property
     def ineq_shapes(self) -> dict[str, tuple[int, ...]]:
-        out = jax.eval_shape(lambda z, p: self.ineq_blocks(z, p), jax.ShapeDtypeStruct((self.layout.size,), float),
-                             _params_template())
-        return {k: out[k].shape for k in INEQ_BLOCKS}
+        return self._block_shapes[1]
 
     # ---- one node ----------------------------------------------------------------------------
     def _node(self, t, nv: NodeVars, sh: Shared, s, mu) -> dict[str, jax.Array]:
@@ -607,6 +610,11 @@ class GaitNLP:
         """Inequality residuals (g <= 0) by block name, each (entries, rows)."""
         return self._select_ineq(self._node_values(z, p), p)
 
+    def blocks(self, z, p: GaitParams) -> tuple[dict[str, jax.Array], dict[str, jax.Array]]:
+        """(:meth:`eq_blocks`, :meth:`ineq_blocks`) from one evaluation of the nodes."""
+        node = self._node_values(z, p)
+        return self._select_eq(node, self._global_eq(z, p)), self._select_ineq(node, p)
+
     def eq(self, z, p: GaitParams):
         """Equality residual vector (m_e,): the blocks of :meth:`eq_blocks`, flattened in order."""
         return _flat(self.eq_blocks(z, p), EQ_BLOCKS)
@@ -777,13 +785,16 @@ class GaitNLP:
 
     @functools.cached_property
     def _blocks(self):
-        """Both block dicts in one jitted call (compiled once per NLP; :meth:`violations`)."""
-        return jax.jit(lambda z, p: (self.eq_blocks(z, p), self.ineq_blocks(z, p)))
+        """:meth:`blocks`, jitted (compiled once per NLP; :meth:`violations`)."""
+        return jax.jit(self.blocks)
 
-    def violations(self, z, p: GaitParams) -> dict[str, np.ndarray]:
+    def violations(self, z, p: GaitParams, blocks=None) -> dict[str, np.ndarray]:
         """Per block, the largest violation at each entry (node, interval or 1): |c| for equalities,
-        max(g, 0) for inequalities, as numpy arrays (entries,); bounds as 'bounds' (1,)."""
-        eq, ineq = jax.device_get(self._blocks(jnp.asarray(z, float), p))
+        max(g, 0) for inequalities, as numpy arrays (entries,); bounds as 'bounds' (1,).
+        ``blocks``: :meth:`blocks` at (z, p) when the caller has them (else evaluated here)."""
+        if blocks is None:
+            blocks = self._blocks(jnp.asarray(z, float), p)
+        eq, ineq = jax.device_get(blocks)
         out = {k: np.max(np.abs(np.asarray(b)), axis=-1) for k, b in eq.items()}
         out.update({k: np.max(np.maximum(np.asarray(b), 0.0), axis=-1) for k, b in ineq.items()})
         lo, hi = (np.asarray(b) for b in self.bounds(p))

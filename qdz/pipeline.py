@@ -309,66 +309,102 @@ def _program(nlp: GaitNLP, z0, p, options: Options, batched: bool, mesh=None, la
     args = (z0, p, options) + ((np.full(parents_shape, -1, np.int32),) if parents_shape else ())
     leaves, in_tree = jax.tree.flatten(args)
     file = _program_file(nlp, leaves, in_tree, batched, mode, pool_lanes) if mesh is None else None
+
+    def make():
+        build = functools.partial(gait_problem, nlp)
+
+        def one(z0, p, options):
+            return solve_problem(build(z0, p), z0, options)
+
+        if not batched:
+            fn = one
+        elif mode == "pool":
+            def fn(z0, p, options, parents):
+                return solve_pool(build, z0, p, options, pool_lanes // n_dev, parents)
+        elif mode == "vmap":
+            fn = jax.vmap(one, in_axes=(0, 0, None))
+        else:
+            def fn(z0, p, options):
+                return jax.lax.map(lambda zp: one(zp[0], zp[1], options), (z0, p))
+        if mesh is not None:
+            lanes_sh, replicated = batch_shardings(mesh)
+            in_specs = (P("batch"), P("batch"), P()) + ((P("batch"),) if parents_shape else ())
+            fn = jax.shard_map(fn, mesh=mesh, in_specs=in_specs, out_specs=P("batch"), check_vma=False)
+            in_sh = tuple(jax.tree.leaves((jax.tree.map(lambda _: lanes_sh, z0), jax.tree.map(lambda _: lanes_sh, p),
+                                           jax.tree.map(lambda _: replicated, options))
+                                          + ((lanes_sh,) if parents_shape else ())))
+        else:
+            in_sh = lanes_sh = None
+
+        def flat(*leaves):
+            return jax.tree.leaves(fn(*jax.tree.unflatten(in_tree, leaves)))
+
+        return jax.jit(flat, in_shardings=in_sh, out_shardings=lanes_sh)
+
+    compiled, source = _compile_through_cache(file, make, leaves, "the solver program")
+    _COMPILED[key] = _Program(compiled, in_tree, source, parents_shape)
+    return _COMPILED[key], time.perf_counter() - t0
+
+
+def _compile_through_cache(file: Path | None, make, leaves, what: str):
+    """(compiled program, source) of the jitted function ``make()`` on ``leaves`` (a flat
+    function of flat arguments), through the program cache entry ``file``: read back from it
+    without tracing when it is there ('read back'), else traced, exported into it ('stored'), or
+    only compiled when there is no cache ('compiled').  A damaged entry is rebuilt."""
+    import jax
+
     if file is not None and file.is_file():
         from jax import export
 
         try:
             exp = export.deserialize(bytearray(file.read_bytes()))
-            compiled = jax.jit(exp.call).lower(*leaves).compile()
-            _COMPILED[key] = _Program(compiled, in_tree, "read back", parents_shape)
-            return _COMPILED[key], time.perf_counter() - t0
+            return jax.jit(exp.call).lower(*leaves).compile(), "read back"
         except Exception:  # noqa: BLE001  (a stale or damaged entry: rebuilt below)
             file.unlink(missing_ok=True)
+    jitted = make()
+    if file is None:
+        return jitted.lower(*leaves).compile(), "compiled"
+    from jax import export
 
-    build = functools.partial(gait_problem, nlp)
+    exp = export.export(jitted)(*leaves)
+    file.parent.mkdir(parents=True, exist_ok=True)
+    tmp = file.with_name(f".{file.name}.{os.getpid()}")
+    try:
+        tmp.write_bytes(exp.serialize())
+        os.replace(tmp, file)
+    except (ImportError, OSError) as exc:  # no flatbuffers, or an unwritable cache: just compile
+        import warnings
 
-    def one(z0, p, options):
-        return solve_problem(build(z0, p), z0, options)
+        tmp.unlink(missing_ok=True)
+        warnings.warn(f"qdz: {what} is not kept for the next process ({exc})", stacklevel=4)
+        return jitted.lower(*leaves).compile(), "compiled"
+    return jax.jit(exp.call).lower(*leaves).compile(), "stored"
 
-    if not batched:
-        fn = one
-    elif mode == "pool":
-        def fn(z0, p, options, parents):
-            return solve_pool(build, z0, p, options, pool_lanes // n_dev, parents)
-    elif mode == "vmap":
-        fn = jax.vmap(one, in_axes=(0, 0, None))
-    else:
-        def fn(z0, p, options):
-            return jax.lax.map(lambda zp: one(zp[0], zp[1], options), (z0, p))
-    if mesh is not None:
-        lanes_sh, replicated = batch_shardings(mesh)
-        in_specs = (P("batch"), P("batch"), P()) + ((P("batch"),) if parents_shape else ())
-        fn = jax.shard_map(fn, mesh=mesh, in_specs=in_specs, out_specs=P("batch"), check_vma=False)
-        in_sh = tuple(jax.tree.leaves((jax.tree.map(lambda _: lanes_sh, z0), jax.tree.map(lambda _: lanes_sh, p),
-                                       jax.tree.map(lambda _: replicated, options))
-                                      + ((lanes_sh,) if parents_shape else ())))
-    else:
-        in_sh = None
 
-    def flat(*leaves):
-        return jax.tree.leaves(fn(*jax.tree.unflatten(in_tree, leaves)))
+def block_values(nlp: GaitNLP, z, p) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """:meth:`GaitNLP.blocks` at (z, p) as numpy arrays, from a program compiled once per process
+    and kept in the program cache like the solver's: with the cache warm, no tracing of the
+    constraints (~5 s on the 2-core CPU; BENCHMARKS.md, session 13)."""
+    import jax
 
-    jitted = jax.jit(flat, in_shardings=in_sh, out_shardings=lanes_sh if mesh is not None else None)
-    if file is not None:
-        from jax import export
+    from .nlp import EQ_BLOCKS, INEQ_BLOCKS
 
-        exp = export.export(jitted)(*leaves)
-        file.parent.mkdir(parents=True, exist_ok=True)
-        tmp = file.with_name(f".{file.name}.{os.getpid()}")
-        try:
-            tmp.write_bytes(exp.serialize())
-            os.replace(tmp, file)
-        except (ImportError, OSError) as exc:  # no flatbuffers, or an unwritable cache: just compile
-            import warnings
+    z = np.asarray(z, float)
+    leaves, in_tree = jax.tree.flatten((z, p))
+    key = ("blocks", id(nlp.robot), nlp.formulation.name, nlp.n_nodes, nlp.degree, in_tree,
+           tuple((np.shape(x), str(np.asarray(x).dtype)) for x in leaves))
+    if key not in _COMPILED:
+        file = _program_file(nlp, leaves, in_tree, "blocks", None)
 
-            tmp.unlink(missing_ok=True)
-            warnings.warn(f"qdz: the solver program is not kept for the next process ({exc})", stacklevel=3)
-            file = None
-        compiled = jax.jit(exp.call).lower(*leaves).compile()
-    else:
-        compiled = jitted.lower(*leaves).compile()
-    _COMPILED[key] = _Program(compiled, in_tree, "stored" if file is not None else "compiled", parents_shape)
-    return _COMPILED[key], time.perf_counter() - t0
+        def make():
+            def flat(*leaves):
+                return jax.tree.leaves(nlp.blocks(*jax.tree.unflatten(in_tree, leaves)))
+
+            return jax.jit(flat)
+
+        _COMPILED[key] = _compile_through_cache(file, make, leaves, "the constraint-block program")[0]
+    out_tree = jax.tree.structure(({k: 0 for k in EQ_BLOCKS}, {k: 0 for k in INEQ_BLOCKS}))
+    return jax.tree.unflatten(out_tree, [np.asarray(x) for x in jax.device_get(_COMPILED[key](*leaves))])
 
 
 def nlp_for(spec: GaitSpec, robot: Robot | None = None) -> GaitNLP:
@@ -458,16 +494,19 @@ def solution_of(spec: GaitSpec, robot: Robot, nlp: GaitNLP, z, solver: str, stat
     max_violation, objective, stationarity."""
     z = np.asarray(z)
     p = spec.params()
-    violations = nlp.violations(z, p)
-    meta = gait_metadata(spec, robot, nlp, solver, stats, options, timings)
+    blocks = block_values(nlp, z, p)
+    violations = nlp.violations(z, p, blocks)
+    rows = tuple(sum(int(np.prod(np.shape(b))) for b in part.values()) for part in blocks)
+    meta = gait_metadata(spec, robot, nlp, solver, stats, options, timings, rows)
     gait = compose(nlp, z, p, meta)
     return Solution(spec=spec, gait=gait, z=z, solver=solver, violations=violations, timings=timings, **stats)
 
 
 def gait_metadata(spec: GaitSpec, robot: Robot, nlp: GaitNLP, solver: str, stats: dict, options: Options,
-                  timings: dict) -> dict:
-    """The contents of gait.json (DESIGN.md section 6)."""
-    c_shape, g_shape = (sum(int(np.prod(v)) for v in shapes.values()) for shapes in (nlp.eq_shapes, nlp.ineq_shapes))
+                  timings: dict, rows: tuple[int, int] | None = None) -> dict:
+    """The contents of gait.json (DESIGN.md section 6).  ``rows``: the NLP's (equality, inequality)
+    row counts when the caller has them (else from the NLP's block shapes)."""
+    c_shape, g_shape = rows or (sum(int(np.prod(v)) for v in shapes.values()) for shapes in (nlp.eq_shapes, nlp.ineq_shapes))
     cfg = robot.config
     return {
         "qdz_version": __version__,

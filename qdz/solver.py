@@ -29,8 +29,8 @@ Algorithm (Powell–Hestenes–Rockafellar augmented Lagrangian around Levenberg
   be indefinite: a failed factorization counts as a rejected step.  Within one iteration the step is retried with a larger delta (up to
   ``max_tries`` times) until it is accepted, so that each linearization is used until it yields
   a step.  A step is accepted when the ratio rho of actual to predicted decrease exceeds 1e-4.
-  With ``backtrack`` = k > 0, the step's halvings dz/2, ..., dz/2^k are tried along with it (a
-  merit evaluation each, no new factorization) and the longest acceptable one is taken.  After a
+  With ``backtrack`` = k > 0, a rejected step's halvings dz/2, ..., dz/2^k are tried in turn (a
+  merit evaluation each, no new factorization) and the first acceptable one is taken.  After a
   full step delta shrinks by max(``delta_shrink``, 1 - (2 rho - 1)^3) (Nielsen's rule; his cap is
   1/3); a shortened step keeps delta; when no step is acceptable delta grows by a factor that
   doubles on each consecutive rejection.  Why the gait specs set k = 3 and a cap of 1/100
@@ -782,8 +782,6 @@ def step(problem: _Problem, state: State, options: Options) -> State:
     dH = jnp.abs(jnp.diag(H))
     scale = jnp.maximum(dH, 1.0 / problem.typical ** 2)
 
-    alphas = 0.5 ** jnp.arange(options.backtrack + 1, dtype=s.z.dtype)
-
     def attempt(delta):
         F = problem.factor(H + delta * jnp.diag(scale))
         v = -problem.solve_factored(F, grad)
@@ -809,34 +807,43 @@ def step(problem: _Problem, state: State, options: Options) -> State:
             a = jnp.zeros_like(v)
             ga = vHa = aHa = jnp.zeros_like(gv)
 
-        def trial(t):  # rho and acceptance of the step t v + t^2 / 2 a
+        def trial(t):  # rho, acceptance, f and violation of the step t v + t^2 / 2 a
             dz = t * v + 0.5 * t ** 2 * a
-            merit_trial = problem.merit(s.z + dz, s.lam, s.nu, s.mu, mask, wf)
+            f_t = problem.f(s.z + dz)
+            c_t, g_t = problem.cg(s.z + dz)
+            merit_trial = _merit(wf * f_t, c_t, g_t, s.lam, s.nu, s.mu, mask)
             # The quadratic model's decrease at dz: -(grad . dz + dz^T H dz / 2).
             predicted = -(t * gv + 0.5 * t ** 2 * ga
                           + 0.5 * (t ** 2 * vHv + t ** 3 * vHa + 0.25 * t ** 4 * aHa))
             rho = (lin["merit"] - merit_trial) / jnp.where(predicted > 0, predicted, jnp.inf)
-            return rho, factor_ok & jnp.isfinite(merit_trial) & (predicted > 0) & (rho > 1e-4)
+            ok = factor_ok & jnp.isfinite(merit_trial) & (predicted > 0) & (rho > 1e-4)
+            return rho, ok, f_t, _violation(c_t, g_t, mask)
 
-        rho, ok = trial(alphas[0])
-        if options.backtrack == 0:
-            return v + 0.5 * a, rho, ok, factor_ok, jnp.asarray(True)
+        # The full step, then up to ``backtrack`` halvings along the same path (merit evaluations,
+        # no new factorization), the first acceptable one kept: one trial in the program, not a
+        # separate batch of halvings (BENCHMARKS.md, session 13).  Under vmap only the lanes whose
+        # step is still rejected evaluate the next halving (qdz.lanes).
+        def shorter(carry):
+            k, t = carry[:2]
+            t = jnp.where(k == 0, 1.0, 0.5 * t)
+            return (k + 1, t, *trial(t))
 
-        def halvings():  # along the same path: merit evaluations, no new factorization
-            rhos, oks = jax.vmap(trial)(alphas[1:])
-            k = jnp.argmax(oks)  # the longest acceptable one
-            return alphas[1:][k], rhos[k], oks[k]
+        def rejected(carry):
+            k, ok = carry[0], carry[3]
+            return (k == 0) | (~ok & factor_ok & (k <= options.backtrack))
 
-        # Under vmap only the lanes whose full step failed evaluate the halvings (qdz.lanes).
-        t, rho, ok = lane_cond(~ok & factor_ok, lambda _: halvings(), lambda _: (alphas[0], rho, ok), None)
-        return t * v + 0.5 * t ** 2 * a, rho, ok, factor_ok, t == 1.0
+        zero = jnp.zeros_like(gv)
+        _, t, rho, ok, f_t, viol_t = lane_while(rejected, shorter, (jnp.zeros((), jnp.int32), jnp.ones_like(gv), zero,
+                                                                    jnp.asarray(False), zero, zero))
+        t = jnp.where(ok, t, 1.0)  # a rejected attempt reports its full step (the stall test's size)
+        return t * v + 0.5 * t ** 2 * a, rho, ok, factor_ok, t == 1.0, f_t, viol_t
 
     def retry(carry):
-        tries, delta, factor, _, _, _, _, _ = carry
-        dz, rho, accept, factor_ok, full = attempt(delta)
+        tries, delta, factor = carry[:3]
+        dz, rho, accept, factor_ok, full, f_t, viol_t = attempt(delta)
         next_delta = jnp.where(accept, delta, delta * factor)
         next_factor = jnp.where(accept, factor, factor * 2.0)
-        return tries + 1, next_delta, next_factor, dz, rho, accept, factor_ok, full
+        return tries + 1, next_delta, next_factor, dz, rho, accept, factor_ok, full, f_t, viol_t
 
     # An iteration that ends the inner solve (known from the linearization alone) makes an outer
     # update instead of a step: no LM system is solved for it.
@@ -846,14 +853,14 @@ def step(problem: _Problem, state: State, options: Options) -> State:
         | (s.delta >= options.delta_max)
 
     def again(carry):
-        tries, delta, _, _, _, accept, _, _ = carry
+        tries, delta, accept = carry[0], carry[1], carry[5]
         return ~accept & (tries < options.max_tries) & (delta < options.delta_max) & ~ends_inner
 
     zero = jnp.zeros_like(s.z)
     init_carry = (jnp.zeros((), jnp.int32), s.delta, s.delta_factor, zero, jnp.zeros_like(s.delta),
-                  jnp.asarray(False), jnp.asarray(False), jnp.asarray(True))
+                  jnp.asarray(False), jnp.asarray(False), jnp.asarray(True), lin["f"], lin["viol"])
     # Under vmap the retries run only on the lanes still retrying (qdz.lanes), not the whole batch.
-    tries, delta, factor, dz, rho, accept, factor_ok, full = lane_while(again, retry, init_carry)
+    tries, delta, factor, dz, rho, accept, factor_ok, full, f_t, viol_t = lane_while(again, retry, init_carry)
     tiny = jnp.max(jnp.abs(dz), initial=0.0) <= 1e-15 * (1.0 + jnp.max(jnp.abs(s.z), initial=0.0))
     # Nielsen's rule after a full step; a shortened step keeps the damping.
     delta_acc = jnp.where(full, delta * jnp.maximum(options.delta_shrink, 1.0 - (2.0 * rho - 1.0) ** 3), delta)
@@ -901,7 +908,10 @@ def step(problem: _Problem, state: State, options: Options) -> State:
 
     inner_done = ends_inner | (tiny & factor_ok)
     new = jax.tree.map(lambda a, b: jnp.where(inner_done, a, b), outer, lm)
-    new = new.replace(violation=viol, objective=f, stationarity=lin["stationarity"],
+    # f and the violation at the new z: the accepted trial's (its merit evaluated them), else z's own.
+    moved = accept & ~inner_done
+    new = new.replace(violation=jnp.where(moved, viol_t, viol), objective=jnp.where(moved, f_t, f),
+                      stationarity=lin["stationarity"],
                       factorizations=s.factorizations + tries)
     capped = (new.iterations >= options.max_iter) | (new.outer >= options.max_outer)
     status = jnp.where(~lin["finite"], Status.NONFINITE,
@@ -917,10 +927,9 @@ def terminate(state: State) -> jax.Array:
 
 
 def _result(problem: _Problem, s: State, wall_time) -> Result:
-    mask = problem.gmask(s.z)
-    c, g = problem.cg(s.z)
-    viol = _violation(c, g, mask)
-    return Result(z=s.z, objective=problem.f(s.z), max_violation=viol, stationarity=s.stationarity,
+    """The result of a final state; f and the violation at z are the state's (evaluated where z
+    was: the initial point, or the trial step that was accepted), not evaluated again."""
+    return Result(z=s.z, objective=s.objective, max_violation=s.violation, stationarity=s.stationarity,
                   multipliers_eq=s.lam, multipliers_ineq=s.nu,
                   iterations=s.iterations, outer_iterations=s.outer, factorizations=s.factorizations,
                   penalty=s.mu, status=s.status, converged=s.status == Status.SUCCESS,

@@ -157,19 +157,22 @@ def test_validate_detects_a_wrong_gait(solved, robot):
 
 def test_second_process_reads_the_solver_program_back(tmp_path):
     """With the compilation cache on (the CLI's default), the first process exports the compiled
-    solver program next to JAX's cache; a second process reads it back instead of tracing and
-    lowering qdz's Python, and solves to the same arrays, bit for bit."""
+    solver program and the constraint-block program (the violation report) next to JAX's cache; a
+    second process reads both back instead of tracing and lowering qdz's Python, and solves to the
+    same arrays and the same per-block violations, bit for bit."""
     cache = tmp_path / "cache"
-    metas, arrays = [], []
+    metas, arrays, diagnostics = [], [], []
     for k in range(2):
         out = tmp_path / f"g{k}"
         proc = subprocess.run([sys.executable, "-m", "qdz.cli", "solve", str(GAIT), "--out", str(out), "--cache-dir",
                                str(cache)], capture_output=True, text=True, timeout=1500)
         assert proc.returncode == 0, proc.stderr[-3000:]
         metas.append(json.loads((out / "gait.json").read_text()))
+        diagnostics.append(json.loads((out / "diagnostics.json").read_text()))
         with np.load(out / "gait.npz", allow_pickle=False) as npz:
             arrays.append({name: npz[name] for name in npz.files})
     assert [m["timings"]["program"] for m in metas] == ["stored", "read back"]
-    assert len(list((cache / "qdz-programs").glob("*.jaxexport"))) == 1
+    assert len(list((cache / "qdz-programs").glob("*.jaxexport"))) == 2
+    assert diagnostics[0] == diagnostics[1]
     for name in arrays[0]:
         np.testing.assert_array_equal(arrays[0][name], arrays[1][name], err_msg=name)
