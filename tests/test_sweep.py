@@ -326,8 +326,8 @@ def test_vmapped_lanes_follow_the_mapped_ones():
     The damping falls by Nielsen's 1/3 here, not by the gait specs' 1/100: that bound on the growth
     holds for damped steps, and the specs' rule reaches nearly undamped Gauss-Newton steps within
     three iterations, whose ill-conditioned systems amplify the rounding past Z_TOL (6e-8 measured
-    after 12 iterations) without any lane being wrong.  The step halving (``backtrack`` 3, a
-    ``lax.cond`` that vmap turns into a select) stays on."""
+    after 12 iterations) without any lane being wrong.  The step halving (``backtrack`` 3, a loop
+    that under vmap runs only on the lanes whose step is still rejected) stays on."""
     import jax
     import jax.numpy as jnp
 
