@@ -486,8 +486,8 @@ class _Problem:
         z) and two more evaluations at z +- k v: (P(z + k v) + P(z - k v) - 2 P(z)) / k^2.
 
         The probe k v reaches GEODESIC_PROBE times the step's largest move in typical units, but
-        at least GEODESIC_PROBE_MIN typical units: the truncation error is ~(k / 12) of the
-        curvature's change over k v, and the rounding ~4 eps |P| / k^2 stays below that.  Only
+        at least GEODESIC_PROBE_MIN typical units.  The truncation error is k^2 / 12 times the
+        fourth directional derivative along v (plus O(k^4)), the rounding ~4 eps |P| / k^2.  Only
         values: no second-order program through the dynamics (BENCHMARKS.md, session 13)."""
         sigma = jnp.max(jnp.abs(v) / self.typical, initial=0.0)
         reach = jnp.maximum(GEODESIC_PROBE * sigma, GEODESIC_PROBE_MIN)
@@ -595,7 +595,8 @@ class _Problem:
             cert, ls_lam, ls_nu = lane_cond(viol <= tol_violation, lambda _: certify(), lambda _: skip(), None)
             stationarity = jnp.minimum(stationarity, cert)
         merit = _merit(wf * f, c, g, lam, nu, mu, mask)
-        return dict(f=f, r=r if self.residual is not None else None, c=c, g=g, grad=grad, H=H, viol=viol, finite=finite, merit=merit,
+        return dict(f=f, r=r if self.residual is not None else None, c=c, g=g, grad=grad, H=H, viol=viol,
+                    finite=finite, merit=merit,
                     Jc=Jc, Jgi=Jgi, Jr=Jr if self.residual is not None else None, act_i=act_i,
                     stationarity=stationarity, merit_gradient=jnp.max(jnp.abs(grad), initial=0.0),
                     lam_new=lam_new, nu_new=jnp.maximum(0.0, nu + mu * g) * mask, ls_lam=ls_lam, ls_nu=ls_nu)
@@ -770,7 +771,8 @@ def init(problem: _Problem, z0, options: Options) -> State:
 def step(problem: _Problem, state: State, options: Options) -> State:
     """One iteration: an LM step on the merit, or, when the inner solve is done, an outer update."""
     if options.geodesic_derivative not in ("difference", "forward-mode"):
-        raise ValueError(f"geodesic_derivative must be 'difference' or 'forward-mode', got {options.geodesic_derivative!r}")
+        raise ValueError("geodesic_derivative must be 'difference' or 'forward-mode', "
+                         f"got {options.geodesic_derivative!r}")
     s = state
     mask = problem.gmask(s.z)
     wf = (s.phase == 1).astype(s.z.dtype)
@@ -792,7 +794,8 @@ def step(problem: _Problem, state: State, options: Options) -> State:
             # Geodesic acceleration: the step t v + t^2 / 2 a follows the merit's residual R along
             # its second directional derivative, a = -A^-1 J_R^T R''(v, v) (module docstring).
             if options.geodesic_derivative == "difference":
-                r2, c2, g2 = problem.second_difference(s.z, v, (lin["r"], lin["c"], lin["g"][:lin["act_i"].shape[0]]))
+                at_z = (lin["r"], lin["c"], lin["g"][:lin["act_i"].shape[0]])  # (r, c, g_ineq) at z
+                r2, c2, g2 = problem.second_difference(s.z, v, at_z)
             else:
                 r2, c2, g2 = problem.second_directional(s.z, v)
             rhs = s.mu * (lin["Jc"].T @ c2 + lin["Jgi"].T @ (lin["act_i"] * g2))
