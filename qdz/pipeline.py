@@ -503,10 +503,10 @@ def solution_of(spec: GaitSpec, robot: Robot, nlp: GaitNLP, z, solver: str, stat
 
 
 def gait_metadata(spec: GaitSpec, robot: Robot, nlp: GaitNLP, solver: str, stats: dict, options: Options,
-                  timings: dict, rows: tuple[int, int] | None = None) -> dict:
+                  timings: dict, rows: tuple[int, int]) -> dict:
     """The contents of gait.json (DESIGN.md section 6).  ``rows``: the NLP's (equality, inequality)
-    row counts when the caller has them (else from the NLP's block shapes)."""
-    c_shape, g_shape = rows or (sum(int(np.prod(v)) for v in shapes.values()) for shapes in (nlp.eq_shapes, nlp.ineq_shapes))
+    row counts."""
+    c_shape, g_shape = rows
     cfg = robot.config
     return {
         "qdz_version": __version__,

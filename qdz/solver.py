@@ -827,12 +827,12 @@ def step(problem: _Problem, state: State, options: Options) -> State:
         # separate batch of halvings (BENCHMARKS.md, session 13).  Under vmap only the lanes whose
         # step is still rejected evaluate the next halving (qdz.lanes).
         def shorter(carry):
-            k, t = carry[:2]
+            k, t, *_ = carry
             t = jnp.where(k == 0, 1.0, 0.5 * t)
             return (k + 1, t, *trial(t))
 
         def rejected(carry):
-            k, ok = carry[0], carry[3]
+            k, _, _, ok, *_ = carry
             return (k == 0) | (~ok & factor_ok & (k <= options.backtrack))
 
         zero = jnp.zeros_like(gv)
@@ -842,7 +842,7 @@ def step(problem: _Problem, state: State, options: Options) -> State:
         return t * v + 0.5 * t ** 2 * a, rho, ok, factor_ok, t == 1.0, f_t, viol_t
 
     def retry(carry):
-        tries, delta, factor = carry[:3]
+        tries, delta, factor, *_ = carry
         dz, rho, accept, factor_ok, full, f_t, viol_t = attempt(delta)
         next_delta = jnp.where(accept, delta, delta * factor)
         next_factor = jnp.where(accept, factor, factor * 2.0)
@@ -856,7 +856,7 @@ def step(problem: _Problem, state: State, options: Options) -> State:
         | (s.delta >= options.delta_max)
 
     def again(carry):
-        tries, delta, accept = carry[0], carry[1], carry[5]
+        tries, delta, _, _, _, accept, *_ = carry
         return ~accept & (tries < options.max_tries) & (delta < options.delta_max) & ~ends_inner
 
     zero = jnp.zeros_like(s.z)
