@@ -44,6 +44,45 @@ def test_scene_loads_with_floor_below_toe_sites():
     np.testing.assert_allclose(floor.pos[2], -toe.size[0], err_msg="toe site height 0 = sphere touching the floor")
 
 
+#: The friction force's magnitude and direction on a sliding contact, against Coulomb's law:
+#: MuJoCo's solver meets its cone to its tolerance (1e-8), so 1e-3 is loose yet 300 times
+#: smaller than what a pyramidal cone gives at 45 degrees (|f_t| = mu f_n / sqrt 2).
+COULOMB_RTOL = 1e-3
+
+
+def test_scene_friction_is_isotropic_coulomb():
+    """A point sliding on the scene's floor, in the scene's contact settings (cone, impratio,
+    timestep), feels |f_t| = mu f_n against its velocity in every direction: the stance toes'
+    friction does not depend on which way they skid (the reason for the elliptic cone: scene.xml)."""
+    import mujoco
+
+    scene = mujoco.MjModel.from_xml_path(str(ROOT / "assets" / "vision60" / "scene.xml"))
+    mu = float(scene.geom("floor").friction[0])
+    cone = {int(mujoco.mjtCone.mjCONE_ELLIPTIC): "elliptic", int(mujoco.mjtCone.mjCONE_PYRAMIDAL): "pyramidal"}
+    xml = f"""<mujoco><option timestep="{scene.opt.timestep}" cone="{cone[int(scene.opt.cone)]}"
+      impratio="{scene.opt.impratio}"/><worldbody><geom type="plane" size="0 0 1" friction="{mu} 0 0"/>
+      <body pos="0 0 0.02"><joint type="slide" axis="1 0 0"/><joint type="slide" axis="0 1 0"/>
+      <joint type="slide" axis="0 0 1"/><geom type="sphere" size="0.02" mass="2" friction="{mu} 0 0"/></body>
+      </worldbody></mujoco>"""
+    model = mujoco.MjModel.from_xml_string(xml)
+    f6 = np.zeros(6)
+    for angle in (0.0, np.pi / 8, np.pi / 4):
+        data = mujoco.MjData(model)
+        for _ in range(400):  # settle on the floor
+            mujoco.mj_step(model, data)
+        slide = np.array([np.cos(angle), np.sin(angle)])
+        data.qvel[:2] = slide
+        mujoco.mj_step(model, data)
+        mujoco.mj_step(model, data)
+        assert data.ncon == 1 and np.linalg.norm(data.qvel[:2]) > 0.5, "still sliding"
+        mujoco.mj_contactForce(model, data, 0, f6)
+        frame = data.contact[0].frame.reshape(3, 3)
+        f_world = frame.T @ f6[:3]  # on the sphere (geom 2) by the floor
+        f_t = f_world[:2]
+        np.testing.assert_allclose(np.linalg.norm(f_t) / f_world[2], mu, rtol=COULOMB_RTOL)
+        np.testing.assert_allclose(f_t / np.linalg.norm(f_t), -slide, atol=COULOMB_RTOL)
+
+
 def test_no_robot_names_hard_coded_in_the_package(robot):
     """No joint, body, site or actuator name of the Vision 60 asset appears in qdz/'s code."""
     m = robot.quad.mj_model
