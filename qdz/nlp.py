@@ -50,8 +50,17 @@ bounds: joint limits (in the decomposed formulation intersected with the rear jo
 through A), |u| <= torque limit (the spec's, capped by the actuators'), lambda_z >= 0,
 Lambda_z >= 0, T_min <= T <= T_max.
 
-cost: sum over nodes of ||q_b'||^2 (the base velocity, eq. 21), as the least-squares residual
-sqrt(2) q_b' (the solver minimizes 0.5 ||r||^2).
+cost: sum over nodes of ||q_b' - v e_x||^2, the base velocity (eq. 21) measured from the gait's
+mean velocity v e_x (v: the spec's speed), as the least-squares residual sqrt(2) (q_b' - v e_x)
+(the solver minimizes 0.5 ||r||^2).  For the stepping gaits (v = 0) this is eq. (21) itself.
+For a moving gait eq. (21) as written, sum_j ||q_b'^j||^2 = sum_j ||q_b'^j - v e_x||^2
++ 2 v sum_j (x'^j - v) + K v^2, has a term linear in how far the node velocities fall below the
+mean: with x(T) - x(0) = v T fixed by periodicity, a base that moves fast between the nodes and
+slowly at them lowers it, without bound but for the torque, friction and joint limits.  The
+amble's optima of eq. (21) sat on those bounds (qdz: 50 N m, friction use 1.0, hip roll at its
+limit, cost 1.29 below the 1.35 of a steady 0.35 m/s; IPOPT: a 0.19 m crouch), which is neither
+the paper's "more static torso movement" (Sec. III) nor a gait that walks (BENCHMARKS.md,
+session 14).  Measured from the mean, the cost is zero for a steady torso and rewards nothing else.
 
 Jacobians are assembled node by node (DESIGN.md section 4): ``jax.jacfwd`` of the per-node
 constraint function, vmapped over the nodes, and of the small boundary functions, scattered into
@@ -624,9 +633,13 @@ class GaitNLP:
         return _flat(self.ineq_blocks(z, p), INEQ_BLOCKS)
 
     def residual(self, z, p: GaitParams):
-        """Cost residual: sqrt(2) q_b' at every node, so 0.5 ||r||^2 = sum_j ||q_b'^j||^2 (eq. 21)."""
+        """Cost residual: sqrt(2) (q_b' - v e_x) at every node, so 0.5 ||r||^2 =
+        sum_j ||q_b'^j - v e_x||^2: eq. (21) measured from the gait's mean base velocity (v = the
+        spec's speed; identical to eq. (21) for the stepping gaits, v = 0).  See the module
+        docstring for why the amble needs the shift."""
         v = self.layout.unravel(z)
-        return jnp.sqrt(2.0) * v.dq[:, :6].reshape(-1)
+        mean = jnp.zeros(6, dtype=v.dq.dtype).at[0].set(p.speed)
+        return jnp.sqrt(2.0) * (v.dq[:, :6] - mean).reshape(-1)
 
     def cost(self, z, p: GaitParams):
         r = self.residual(z, p)

@@ -259,6 +259,32 @@ def test_one_compilation_for_every_spec(nlps):
     np.testing.assert_allclose(ub[1][iu], 30.0)
 
 
+def test_cost_is_base_velocity_about_the_gait_mean(nlps):
+    """The cost residual is sqrt(2) (q_b' - v e_x) per node: eq. (21) itself for a stepping gait
+    (v = 0), zero for a base moving steadily at the spec's speed, and for the amble it does not
+    reward the node velocities dipping below the mean (eq. (21) as written does, which drove the
+    amble's optima onto the torque and friction limits: the module docstring).  Exact algebra on
+    the layout, so compared exactly."""
+    p = SPEC.params()  # the amble, v = 0.35 m/s
+    v = float(p.speed)
+    for f, nlp in nlps.items():
+        z = np.asarray(_point(nlp, 5))
+        idx = nlp.layout.index
+        z_steady = z.copy()
+        z_steady[idx.dq[:, :6]] = 0.0
+        z_steady[idx.dq[:, 0]] = v
+        assert np.all(np.asarray(nlp.residual(jnp.asarray(z_steady), p)) == 0.0), f
+        still = SPEC.replace(speed=0.0).params()
+        r0 = np.asarray(nlp.residual(jnp.asarray(z), still))
+        np.testing.assert_array_equal(r0, np.sqrt(2.0) * z[idx.dq[:, :6]].reshape(-1))
+        # a node-velocity profile below the mean at the nodes (x' = v (1 - e)): eq. (21) as
+        # written would count 2 v sum e less than the steady base, the cost counts e^2 more
+        z_dip = z_steady.copy()
+        z_dip[idx.dq[:, 0]] = v * 0.9
+        cost_dip = float(nlp.cost(jnp.asarray(z_dip), p))
+        assert cost_dip == pytest.approx(nlp.n_nodes * (0.1 * v) ** 2, rel=1e-12) and cost_dip > 0.0
+
+
 def test_bounds(robot, nlps):
     d = nlps["decomposed"]
     lo, hi = (np.asarray(b) for b in d.bounds(SPEC.params()))
