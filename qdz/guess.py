@@ -37,9 +37,12 @@ from .spec import GaitParams
 
 #: Standing toe depth below the hip-pitch joint, as a fraction of the leg's reach (a spec's
 #: ``standing_height`` overrides it).  The cost of eq. (21) does not fix the posture, so the guess
-#: does, and the posture decides whether a gait survives the open-loop PD law (22): at 0.8 (base
-#: 0.42 m) gaits 3, 4 and the amble fall by roll within 2.5 s; at 0.65 (base 0.37 m) all five walk
-#: 20 s (BENCHMARKS.md, "Posture" and session 6).  The paper gives no standing height.
+#: does.  In the replays of sessions 5-6 the posture decided whether a gait survived the PD law
+#: (22) (at 0.8, base 0.42 m, gaits 3, 4 and the amble rolled over within 2.5 s; at 0.65, base
+#: 0.37 m, they walked: BENCHMARKS.md, "Posture"); those replays used MuJoCo's pyramidal friction
+#: cones, whose direction-dependent friction session 14 found to be what tipped marginal gaits
+#: over (the scene now uses elliptic cones), and the other postures were not replayed again.  The
+#: paper gives no standing height.
 STANDING_HEIGHT = 0.65
 #: Phases sampled for the Bezier fit of the guess (a few times the degree; 21 is plenty for M <= 8).
 SAMPLES = 21
