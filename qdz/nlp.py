@@ -55,8 +55,10 @@ mean velocity v e_x (v: the spec's speed), as the least-squares residual sqrt(2)
 (the solver minimizes 0.5 ||r||^2).  For the stepping gaits (v = 0) this is eq. (21) itself.
 For a moving gait eq. (21) as written, sum_j ||q_b'^j||^2 = sum_j ||q_b'^j - v e_x||^2
 + 2 v sum_j (x'^j - v) + K v^2, has a term linear in how far the node velocities fall below the
-mean: with x(T) - x(0) = v T fixed by periodicity, a base that moves fast between the nodes and
-slowly at them lowers it, without bound but for the torque, friction and joint limits.  The
+mean: with x(T) - x(0) = v T fixed by periodicity, a base that moves fast at the interval
+midpoints and slowly at the shared nodes lowers it (Simpson's weights 1, 4, 1: at best to
+(30^2 / 98) v^2 = 9.2 v^2 per step, against 11 v^2 for a steady base), as far as the torque,
+friction and joint limits let it.  The
 amble's optima of eq. (21) sat on those bounds (qdz: 50 N m, friction use 1.0, hip roll at its
 limit, cost 1.29 below the 1.35 of a steady 0.35 m/s; IPOPT: a 0.19 m crouch), which is neither
 the paper's "more static torso movement" (Sec. III) nor a gait that walks (BENCHMARKS.md,

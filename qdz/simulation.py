@@ -3,7 +3,8 @@
 The whole quadruped is simulated on the floor of the robot's scene (contacts, friction), from the
 gait's initial state (q(0), q'(0)).  The scene sets the contact model: the Vision 60 scene uses
 elliptic (isotropic Coulomb) friction cones, not MuJoCo's default pyramidal ones, whose friction
-depends on the direction of sliding (assets/vision60/scene.xml says why it matters here).  Every simulation step applies
+depends on the direction of sliding (assets/vision60/scene.xml says why it matters here).
+Every simulation step applies
 
     u = -k_p (theta - B(t)) - k_d (theta' - B'(t)),
 
