@@ -58,11 +58,10 @@ For a moving gait eq. (21) as written, sum_j ||q_b'^j||^2 = sum_j ||q_b'^j - v e
 mean: with x(T) - x(0) = v T fixed by periodicity, a base that moves fast at the interval
 midpoints and slowly at the shared nodes lowers it (Simpson's weights 1, 4, 1: at best to
 (30^2 / 98) v^2 = 9.2 v^2 per step, against 11 v^2 for a steady base), as far as the torque,
-friction and joint limits let it.  The
-amble's optima of eq. (21) sat on those bounds (qdz: 50 N m, friction use 1.0, hip roll at its
-limit, cost 1.29 below the 1.35 of a steady 0.35 m/s; IPOPT: a 0.19 m crouch), which is neither
-the paper's "more static torso movement" (Sec. III) nor a gait that walks (BENCHMARKS.md,
-session 14).  Measured from the mean, the cost is zero for a steady torso and rewards nothing else.
+friction and joint limits let it.  The amble's optima of eq. (21) sat on those bounds (qdz:
+50 N m, friction use 1.0, hip roll at its limit, cost 1.29 below the 1.35 of a steady 0.35 m/s;
+IPOPT: a 0.19 m crouch), which is neither the paper's "more static torso movement" (Sec. III)
+nor a gait that walks (BENCHMARKS.md, session 14).  Measured from the mean, the cost is zero for a steady torso and rewards nothing else.
 
 Jacobians are assembled node by node (DESIGN.md section 4): ``jax.jacfwd`` of the per-node
 constraint function, vmapped over the nodes, and of the small boundary functions, scattered into

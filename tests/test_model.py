@@ -50,16 +50,18 @@ def test_scene_loads_with_floor_below_toe_sites():
 COULOMB_RTOL = 1e-3
 
 
-def test_scene_friction_is_isotropic_coulomb():
-    """A point sliding on the scene's floor, in the scene's contact settings (cone, impratio,
+def test_scene_friction_is_isotropic_coulomb(robot):
+    """A point sliding on the replay scene's floor, in its contact settings (cone, impratio,
     timestep), feels |f_t| = mu f_n against its velocity in every direction: the stance toes'
     friction does not depend on which way they skid (the reason for the elliptic cone: scene.xml)."""
     import mujoco
 
-    scene = mujoco.MjModel.from_xml_path(str(ROOT / "assets" / "vision60" / "scene.xml"))
+    from qdz.simulation import scene_model
+
+    scene = scene_model(robot)
     mu = float(scene.geom("floor").friction[0])
-    cone = {int(mujoco.mjtCone.mjCONE_ELLIPTIC): "elliptic", int(mujoco.mjtCone.mjCONE_PYRAMIDAL): "pyramidal"}
-    xml = f"""<mujoco><option timestep="{scene.opt.timestep}" cone="{cone[int(scene.opt.cone)]}"
+    cone = mujoco.mjtCone(scene.opt.cone).name.removeprefix("mjCONE_").lower()
+    xml = f"""<mujoco><option timestep="{scene.opt.timestep}" cone="{cone}"
       impratio="{scene.opt.impratio}"/><worldbody><geom type="plane" size="0 0 1" friction="{mu} 0 0"/>
       <body pos="0 0 0.02"><joint type="slide" axis="1 0 0"/><joint type="slide" axis="0 1 0"/>
       <joint type="slide" axis="0 0 1"/><geom type="sphere" size="0.02" mass="2" friction="{mu} 0 0"/></body>
