@@ -45,6 +45,10 @@ inequalities (g <= 0)
   ``clearance``             mid-step node N: clearance_min <= swing-toe height <= clearance_max
   ``impact_friction``       impulses Lambda_0, Lambda_3 inside the friction pyramid
   ``liftoff_velocity``      post-impact vertical velocity of the lifting toes 1, 2 >= 0
+  ``stance_width``          node 0: |y| of stance toes 1 (left, y > 0) and 2 (right) >= the spec's
+                            stance_width (world frame: y = 0 is the line the relabeling mirrors
+                            about).  One row per toe, at node 0 only: the stance toes do not move
+                            during the step, so a row at every node would repeat it K times
 
 bounds: joint limits (in the decomposed formulation intersected with the rear joints' limits mapped
 through A), |u| <= torque limit (the spec's, capped by the actuators'), lambda_z >= 0,
@@ -90,6 +94,8 @@ from .spec import GaitParams, GaitSpec
 #: Toes in stance during the step, and the toes that swing and strike at t = T (DESIGN.md 1).
 STANCE = (1, 2)
 SWING = (0, 3)
+#: The side of the centreline each stance toe stands on: +1 left (y > 0: toe 1, RL), -1 right (toe 2, FR).
+_LATERAL_SIDE = (1.0, -1.0)
 GRAVITY = 9.81
 #: Constraint blocks in the order of the rows of :meth:`GaitNLP.eq` and :meth:`GaitNLP.ineq`.
 NODE_EQ = ("dynamics", "stance_acceleration", "virtual_acceleration")
@@ -97,7 +103,7 @@ DEFECTS = ("defect_q_integration", "defect_q_interpolation", "defect_dq_integrat
 BOUNDARY_EQ = ("initial_virtual", "impact_height", "impact",
                "periodic_q", "periodic_dq", "origin")
 EQ_BLOCKS = NODE_EQ + DEFECTS + BOUNDARY_EQ
-BOUNDARY_INEQ = ("impact_friction", "liftoff_velocity")
+BOUNDARY_INEQ = ("impact_friction", "liftoff_velocity", "stance_width")
 INEQ_BLOCKS = ("friction", "swing_height", "clearance") + BOUNDARY_INEQ
 
 
@@ -451,6 +457,7 @@ class GaitNLP:
             "friction": _pyramid(lam, mu),
             "impact_friction": _pyramid(L, mu),
             "liftoff_velocity": -a["post_vel"][stance, 2],
+            "stance_width": a["toe_p"][stance, 1] * np.array(_LATERAL_SIDE),
         }
 
     def _node_values(self, z, p):
@@ -608,7 +615,8 @@ class GaitNLP:
             clearance = jnp.concatenate([p.clearance_min - h_mid, h_mid - p.clearance_max], axis=1)
         out = {"friction": node["friction"], "swing_height": -node["swing_height"][1:K - 1],
                "clearance": clearance, "impact_friction": node["impact_friction"][K - 1:],
-               "liftoff_velocity": node["liftoff_velocity"][K - 1:]}
+               "liftoff_velocity": node["liftoff_velocity"][K - 1:],
+               "stance_width": (0.0 if jacobian else p.stance_width) - node["stance_width"][:1]}
         return {k: out[k] for k in INEQ_BLOCKS}
 
     # ---- residuals -----------------------------------------------------------------------------
@@ -706,8 +714,8 @@ class GaitNLP:
 
         * node k: its dynamics, stance and virtual-acceleration rows (with ``initial_virtual``
           at node 0 and ``impact_height`` and ``impact`` at node K-1), and its friction,
-          swing-height, clearance, impact-friction and lift-off rows; columns: the node's own
-          variables and the shared ones (alpha, T and the impact variables);
+          stance-width, swing-height, clearance, impact-friction and lift-off rows; columns: the
+          node's own variables and the shared ones (alpha, T and the impact variables);
         * interval i: its four Hermite–Simpson defect blocks; columns: q, q', q'' of its three
           nodes and T;
         * the periodicity and origin rows; columns: q and q' at node 0, q at node K-1, q'+, T;
@@ -742,6 +750,8 @@ class GaitNLP:
                 rows += [er["impact_height"][0], er["impact"][0]]
             eq_groups.append((np.concatenate(rows), local[k]))
             rows = [ir["friction"][k]]
+            if k == 0:
+                rows.append(ir["stance_width"][0])
             if 0 < k < K - 1:
                 rows.append(ir["swing_height"][k - 1])
             if k == N:
@@ -842,7 +852,7 @@ def _pyramid(f, mu):
 def _params_template() -> GaitParams:
     z = jax.ShapeDtypeStruct((), jnp.result_type(float))
     return GaitParams(period_min=z, period_max=z, clearance_min=z, clearance_max=z, speed=z, torque_limit=z,
-                      friction=z)
+                      friction=z, stance_width=z)
 
 
 def leg_reach(robot: Robot) -> float:

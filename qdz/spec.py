@@ -13,6 +13,7 @@ A spec (``configs/paper/*.yaml``)::
     speed: 0.0                      # average forward speed, m/s; default 0 (stepping in place)
     torque_limit: 50.0              # |u| bound for every joint, N m; default 50 (the paper's)
     friction: 0.6                   # friction coefficient of the pyramid; default 0.6
+    stance_width: 0.0               # stance toes at least this far (m) from the gait's centreline
     bezier_degree: 5                # degree M of the virtual-constraint polynomials; default 5
     standing_height: 0.65           # initial guess: toe depth below the hip, fraction of the leg's reach
     solver: {max_iter: 2000}        # optional overrides of qdz.solver.Options
@@ -22,6 +23,13 @@ step of the NLP and its relabeled mirror image, so the step duration is T = 1 / 
 the paper gives "frequency (Hz)" without defining it.  Read as steps per second, T = 1 / f, none of
 its gaits survives its own PD law (22) in MuJoCo for more than a few seconds, while with
 T = 1 / (2 f) they do; see the reproduction report.)
+
+``stance_width`` (m, default 0: no stance toe crosses under the body) bounds each stance toe's
+distance from the gait's centreline, the world line y = 0 about which the relabeling mirrors one
+step onto the next.  The paper's cost (21) prices only torso motion; for the amble it is cheapest to
+stand both diagonal toes on the centreline (hip roll at its limit), where nothing resists a roll,
+and that gait rolls over under the PD law (22).  The stepping gaits settle with their toes
+0.124-0.128 m out without being asked (BENCHMARKS.md, session 15).
 
 ``frequency`` and ``clearance`` may each be a single number (the bound is then an equality) or a
 mapping ``{min: .., max: ..}``.  Everything is checked before any compute; each failure is one
@@ -51,10 +59,10 @@ FORMULATIONS = ("decomposed", "full")
 #: Steps in one cycle of the gait: the NLP's step and its relabeled mirror (frequency = 1 / (2 T)).
 STEPS_PER_CYCLE = 2
 DEFAULTS = {"nodes": 11, "speed": 0.0, "torque_limit": 50.0, "friction": 0.6, "bezier_degree": 5,
-            "formulation": "decomposed", "standing_height": None}
+            "formulation": "decomposed", "standing_height": None, "stance_width": 0.0}
 _REQUIRED = {"robot", "clearance"}
 _OPTIONAL = {"name", "description", "formulation", "nodes", "frequency", "period", "speed", "torque_limit",
-             "friction", "bezier_degree", "standing_height", "solver"}
+             "friction", "stance_width", "bezier_degree", "standing_height", "solver"}
 #: Solver options for gait specs where they differ from :class:`qdz.solver.Options` (a spec's own
 #: ``solver:`` section overrides these).  tol_stationarity 1e-4: the cost of eq. (21), the base
 #: velocity, is flat along most of the feasible set, so the last decades of stationarity buy
@@ -104,6 +112,7 @@ class GaitParams:
       speed: () average forward speed (m/s): x(T) - x(0) = speed * T.
       torque_limit: () |u_i| bound (N m).
       friction: () friction coefficient mu of the pyramid |f_x|, |f_y| <= mu f_z.
+      stance_width: () least distance (m) of each stance toe from the gait's centreline y = 0.
     """
 
     period_min: Any
@@ -113,6 +122,7 @@ class GaitParams:
     speed: Any
     torque_limit: Any
     friction: Any
+    stance_width: Any
 
 
 @dataclasses.dataclass(frozen=True)
@@ -135,6 +145,7 @@ class GaitSpec:
     speed: float = DEFAULTS["speed"]
     torque_limit: float = DEFAULTS["torque_limit"]
     friction: float = DEFAULTS["friction"]
+    stance_width: float = DEFAULTS["stance_width"]
     bezier_degree: int = DEFAULTS["bezier_degree"]
     standing_height: float | None = None
     description: str = ""
@@ -144,7 +155,8 @@ class GaitSpec:
         f = lambda v: jnp.asarray(v, dtype=jnp.result_type(float))  # noqa: E731
         return GaitParams(period_min=f(self.period_min), period_max=f(self.period_max),
                           clearance_min=f(self.clearance_min), clearance_max=f(self.clearance_max),
-                          speed=f(self.speed), torque_limit=f(self.torque_limit), friction=f(self.friction))
+                          speed=f(self.speed), torque_limit=f(self.torque_limit), friction=f(self.friction),
+                          stance_width=f(self.stance_width))
 
     def options(self, **overrides) -> Options:
         """The solver options: :data:`GAIT_SOLVER_DEFAULTS` over :class:`Options`' defaults, then the
@@ -238,6 +250,7 @@ def load_spec(path: str | os.PathLike) -> GaitSpec:
     speed = _number(path, "speed", data.get("speed", DEFAULTS["speed"]))
     torque = _number(path, "torque_limit", data.get("torque_limit", DEFAULTS["torque_limit"]), positive=True)
     friction = _number(path, "friction", data.get("friction", DEFAULTS["friction"]), positive=True)
+    width = _number(path, "stance_width", data.get("stance_width", DEFAULTS["stance_width"]), nonnegative=True)
     solver = _solver_options(path, data.get("solver", {}))
     standing = data.get("standing_height")
     if standing is not None:
@@ -247,7 +260,7 @@ def load_spec(path: str | os.PathLike) -> GaitSpec:
 
     spec = GaitSpec(file=path, name=name, robot=robot, formulation=formulation, nodes=nodes,
                     period_min=period[0], period_max=period[1], clearance_min=clearance[0],
-                    clearance_max=clearance[1], speed=speed, torque_limit=torque, friction=friction,
+                    clearance_max=clearance[1], speed=speed, torque_limit=torque, friction=friction, stance_width=width,
                     bezier_degree=degree, standing_height=standing, description=description, solver=solver)
     _check_consistency(spec)
     return spec
@@ -287,3 +300,5 @@ def _check_consistency(spec: GaitSpec) -> None:
         raise InputError(f, "friction", spec.friction, "must be positive")
     if spec.torque_limit <= 0:
         raise InputError(f, "torque_limit", spec.torque_limit, "must be positive")
+    if not (math.isfinite(spec.stance_width) and spec.stance_width >= 0):
+        raise InputError(f, "stance_width", spec.stance_width, "must be a finite distance >= 0 (m)")

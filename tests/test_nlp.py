@@ -285,6 +285,34 @@ def test_cost_is_base_velocity_about_the_gait_mean(nlps):
         assert cost_dip == pytest.approx(nlp.n_nodes * (0.1 * v) ** 2, rel=1e-12) and cost_dip > 0.0
 
 
+def test_stance_width_rows_bound_the_stance_toes_lateral_distance(robot, nlps, blocks):
+    """``stance_width`` is one row per stance toe at node 0: W - y_1 and W + y_2 (toe 1 left,
+    toe 2 right), with the toes' world positions from MuJoCo C's kinematics of the composed
+    quadruped; the other blocks do not depend on W.  Tolerance: MJX against C positions, round-off
+    (~1e-16 m), 1e-12 m."""
+    import mujoco
+
+    m = robot.quad.mj_model
+    d = mujoco.MjData(m)
+    for f, nlp in nlps.items():
+        z = _point(nlp, 7)
+        q0 = np.asarray(nlp.to_full(nlp.layout.unravel(z)).q[0])
+        d.qpos[:] = robot.quad.to_qpos(q0)
+        mujoco.mj_kinematics(m, d)
+        y1, y2 = d.site_xpos[robot.quad.point_sites][[1, 2], 1]
+        assert y1 > 0 > y2, f  # the guess stands each toe on its own side
+        for width in (0.0, 0.14):
+            p = SPEC.replace(stance_width=width).params()
+            ineq = blocks[f][1](z, p)
+            assert ineq["stance_width"].shape == (1, 2)
+            np.testing.assert_allclose(np.asarray(ineq["stance_width"])[0], [width - y1, width + y2], rtol=0,
+                                       atol=1e-12, err_msg=f)
+        other = {k: v for k, v in blocks[f][1](z, SPEC.replace(stance_width=0.0).params()).items()
+                 if k != "stance_width"}
+        for k, v in other.items():
+            np.testing.assert_array_equal(v, ineq[k], err_msg=f"{f} {k}")
+
+
 def test_bounds(robot, nlps):
     d = nlps["decomposed"]
     lo, hi = (np.asarray(b) for b in d.bounds(SPEC.params()))

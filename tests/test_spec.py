@@ -26,6 +26,8 @@ def test_paper_specs_hold_table_one(name):
     assert (spec.nodes, spec.torque_limit, spec.friction, spec.bezier_degree, spec.formulation) == \
         (11, 50.0, 0.6, 5, "decomposed")
     assert spec.robot == (ROOT / "configs" / "robots" / "vision60.yaml").resolve()
+    # not in Table I: the amble's lateral foot placement (qdz.spec, "stance_width")
+    assert spec.stance_width == (0.14 if name == "amble" else 0.0)
 
 
 BASE = "robot: {robot}\nfrequency: 2.5\nclearance: 0.1\n"
@@ -40,6 +42,7 @@ def _spec(tmp_path, extra="", base=BASE):
 def test_defaults_and_ranges(tmp_path):
     spec = load_spec(_spec(tmp_path))
     assert (spec.nodes, spec.speed, spec.torque_limit, spec.friction, spec.bezier_degree) == (11, 0.0, 50.0, 0.6, 5)
+    assert spec.stance_width == 0.0 and float(load_spec(_spec(tmp_path, "stance_width: 0.12\n")).params().stance_width) == 0.12
     spec = load_spec(_spec(tmp_path, "nodes: 21\nspeed: 0.2\nsolver: {max_iter: 50, tol_violation: 1.0e-9}\n",
                            base="robot: {robot}\nperiod: {{min: 0.3, max: 0.5}}\nclearance: {{min: 0.05, max: 0.2}}\n"))
     assert (spec.period_min, spec.period_max, spec.clearance_min, spec.clearance_max) == (0.3, 0.5, 0.05, 0.2)
@@ -67,6 +70,8 @@ def test_defaults_and_ranges(tmp_path):
     ("solver: {max_iter: 0}\n", BASE, "solver.max_iter", "at least 1"),
     ("solver: {geodesic: 1}\n", BASE, "solver.geodesic", "true or false"),
     ("speed: .nan\n", BASE, "speed", "finite"),
+    ("stance_width: -0.1\n", BASE, "stance_width", "negative"),
+    ("stance_width: .inf\n", BASE, "stance_width", "finite"),
     ("", "robot: {robot}\nclearance: -0.1\nfrequency: 2\n", "clearance", "negative"),
     ("", "robot: {robot}\nclearance: {{min: 0.2, max: 0.1}}\nfrequency: 2\n", "clearance.min", "greater"),
     ("", "robot: {robot}\nclearance: 0.1\nperiod: {{min: 0.5, max: 0.3}}\n", "period.min", "greater"),

@@ -8,4 +8,8 @@ clearance: 0.13        # swing-toe height at mid-step, m
 speed: 0.35            # m/s forward
 torque_limit: 50.0
 friction: 0.6
+# Stance toes at least 14 cm either side of the centreline (the hips are 15.75 cm out).  Without it
+# the cheapest amble stands both diagonal toes on the centreline and rolls over in the replay
+# (qdz.spec, "stance_width"; the widths tried, BENCHMARKS.md, sessions 14-15).
+stance_width: 0.14
 bezier_degree: 5
