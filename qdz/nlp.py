@@ -867,6 +867,19 @@ def leg_reach(robot: Robot) -> float:
     return float(np.linalg.norm(d.site_xpos[sid] - d.xanchor[jid]))
 
 
+def lateral_reach(robot: Robot) -> float:
+    """An upper bound on how far a toe of leg 0 can stand from the trunk's centreline with the
+    trunk level (m): the hip-roll axis's distance from it, plus (triangle inequality) the hip-roll
+    to hip-pitch anchors' distance and :func:`leg_reach`."""
+    import mujoco
+
+    m = robot.quad.mj_model
+    d = mujoco.MjData(m)
+    mujoco.mj_kinematics(m, d)
+    roll, pitch = (mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, robot.joint_names[i]) for i in (0, 1))
+    return float(abs(d.xanchor[roll][1]) + np.linalg.norm(d.xanchor[pitch] - d.xanchor[roll]) + leg_reach(robot))
+
+
 def _scatter_nodes(J, idx, axes, size):
     """Dense rows (K, r, size) from per-node Jacobians.
 

@@ -14,7 +14,7 @@ A sweep config (``configs/sweeps/*.yaml``) is a base gait spec and grid axes::
 
 Axes (:data:`AXES`): ``frequency`` (gait-cycle frequency, Hz: the step duration T = 1 / (2 f) is
 fixed), ``clearance`` (swing-toe height at mid-step, m, fixed), ``speed`` (m/s), ``torque_limit``
-(N m) and ``friction``.  Each value must lie in its physical range (:func:`axis_range`), which is
+(N m), ``friction`` and ``stance_width`` (m, :mod:`qdz.spec`).  Each value must lie in its physical range (:func:`axis_range`), which is
 checked before any compute; so are empty axes, repeated values and unknown names.
 
 **Batches.**  Every batch is one call of one compiled program (:func:`qdz.pipeline.batch_program`):
@@ -98,7 +98,8 @@ DEFAULT_SEED_STRIDE = 8
 DEFAULT_BATCH = 64
 #: Grid axes and the spec fields each one sets.
 AXES = {"frequency": ("period_min", "period_max"), "clearance": ("clearance_min", "clearance_max"),
-        "speed": ("speed",), "torque_limit": ("torque_limit",), "friction": ("friction",)}
+        "speed": ("speed",), "torque_limit": ("torque_limit",), "friction": ("friction",),
+        "stance_width": ("stance_width",)}
 #: Largest gait-cycle frequency (Hz): T = 1 / (2 f) = 50 ms at 10 Hz, a few times the fastest
 #: stepping of any legged robot (the paper's gaits are 2.2 to 2.83 Hz).
 FREQUENCY_MAX = 10.0
@@ -107,15 +108,17 @@ FRICTION_MAX = 2.0
 GRAVITY = 9.81
 
 
-def axis_range(axis: str, reach: float) -> tuple[float, float, bool, bool]:
+def axis_range(axis: str, reach: float, lateral: float = math.inf) -> tuple[float, float, bool, bool]:
     """(low, high, low included, high included): the physical range of a grid axis for a robot
-    whose leg reaches ``reach`` m from hip-pitch joint to toe.
+    whose leg reaches ``reach`` m from hip-pitch joint to toe and whose toes stand at most
+    ``lateral`` m from the centreline (:func:`qdz.nlp.lateral_reach`).
 
     * frequency: (0, FREQUENCY_MAX] Hz.
     * clearance: [0, reach) m: a swing toe cannot rise to its own hip.
     * speed: |v| < sqrt(g reach), the Froude-number-1 limit of walking (above it gravity cannot
       hold an inverted-pendulum stance leg on the ground).
     * torque_limit: (0, inf) N m.  friction: (0, FRICTION_MAX].
+    * stance_width: [0, lateral) m: no toe stands further out than its leg reaches.
     """
     if axis == "frequency":
         return 0.0, FREQUENCY_MAX, False, True
@@ -128,6 +131,8 @@ def axis_range(axis: str, reach: float) -> tuple[float, float, bool, bool]:
         return 0.0, math.inf, False, False
     if axis == "friction":
         return 0.0, FRICTION_MAX, False, True
+    if axis == "stance_width":
+        return 0.0, lateral, True, False
     raise KeyError(axis)
 
 
@@ -261,15 +266,15 @@ def load_sweep(path: str | os.PathLike) -> SweepConfig:
     grid = data["grid"]
     if not isinstance(grid, dict) or not grid:
         raise InputError(path, "grid", grid, f"must be a mapping of one or more axes ({', '.join(AXES)})")
-    reach = None
+    reaches = None
     axes = []
     for axis, value in grid.items():
         if axis not in AXES:
             raise InputError(path, f"grid.{axis}", value, f"unknown axis (known axes: {', '.join(AXES)})")
         vals = _values(path, f"grid.{axis}", value)
-        if reach is None:
-            reach = _reach(base)
-        lo, hi, lo_in, hi_in = axis_range(axis, reach)
+        if reaches is None:
+            reaches = _reach(base)
+        lo, hi, lo_in, hi_in = axis_range(axis, *reaches)
         for i, v in enumerate(vals):
             if (v < lo or (v == lo and not lo_in)) or (v > hi or (v == hi and not hi_in)):
                 rng = f"{'[' if lo_in else '('}{lo:g}, {hi:g}{']' if hi_in else ')'}"
@@ -287,11 +292,13 @@ def load_sweep(path: str | os.PathLike) -> SweepConfig:
     return cfg
 
 
-def _reach(spec: GaitSpec) -> float:
-    from .nlp import leg_reach
+def _reach(spec: GaitSpec) -> tuple[float, float]:
+    """(:func:`qdz.nlp.leg_reach`, :func:`qdz.nlp.lateral_reach`) of the spec's robot."""
+    from .nlp import lateral_reach, leg_reach
     from .pipeline import robot_for
 
-    return leg_reach(robot_for(spec))
+    robot = robot_for(spec)
+    return leg_reach(robot), lateral_reach(robot)
 
 
 # --------------------------------------------------------------------------------------------

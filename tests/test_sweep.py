@@ -41,6 +41,8 @@ def _config(tmp_path: Path, grid: str, extra: str = "", name: str = "sweep.yaml"
     ("  clearance: [0.1, 0.9]", "grid.clearance", "physical range"),   # above the hip: reach 0.52 m
     ("  speed: [0.0, 5.0]", "grid.speed", "physical range"),           # Froude limit sqrt(g l) = 2.3 m/s
     ("  friction: [0.0]", "grid.friction", "physical range"),
+    ("  stance_width: [-0.01, 0.1]", "grid.stance_width", "physical range"),
+    ("  stance_width: [0.1, 1.0]", "grid.stance_width", "physical range"),  # lateral reach 0.785 m (Vision 60)
     ("  clearance: [0.1, 0.1]", "grid.clearance", "repeats"),
     ("  clearance: [0.1, fast]", "grid.clearance[1]", "a number"),
     ("  clearance: [.nan]", "grid.clearance[0]", "finite"),
@@ -167,6 +169,8 @@ def test_grid_points_and_specs(tmp_path):
     assert spec.speed == cfg.base.speed and spec.nodes == cfg.base.nodes
     lin = load_sweep(_config(tmp_path, "  clearance: {start: 0.08, stop: 0.16, num: 5}"))
     np.testing.assert_allclose(lin.axes[0][1], [0.08, 0.10, 0.12, 0.14, 0.16], rtol=0, atol=1e-15)
+    wide = load_sweep(_config(tmp_path, "  stance_width: [0.0, 0.14]", name="wide.yaml"))
+    assert [float(wide.spec_at(p["params"]).params().stance_width) for p in wide.points()] == [0.0, 0.14]
 
 
 def test_changed_config_is_refused(tmp_path):
