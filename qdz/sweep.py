@@ -14,8 +14,9 @@ A sweep config (``configs/sweeps/*.yaml``) is a base gait spec and grid axes::
 
 Axes (:data:`AXES`): ``frequency`` (gait-cycle frequency, Hz: the step duration T = 1 / (2 f) is
 fixed), ``clearance`` (swing-toe height at mid-step, m, fixed), ``speed`` (m/s), ``torque_limit``
-(N m), ``friction`` and ``stance_width`` (m, :mod:`qdz.spec`).  Each value must lie in its physical range (:func:`axis_range`), which is
-checked before any compute; so are empty axes, repeated values and unknown names.
+(N m), ``friction`` and ``stance_width`` (m, :mod:`qdz.spec`).  Each value must lie in its
+physical range (:func:`axis_range`), which is checked before any compute; so are empty axes,
+repeated values and unknown names.
 
 **Batches.**  Every batch is one call of one compiled program (:func:`qdz.pipeline.batch_program`):
 its batch axis sharded with :mod:`jax.sharding` (``shard_map``) over all visible devices (the GPUs,
