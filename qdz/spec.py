@@ -260,8 +260,8 @@ def load_spec(path: str | os.PathLike) -> GaitSpec:
 
     spec = GaitSpec(file=path, name=name, robot=robot, formulation=formulation, nodes=nodes,
                     period_min=period[0], period_max=period[1], clearance_min=clearance[0],
-                    clearance_max=clearance[1], speed=speed, torque_limit=torque, friction=friction, stance_width=width,
-                    bezier_degree=degree, standing_height=standing, description=description, solver=solver)
+                    clearance_max=clearance[1], speed=speed, torque_limit=torque, friction=friction,
+                    stance_width=width, bezier_degree=degree, standing_height=standing, description=description, solver=solver)
     _check_consistency(spec)
     return spec
 
