@@ -144,6 +144,10 @@ def cmd_replay(args) -> int:
         print(f"speed      {rep.speed:+.3f} m/s (planned {gait.speed:+.3f})")
         print("mean |u|   " + ", ".join(f"{n} {v:.2f}" for n, v in zip(JOINT_TYPES, rep.torque_mean)) + " N m")
         print(f"tracking   RMS {np.min(rep.tracking_rms):.4f}..{np.max(rep.tracking_rms):.4f} rad")
+        td = rep.touchdown_summary()
+        if td["mean_ms"] is not None:
+            print(f"touchdown  {td['mean_ms']:+.1f} ms from the planned strike on average ({td['earliest_ms']:+.1f}.."
+                  f"{td['latest_ms']:+.1f}; - is early), {td['strikes']} strikes, {td['missed']} missed")
         for name, path in figures.items():
             print(f"figure     {path}")
         if args.video:

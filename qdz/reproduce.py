@@ -121,6 +121,7 @@ def reproduce(configs, out, *, force: bool = False, seconds: float = 20.0, solve
                      "survived": rep.survived, "fell": rep.fell, "fall_reason": rep.reason, "replay_speed": rep.speed,
                      "speed_ok": speed_ok, "height_band": list(rep.height_band), "roll_band": list(rep.roll_band),
                      "pitch_band": list(rep.pitch_band), "replay_torque_mean": rep.torque_mean.tolist(),
+                     "touchdown_ms": rep.touchdown_summary()["mean_ms"],
                      "figures": {k: os.path.relpath(v, out) for k, v in figures.items()}})
         tqdm.write(f"{label}: {sol.status} in {sol.iterations} it ({sol.timings['solve_s']:.2f} s), "
                    f"validation {'passed' if val.passed else 'FAILED'}, replay "
@@ -197,8 +198,10 @@ def report_markdown(summary: dict) -> str:
     lines += ["", "## Replay under the PD law (22), Table II", "",
               "k_p = 230, 230, 300 and k_d = 5 (hip roll, hip pitch, knee); mean |u| in N m as qdz / paper's "
               "MuJoCo / paper's experiment.", "",
-              "| gait | formulation | survived (s) | speed (m/s) | base height (m) | roll (rad) | pitch (rad) | "
-              "HR | HP | K |", "|---|---|---|---|---|---|---|---|---|---|"]
+              "Touchdown: the striking toes' mean touchdown time less the planned strike k T (ms; - is early; "
+              "qdz.simulation).", "",
+              "| gait | formulation | survived (s) | speed (m/s) | touchdown (ms) | base height (m) | roll (rad) | "
+              "pitch (rad) | HR | HP | K |", "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         sim, exp = TABLE_II_MUJOCO.get(_paper_name(r["name"])), TABLE_II_EXPERIMENT.get(_paper_name(r["name"]))
         cells = []
@@ -206,7 +209,8 @@ def report_markdown(summary: dict) -> str:
             ours = f"{r['replay_torque_mean'][k]:.2f}"
             cells.append(ours + (f" / {sim[k]:.2f} / {exp[k]:.2f}" if sim else ""))
         fell = f"{r['survived']:.2f} (fell: {r['fall_reason']})" if r["fell"] else f"{r['survived']:.1f}"
-        lines.append(f"| {r['label']} | {r['formulation']} | {fell} | {r['replay_speed']:+.3f} | "
+        td = "n/a" if r.get("touchdown_ms") is None else f"{r['touchdown_ms']:+.1f}"
+        lines.append(f"| {r['label']} | {r['formulation']} | {fell} | {r['replay_speed']:+.3f} | {td} | "
                      f"{r['height_band'][0]:.3f}..{r['height_band'][1]:.3f} | "
                      f"{r['roll_band'][0]:+.3f}..{r['roll_band'][1]:+.3f} | "
                      f"{r['pitch_band'][0]:+.3f}..{r['pitch_band'][1]:+.3f} | {' | '.join(cells)} |")

@@ -13,6 +13,16 @@ clipped by the actuators' limits.  The references switch to the next step's at t
 step k uses ``joint_relabel^k @ B(s)`` (:meth:`qdz.gait.Gait.reference`).  No other feedback, no
 heuristics: as in the paper, the gait must be stable under this open-loop-timed law.
 
+The *touchdown timing* of every step: the time the striking toes first carry a normal force of
+:data:`TOUCHDOWN_FORCE` times the robot's weight, less the planned strike t = k T.  Under law (22)
+the stance legs sag by about torque / k_p, so the swing toes meet the floor before t = k T; a toe
+that lands early while still moving forward lands short, and each such step gives up part of its
+planned progress.  The timing says how much a plan depends on landing on time: the paper's stepping
+gaits land 22-27 ms early (11-13 % of T) and drift backwards at ~0.12 m/s; of the ambles planned at
+0.35 m/s, the one whose swing toes descend onto the floor at 3 m/s lands 5 ms early and walks at
+0.33 m/s, three whose touchdown speed was bounded land 21-24 ms early and advance at 0.01-0.09 m/s
+(BENCHMARKS.md, session 16).
+
 A run *falls* at the first time the base height leaves +-25 % of its planned mean, |roll| or |pitch|
 exceeds 0.3 rad, or the trunk touches the floor; the run stops there.  Reported: survival time,
 base height and attitude bands, average forward speed, tracking RMS per joint and mean |u| per joint
@@ -38,6 +48,11 @@ KD = (5.0, 5.0, 5.0)
 #: Fall criteria (the reproduction's acceptance): relative base-height band and attitude bound.
 HEIGHT_BAND = 0.25
 ATTITUDE_LIMIT = 0.3
+#: A striking toe has touched down once its normal contact force exceeds this fraction of the robot's
+#: weight m g (2.6 N for the Vision 60): a contact that carries load, not a graze, and far below a
+#: stance toe's load (~130 N in the paper gaits' plans).  For gait 1 and the amble the times equal, to
+#: the simulation step, those of any contact force at all (threshold 1e-12 N; session 16).
+TOUCHDOWN_FORCE = 0.01
 #: Samples recorded per second for plots and statistics.
 RECORD_RATE = 500.0
 JOINT_TYPES = ("hip roll", "hip pitch", "knee")
@@ -55,6 +70,9 @@ class Replay:
       tracking_rms: (12,) RMS of theta - B(t) per joint (rad).
       torque_mean: (3,) mean |u| per joint type over all legs and the whole run (N m; Table II).
       torque_peak: () largest |u| applied (N m).
+      touchdown: (steps, 2) touchdown time of the two striking toes of each completed step k = 1, 2,
+        ... (in leg order), less the planned strike k T (s; negative: early; NaN: no touchdown
+        within half a step of k T).
       series: dict of recorded arrays: 't' (S,), 'theta', 'dtheta', 'ref', 'dref', 'u' (S, 12),
         'base' (S, 6), 'grf' (S, 4, 3) (world-frame contact force on each toe).
     """
@@ -71,6 +89,7 @@ class Replay:
     tracking_rms: np.ndarray
     torque_mean: np.ndarray
     torque_peak: float
+    touchdown: np.ndarray
     series: dict
 
     def to_dict(self) -> dict:
@@ -79,7 +98,20 @@ class Replay:
                 "roll_band": list(self.roll_band), "pitch_band": list(self.pitch_band), "speed": self.speed,
                 "tracking_rms": self.tracking_rms.tolist(),
                 "torque_mean": dict(zip(JOINT_TYPES, self.torque_mean.tolist())), "torque_peak": self.torque_peak,
+                "touchdown": self.touchdown_summary(),
                 "gains": {"kp": list(KP), "kd": list(KD)}}
+
+
+    def touchdown_summary(self) -> dict:
+        """The touchdown timing in ms (see the module docstring): mean, earliest and latest over
+        the completed steps' strikes, and how many strikes found no floor."""
+        td = self.touchdown.reshape(-1)
+        hit = td[np.isfinite(td)] * 1e3
+        if hit.size == 0:
+            return {"strikes": int(td.size), "missed": int(td.size), "mean_ms": None, "earliest_ms": None,
+                    "latest_ms": None}
+        return {"strikes": int(td.size), "missed": int(td.size - hit.size), "mean_ms": float(np.mean(hit)),
+                "earliest_ms": float(np.min(hit)), "latest_ms": float(np.max(hit))}
 
 
 def scene_model(robot: Robot) -> mujoco.MjModel:
@@ -141,6 +173,14 @@ def replay(gait: Gait, robot: Robot, seconds: float = 20.0, *, kp=KP, kd=KD, fee
     if video is not None:
         renderer, camera = _renderer(model, video_size)
     f6 = np.zeros(6)
+    T = gait.period
+    # Step k (1, 2, ...) spans [(k - 1) T, k T); the toes that swing in the gait's step strike on odd
+    # k, the gait's stance toes (their relabeled images) on even k.
+    strikers = (np.flatnonzero(~gait.stance), np.flatnonzero(gait.stance))
+    n_strikes = int(np.floor(seconds / T + 0.5))
+    touchdown = np.full((n_strikes, 2), np.nan)
+    weight = float(np.sum(model.body_mass)) * float(np.linalg.norm(model.opt.gravity))
+    normal = np.zeros(4)
     try:
         for i in range(n_steps):
             t = data.time
@@ -176,6 +216,19 @@ def replay(gait: Gait, robot: Robot, seconds: float = 20.0, *, kp=KP, kd=KD, fee
                 frames.append(renderer.render().copy())
                 next_frame += 1.0 / video_fps
             mujoco.mj_step(model, data)
+            # The contacts in data are those of the state mj_step started from, at time t.
+            k = int(np.floor(t / T + 0.5))  # the strike k T nearest to t
+            if 1 <= k <= n_strikes and np.isnan(touchdown[k - 1]).any():
+                normal[:] = 0.0
+                for c in range(data.ncon):
+                    con = data.contact[c]
+                    leg = geom_leg.get(con.geom1, geom_leg.get(con.geom2))
+                    if leg is not None and (con.geom1 in floor or con.geom2 in floor):
+                        mujoco.mj_contactForce(model, data, c, f6)
+                        normal[leg] += f6[0]
+                for j, leg in enumerate(strikers[(k - 1) % 2]):
+                    if np.isnan(touchdown[k - 1, j]) and normal[leg] > TOUCHDOWN_FORCE * weight:
+                        touchdown[k - 1, j] = t - k * T
             z, yaw_pitch_roll = data.qpos[bq[2]], data.qpos[bq[3:]]
             if abs(z - nominal) > HEIGHT_BAND * abs(nominal):
                 fell, reason = True, f"base height {z:.3f} m outside {nominal:.3f} m +- {100 * HEIGHT_BAND:.0f} %"
@@ -194,6 +247,7 @@ def replay(gait: Gait, robot: Robot, seconds: float = 20.0, *, kp=KP, kd=KD, fee
         if renderer is not None:
             renderer.close()
     survived = float(data.time) if fell else float(seconds)
+    touchdown = touchdown[:int(np.floor(survived / T - 0.5 + 1e-9))]  # strikes whose window was simulated to its end
     series = {k: np.asarray(v) for k, v in rec.items()}
     base = series["base"]
     if video is not None:
@@ -205,7 +259,7 @@ def replay(gait: Gait, robot: Robot, seconds: float = 20.0, *, kp=KP, kd=KD, fee
                   speed=float((data.qpos[bq[0]] - x0) / max(data.time, dt)),
                   tracking_rms=np.sqrt(err2 / max(n_err, 1)),
                   torque_mean=(u_abs / max(n_err, 1)).reshape(4, 3).mean(axis=0), torque_peak=u_peak,
-                  series=series)
+                  touchdown=touchdown, series=series)
 
 
 def _base_joint_names(robot: Robot) -> list[str]:

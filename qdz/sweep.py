@@ -794,7 +794,7 @@ def _replay_one(gait_dir: str, seconds: float) -> dict:
     gait = load_gait(gait_dir)
     rep = replay(gait, robot_of_gait(gait, gait_dir), seconds)
     return {"seconds": seconds, "survived": rep.survived, "fell": rep.fell, "reason": rep.reason,
-            "speed": rep.speed, "planned_speed": gait.speed}
+            "speed": rep.speed, "planned_speed": gait.speed, "touchdown_ms": rep.touchdown_summary()["mean_ms"]}
 
 
 def replay_library(lib: str | os.PathLike, *, seconds: float = 20.0, workers: int | None = None,

@@ -17,7 +17,7 @@ import qdz
 from qdz.cli import main
 from qdz.gait import ARRAYS, load_gait
 from qdz.pipeline import solve_spec
-from qdz.simulation import replay
+from qdz.simulation import TOUCHDOWN_FORCE, replay, scene_model
 from qdz.validation import validate
 
 from conftest import ROOT
@@ -87,6 +87,37 @@ def test_replay_does_not_fall(solved, capsys, tmp_path):
     assert lo >= 0.75 * report["nominal_height"] and hi <= 1.25 * report["nominal_height"]
     for name in ("joints", "grf", "phase"):
         assert (tmp_path / f"{name}.png").stat().st_size > 10_000
+    # Every strike whose half-step window ends inside the run is timed, and none misses the floor:
+    # strikes k T for k = 1 .. floor(seconds / T - 1/2), two toes each.
+    td = report["touchdown"]
+    T = load_gait(out).period
+    assert td["strikes"] == 2 * int(np.floor(SECONDS / T - 0.5)) and td["missed"] == 0  # two toes a strike
+    assert -T / 2 <= td["earliest_ms"] / 1e3 <= td["mean_ms"] / 1e3 <= td["latest_ms"] / 1e3 < T / 2
+
+
+def test_touchdown_timing_matches_the_recorded_contact_forces(solved, robot):
+    """The replay's touchdown times, taken at every simulation step, against the contact forces it
+    recorded at RECORD_RATE: each strike lies between the last recorded sample below the threshold
+    and the first above it.  (A recorded sample at time s holds the contacts of the state at
+    s - dt, the state the simulation step that ended at s started from.)"""
+    _, out = solved
+    gait = load_gait(out)
+    rep = replay(gait, robot, 1.0)
+    model = scene_model(robot)
+    dt = model.opt.timestep
+    threshold = TOUCHDOWN_FORCE * float(np.sum(model.body_mass)) * float(np.linalg.norm(model.opt.gravity))
+    t, fz = rep.series["t"] - dt, rep.series["grf"][..., 2]
+    T = gait.period
+    strikers = (np.flatnonzero(~gait.stance), np.flatnonzero(gait.stance))
+    assert rep.touchdown.shape == (int(np.floor(1.0 / T - 0.5)), 2) and np.all(np.isfinite(rep.touchdown))
+    for k in range(1, len(rep.touchdown) + 1):
+        window = (t >= (k - 0.5) * T) & (t < (k + 0.5) * T)
+        for j, leg in enumerate(strikers[(k - 1) % 2]):
+            above = np.flatnonzero(window & (fz[:, leg] > threshold))
+            assert above.size, (k, leg)
+            first = above[0]
+            strike = k * T + rep.touchdown[k - 1, j]
+            assert t[first - 1] < strike <= t[first] + 1e-12, (k, leg, t[first - 1], strike, t[first])
 
 
 def test_feedforward_replay_follows_the_plan(solved, robot):
