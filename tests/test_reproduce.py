@@ -6,6 +6,7 @@ compile is paid once; ``--no-cache`` keeps the user's compilation cache out of t
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import subprocess
 import sys
@@ -118,6 +119,12 @@ def test_touchdown_timing_matches_the_recorded_contact_forces(solved, robot):
             first = above[0]
             strike = k * T + rep.touchdown[k - 1, j]
             assert t[first - 1] < strike <= t[first] + 1e-12, (k, leg, t[first - 1], strike, t[first])
+    # The summary counts a strike that found no floor (NaN) as missed and leaves it out of the times.
+    partial = dataclasses.replace(rep, touchdown=np.array([[-0.010, np.nan], [0.002, -0.004]]))
+    assert partial.touchdown_summary() == pytest.approx(
+        {"strikes": 4, "missed": 1, "mean_ms": -4.0, "earliest_ms": -10.0, "latest_ms": 2.0}, rel=1e-12)
+    none = dataclasses.replace(rep, touchdown=np.full((1, 2), np.nan)).touchdown_summary()
+    assert none == {"strikes": 2, "missed": 2, "mean_ms": None, "earliest_ms": None, "latest_ms": None}
 
 
 def test_feedforward_replay_follows_the_plan(solved, robot):
