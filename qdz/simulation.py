@@ -72,7 +72,7 @@ class Replay:
       torque_peak: () largest |u| applied (N m).
       touchdown: (steps, 2) touchdown time of the two striking toes of each completed step k = 1, 2,
         ... (in leg order), less the planned strike k T (s; negative: early; NaN: no touchdown
-        within half a step of k T).
+        within half a step of k T; -T/2: the toe was already on the floor half a step before).
       series: dict of recorded arrays: 't' (S,), 'theta', 'dtheta', 'ref', 'dref', 'u' (S, 12),
         'base' (S, 6), 'grf' (S, 4, 3) (world-frame contact force on each toe).
     """
@@ -100,7 +100,6 @@ class Replay:
                 "torque_mean": dict(zip(JOINT_TYPES, self.torque_mean.tolist())), "torque_peak": self.torque_peak,
                 "touchdown": self.touchdown_summary(),
                 "gains": {"kp": list(KP), "kd": list(KD)}}
-
 
     def touchdown_summary(self) -> dict:
         """The touchdown timing in ms (see the module docstring): mean, earliest and latest over
