@@ -179,7 +179,6 @@ def replay(gait: Gait, robot: Robot, seconds: float = 20.0, *, kp=KP, kd=KD, fee
     n_strikes = int(np.floor(seconds / T + 0.5))
     touchdown = np.full((n_strikes, 2), np.nan)
     weight = float(np.sum(model.body_mass)) * float(np.linalg.norm(model.opt.gravity))
-    normal = np.zeros(4)
     try:
         for i in range(n_steps):
             t = data.time
@@ -195,16 +194,7 @@ def replay(gait: Gait, robot: Robot, seconds: float = 20.0, *, kp=KP, kd=KD, fee
             u_abs += np.abs(u)
             u_peak = max(u_peak, float(np.max(np.abs(u))))
             if i % every == 0:
-                grf = np.zeros((4, 3))
-                for c in range(data.ncon):
-                    con = data.contact[c]
-                    g1, g2 = con.geom1, con.geom2
-                    leg = geom_leg.get(g2, geom_leg.get(g1))
-                    if leg is None:
-                        continue
-                    mujoco.mj_contactForce(model, data, c, f6)
-                    fw = con.frame.reshape(3, 3).T @ f6[:3]  # force of geom1 on geom2, world frame
-                    grf[leg] += fw if g2 in geom_leg else -fw
+                grf = _toe_forces(model, data, geom_leg, f6)
                 base = data.qpos[bq].copy()
                 for k, v in (("t", t), ("theta", theta.copy()), ("dtheta", dtheta.copy()), ("ref", ref), ("dref", dref),
                              ("u", u), ("base", base), ("grf", grf)):
@@ -218,13 +208,7 @@ def replay(gait: Gait, robot: Robot, seconds: float = 20.0, *, kp=KP, kd=KD, fee
             # The contacts in data are those of the state mj_step started from, at time t.
             k = int(np.floor(t / T + 0.5))  # the strike k T nearest to t
             if 1 <= k <= n_strikes and np.isnan(touchdown[k - 1]).any():
-                normal[:] = 0.0
-                for c in range(data.ncon):
-                    con = data.contact[c]
-                    leg = geom_leg.get(con.geom1, geom_leg.get(con.geom2))
-                    if leg is not None and (con.geom1 in floor or con.geom2 in floor):
-                        mujoco.mj_contactForce(model, data, c, f6)
-                        normal[leg] += f6[0]
+                normal = _toe_forces(model, data, geom_leg, f6)[:, 2]  # the floor's normal is z
                 for j, leg in enumerate(strikers[(k - 1) % 2]):
                     if np.isnan(touchdown[k - 1, j]) and normal[leg] > TOUCHDOWN_FORCE * weight:
                         touchdown[k - 1, j] = t - k * T
@@ -259,6 +243,22 @@ def replay(gait: Gait, robot: Robot, seconds: float = 20.0, *, kp=KP, kd=KD, fee
                   tracking_rms=np.sqrt(err2 / max(n_err, 1)),
                   torque_mean=(u_abs / max(n_err, 1)).reshape(4, 3).mean(axis=0), torque_peak=u_peak,
                   touchdown=touchdown, series=series)
+
+
+def _toe_forces(model, data, geom_leg: dict, f6: np.ndarray) -> np.ndarray:
+    """(4, 3) world-frame contact force on each toe at data's contacts (``geom_leg``: toe geom ->
+    leg; ``f6``: a (6,) scratch array for ``mj_contactForce``)."""
+    grf = np.zeros((4, 3))
+    for c in range(data.ncon):
+        con = data.contact[c]
+        g1, g2 = con.geom1, con.geom2
+        leg = geom_leg.get(g2, geom_leg.get(g1))
+        if leg is None:
+            continue
+        mujoco.mj_contactForce(model, data, c, f6)
+        fw = con.frame.reshape(3, 3).T @ f6[:3]  # force of geom1 on geom2, world frame
+        grf[leg] += fw if g2 in geom_leg else -fw
+    return grf
 
 
 def _base_joint_names(robot: Robot) -> list[str]:

@@ -92,7 +92,7 @@ def test_replay_does_not_fall(solved, capsys, tmp_path):
     # strikes k T for k = 1 .. floor(seconds / T - 1/2), two toes each.
     td = report["touchdown"]
     T = load_gait(out).period
-    assert td["strikes"] == 2 * int(np.floor(SECONDS / T - 0.5)) and td["missed"] == 0  # two toes a strike
+    assert td["strikes"] == 2 * int(np.floor(SECONDS / T - 0.5)) and td["missed"] == 0
     assert -T / 2 <= td["earliest_ms"] / 1e3 <= td["mean_ms"] / 1e3 <= td["latest_ms"] / 1e3 < T / 2
 
 
