@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import time
 from pathlib import Path
@@ -116,6 +117,10 @@ def cmd_validate(args) -> int:
                   f"{c.unit}){'  at ' + c.where if c.where and not c.passed else ''}")
         tm = val.torque_mean
         print(f"  planned mean |u|: hip roll {tm[0]:.2f}, hip pitch {tm[1]:.2f}, knee {tm[2]:.2f} N m")
+        im = val.impact
+        off = "" if math.isnan(im.off_ansatz) else f"; the rear legs leave the ansatz by {im.off_ansatz:.2e} rad/s"
+        print(f"  the quadruped's impact map (2) from the plan's pre-impact state: q'+ within "
+              f"{im.dq_plus_error:.2e} of the plan's (at {im.coordinate}), impulses within {im.impulse_error:.2e} N s{off}")
         print("all checks passed" if val.passed else "SOME CHECKS FAILED")
     return 0 if val.passed else 1
 

@@ -9,7 +9,16 @@ equations, and here the composed quadruped trajectory is put into the *quadruped
 * eq. (2) at t = T:  D (q'+ - q'-) = sum_{striking toes} J_i^T Lambda_i and J_i q'+ = 0,
   relative to the momentum scale m sqrt(g l) and in m/s;
 
-plus the kinematic and feasibility conditions a planner promises: stance toes on the floor and at
+and the quadruped's own impact map: eq. (2) *solved* for (q'+, Lambda) from the plan's pre-impact
+state (:class:`ImpactMap`), to say in velocity units how far the plan's post-impact state is from
+the one the robot would have, and, for a decomposed gait, how far that state leaves the symmetric
+ansatz q_r = A q_f (eq. 13).  Under the ansatz the impact (20) is overdetermined by six rows: the
+quadruped's map takes a symmetric state off the ansatz by G(q) Lambda, with G = N D^-1 J^T (N spans
+the complement of the ansatz), and G has no null direction inside the friction pyramid at walking
+configurations (BENCHMARKS.md, session 17).  So a decomposed gait satisfies eq. (20) exactly only
+with zero impulse, a soft landing; a hard strike leaves a residual proportional to its impulse.
+
+Plus the kinematic and feasibility conditions a planner promises: stance toes on the floor and at
 rest, swing toes above it and landing on it, friction-pyramid use, torque peaks, joint limits,
 and the periodicity error under the relabeling R.
 
@@ -76,6 +85,51 @@ class Check:
 
 
 @dataclasses.dataclass(frozen=True)
+class ImpactMap:
+    """The quadruped's impact (2) solved for the post-impact state, against the plan's.
+
+    Reported, not a pass/fail check: the plan's impact is checked by ``impact_momentum`` and
+    ``impact_velocity``; this says what those residuals mean as velocities.
+
+    Attributes:
+      dq_plus: (18,) q'+ of the quadruped's map from the plan's (q, q'-) at t = T.
+      impulse: (4, 3) the map's impulses (zero on the lifting toes 1, 2).
+      dq_plus_error: max |q'+ (map) - q'+ (plan)|, m/s or rad/s; ``coordinate``: where.
+      impulse_error: max |Lambda (map) - Lambda (plan)|, N s.
+      off_ansatz: max |q_r'+ - A q_f'+| of the map's q'+ over the rear biped's coordinates (rad/s),
+        for a decomposed gait (whose plan has it zero by construction); NaN for a full-body gait.
+    """
+
+    dq_plus: np.ndarray
+    impulse: np.ndarray
+    dq_plus_error: float
+    coordinate: str
+    impulse_error: float
+    off_ansatz: float
+
+    def to_dict(self) -> dict:
+        return {"dq_plus": self.dq_plus.tolist(), "impulse": self.impulse.tolist(),
+                "dq_plus_error": self.dq_plus_error, "coordinate": self.coordinate,
+                "impulse_error": self.impulse_error,
+                "off_ansatz": None if math.isnan(self.off_ansatz) else self.off_ansatz}
+
+
+def impact_map(M: np.ndarray, J: np.ndarray, dq_minus: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Eq. (2) solved: M (q'+ - q'-) = J^T Lambda, J q'+ = 0, for (q'+, Lambda).
+
+    Args:
+      M: (n, n) mass matrix at the impact configuration.  J: (m, n) the striking toes' Jacobians,
+        stacked.  dq_minus: (n,) pre-impact velocity.
+    Returns:
+      q'+ (n,) and Lambda (m,), from the (nonsingular, for J of full row rank) KKT system.
+    """
+    n, m = M.shape[0], J.shape[0]
+    kkt = np.block([[M, -J.T], [J, np.zeros((m, m))]])
+    sol = np.linalg.solve(kkt, np.concatenate([M @ dq_minus, np.zeros(m)]))
+    return sol[:n], sol[n:]
+
+
+@dataclasses.dataclass(frozen=True)
 class Validation:
     """The result of :func:`validate`: the checks, and per-node residuals for plots.
 
@@ -84,12 +138,14 @@ class Validation:
       dynamics_residual: (K, 18) eq. (1) residual / (m g).
       torque_peak: (12,) max |u| per joint.  torque_mean: (3,) mean |u| per joint type
         (hip roll, hip pitch, knee) over the planned nodes.
+      impact: :class:`ImpactMap`, the quadruped's own impact map from the plan's pre-impact state.
     """
 
     checks: tuple
     dynamics_residual: np.ndarray
     torque_peak: np.ndarray
     torque_mean: np.ndarray
+    impact: ImpactMap
 
     @property
     def passed(self) -> bool:
@@ -97,7 +153,8 @@ class Validation:
 
     def to_dict(self) -> dict:
         return {"passed": self.passed, "checks": [c.to_dict() for c in self.checks],
-                "torque_peak": self.torque_peak.tolist(), "torque_mean": self.torque_mean.tolist()}
+                "torque_peak": self.torque_peak.tolist(), "torque_mean": self.torque_mean.tolist(),
+                "impact_map": self.impact.to_dict()}
 
 
 def validate(gait: Gait, robot: Robot) -> Validation:
@@ -148,11 +205,24 @@ def validate(gait: Gait, robot: Robot) -> Validation:
     M = M[np.ix_(quad.qpos_of, quad.qpos_of)]
     imp = M @ (gait.dq_post - gait.dq[-1])
     post_v = []
+    J_swing = []
     for i in swing:
         J = site_jac(i)
         imp -= J.T @ gait.impulse[i]
         post_v.append(J @ gait.dq_post)
+        J_swing.append(J)
     post_v = np.concatenate(post_v) if post_v else np.zeros(0)
+    dq_map, lam_map = impact_map(M, np.concatenate(J_swing), gait.dq[-1])
+    impulse_map = np.zeros((4, 3))
+    impulse_map[swing] = lam_map.reshape(-1, 3)
+    d = np.abs(dq_map - gait.dq_post)
+    off = math.nan
+    if spec.get("formulation", "decomposed") == "decomposed":
+        off = float(np.max(np.abs(dq_map[robot.rear_coords] - robot.ansatz @ dq_map[robot.front_coords])))
+    impact = ImpactMap(dq_plus=dq_map, impulse=impulse_map, dq_plus_error=float(np.max(d)),
+                       coordinate=quad.coords[int(np.argmax(d))],
+                       impulse_error=float(np.max(np.abs(impulse_map[swing] - gait.impulse[swing]))),
+                       off_ansatz=off)
 
     f = gait.grf[:, stance]
     fz = f[..., 2]
@@ -203,4 +273,4 @@ def validate(gait: Gait, robot: Robot) -> Validation:
             tol = torque_limit + 1e-6
         out.append(Check(name, float(value), float(tol), unit, where))
     return Validation(checks=tuple(out), dynamics_residual=dyn, torque_peak=np.max(u_abs, axis=0),
-                      torque_mean=np.mean(u_abs.reshape(K, 4, 3), axis=(0, 1)))
+                      torque_mean=np.mean(u_abs.reshape(K, 4, 3), axis=(0, 1)), impact=impact)

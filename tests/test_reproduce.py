@@ -77,6 +77,7 @@ def test_validate_against_the_full_quadruped(solved, capsys):
     assert report["passed"]
     assert checks["dynamics"]["value"] <= 1e-4 and checks["torque"]["value"] <= 50.0 + 1e-6
     assert checks["friction_use"]["value"] <= 1.0 + 1e-6 and checks["stance_height"]["value"] <= 1e-3
+    assert set(report["impact_map"]) >= {"dq_plus", "impulse", "dq_plus_error", "impulse_error", "off_ansatz"}
 
 
 def test_replay_does_not_fall(solved, capsys, tmp_path):
@@ -191,6 +192,33 @@ def test_validate_detects_a_wrong_gait(solved, robot):
     gait = load_gait(solved[1])
     bad = validate(gait.replace(u=1.05 * gait.u), robot)
     assert not bad.passed and not next(c for c in bad.checks if c.name == "dynamics").passed
+
+
+#: The impact map is a float64 solve of the 24 x 24 KKT system of eq. (2); put back into the
+#: gait, eq. (2)'s residuals (validate's own, independent evaluation) are round-off: measured
+#: 7e-21 (gait 1) and 7e-17 (the amble, 0.9 N s of impulse), so 1e-12 leaves room for a condition
+#: number 1e4 times worse.
+IMPACT_ROUNDOFF = 1e-12
+#: A converged gait's post-impact velocity against the map's (m/s or rad/s): the NLP holds eq. (20)'s
+#: momentum rows to tol_violation = 1e-6 of m sqrt(g l) (58 N s), 5.8e-5 N s, which through the
+#: mass matrix's smallest eigenvalue (3.7e-3 kg m^2, gait 1's impact pose) is at most 1.6e-2 rad/s;
+#: gaits 1-4 measure 2e-4 to 1.5e-3.
+IMPACT_MAP_CONVERGED = 1.6e-2
+
+
+def test_impact_map_solves_eq2(solved, robot):
+    """The quadruped's impact map (``Validation.impact``) put in place of the plan's post-impact
+    state satisfies eq. (2) as ``validate`` evaluates it, and then agrees with the plan exactly;
+    the converged gait's own post-impact state is near it (the NLP imposes eq. (20) to 1e-6)."""
+    gait = load_gait(solved[1])
+    im = validate(gait, robot).impact
+    assert im.dq_plus.shape == (18,) and im.impulse.shape == (4, 3)
+    assert np.all(im.impulse[gait.stance] == 0.0)
+    assert im.dq_plus_error <= IMPACT_MAP_CONVERGED and np.isfinite(im.off_ansatz)
+    exact = validate(gait.replace(dq_post=im.dq_plus, impulse=im.impulse), robot)
+    value = {c.name: c.value for c in exact.checks}
+    assert value["impact_momentum"] <= IMPACT_ROUNDOFF and value["impact_velocity"] <= IMPACT_ROUNDOFF
+    assert exact.impact.dq_plus_error <= IMPACT_ROUNDOFF and exact.impact.impulse_error <= IMPACT_ROUNDOFF
 
 
 def test_second_process_reads_the_solver_program_back(tmp_path):

@@ -10,3 +10,8 @@ speed: 0.0
 torque_limit: 50.0
 friction: 0.6
 bezier_degree: 5
+# Stance toes at least 12.5 cm either side of the centreline (qdz.spec, "stance_width").  The
+# decomposed gait 4 stands them 12.8 cm out, so the bound leaves it unchanged (same arrays, to the
+# bit); the full-body optimum without it stands the front toes 12.0 cm out and rolls over at 1.85 s
+# in the replay, with it walks 20 s (BENCHMARKS.md, session 17).
+stance_width: 0.125
