@@ -13,10 +13,11 @@ and the quadruped's own impact map: eq. (2) *solved* for (q'+, Lambda) from the 
 state (:class:`ImpactMap`), to say in velocity units how far the plan's post-impact state is from
 the one the robot would have, and, for a decomposed gait, how far that state leaves the symmetric
 ansatz q_r = A q_f (eq. 13).  Under the ansatz the impact (20) is overdetermined by six rows: the
-quadruped's map takes a symmetric state off the ansatz by G(q) Lambda, with G = N D^-1 J^T (N spans
-the complement of the ansatz), and G has no null direction inside the friction pyramid at walking
-configurations (BENCHMARKS.md, session 17).  So a decomposed gait satisfies eq. (20) exactly only
-with zero impulse, a soft landing; a hard strike leaves a residual proportional to its impulse.
+quadruped's map takes a symmetric state off the ansatz by G(q) Lambda, with G = N D^-1 J^T (6 x 6;
+N spans the complement of the ansatz).  A soft landing (Lambda = 0) is always exact; a strike with
+an impulse is exact only at a pose where G is singular and along its null vector, which holds on a
+hypersurface of poses only, and elsewhere leaves a residual in proportion to the impulse
+(BENCHMARKS.md, session 17).
 
 Plus the kinematic and feasibility conditions a planner promises: stance toes on the floor and at
 rest, swing toes above it and landing on it, friction-pyramid use, torque peaks, joint limits,
