@@ -93,6 +93,10 @@ class Solution:
                 lines.append(f"violated blocks (worst entry, above tol_violation {tol:g}):")
                 for name, v in bad[:12]:
                     lines.append(f"  {name:26s} {v['max']:.2e} at {v['where']}")
+                if bad[0][0] == "impact" and s.formulation == "decomposed":
+                    strike = float(np.sum(self.gait.impulse[~self.gait.stance, 2]))
+                    lines.append(f"  (touchdown impulse {strike:.3g} N s: under the ansatz eq. (20) closes exactly only for a soft")
+                    lines.append("   landing or at a pose where G(q) Lambda = 0, qdz.validation; `qdz validate` shows the impact map)")
             else:
                 lines.append(f"no block violated above tol_violation {tol:g}: not converged in stationarity")
         return "\n".join(lines)
