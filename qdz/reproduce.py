@@ -117,6 +117,8 @@ def reproduce(configs, out, *, force: bool = False, seconds: float = 20.0, solve
                      "objective": sol.objective, **{k: sol.timings[k] for k in ("compile_s", "solve_s", "total_s")},
                      "validated": val.passed, "failed_checks": [c.name for c in val.checks if not c.passed],
                      "dynamics_residual": next(c.value for c in val.checks if c.name == "dynamics"),
+                     "impact_map_error": val.impact.dq_plus_error,
+                     "off_ansatz": None if np.isnan(val.impact.off_ansatz) else val.impact.off_ansatz,
                      "planned_torque_mean": val.torque_mean.tolist(), "planned_torque_peak": float(np.max(val.torque_peak)),
                      "survived": rep.survived, "fell": rep.fell, "fall_reason": rep.reason, "replay_speed": rep.speed,
                      "speed_ok": speed_ok, "height_band": list(rep.height_band), "roll_band": list(rep.roll_band),
@@ -189,12 +191,19 @@ def report_markdown(summary: dict) -> str:
               "comparison) and refined from the decomposed solution (start 'from ...'), which is feasible for "
               "the full-body NLP; the refined gait is the one the overall verdict judges.", "",
               "## Validation against the full quadruped (MuJoCo C, Fig. 5)", "",
-              "| gait | formulation | eq. (1) residual / (m g) | max planned \\|u\\| (N m) | checks |",
-              "|---|---|---|---|---|"]
+              "Impact map: eq. (2) solved for the post-impact velocity from the plan's pre-impact state "
+              "(qdz.validation.ImpactMap): its largest difference from the plan's, and for a decomposed gait how "
+              "far it takes the rear legs off the ansatz q_r = A q_f (m/s or rad/s; reported, not a check).", "",
+              "| gait | formulation | eq. (1) residual / (m g) | max planned \\|u\\| (N m) | impact map: q'+ against "
+              "the plan | off the ansatz | checks |",
+              "|---|---|---|---|---|---|---|"]
     for r in rows:
         checks = "all passed" if r["validated"] else "failed: " + ", ".join(r["failed_checks"])
+        imp = r.get("impact_map_error")
+        off = r.get("off_ansatz")
         lines.append(f"| {r['label']} | {r['formulation']} | {r['dynamics_residual']:.1e} | "
-                     f"{r['planned_torque_peak']:.1f} | {checks} |")
+                     f"{r['planned_torque_peak']:.1f} | {'-' if imp is None else f'{imp:.1e}'} | "
+                     f"{'-' if off is None else f'{off:.1e}'} | {checks} |")
     lines += ["", "## Replay under the PD law (22), Table II", "",
               "k_p = 230, 230, 300 and k_d = 5 (hip roll, hip pitch, knee); mean |u| in N m as qdz / paper's "
               "MuJoCo / paper's experiment.", "",
