@@ -115,8 +115,11 @@ class ImpactMap:
                 "off_ansatz": None if math.isnan(self.off_ansatz) else self.off_ansatz}
 
 
-def impact_map(M: np.ndarray, J: np.ndarray, dq_minus: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _impact_map(M: np.ndarray, J: np.ndarray, dq_minus: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Eq. (2) solved: M (q'+ - q'-) = J^T Lambda, J q'+ = 0, for (q'+, Lambda).
+
+    The same KKT solve as :func:`qdz.dynamics.impact_map`, which works on MJX's terms; this one
+    takes MuJoCo C's M and J (numpy), so that validation shares nothing with the path it checks.
 
     Args:
       M: (n, n) mass matrix at the impact configuration.  J: (m, n) the striking toes' Jacobians,
@@ -213,7 +216,7 @@ def validate(gait: Gait, robot: Robot) -> Validation:
         post_v.append(J @ gait.dq_post)
         J_swing.append(J)
     post_v = np.concatenate(post_v) if post_v else np.zeros(0)
-    dq_map, lam_map = impact_map(M, np.concatenate(J_swing), gait.dq[-1])
+    dq_map, lam_map = _impact_map(M, np.concatenate(J_swing), gait.dq[-1])
     impulse_map = np.zeros((4, 3))
     impulse_map[swing] = lam_map.reshape(-1, 3)
     d = np.abs(dq_map - gait.dq_post)
