@@ -52,7 +52,8 @@ inequalities (g <= 0)
 
 bounds: joint limits (in the decomposed formulation intersected with the rear joints' limits mapped
 through A), |u| <= torque limit (the spec's, capped by the actuators'), lambda_z >= 0,
-Lambda_z >= 0, T_min <= T <= T_max.
+Lambda_z >= 0, T_min <= T <= T_max, and the spec's ``base_height`` bounds on the base's height
+z at every node (none by default).
 
 cost: sum over nodes of ||q_b' - v e_x||^2, the base velocity (eq. 21) measured from the gait's
 mean velocity v e_x (v: the spec's speed), as the least-squares residual sqrt(2) (q_b' - v e_x)
@@ -96,6 +97,8 @@ STANCE = (1, 2)
 SWING = (0, 3)
 #: The side of the centreline each stance toe stands on: +1 left (y > 0: toe 1, RL), -1 right (toe 2, FR).
 _LATERAL_SIDE = (1.0, -1.0)
+#: The base's height coordinate z in q (the base coordinates are x, y, z, yaw, pitch, roll).
+BASE_HEIGHT = 2
 GRAVITY = 9.81
 #: Constraint blocks in the order of the rows of :meth:`GaitNLP.eq` and :meth:`GaitNLP.ineq`.
 NODE_EQ = ("dynamics", "stance_acceleration", "virtual_acceleration")
@@ -795,9 +798,11 @@ class GaitNLP:
         Lam_lo = np.full(lay.shapes.Lambda, -inf)
         Lam_lo[..., 2] = 0.0
         tau = jnp.minimum(p.torque_limit, jnp.asarray(self.robot.torque_limit))
-        lower = lay.full(-inf, q=qlo, lam=lam_lo, Lambda=Lam_lo).replace(
-            u=jnp.broadcast_to(-tau, lay.shapes.u), T=p.period_min)
-        upper = lay.full(inf, q=qhi).replace(u=jnp.broadcast_to(tau, lay.shapes.u), T=p.period_max)
+        qlo = jnp.asarray(qlo).at[:, BASE_HEIGHT].set(p.base_height_min)
+        qhi = jnp.asarray(qhi).at[:, BASE_HEIGHT].set(p.base_height_max)
+        lower = lay.full(-inf, lam=lam_lo, Lambda=Lam_lo).replace(
+            q=qlo, u=jnp.broadcast_to(-tau, lay.shapes.u), T=p.period_min)
+        upper = lay.full(inf).replace(q=qhi, u=jnp.broadcast_to(tau, lay.shapes.u), T=p.period_max)
         return lay.ravel(lower), lay.ravel(upper)
 
     # ---- reports -------------------------------------------------------------------------------
@@ -852,7 +857,7 @@ def _pyramid(f, mu):
 def _params_template() -> GaitParams:
     z = jax.ShapeDtypeStruct((), jnp.result_type(float))
     return GaitParams(period_min=z, period_max=z, clearance_min=z, clearance_max=z, speed=z, torque_limit=z,
-                      friction=z, stance_width=z)
+                      friction=z, stance_width=z, base_height_min=z, base_height_max=z)
 
 
 def leg_reach(robot: Robot) -> float:

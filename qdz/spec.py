@@ -14,6 +14,7 @@ A spec (``configs/paper/*.yaml``)::
     torque_limit: 50.0              # |u| bound for every joint, N m; default 50 (the paper's)
     friction: 0.6                   # friction coefficient of the pyramid; default 0.6
     stance_width: 0.0               # stance toes at least this far (m) from the gait's centreline
+    # base_height: {min: 0.2, max: 0.25}  # optional bounds on the base's height at every node, m
     bezier_degree: 5                # degree M of the virtual-constraint polynomials; default 5
     standing_height: 0.65           # initial guess: toe depth below the hip, fraction of the leg's reach
     solver: {max_iter: 2000}        # optional overrides of qdz.solver.Options
@@ -30,6 +31,12 @@ step onto the next.  The paper's cost (21) prices only torso motion; for the amb
 stand both diagonal toes on the centreline (hip roll at its limit), where nothing resists a roll,
 and that gait rolls over under the PD law (22).  The stepping gaits settle with their toes
 0.124-0.128 m out without being asked (BENCHMARKS.md, session 15).
+
+``base_height`` (m; a number, or ``{min: .., max: ..}`` with either end optional; default none)
+bounds the base's height above the floor at every node.  Eq. (21)'s cost does not fix the posture,
+and the stance height decides much of how a gait behaves under the PD law (22): the amble's exact
+optima stand 0.47 m tall with a 0.09 N s strike and drift backwards, while those held at or below
+0.25 m strike with 1.3-1.6 N s and walk forwards (BENCHMARKS.md, session 18).
 
 ``frequency`` and ``clearance`` may each be a single number (the bound is then an equality) or a
 mapping ``{min: .., max: ..}``.  Everything is checked before any compute; each failure is one
@@ -60,9 +67,11 @@ FORMULATIONS = ("decomposed", "full")
 STEPS_PER_CYCLE = 2
 DEFAULTS = {"nodes": 11, "speed": 0.0, "torque_limit": 50.0, "friction": 0.6, "bezier_degree": 5,
             "formulation": "decomposed", "standing_height": None, "stance_width": 0.0}
+#: No bound on the base height (``base_height`` absent).
+_NO_HEIGHT = (-math.inf, math.inf)
 _REQUIRED = {"robot", "clearance"}
 _OPTIONAL = {"name", "description", "formulation", "nodes", "frequency", "period", "speed", "torque_limit",
-             "friction", "stance_width", "bezier_degree", "standing_height", "solver"}
+             "friction", "stance_width", "base_height", "bezier_degree", "standing_height", "solver"}
 #: Solver options for gait specs where they differ from :class:`qdz.solver.Options` (a spec's own
 #: ``solver:`` section overrides these).  tol_stationarity 1e-4: the cost of eq. (21), the base
 #: velocity, is flat along most of the feasible set, so the last decades of stationarity buy
@@ -113,6 +122,8 @@ class GaitParams:
       torque_limit: () |u_i| bound (N m).
       friction: () friction coefficient mu of the pyramid |f_x|, |f_y| <= mu f_z.
       stance_width: () least distance (m) of each stance toe from the gait's centreline y = 0.
+      base_height_min, base_height_max: () bounds on the base's height at every node (m; -inf and
+        inf when the spec sets none).
     """
 
     period_min: Any
@@ -123,6 +134,8 @@ class GaitParams:
     torque_limit: Any
     friction: Any
     stance_width: Any
+    base_height_min: Any
+    base_height_max: Any
 
 
 @dataclasses.dataclass(frozen=True)
@@ -146,6 +159,8 @@ class GaitSpec:
     torque_limit: float = DEFAULTS["torque_limit"]
     friction: float = DEFAULTS["friction"]
     stance_width: float = DEFAULTS["stance_width"]
+    base_height_min: float | None = None
+    base_height_max: float | None = None
     bezier_degree: int = DEFAULTS["bezier_degree"]
     standing_height: float | None = None
     description: str = ""
@@ -156,7 +171,9 @@ class GaitSpec:
         return GaitParams(period_min=f(self.period_min), period_max=f(self.period_max),
                           clearance_min=f(self.clearance_min), clearance_max=f(self.clearance_max),
                           speed=f(self.speed), torque_limit=f(self.torque_limit), friction=f(self.friction),
-                          stance_width=f(self.stance_width))
+                          stance_width=f(self.stance_width),
+                          base_height_min=f(_NO_HEIGHT[0] if self.base_height_min is None else self.base_height_min),
+                          base_height_max=f(_NO_HEIGHT[1] if self.base_height_max is None else self.base_height_max))
 
     def options(self, **overrides) -> Options:
         """The solver options: :data:`GAIT_SOLVER_DEFAULTS` over :class:`Options`' defaults, then the
@@ -251,6 +268,7 @@ def load_spec(path: str | os.PathLike) -> GaitSpec:
     torque = _number(path, "torque_limit", data.get("torque_limit", DEFAULTS["torque_limit"]), positive=True)
     friction = _number(path, "friction", data.get("friction", DEFAULTS["friction"]), positive=True)
     width = _number(path, "stance_width", data.get("stance_width", DEFAULTS["stance_width"]), nonnegative=True)
+    height = _base_height(path, data.get("base_height"))
     solver = _solver_options(path, data.get("solver", {}))
     standing = data.get("standing_height")
     if standing is not None:
@@ -261,9 +279,27 @@ def load_spec(path: str | os.PathLike) -> GaitSpec:
     spec = GaitSpec(file=path, name=name, robot=robot, formulation=formulation, nodes=nodes,
                     period_min=period[0], period_max=period[1], clearance_min=clearance[0],
                     clearance_max=clearance[1], speed=speed, torque_limit=torque, friction=friction,
-                    stance_width=width, bezier_degree=degree, standing_height=standing, description=description, solver=solver)
+                    stance_width=width, base_height_min=height[0], base_height_max=height[1], bezier_degree=degree, standing_height=standing, description=description, solver=solver)
     _check_consistency(spec)
     return spec
+
+
+def _base_height(path, value) -> tuple[float | None, float | None]:
+    """``base_height``: absent (no bound), a number (min = max) or {min: .., max: ..}, either end
+    optional; heights must be positive."""
+    if value is None:
+        return None, None
+    if not isinstance(value, dict):
+        v = _number(path, "base_height", value, positive=True)
+        return v, v
+    check_keys(path, value, "base_height", set(), {"min", "max"})
+    if not value:
+        raise InputError(path, "base_height", value, "give min, max or both (m)")
+    lo = None if value.get("min") is None else _number(path, "base_height.min", value["min"], positive=True)
+    hi = None if value.get("max") is None else _number(path, "base_height.max", value["max"], positive=True)
+    if lo is not None and hi is not None and lo > hi:
+        raise InputError(path, "base_height.min", lo, f"is greater than base_height.max = {hi}")
+    return lo, hi
 
 
 def _solver_options(path, section) -> tuple[tuple[str, Any], ...]:
@@ -302,3 +338,10 @@ def _check_consistency(spec: GaitSpec) -> None:
         raise InputError(f, "torque_limit", spec.torque_limit, "must be positive")
     if not (math.isfinite(spec.stance_width) and spec.stance_width >= 0):
         raise InputError(f, "stance_width", spec.stance_width, "must be a finite distance >= 0 (m)")
+    for end in ("min", "max"):
+        h = getattr(spec, f"base_height_{end}")
+        if h is not None and not (math.isfinite(h) and h > 0):
+            raise InputError(f, f"base_height.{end}", h, "must be a finite height > 0 (m)")
+    if (spec.base_height_min is not None and spec.base_height_max is not None
+            and spec.base_height_min > spec.base_height_max):
+        raise InputError(f, "base_height", (spec.base_height_min, spec.base_height_max), "needs min <= max")

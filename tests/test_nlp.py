@@ -328,6 +328,20 @@ def test_bounds(robot, nlps):
     assert np.all(np.isinf(lo[idx.q[:, :6]]))
     big = np.asarray(d.bounds(SPEC.replace(torque_limit=200.0).params())[1])
     np.testing.assert_allclose(big[idx.u], 87.5)  # capped by the actuators
+    # ``base_height`` bounds the base's z at every node and nothing else, also traced (one program
+    # for every bound); either end may be left open
+    for name, nlp in nlps.items():
+        ix = nlp.layout.index
+        plain = [np.asarray(b) for b in nlp.bounds(SPEC.params())]
+        for lo_h, hi_h in ((0.2, 0.25), (None, 0.3), (0.35, None)):
+            p = SPEC.replace(base_height_min=lo_h, base_height_max=hi_h).params()
+            got = [np.asarray(b) for b in jax.jit(nlp.bounds)(p)]
+            for b, want, open_end in ((got[0], lo_h, -np.inf), (got[1], hi_h, np.inf)):
+                np.testing.assert_array_equal(b[ix.q[:, 2]], open_end if want is None else want, err_msg=name)
+            for b, b0 in zip(got, plain):
+                rest = np.ones(b.shape, bool)
+                rest[ix.q[:, 2]] = False
+                np.testing.assert_array_equal(b[rest], b0[rest], err_msg=name)
 
 
 def test_standing_pose_and_initial_guess(robot, nlps, blocks):

@@ -53,6 +53,14 @@ def test_defaults_and_ranges(tmp_path):
     assert spec.standing_height is None and load_spec(_spec(tmp_path, "standing_height: 0.6\n")).standing_height == 0.6
     p = spec.params()
     assert float(p.period_max) == 0.5 and float(p.speed) == 0.2
+    # base_height: absent = no bound; a number fixes it; a mapping may leave either end open
+    assert (spec.base_height_min, spec.base_height_max) == (None, None)
+    assert (float(p.base_height_min), float(p.base_height_max)) == (-float("inf"), float("inf"))
+    for text, want in (("base_height: 0.3\n", (0.3, 0.3)), ("base_height: {max: 0.25}\n", (None, 0.25)),
+                       ("base_height: {min: 0.2, max: 0.25}\n", (0.2, 0.25))):
+        s = load_spec(_spec(tmp_path, text))
+        assert (s.base_height_min, s.base_height_max) == want, text
+        assert float(s.params().base_height_max) == want[1]
 
 
 @pytest.mark.parametrize("extra, base, key, words", [
@@ -72,6 +80,12 @@ def test_defaults_and_ranges(tmp_path):
     ("speed: .nan\n", BASE, "speed", "finite"),
     ("stance_width: -0.1\n", BASE, "stance_width", "negative"),
     ("stance_width: .inf\n", BASE, "stance_width", "finite"),
+    ("base_height: -0.2\n", BASE, "base_height", "positive"),
+    ("base_height: {max: 0}\n", BASE, "base_height.max", "positive"),
+    ("base_height: {min: 0.3, max: 0.2}\n", BASE, "base_height.min", "greater"),
+    ("base_height: {top: 0.2}\n", BASE, "base_height.top", "unknown key"),
+    ("base_height: {}\n", BASE, "base_height", "give min, max"),
+    ("base_height: high\n", BASE, "base_height", "number"),
     ("", "robot: {robot}\nclearance: -0.1\nfrequency: 2\n", "clearance", "negative"),
     ("", "robot: {robot}\nclearance: {{min: 0.2, max: 0.1}}\nfrequency: 2\n", "clearance.min", "greater"),
     ("", "robot: {robot}\nclearance: 0.1\nperiod: {{min: 0.5, max: 0.3}}\n", "period.min", "greater"),
