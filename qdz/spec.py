@@ -34,9 +34,10 @@ and that gait rolls over under the PD law (22).  The stepping gaits settle with 
 
 ``base_height`` (m; a number, or ``{min: .., max: ..}`` with either end optional; default none)
 bounds the base's height above the floor at every node.  Eq. (21)'s cost does not fix the posture,
-and the stance height decides much of how a gait behaves under the PD law (22): the amble's exact
-optima stand 0.47 m tall with a 0.09 N s strike and drift backwards, while those held at or below
-0.25 m strike with 1.3-1.6 N s and walk forwards (BENCHMARKS.md, session 18).
+and the stance height decides much of how a gait behaves under the PD law (22): IPOPT's exact
+amble stands 0.47 m tall, strikes with 0.09 N s a toe and drifts backwards at 0.26 m/s, while the
+exact ambles held at or below 0.25 m crouch at 0.21-0.22 m, strike with 0.64-0.81 N s a toe and
+walk forwards at 0.41-0.42 m/s (BENCHMARKS.md, session 18).
 
 ``frequency`` and ``clearance`` may each be a single number (the bound is then an equality) or a
 mapping ``{min: .., max: ..}``.  Everything is checked before any compute; each failure is one
