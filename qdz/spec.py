@@ -280,7 +280,8 @@ def load_spec(path: str | os.PathLike) -> GaitSpec:
     spec = GaitSpec(file=path, name=name, robot=robot, formulation=formulation, nodes=nodes,
                     period_min=period[0], period_max=period[1], clearance_min=clearance[0],
                     clearance_max=clearance[1], speed=speed, torque_limit=torque, friction=friction,
-                    stance_width=width, base_height_min=height[0], base_height_max=height[1], bezier_degree=degree, standing_height=standing, description=description, solver=solver)
+                    stance_width=width, base_height_min=height[0], base_height_max=height[1], bezier_degree=degree,
+                    standing_height=standing, description=description, solver=solver)
     _check_consistency(spec)
     return spec
 
@@ -294,10 +295,10 @@ def _base_height(path, value) -> tuple[float | None, float | None]:
         v = _number(path, "base_height", value, positive=True)
         return v, v
     check_keys(path, value, "base_height", set(), {"min", "max"})
-    if not value:
-        raise InputError(path, "base_height", value, "give min, max or both (m)")
     lo = None if value.get("min") is None else _number(path, "base_height.min", value["min"], positive=True)
     hi = None if value.get("max") is None else _number(path, "base_height.max", value["max"], positive=True)
+    if lo is None and hi is None:
+        raise InputError(path, "base_height", value, "give min, max or both (m)")
     if lo is not None and hi is not None and lo > hi:
         raise InputError(path, "base_height.min", lo, f"is greater than base_height.max = {hi}")
     return lo, hi

@@ -85,6 +85,7 @@ def test_defaults_and_ranges(tmp_path):
     ("base_height: {min: 0.3, max: 0.2}\n", BASE, "base_height.min", "greater"),
     ("base_height: {top: 0.2}\n", BASE, "base_height.top", "unknown key"),
     ("base_height: {}\n", BASE, "base_height", "give min, max"),
+    ("base_height: {min: null}\n", BASE, "base_height", "give min, max"),
     ("base_height: high\n", BASE, "base_height", "number"),
     ("", "robot: {robot}\nclearance: -0.1\nfrequency: 2\n", "clearance", "negative"),
     ("", "robot: {robot}\nclearance: {{min: 0.2, max: 0.1}}\nfrequency: 2\n", "clearance.min", "greater"),
