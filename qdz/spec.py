@@ -214,13 +214,17 @@ def _number(file, key, value, *, positive=False, nonnegative=False) -> float:
     return value
 
 
-def _range(file, key, value, **kw) -> tuple[float, float]:
-    """A number (min = max) or a mapping {min, max}."""
+def _range(file, key, value, *, open_ends=False, **kw) -> tuple:
+    """A number (min = max) or a mapping {min, max}; with ``open_ends`` either end may be left out
+    (None), but not both."""
     if isinstance(value, dict):
-        check_keys(file, value, key, {"min", "max"}, set())
-        lo = _number(file, f"{key}.min", value["min"], **kw)
-        hi = _number(file, f"{key}.max", value["max"], **kw)
-        if lo > hi:
+        ends = {"min", "max"}
+        check_keys(file, value, key, set() if open_ends else ends, ends if open_ends else set())
+        lo, hi = (None if open_ends and value.get(end) is None else _number(file, f"{key}.{end}", value[end], **kw)
+                  for end in ("min", "max"))
+        if lo is None and hi is None:
+            raise InputError(file, key, value, "give min, max or both")
+        if lo is not None and hi is not None and lo > hi:
             raise InputError(file, f"{key}.min", lo, f"is greater than {key}.max = {hi}")
         return lo, hi
     v = _number(file, key, value, **kw)
@@ -269,7 +273,9 @@ def load_spec(path: str | os.PathLike) -> GaitSpec:
     torque = _number(path, "torque_limit", data.get("torque_limit", DEFAULTS["torque_limit"]), positive=True)
     friction = _number(path, "friction", data.get("friction", DEFAULTS["friction"]), positive=True)
     width = _number(path, "stance_width", data.get("stance_width", DEFAULTS["stance_width"]), nonnegative=True)
-    height = _base_height(path, data.get("base_height"))
+    height = (None, None)  # base_height: absent = no bound; a number, or {min, max} with either end open
+    if data.get("base_height") is not None:
+        height = _range(path, "base_height", data["base_height"], open_ends=True, positive=True)
     solver = _solver_options(path, data.get("solver", {}))
     standing = data.get("standing_height")
     if standing is not None:
@@ -284,24 +290,6 @@ def load_spec(path: str | os.PathLike) -> GaitSpec:
                     standing_height=standing, description=description, solver=solver)
     _check_consistency(spec)
     return spec
-
-
-def _base_height(path, value) -> tuple[float | None, float | None]:
-    """``base_height``: absent (no bound), a number (min = max) or {min: .., max: ..}, either end
-    optional; heights must be positive."""
-    if value is None:
-        return None, None
-    if not isinstance(value, dict):
-        v = _number(path, "base_height", value, positive=True)
-        return v, v
-    check_keys(path, value, "base_height", set(), {"min", "max"})
-    lo = None if value.get("min") is None else _number(path, "base_height.min", value["min"], positive=True)
-    hi = None if value.get("max") is None else _number(path, "base_height.max", value["max"], positive=True)
-    if lo is None and hi is None:
-        raise InputError(path, "base_height", value, "give min, max or both (m)")
-    if lo is not None and hi is not None and lo > hi:
-        raise InputError(path, "base_height.min", lo, f"is greater than base_height.max = {hi}")
-    return lo, hi
 
 
 def _solver_options(path, section) -> tuple[tuple[str, Any], ...]:
