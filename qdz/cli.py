@@ -32,7 +32,7 @@ def _setup(args) -> None:
 def cmd_check_model(args) -> int:
     """Load a robot config, print its summary, and check its dynamics against MuJoCo C."""
     from .checks import run_checks
-    from .model import LEG_NAMES, load_robot
+    from .model import LEG_JOINTS, LEG_NAMES, load_robot
 
     robot = load_robot(args.config)
     q = robot.quad
@@ -49,6 +49,8 @@ def cmd_check_model(args) -> int:
             print(f"leg {leg.index} {LEG_NAMES[leg.index]}   '{leg.label}': joints {', '.join(leg.joints)}; "
                   f"toe {leg.toe}; limits {lims}")
         print(f"torques    |u| <= {', '.join(f'{v:g}' for v in sorted(set(robot.torque_limit)))} N m (actuator limits)")
+        speeds = ", ".join(f"{kind.replace('_', ' ')} {v:g}" for kind, v in zip(LEG_JOINTS, robot.velocity_limit[:3]))
+        print(f"speeds     |theta'| <= {speeds} rad/s (velocity_limits)")
         print(f"checking dynamics at {args.states} random states (first run compiles, ~1 min) ...", flush=True)
     t0 = time.perf_counter()
     checks = run_checks(robot, args.states, args.seed)
@@ -136,12 +138,13 @@ def cmd_replay(args) -> int:
         raise InputError(None, "--seconds", args.seconds, "must be positive")
     gait = load_gait(args.gait)
     robot = robot_of_gait(gait, args.gait)
-    rep = replay(gait, robot, args.seconds, video=args.video)
+    rep = replay(gait, robot, args.seconds, contact_timeconst=args.contact_timeconst, video=args.video)
     figures = {} if args.no_plots else plot_all(gait, rep, Path(args.plots or Path(args.gait) / "replay"))
     if args.json:
         print(json.dumps({**rep.to_dict(), "figures": figures, "video": args.video}, indent=2))
     else:
-        print(f"replay     {args.gait}: {args.seconds:g} s, PD law (22), k_p 230/230/300, k_d 5")
+        print(f"replay     {args.gait}: {args.seconds:g} s, PD law (22), k_p 230/230/300, k_d 5; contact time "
+              f"constant {rep.contact_timeconst:g} s")
         print(f"survived   {rep.survived:.2f} s" + (f"  FELL: {rep.reason}" if rep.fell else "  (no fall)"))
         print(f"base       height {rep.height_band[0]:.3f}..{rep.height_band[1]:.3f} m (planned mean "
               f"{rep.nominal_height:.3f}), roll {rep.roll_band[0]:+.3f}..{rep.roll_band[1]:+.3f}, pitch "
@@ -264,6 +267,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("replay", help="simulate a gait in MuJoCo under the PD law (22)", description=cmd_replay.__doc__)
     p.add_argument("gait", help="gait directory (written by qdz solve)")
     p.add_argument("--seconds", type=float, default=20.0, help="simulated time (default 20 s)")
+    p.add_argument("--contact-timeconst", type=float, default=None, metavar="S",
+                   help="contact time constant, MuJoCo's solref[0] (default: the scene's, 0.02 s); a diagnostic "
+                        "of how the replay depends on the contact's softness")
     p.add_argument("--video", default=None, help="write an MP4 (MUJOCO_GL=osmesa or egl when headless)")
     p.add_argument("--plots", default=None, help="directory for the PNG figures (default GAIT/replay)")
     p.add_argument("--no-plots", action="store_true", help="do not write figures")

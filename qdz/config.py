@@ -13,14 +13,21 @@ Robot config (``configs/robots/*.yaml``)::
     legs:                           # exactly four legs, in any order, under any labels
       FL: {joints: [fl_hip_roll, fl_hip_pitch, fl_knee], toe: toe0, end: front, side: left}
       ...
+    velocity_limits: {hip_roll: 8.6, hip_pitch: 30.0, knee: 30.0}   # optional, rad/s
 
 Leg indices follow the paper, whatever the order in the file: 0 = front-left, 1 = rear-left,
 2 = front-right, 3 = rear-right.  ``joints`` lists hip roll, hip pitch and knee, in that order.
+
+``velocity_limits``: the joints' speed limits |theta'| (rad/s) per joint type, the same for all four
+legs; any of the three may be left out (no limit).  MJCF has no joint-velocity limit, so they live
+here.  The gait NLP bounds every node's joint rates and the post-impact rates by them (the paper's
+C5, "joint feasible space (q, q') in X"), and ``qdz validate`` checks them.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 from pathlib import Path
 from typing import Any, Mapping
@@ -99,13 +106,14 @@ class RobotConfig:
     scene: Path | None
     trunk: str | None
     legs: tuple[LegConfig, LegConfig, LegConfig, LegConfig]
+    velocity_limits: tuple[float, float, float] = (float("inf"),) * 3
 
 
 def load_robot_config(path: str | os.PathLike) -> RobotConfig:
     """Parse and validate a robot config file (see the module docstring)."""
     path = Path(path)
     data = load_yaml(path)
-    check_keys(path, data, "", {"asset", "legs"}, {"name", "scene", "trunk"})
+    check_keys(path, data, "", {"asset", "legs"}, {"name", "scene", "trunk", "velocity_limits"})
     name = expect(path, "name", data.get("name", path.stem), str, "a string")
     asset = _asset_path(path, "asset", data["asset"])
     scene = _asset_path(path, "scene", data["scene"]) if "scene" in data else None
@@ -143,7 +151,25 @@ def load_robot_config(path: str | os.PathLike) -> RobotConfig:
     for leg in legs.values():
         if toes.count(leg.toe) > 1:
             raise InputError(path, f"legs.{leg.label}.toe", leg.toe, "toe site named by more than one leg")
-    return RobotConfig(path, name, asset, scene, trunk, tuple(legs[i] for i in range(4)))
+    velocity = _velocity_limits(path, data["velocity_limits"]) if "velocity_limits" in data else (math.inf,) * 3
+    return RobotConfig(path, name, asset, scene, trunk, tuple(legs[i] for i in range(4)), velocity)
+
+
+#: The joint types of a leg, in the order of each leg's ``joints``.
+JOINT_TYPES = ("hip_roll", "hip_pitch", "knee")
+
+
+def _velocity_limits(path: Path, value: Any) -> tuple[float, float, float]:
+    """``velocity_limits``: a mapping of joint types to positive speeds (rad/s); inf where absent."""
+    if not isinstance(value, dict) or not value:
+        raise InputError(path, "velocity_limits", value, f"must map joint types ({', '.join(JOINT_TYPES)}) to rad/s")
+    check_keys(path, value, "velocity_limits", set(), set(JOINT_TYPES))
+    for kind, v in value.items():
+        key = f"velocity_limits.{kind}"
+        expect(path, key, v, (int, float), "a number (rad/s)")
+        if not (v > 0 and math.isfinite(v)):
+            raise InputError(path, key, v, "must be a positive, finite speed (rad/s)")
+    return tuple(float(value.get(kind, math.inf)) for kind in JOINT_TYPES)
 
 
 def _asset_path(config: Path, key: str, value: Any) -> Path:

@@ -29,13 +29,13 @@ from typing import Sequence
 import mujoco
 import numpy as np
 
-from .config import RobotConfig, load_robot_config
+from .config import JOINT_TYPES, RobotConfig, load_robot_config
 from .errors import InputError
 
 #: Base coordinate names, in the order of q (DESIGN.md section 1).
 BASE_COORDS = ("x", "y", "z", "yaw", "pitch", "roll")
-#: The joint types of one leg, in the order of q.
-LEG_JOINTS = ("hip_roll", "hip_pitch", "knee")
+#: The joint types of one leg, in the order of q (the robot config's names for them).
+LEG_JOINTS = JOINT_TYPES
 #: Paper leg names, by index.
 LEG_NAMES = ("FL", "RL", "FR", "RR")
 #: Legs of the front biped and of the rear biped (DESIGN.md section 2).
@@ -321,6 +321,8 @@ class Robot:
       joint_names, actuator_names: (12,) MJCF names in the paper's order.
       torque_limit: (12,) actuator limits in joint torque (ctrl or force range times gear).
       joint_range: (12, 2) joint limits (rad); -inf/inf where a joint has none.
+      velocity_limit: (12,) joint speed limits |theta'| (rad/s), from the config's
+        ``velocity_limits``; inf where none is given.
       asset_hash: sha256 of the asset file.
     """
 
@@ -339,6 +341,7 @@ class Robot:
     actuator_names: tuple[str, ...]
     torque_limit: np.ndarray
     joint_range: np.ndarray
+    velocity_limit: np.ndarray
     asset_hash: str
 
     @property
@@ -437,7 +440,7 @@ def load_robot(config: str | os.PathLike | RobotConfig) -> Robot:
                        else (-np.inf, np.inf) for j in leg_joint_names])
     return Robot(cfg, spec, quad, bipeds["front"], bipeds["rear"], idx["front"], idx["rear"], mirror,
                  relabel, relabel[6:, 6:].copy(), ansatz, tuple(leg_joint_names), act_names,
-                 np.array(limits), jrange, file_hash(cfg.asset))
+                 np.array(limits), jrange, np.tile(np.asarray(cfg.velocity_limits, float), 4), file_hash(cfg.asset))
 
 
 def derive_mirror(model: mujoco.MjModel, quad: Mechanism, cfg: RobotConfig) -> np.ndarray:

@@ -50,8 +50,9 @@ inequalities (g <= 0)
                             about).  One row per toe, at node 0 only: the stance toes do not move
                             during the step, so a row at every node would repeat it K times
 
-bounds: joint limits (in the decomposed formulation intersected with the rear joints' limits mapped
-through A), |u| <= torque limit (the spec's, capped by the actuators'), lambda_z >= 0,
+bounds: joint limits and the joints' speed limits |theta'| at every node and after the impact (the
+robot config's ``velocity_limits``; in the decomposed formulation both intersected with the rear
+joints' limits mapped through A), |u| <= torque limit (the spec's, capped by the actuators'), lambda_z >= 0,
 Lambda_z >= 0, T_min <= T <= T_max, and the spec's ``base_height`` bounds on the base's height
 z at every node (none by default).
 
@@ -251,7 +252,16 @@ class Formulation:
 
     def joint_bounds(self) -> np.ndarray:
         """(n_out, 2) bounds on the output joints."""
-        return self.robot.joint_range.copy()
+        return self._output_bounds(self.robot.joint_range)
+
+    def joint_rate_bounds(self) -> np.ndarray:
+        """(n_out, 2) bounds on the output joints' rates: the robot's speed limits, +-."""
+        v = self.robot.velocity_limit
+        return self._output_bounds(np.stack([-v, v], axis=1))
+
+    def _output_bounds(self, rng: np.ndarray) -> np.ndarray:
+        """(n_out, 2) bounds on the output joints from bounds (12, 2) on the quadruped's joints."""
+        return np.array(rng, float)
 
     def compose_alpha(self, alpha) -> jax.Array:
         """(12, M + 1) quadruped Bezier coefficients from the formulation's ``alpha``."""
@@ -336,9 +346,8 @@ class Decomposed(Formulation):
                 "toe_vel": order(tf.J @ dq, Jr @ dq), "toe_acc": order(tf.J @ ddq + tf.Jdot_dq, Jr @ ddq + tr.Jdot_dq),
                 "post_vel": order(tf.J @ dq_plus, Jr @ dq_plus), "impact": imp}
 
-    def joint_bounds(self):
-        """Front joints' limits intersected with the rear joints' limits pulled back through A."""
-        rng = self.robot.joint_range
+    def _output_bounds(self, rng):
+        """The front joints' bounds intersected with the rear joints' bounds pulled back through A."""
         lo, hi = rng[self.robot.front_coords[6:] - 6].copy().T
         for i, rear in enumerate(self.robot.rear_coords[6:] - 6):
             row = self.A[6 + i, 6:]
@@ -793,6 +802,9 @@ class GaitNLP:
         qlo = np.full(lay.shapes.q, -inf)
         qhi = np.full(lay.shapes.q, inf)
         qlo[:, f.joints], qhi[:, f.joints] = jb[:, 0], jb[:, 1]
+        vb = f.joint_rate_bounds()
+        dqlo, dqhi = np.full(lay.shapes.dq, -inf), np.full(lay.shapes.dq, inf)
+        dqlo[:, f.joints], dqhi[:, f.joints] = vb[:, 0], vb[:, 1]
         lam_lo = np.full(lay.shapes.lam, -inf)
         lam_lo[..., 2] = 0.0
         Lam_lo = np.full(lay.shapes.Lambda, -inf)
@@ -800,9 +812,10 @@ class GaitNLP:
         tau = jnp.minimum(p.torque_limit, jnp.asarray(self.robot.torque_limit))
         qlo = jnp.asarray(qlo).at[:, BASE_HEIGHT].set(p.base_height_min)
         qhi = jnp.asarray(qhi).at[:, BASE_HEIGHT].set(p.base_height_max)
-        lower = lay.full(-inf, lam=lam_lo, Lambda=Lam_lo).replace(
+        lower = lay.full(-inf, lam=lam_lo, Lambda=Lam_lo, dq=dqlo, dq_plus=dqlo[0]).replace(
             q=qlo, u=jnp.broadcast_to(-tau, lay.shapes.u), T=p.period_min)
-        upper = lay.full(inf).replace(q=qhi, u=jnp.broadcast_to(tau, lay.shapes.u), T=p.period_max)
+        upper = lay.full(inf, dq=dqhi, dq_plus=dqhi[0]).replace(
+            q=qhi, u=jnp.broadcast_to(tau, lay.shapes.u), T=p.period_max)
         return lay.ravel(lower), lay.ravel(upper)
 
     # ---- reports -------------------------------------------------------------------------------

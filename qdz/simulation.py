@@ -53,6 +53,9 @@ ATTITUDE_LIMIT = 0.3
 #: stance toe's load (~130 N in the paper gaits' plans).  For gait 1 and the amble the times equal, to
 #: the simulation step, those of any contact force at all (threshold 1e-12 N; session 16).
 TOUCHDOWN_FORCE = 0.01
+#: The stiffest contact ``replay`` accepts, in simulation steps: MuJoCo resolves a contact's time
+#: constant only down to about two steps (its documentation's advice for solref).
+MIN_TIMECONST_STEPS = 2
 #: Samples recorded per second for plots and statistics.
 RECORD_RATE = 500.0
 JOINT_TYPES = ("hip roll", "hip pitch", "knee")
@@ -73,6 +76,7 @@ class Replay:
       touchdown: (steps, 2) touchdown time of the two striking toes of each completed step k = 1, 2,
         ... (in leg order), less the planned strike k T (s; negative: early; NaN: no touchdown
         within half a step of k T; -T/2: the toe was already on the floor half a step before).
+      contact_timeconst: () the contacts' time constant (s; MuJoCo's solref[0]) the run used.
       series: dict of recorded arrays: 't' (S,), 'theta', 'dtheta', 'ref', 'dref', 'u' (S, 12),
         'base' (S, 6), 'grf' (S, 4, 3) (world-frame contact force on each toe).
     """
@@ -90,6 +94,7 @@ class Replay:
     torque_mean: np.ndarray
     torque_peak: float
     touchdown: np.ndarray
+    contact_timeconst: float
     series: dict
 
     def to_dict(self) -> dict:
@@ -98,7 +103,7 @@ class Replay:
                 "roll_band": list(self.roll_band), "pitch_band": list(self.pitch_band), "speed": self.speed,
                 "tracking_rms": self.tracking_rms.tolist(),
                 "torque_mean": dict(zip(JOINT_TYPES, self.torque_mean.tolist())), "torque_peak": self.torque_peak,
-                "touchdown": self.touchdown_summary(),
+                "touchdown": self.touchdown_summary(), "contact_timeconst": self.contact_timeconst,
                 "gains": {"kp": list(KP), "kd": list(KD)}}
 
     def touchdown_summary(self) -> dict:
@@ -121,17 +126,30 @@ def scene_model(robot: Robot) -> mujoco.MjModel:
     return mujoco.MjModel.from_xml_path(os.fspath(scene))
 
 
-def replay(gait: Gait, robot: Robot, seconds: float = 20.0, *, kp=KP, kd=KD, feedforward: bool = False, video: str | os.PathLike | None = None,
+def replay(gait: Gait, robot: Robot, seconds: float = 20.0, *, kp=KP, kd=KD, feedforward: bool = False,
+           contact_timeconst: float | None = None, video: str | os.PathLike | None = None,
            video_fps: int = 30, video_size: tuple[int, int] = (480, 640)) -> Replay:
     """Simulate ``gait`` for ``seconds`` under the PD law (22) (see the module docstring).
 
     ``feedforward`` adds the planned torques u(t) (linear between nodes, relabeled like the
     references) to the PD law: not the paper's law (22), a diagnostic of whether a gait's failure
-    comes from the PD tracking error or from the open-loop orbit itself.  With ``video`` an MP4 is written through MuJoCo's offscreen renderer (set ``MUJOCO_GL=egl`` or
+    comes from the PD tracking error or from the open-loop orbit itself.  ``contact_timeconst``
+    sets the time constant of every contact (MuJoCo's solref[0], s; the scene's, MuJoCo's default
+    0.02 s, when None), at least :data:`MIN_TIMECONST_STEPS` simulation steps: a diagnostic of
+    how a replay depends on the contact's softness, which the NLP's rigid contact and impact do
+    not model (a softer contact lets a fast strike skid; BENCHMARKS.md, session 19).  With
+    ``video`` an MP4 is written through MuJoCo's offscreen renderer (set ``MUJOCO_GL=egl`` or
     ``osmesa`` on a headless machine), the camera following the trunk."""
     if not seconds > 0:
         raise InputError(None, "seconds", seconds, "must be positive")
     model = scene_model(robot)
+    if contact_timeconst is not None:
+        least = MIN_TIMECONST_STEPS * model.opt.timestep
+        if not (np.isfinite(contact_timeconst) and contact_timeconst >= least):
+            raise InputError(None, "contact_timeconst", contact_timeconst,
+                             f"must be at least {least:g} s ({MIN_TIMECONST_STEPS} simulation steps of "
+                             f"{model.opt.timestep:g} s; a stiffer contact is not resolved)")
+        model.geom_solref[:, 0] = contact_timeconst
     data = mujoco.MjData(model)
     names = list(robot.joint_names)
     jq = np.array([model.jnt_qposadr[model.joint(n).id] for n in names])
@@ -242,7 +260,7 @@ def replay(gait: Gait, robot: Robot, seconds: float = 20.0, *, kp=KP, kd=KD, fee
                   speed=float((data.qpos[bq[0]] - x0) / max(data.time, dt)),
                   tracking_rms=np.sqrt(err2 / max(n_err, 1)),
                   torque_mean=(u_abs / max(n_err, 1)).reshape(4, 3).mean(axis=0), torque_peak=u_peak,
-                  touchdown=touchdown, series=series)
+                  touchdown=touchdown, contact_timeconst=float(np.max(model.geom_solref[:, 0])), series=series)
 
 
 def _toe_forces(model, data, geom_leg: dict, f6: np.ndarray) -> np.ndarray:

@@ -20,8 +20,8 @@ hypersurface of poses only, and elsewhere leaves a residual in proportion to the
 (BENCHMARKS.md, session 17).
 
 Plus the kinematic and feasibility conditions a planner promises: stance toes on the floor and at
-rest, swing toes above it and landing on it, friction-pyramid use, torque peaks, joint limits,
-and the periodicity error under the relabeling R.
+rest, swing toes above it and landing on it, friction-pyramid use, torque peaks, joint limits and
+speed limits, and the periodicity error under the relabeling R.
 
 Each check has a named tolerance; :data:`TOLERANCES` says why each is what it is.
 """
@@ -61,6 +61,9 @@ TOLERANCES = {
     "normal_force": (1e-6, "N", "-min f_z over the stance forces (a pull on the floor)"),
     "torque": (None, "N m", "largest |u| (bound: the spec's torque limit)"),
     "joint_limits": (1e-9, "rad", "largest excursion beyond a joint limit"),
+    # Imposed as bounds on the nodes' rates and q'+, which a solution may exceed by the solver's
+    # tol_violation (1e-6); no limit where the robot config gives none.
+    "joint_velocity": (1e-6, "rad/s", "largest |theta'| beyond the robot's speed limit (nodes 0..K-1, and q'+ as node K)"),
     "periodic_q": (1e-6, "m or rad", "R q(T) - v T e_x - q(0)"),
     "periodic_dq": (1e-6, "m/s or rad/s", "R q'+ - q'(0)"),
 }
@@ -243,6 +246,8 @@ def validate(gait: Gait, robot: Robot) -> Validation:
     jr = robot.joint_range
     theta = gait.q[:, 6:]
     excursion = np.max(np.maximum(np.maximum(jr[:, 0] - theta, theta - jr[:, 1]), 0.0))
+    rates = np.abs(np.concatenate([gait.dq[:, 6:], gait.dq_post[None, 6:]]))
+    overspeed = np.max(np.maximum(rates - robot.velocity_limit, 0.0))
     u_abs = np.abs(gait.u)
 
     def worst(a, axis_names=("node",)):
@@ -267,6 +272,7 @@ def validate(gait: Gait, robot: Robot) -> Validation:
         ("normal_force", -np.min(fz), worst(-fz, ("node", "stance toe"))),
         ("torque", np.max(u_abs), worst(u_abs, ("node", "joint"))),
         ("joint_limits", excursion, ""),
+        ("joint_velocity", overspeed, worst(rates - robot.velocity_limit, ("node", "joint"))),
         ("periodic_q", np.max(np.abs(per_q)), f"coordinate {int(np.argmax(np.abs(per_q)))}"),
         ("periodic_dq", np.max(np.abs(per_dq)), f"coordinate {int(np.argmax(np.abs(per_dq)))}"),
     ]

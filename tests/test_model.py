@@ -30,6 +30,7 @@ def test_vision60_asset(robot):
     np.testing.assert_allclose(robot.torque_limit, 87.5)
     np.testing.assert_allclose(robot.joint_range[0::3], [[-0.43, 0.43]] * 4)
     np.testing.assert_allclose(robot.joint_range[2::3], [[0.0, np.pi]] * 4)
+    np.testing.assert_array_equal(robot.velocity_limit, np.tile([8.6, 30.0, 30.0], 4))  # the config's, per leg
     for leg, (end, side) in enumerate([("front", "left"), ("rear", "left"), ("front", "right"), ("rear", "right")]):
         assert (robot.config.legs[leg].end, robot.config.legs[leg].side) == (end, side)
 
@@ -200,6 +201,12 @@ def _vision60_text(**replace) -> str:
     (_vision60_text(**{"end: rear, side: right": "end: back, side: right"}), "legs.RR.end", "front"),
     (_vision60_text(**{"end: rear, side: right": "end: rear, side: left"}), "legs.RR.end", "two legs"),
     ("- a\n- b\n", None, "mapping"),
+    (_vision60_text(**{"knee: 30.0}": "knee: -30.0}"}), "velocity_limits.knee", "positive"),
+    (_vision60_text(**{"knee: 30.0}": "knee: .inf}"}), "velocity_limits.knee", "finite"),
+    (_vision60_text(**{"knee: 30.0}": "knee: fast}"}), "velocity_limits.knee", "a number"),
+    (_vision60_text(**{"knee: 30.0}": "ankle: 30.0}"}), "velocity_limits.ankle", "unknown key"),
+    (_vision60_text(**{"velocity_limits: {hip_roll: 8.6, hip_pitch: 30.0, knee: 30.0}": "velocity_limits: 30"}),
+     "velocity_limits", "joint types"),
 ])
 def test_bad_robot_configs(tmp_path, text, key, words):
     path = _write(tmp_path, text)
@@ -208,6 +215,14 @@ def test_bad_robot_configs(tmp_path, text, key, words):
     err = info.value
     assert str(path) in str(err) and words in str(err), str(err)
     assert err.key == key, str(err)
+
+
+def test_velocity_limits_optional(tmp_path):
+    """A joint type left out of ``velocity_limits``, or the key itself, has no speed limit."""
+    text = _vision60_text(**{"hip_pitch: 30.0, ": ""})
+    np.testing.assert_array_equal(qdz.load_robot(_write(tmp_path, text)).velocity_limit, np.tile([8.6, np.inf, 30.0], 4))
+    lines = [ln for ln in _vision60_text().splitlines() if not ln.startswith("velocity_limits")]
+    assert np.all(np.isinf(qdz.load_robot(_write(tmp_path, "\n".join(lines) + "\n", "free.yaml")).velocity_limit))
 
 
 def test_mjcf_that_is_not_a_quadruped(tmp_path):

@@ -326,6 +326,18 @@ def test_bounds(robot, nlps):
     jb = d.formulation.joint_bounds()
     np.testing.assert_allclose(jb, robot.joint_range[[0, 1, 2, 6, 7, 8]])
     assert np.all(np.isinf(lo[idx.q[:, :6]]))
+    # joint rates at every node and after the impact: the robot config's speed limits (hip roll
+    # 8.6, hip pitch and knee 30 rad/s; symmetric, so the intersection through A is the limit),
+    # the base's rates free
+    np.testing.assert_allclose(d.formulation.joint_rate_bounds()[:, 1], robot.velocity_limit[[0, 1, 2, 6, 7, 8]])
+    for name, nlp in nlps.items():
+        ix = nlp.layout.index
+        lo_n, hi_n = (np.asarray(b) for b in nlp.bounds(SPEC.params()))
+        want = np.tile([8.6, 30.0, 30.0], nlp.formulation.n_out // 3)
+        for rates in (ix.dq[:, 6:], ix.dq_plus[6:]):
+            np.testing.assert_array_equal(hi_n[rates], np.broadcast_to(want, rates.shape), err_msg=name)
+            np.testing.assert_array_equal(lo_n[rates], -np.broadcast_to(want, rates.shape), err_msg=name)
+        assert np.all(np.isinf(lo_n[ix.dq[:, :6]])) and np.all(np.isinf(hi_n[ix.dq_plus[:6]])), name
     big = np.asarray(d.bounds(SPEC.replace(torque_limit=200.0).params())[1])
     np.testing.assert_allclose(big[idx.u], 87.5)  # capped by the actuators
     # ``base_height`` bounds the base's z at every node and nothing else, also traced (one program

@@ -138,6 +138,26 @@ def test_feedforward_replay_follows_the_plan(solved, robot):
     assert float(np.sqrt(np.mean(err ** 2))) <= FEEDFORWARD_RMS
 
 
+def test_replay_contact_timeconst(solved, robot, capsys):
+    """``contact_timeconst`` sets every contact's time constant: the scene's own value (0.02 s)
+    replays bit for bit as the default; a stiffer contact lets the stance toes sink less, so the
+    base rides higher; a constant below two simulation steps is refused (exit status 2 from the
+    CLI, nothing written)."""
+    _, out = solved
+    gait = load_gait(out)
+    default = replay(gait, robot, 0.5)
+    assert default.contact_timeconst == 0.02
+    same = replay(gait, robot, 0.5, contact_timeconst=0.02)
+    np.testing.assert_array_equal(same.series["base"], default.series["base"])
+    stiff = replay(gait, robot, 0.5, contact_timeconst=0.002)
+    assert stiff.contact_timeconst == 0.002
+    assert np.mean(stiff.series["base"][:, 2]) > np.mean(default.series["base"][:, 2])
+    with pytest.raises(qdz.InputError, match="at least 0.001 s"):
+        replay(gait, robot, 0.5, contact_timeconst=0.0009)
+    assert main(["replay", str(out), "--seconds", "0.1", "--contact-timeconst", "0", "--no-plots"]) == 2
+    assert "contact_timeconst" in capsys.readouterr().err
+
+
 def test_same_config_gives_identical_arrays(solved):
     """Reproducible: solving the same config again (the same compiled program, on the CPU) gives
     bit-identical arrays."""
@@ -192,6 +212,22 @@ def test_validate_detects_a_wrong_gait(solved, robot):
     gait = load_gait(solved[1])
     bad = validate(gait.replace(u=1.05 * gait.u), robot)
     assert not bad.passed and not next(c for c in bad.checks if c.name == "dynamics").passed
+
+
+def test_validate_checks_the_joint_speed_limits(solved, robot):
+    """A joint rate past the robot's speed limit, at a node or after the impact, fails
+    ``joint_velocity`` by the excess and names where it is; the solved gait keeps within them."""
+    gait = load_gait(solved[1])
+    check = lambda g: next(c for c in validate(g, robot).checks if c.name == "joint_velocity")  # noqa: E731
+    assert check(gait).passed and check(gait).value == 0.0
+    dq = gait.dq.copy()
+    dq[3, 6 + 5] = robot.velocity_limit[5] + 0.5  # leg 1's knee at node 3
+    fast = check(gait.replace(dq=dq))
+    assert not fast.passed and fast.value == pytest.approx(0.5) and fast.where == "node 3, joint 5"
+    post = gait.dq_post.copy()
+    post[6] = -(robot.velocity_limit[0] + 0.25)  # leg 0's hip roll after the impact (row K)
+    after = check(gait.replace(dq_post=post))
+    assert not after.passed and after.value == pytest.approx(0.25) and after.where == f"node {gait.t.size}, joint 0"
 
 
 #: The impact map is a float64 solve of the 24 x 24 KKT system of eq. (2); put back into the
