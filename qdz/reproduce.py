@@ -123,7 +123,7 @@ def reproduce(configs, out, *, force: bool = False, seconds: float = 20.0, solve
                      "survived": rep.survived, "fell": rep.fell, "fall_reason": rep.reason, "replay_speed": rep.speed,
                      "speed_ok": speed_ok, "height_band": list(rep.height_band), "roll_band": list(rep.roll_band),
                      "pitch_band": list(rep.pitch_band), "replay_torque_mean": rep.torque_mean.tolist(),
-                     "touchdown_ms": rep.touchdown_summary()["mean_ms"],
+                     "touchdown_ms": rep.touchdown_summary()["mean_ms"], "contact_timeconst": rep.contact_timeconst,
                      "figures": {k: os.path.relpath(v, out) for k, v in figures.items()}})
         tqdm.write(f"{label}: {sol.status} in {sol.iterations} it ({sol.timings['solve_s']:.2f} s), "
                    f"validation {'passed' if val.passed else 'FAILED'}, replay "
@@ -204,11 +204,15 @@ def report_markdown(summary: dict) -> str:
         lines.append(f"| {r['label']} | {r['formulation']} | {r['dynamics_residual']:.1e} | "
                      f"{r['planned_torque_peak']:.1f} | {'-' if imp is None else f'{imp:.1e}'} | "
                      f"{'-' if off is None else f'{off:.1e}'} | {checks} |")
+    timeconsts = sorted({f"{r['contact_timeconst']:g}" for r in rows if r.get("contact_timeconst") is not None})
     lines += ["", "## Replay under the PD law (22), Table II", "",
               "k_p = 230, 230, 300 and k_d = 5 (hip roll, hip pitch, knee); mean |u| in N m as qdz / paper's "
               "MuJoCo / paper's experiment.", "",
               "Touchdown: the striking toes' mean touchdown time less the planned strike k T (ms; - is early; "
               "qdz.simulation).", "",
+              "Contact: the robot's scene" + (f" (time constant {', '.join(timeconsts)} s)" if timeconsts else "")
+              + ". The plans assume a rigid contact and impact; a moving gait's replayed speed depends on the "
+              "contact's softness (`qdz replay --contact-timeconst`; BENCHMARKS.md, session 19).", "",
               "| gait | formulation | survived (s) | speed (m/s) | touchdown (ms) | base height (m) | roll (rad) | "
               "pitch (rad) | HR | HP | K |", "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:

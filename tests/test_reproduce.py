@@ -278,3 +278,39 @@ def test_second_process_reads_the_solver_program_back(tmp_path):
     assert diagnostics[0] == diagnostics[1]
     for name in arrays[0]:
         np.testing.assert_array_equal(arrays[0][name], arrays[1][name], err_msg=name)
+
+
+def _report_row(**change):
+    """One gait's row of ``qdz reproduce``'s summary.json (gait 4's, session 19), with changes."""
+    row = {"name": "gait4", "label": "gait4", "formulation": "decomposed", "dir": "gait4", "start": "guess",
+           "baseline": False, "frequency": 2.6, "period": 0.1923077, "clearance": 0.13, "speed": 0.0,
+           "status": "SUCCESS", "converged": True, "iterations": 176, "max_violation": 9.99e-07,
+           "stationarity": 7.5e-06, "objective": 1.11e-07, "compile_s": 0.0, "solve_s": 4.58, "total_s": 4.62,
+           "validated": True, "failed_checks": [], "dynamics_residual": 3.2e-08, "impact_map_error": 1.7e-4,
+           "off_ansatz": 7.2e-05, "planned_torque_mean": [2.23, 6.54, 7.84], "planned_torque_peak": 17.6,
+           "survived": 20.0, "fell": False, "fall_reason": "", "replay_speed": -0.1196, "speed_ok": True,
+           "height_band": [0.367, 0.388], "roll_band": [-0.0075, 0.0122], "pitch_band": [-0.0047, 0.0067],
+           "replay_torque_mean": [0.92, 6.58, 7.69], "touchdown_ms": -22.07, "contact_timeconst": 0.02,
+           "figures": {"joints": "gait4/replay/joints.png"}}
+    return {**row, **change}
+
+
+def test_report_markdown():
+    """report.md: Table I beside the paper's numbers, the failed checks named, Table II's torques as
+    qdz / paper's MuJoCo / paper's experiment, the replay's contact, and the overall verdict."""
+    from qdz.reproduce import TABLE_I, report_markdown
+
+    machine = {"platform": "Linux", "processor": "x86_64", "cpu_count": 2, "python": "3.11", "jax": "0.10.2",
+               "backend": "cpu"}
+    rows = [_report_row(), _report_row(name="amble", label="amble", speed=0.35, status="MAX_ITERATIONS",
+                                       converged=False, validated=False, failed_checks=["impact_momentum"],
+                                       replay_speed=0.333)]
+    text = report_markdown({"date": "2026-12-17", "machine": machine, "solver": "qdz", "seconds": 20.0,
+                            "passed": False, "gaits": rows})
+    assert "Overall: **FAILED**" in text
+    it, ipopt_s, nlp_s = TABLE_I["gait4"][2:5]
+    assert f"| SUCCESS | 176 | 4.58 | 0.0 | {it} | {ipopt_s:.2f} | {nlp_s:.2f} |" in text
+    assert "| MAX_ITERATIONS | 176 |" in text and "failed: impact_momentum" in text
+    assert "| gait4 | decomposed | 20.0 | -0.120 | -22.1 |" in text and "| amble | decomposed | 20.0 | +0.333 |" in text
+    assert "Contact: the robot's scene (time constant 0.02 s)." in text
+    assert "[joints](gait4/replay/joints.png)" in text
