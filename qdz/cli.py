@@ -138,12 +138,14 @@ def cmd_replay(args) -> int:
         raise InputError(None, "--seconds", args.seconds, "must be positive")
     gait = load_gait(args.gait)
     robot = robot_of_gait(gait, args.gait)
-    rep = replay(gait, robot, args.seconds, contact_timeconst=args.contact_timeconst, video=args.video)
+    rep = replay(gait, robot, args.seconds, feedforward=args.feedforward, contact_timeconst=args.contact_timeconst,
+                 video=args.video)
     figures = {} if args.no_plots else plot_all(gait, rep, Path(args.plots or Path(args.gait) / "replay"))
     if args.json:
         print(json.dumps({**rep.to_dict(), "figures": figures, "video": args.video}, indent=2))
     else:
-        print(f"replay     {args.gait}: {args.seconds:g} s, PD law (22), k_p 230/230/300, k_d 5; contact time "
+        law = "PD law (22) plus the planned torques (not the paper's law)" if rep.feedforward else "PD law (22)"
+        print(f"replay     {args.gait}: {args.seconds:g} s, {law}, k_p 230/230/300, k_d 5; contact time "
               f"constant {rep.contact_timeconst:g} s")
         print(f"survived   {rep.survived:.2f} s" + (f"  FELL: {rep.reason}" if rep.fell else "  (no fall)"))
         print(f"base       height {rep.height_band[0]:.3f}..{rep.height_band[1]:.3f} m (planned mean "
@@ -270,6 +272,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--contact-timeconst", type=float, default=None, metavar="S",
                    help="contact time constant, MuJoCo's solref[0] (default: the scene's, 0.02 s); a diagnostic "
                         "of how the replay depends on the contact's softness")
+    p.add_argument("--feedforward", action="store_true",
+                   help="add the planned torques to the PD law: not the paper's law (22), a diagnostic of whether a "
+                        "failure is the PD tracking's or the plan's")
     p.add_argument("--video", default=None, help="write an MP4 (MUJOCO_GL=osmesa or egl when headless)")
     p.add_argument("--plots", default=None, help="directory for the PNG figures (default GAIT/replay)")
     p.add_argument("--no-plots", action="store_true", help="do not write figures")

@@ -77,6 +77,7 @@ class Replay:
         ... (in leg order), less the planned strike k T (s; negative: early; NaN: no touchdown
         within half a step of k T; -T/2: the toe was already on the floor half a step before).
       contact_timeconst: () the contacts' time constant (s; MuJoCo's solref[0]) the run used.
+      feedforward: whether the planned torques were added to law (22) (a diagnostic).
       series: dict of recorded arrays: 't' (S,), 'theta', 'dtheta', 'ref', 'dref', 'u' (S, 12),
         'base' (S, 6), 'grf' (S, 4, 3) (world-frame contact force on each toe).
     """
@@ -95,6 +96,7 @@ class Replay:
     torque_peak: float
     touchdown: np.ndarray
     contact_timeconst: float
+    feedforward: bool
     series: dict
 
     def to_dict(self) -> dict:
@@ -104,6 +106,7 @@ class Replay:
                 "tracking_rms": self.tracking_rms.tolist(),
                 "torque_mean": dict(zip(JOINT_TYPES, self.torque_mean.tolist())), "torque_peak": self.torque_peak,
                 "touchdown": self.touchdown_summary(), "contact_timeconst": self.contact_timeconst,
+                "feedforward": self.feedforward,
                 "gains": {"kp": list(KP), "kd": list(KD)}}
 
     def touchdown_summary(self) -> dict:
@@ -260,7 +263,8 @@ def replay(gait: Gait, robot: Robot, seconds: float = 20.0, *, kp=KP, kd=KD, fee
                   speed=float((data.qpos[bq[0]] - x0) / max(data.time, dt)),
                   tracking_rms=np.sqrt(err2 / max(n_err, 1)),
                   torque_mean=(u_abs / max(n_err, 1)).reshape(4, 3).mean(axis=0), torque_peak=u_peak,
-                  touchdown=touchdown, contact_timeconst=float(np.max(model.geom_solref[:, 0])), series=series)
+                  touchdown=touchdown, contact_timeconst=float(np.max(model.geom_solref[:, 0])), feedforward=bool(feedforward),
+                  series=series)
 
 
 def _toe_forces(model, data, geom_leg: dict, f6: np.ndarray) -> np.ndarray:

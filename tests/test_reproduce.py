@@ -138,6 +138,16 @@ def test_feedforward_replay_follows_the_plan(solved, robot):
     assert float(np.sqrt(np.mean(err ** 2))) <= FEEDFORWARD_RMS
 
 
+def test_replay_cli_feedforward(solved, robot, capsys):
+    """``qdz replay --feedforward`` is ``replay(feedforward=True)``, and its report says so."""
+    _, out = solved
+    assert main(["replay", str(out), "--seconds", "0.2", "--feedforward", "--json", "--no-plots"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    rep = replay(load_gait(out), robot, 0.2, feedforward=True)
+    assert report["feedforward"] is True and report["speed"] == rep.speed
+    assert report["tracking_rms"] == rep.tracking_rms.tolist()
+
+
 def test_replay_contact_timeconst(solved, robot, capsys):
     """``contact_timeconst`` sets every contact's time constant: the scene's own value (0.02 s)
     replays bit for bit as the default; a stiffer contact lets the stance toes sink less, so the
