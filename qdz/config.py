@@ -106,7 +106,7 @@ class RobotConfig:
     scene: Path | None
     trunk: str | None
     legs: tuple[LegConfig, LegConfig, LegConfig, LegConfig]
-    velocity_limits: tuple[float, float, float] = (float("inf"),) * 3
+    velocity_limits: tuple[float, float, float] = (math.inf,) * 3
 
 
 def load_robot_config(path: str | os.PathLike) -> RobotConfig:
@@ -151,8 +151,8 @@ def load_robot_config(path: str | os.PathLike) -> RobotConfig:
     for leg in legs.values():
         if toes.count(leg.toe) > 1:
             raise InputError(path, f"legs.{leg.label}.toe", leg.toe, "toe site named by more than one leg")
-    velocity = _velocity_limits(path, data["velocity_limits"]) if "velocity_limits" in data else (math.inf,) * 3
-    return RobotConfig(path, name, asset, scene, trunk, tuple(legs[i] for i in range(4)), velocity)
+    optional = {"velocity_limits": _velocity_limits(path, data["velocity_limits"])} if "velocity_limits" in data else {}
+    return RobotConfig(path, name, asset, scene, trunk, tuple(legs[i] for i in range(4)), **optional)
 
 
 #: The joint types of a leg, in the order of each leg's ``joints``.

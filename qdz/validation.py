@@ -246,8 +246,8 @@ def validate(gait: Gait, robot: Robot) -> Validation:
     jr = robot.joint_range
     theta = gait.q[:, 6:]
     excursion = np.max(np.maximum(np.maximum(jr[:, 0] - theta, theta - jr[:, 1]), 0.0))
-    rates = np.abs(np.concatenate([gait.dq[:, 6:], gait.dq_post[None, 6:]]))
-    overspeed = np.max(np.maximum(rates - robot.velocity_limit, 0.0))
+    # |theta'| less the speed limit at the nodes, then after the impact (row K)
+    overspeed = np.abs(np.concatenate([gait.dq[:, 6:], gait.dq_post[None, 6:]])) - robot.velocity_limit
     u_abs = np.abs(gait.u)
 
     def worst(a, axis_names=("node",)):
@@ -272,7 +272,7 @@ def validate(gait: Gait, robot: Robot) -> Validation:
         ("normal_force", -np.min(fz), worst(-fz, ("node", "stance toe"))),
         ("torque", np.max(u_abs), worst(u_abs, ("node", "joint"))),
         ("joint_limits", excursion, ""),
-        ("joint_velocity", overspeed, worst(rates - robot.velocity_limit, ("node", "joint"))),
+        ("joint_velocity", max(np.max(overspeed), 0.0), worst(overspeed, ("node", "joint"))),
         ("periodic_q", np.max(np.abs(per_q)), f"coordinate {int(np.argmax(np.abs(per_q)))}"),
         ("periodic_dq", np.max(np.abs(per_dq)), f"coordinate {int(np.argmax(np.abs(per_dq)))}"),
     ]
