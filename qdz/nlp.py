@@ -111,6 +111,27 @@ BOUNDARY_INEQ = ("impact_friction", "liftoff_velocity", "stance_width")
 INEQ_BLOCKS = ("friction", "swing_height", "clearance") + BOUNDARY_INEQ
 
 
+#: The node fields of :class:`Variables` (a value per node); the others are shared by the nodes.
+NODE_FIELDS = ("q", "dq", "ddq", "u", "lam", "lam_c")
+#: The fields of :class:`Variables` each node block and boundary block depends on (at its own
+#: node for the node fields): the sparsity the solver's Gram is assembled in
+#: (:meth:`GaitNLP._jacobian_structure`; a test checks it against dense Jacobians).
+BLOCK_FIELDS = {
+    "dynamics": NODE_FIELDS,
+    "stance_acceleration": ("q", "dq", "ddq"),
+    "virtual_acceleration": ("ddq", "alpha", "T"),
+    "initial_virtual": ("q", "dq", "alpha", "T"),
+    "impact_height": ("q",),
+    "impact": ("q", "dq", "dq_plus", "Lambda", "Lambda_c"),
+    "friction": ("lam",),
+    "swing_height": ("q",),
+    "clearance": ("q",),
+    "impact_friction": ("Lambda",),
+    "liftoff_velocity": ("q", "dq_plus"),
+    "stance_width": ("q",),
+}
+
+
 # --------------------------------------------------------------------------------------------
 # Decision variables and their layout
 # --------------------------------------------------------------------------------------------
@@ -722,25 +743,31 @@ class GaitNLP:
         """Which rows of the equality and inequality Jacobians touch which columns, as groups
         of (rows, columns): every row is in one group and is zero outside the group's columns.
         The solver assembles J^T W J group by group (:class:`qdz.solver.JacobianStructure`)
-        instead of as one dense product, which is where the sparsity of collocation pays:
+        instead of as one dense product, which is where the sparsity of collocation pays.  The
+        groups follow what each block depends on (:data:`BLOCK_FIELDS`), by node:
 
-        * node k: its dynamics, stance and virtual-acceleration rows (with ``initial_virtual``
-          at node 0 and ``impact_height`` and ``impact`` at node K-1), and its friction,
-          stance-width, swing-height, clearance, impact-friction and lift-off rows; columns: the
-          node's own variables and the shared ones (alpha, T and the impact variables);
-        * interval i: its four Hermite–Simpson defect blocks; columns: q, q', q'' of its three
-          nodes and T;
+        * node k: its dynamics and stance-acceleration rows (and ``impact_height`` at node
+          K-1) over the node's q, q', q'', u, lambda, lambda_c; its virtual-acceleration rows over
+          its q'', alpha and T; at node 0 ``initial_virtual`` over q, q', alpha, T; at node K-1
+          the impact over q, q', q'+, Lambda, Lambda_c; each inequality block over its fields;
+        * interval i, component j: the two position defects over q_j and q'_j at its three nodes
+          and T, the two velocity defects over q'_j and q''_j and T (Hermite–Simpson works
+          componentwise, eqs. 19-20);
         * the periodicity and origin rows; columns: q and q' at node 0, q at node K-1, q'+, T;
         * the cost residual's rows at node k (:meth:`residual`); columns: q_b' at node k.
 
-        With the residual's groups the solver solves its LM systems by block elimination
-        (:mod:`qdz.elimination`).
+        The block elimination (:mod:`qdz.elimination`) is planned on the coarser pattern of
+        whole nodes (``pattern_groups``: a node's variables with the shared ones; an interval's
+        three nodes' q, q', q'' with T), where the variables of one node field share their
+        adjacency and the plan eliminates each node's u, lambda, lambda_c and the midpoints in
+        two levels.
 
         A test checks the claim against the dense Jacobian at random points."""
         from .solver import JacobianStructure
 
         K, N = self.n_nodes, self.n_intervals
         idx = self.layout.index
+        n = self.formulation.n
         local = self._node_local_index()
 
         def offsets(shapes, names):
@@ -751,37 +778,68 @@ class GaitNLP:
                 off += e * r
             return out
 
+        def columns(fields, k):
+            return np.concatenate([np.ravel(getattr(idx, f)[k] if f in NODE_FIELDS else getattr(idx, f))
+                                   for f in fields])
+
         er = offsets(self.eq_shapes, EQ_BLOCKS)
         ir = offsets(self.ineq_shapes, INEQ_BLOCKS)
-        eq_groups, ineq_groups = [], []
-        for k in range(K):
-            rows = [er["dynamics"][k], er["stance_acceleration"][k], er["virtual_acceleration"][k]]
-            if k == 0:
-                rows.append(er["initial_virtual"][0])
+
+        def node_groups(rows_of, present):
+            """One group per node and distinct field set; a block joins the first group of its
+            node whose fields include its own."""
+            groups = []
+            for k in range(K):
+                mine = []  # [fields, rows]
+                for block, entry in present(k):
+                    fields = BLOCK_FIELDS[block]
+                    for g in mine:
+                        if set(fields) <= set(g[0]):
+                            g[1].append(rows_of[block][entry])
+                            break
+                    else:
+                        mine.append([fields, [rows_of[block][entry]]])
+                groups += [(np.concatenate(r), columns(f, k)) for f, r in mine]
+            return groups
+
+        def eq_present(k):
+            out = [(b, k) for b in NODE_EQ]
             if k == K - 1:
-                rows += [er["impact_height"][0], er["impact"][0]]
-            eq_groups.append((np.concatenate(rows), local[k]))
-            rows = [ir["friction"][k]]
+                out += [("impact", 0), ("impact_height", 0)]
             if k == 0:
-                rows.append(ir["stance_width"][0])
+                out.append(("initial_virtual", 0))
+            return sorted(out, key=lambda be: -len(BLOCK_FIELDS[be[0]]))
+
+        def ineq_present(k):
+            out = [("friction", k)]
+            if k == 0:
+                out.append(("stance_width", 0))
             if 0 < k < K - 1:
-                rows.append(ir["swing_height"][k - 1])
+                out.append(("swing_height", k - 1))
             if k == N:
-                rows.append(ir["clearance"][0])
+                out.append(("clearance", 0))
             if k == K - 1:
-                rows += [ir["impact_friction"][0], ir["liftoff_velocity"][0]]
-            ineq_groups.append((np.concatenate(rows), local[k]))
+                out += [("impact_friction", 0), ("liftoff_velocity", 0)]
+            return sorted(out, key=lambda be: -len(BLOCK_FIELDS[be[0]]))
+
+        eq_groups = node_groups(er, eq_present)
+        ineq_groups = node_groups(ir, ineq_present)
+        pattern_groups = list(local)
         for i in range(N):
-            rows = np.concatenate([er[b][i] for b in DEFECTS])
             nodes = [2 * i, 2 * i + 1, 2 * i + 2]
-            cols = np.concatenate([np.ravel(getattr(idx, f)[nodes]) for f in ("q", "dq", "ddq")] + [[int(idx.T)]])
-            eq_groups.append((rows, cols))
+            for x, xdot, blocks in (("q", "dq", DEFECTS[:2]), ("dq", "ddq", DEFECTS[2:])):
+                for j in range(n):
+                    rows = np.concatenate([er[b][i].reshape(-1, n)[:, j] for b in blocks])
+                    cols = np.concatenate([getattr(idx, x)[nodes, j], getattr(idx, xdot)[nodes, j], [int(idx.T)]])
+                    eq_groups.append((rows, cols))
+            pattern_groups.append(np.concatenate([np.ravel(getattr(idx, f)[nodes]) for f in ("q", "dq", "ddq")]
+                                                 + [[int(idx.T)]]))
         rows = np.concatenate([er["periodic_q"][0], er["periodic_dq"][0], er["origin"][0]])
         cols = np.concatenate([idx.q[0], idx.dq[0], idx.q[K - 1], idx.dq_plus, [int(idx.T)]])
         eq_groups.append((rows, cols))
         # The cost residual sqrt(2) q_b' (6 rows per node, :meth:`residual`).
         residual_groups = [(6 * k + np.arange(6), idx.dq[k, :6]) for k in range(K)]
-        return JacobianStructure.create(eq_groups, ineq_groups, self.layout.size, residual_groups)
+        return JacobianStructure.create(eq_groups, ineq_groups, self.layout.size, residual_groups, pattern_groups)
 
     def typical_scale(self, z0):
         """(size,) a typical magnitude of each variable: per field of :class:`Variables`, the

@@ -275,44 +275,79 @@ def _merit(f, c, g, lam, nu, mu, mask):
                            + jnp.sum(jnp.where(mask, jnp.maximum(0.0, g + nu / mu), 0.0) ** 2))
 
 
+class RowGroups:
+    """The row groups of one Jacobian: each group is (rows, columns) with the group's rows zero
+    outside its columns, and every row in at most one group.  Groups of the same shape are
+    stacked into one bucket, so that a bucket's sum_g J_g^T W_g J_g is one batched product and
+    no group pays for another's padding (BENCHMARKS.md, session 20: padded to one common shape,
+    the gait NLP's 17 equality groups cost 34 MFLOP and a 411,000-entry scatter an iteration).
+
+    Attributes:
+      groups: tuple of (rows (r,), cols (c,)) int arrays, in the order given.
+      buckets: tuple of (rows (nb, r), cols (nb, c)) int arrays, one per distinct shape."""
+
+    def __init__(self, groups):
+        self.groups = tuple((np.asarray(r, np.int64).reshape(-1), np.asarray(c, np.int64).reshape(-1))
+                            for r, c in groups)
+        self.groups = tuple(g for g in self.groups if g[0].size > 0)
+        shapes: dict[tuple[int, int], list] = {}
+        for r, c in self.groups:
+            shapes.setdefault((r.size, c.size), []).append((r, c))
+        self.buckets = tuple((np.stack([r for r, _ in gs]), np.stack([c for _, c in gs])) for gs in shapes.values())
+
+    def __iter__(self):
+        return iter(self.groups)
+
+    def __len__(self):
+        return len(self.groups)
+
+
 class JacobianStructure:
     """Block sparsity of the constraint Jacobians: groups of rows, each with the columns outside
-    of which its rows are zero (every row in exactly one group).  With it the Gauss–Newton
-    matrix J^T W J is assembled group by group, sum_g J_g^T W_g J_g over each group's columns,
-    instead of as one dense product (for the gait NLP's 705 x 721 equality Jacobian that is
-    about 20 MFLOP instead of 370).  Groups are padded to a common size (padding masked), so
-    the assembly is one batched product and one scatter-add.
+    of which its rows are zero (every row in exactly one group; :class:`RowGroups`).  With it the
+    Gauss–Newton matrix J^T W J is assembled group by group, sum_g J_g^T W_g J_g over each group's
+    columns, instead of as one dense product: for the gait NLP's 705 x 721 equality Jacobian about
+    3 MFLOP instead of 370 (session 20; 34 MFLOP with its earlier groups, a node's rows over all
+    of its node's and the shared variables' columns).  Groups of one shape form a bucket: one
+    batched product and, over all buckets, one scatter-add.
 
     With ``residual`` groups too (the least-squares objective's Jacobian J_r), every matrix the
     solver factorizes (J_r^T J_r + mu J^T W J + diagonals, and the constraint curvature, whose
     rows' Hessians live inside their groups' columns x columns) has its nonzeros inside the
     union of the groups' column blocks, and :attr:`elimination` solves it by block elimination
-    (:mod:`qdz.elimination`) instead of a dense Cholesky.
+    (:mod:`qdz.elimination`) instead of a dense Cholesky.  The elimination is planned on
+    :meth:`pattern`, which a problem may widen with ``pattern_groups`` (column sets whose squares
+    are added to it): fine row groups make the Gram cheap, but would split the variables of a
+    node into many supervariables of different adjacency and fragment the plan; the gait NLP
+    plans on its coarse node blocks and assembles by its fine rows.
 
     Compared by identity (a static part of the compiled program)."""
 
-    def __init__(self, eq, ineq, n, residual=None):
+    def __init__(self, eq, ineq, n, residual=None, pattern_groups=()):
         self.eq, self.ineq, self.n, self.residual = eq, ineq, n, residual
+        self.pattern_groups = tuple(np.asarray(c, np.int64).reshape(-1) for c in pattern_groups)
         self.elimination = None
         if residual is not None:
             from .elimination import Elimination
             self.elimination = Elimination.plan(self.pattern())
 
     @classmethod
-    def create(cls, eq_groups, ineq_groups, n: int, residual_groups=None) -> "JacobianStructure":
+    def create(cls, eq_groups, ineq_groups, n: int, residual_groups=None, pattern_groups=()) -> "JacobianStructure":
         """From lists of (rows, cols) integer arrays, for the equality and inequality rows (and,
-        optionally, the objective's residual rows: then the solves use block elimination)."""
-        return cls(cls._pack(eq_groups), cls._pack(ineq_groups), n,
-                   cls._pack(residual_groups) if residual_groups is not None else None)
+        optionally, the objective's residual rows: then the solves use block elimination, planned
+        on the groups' pattern widened by ``pattern_groups``, a list of column arrays)."""
+        return cls(RowGroups(eq_groups), RowGroups(ineq_groups), n,
+                   RowGroups(residual_groups) if residual_groups is not None else None, pattern_groups)
 
     def pattern(self) -> np.ndarray:
-        """(n, n) bool: the union of the groups' columns x columns and the diagonal."""
+        """(n, n) bool: the union of the groups' columns x columns, of ``pattern_groups``' and the
+        diagonal."""
         P = np.eye(self.n, dtype=bool)
-        for packed in (self.eq, self.ineq, self.residual):
-            if packed is None:
-                continue
-            for c, m in zip(packed[2], packed[3]):
-                P[np.ix_(c[m], c[m])] = True
+        for groups in (self.eq, self.ineq, self.residual):
+            for _, c in groups or ():
+                P[np.ix_(c, c)] = True
+        for c in self.pattern_groups:
+            P[np.ix_(c, c)] = True
         return P
 
     def solve(self, A, b):
@@ -333,48 +368,37 @@ class JacobianStructure:
         return self.elimination.solve_factored(F, b, cholesky_solve_factored)
 
     @staticmethod
-    def _pack(groups):
-        if not groups:
-            return None
-        R = max(len(r) for r, _ in groups)
-        C = max(len(c) for _, c in groups)
-        rows = np.zeros((len(groups), R), np.int64)
-        cols = np.zeros((len(groups), C), np.int64)
-        rmask = np.zeros((len(groups), R), bool)
-        cmask = np.zeros((len(groups), C), bool)
-        for g, (r, c) in enumerate(groups):
-            rows[g, :len(r)], rmask[g, :len(r)] = r, True
-            cols[g, :len(c)], cmask[g, :len(c)] = c, True
-        return rows, rmask, cols, cmask
-
-    @staticmethod
-    def _blocks(J, w, packed):
-        """(flat indices into an (n, n) matrix, values) of the groups' J_g^T diag(w_g) J_g."""
-        rows, rmask, cols, cmask = packed
-        sub = J[rows[:, :, None], cols[:, None, :]] * (rmask[:, :, None] & cmask[:, None, :])
-        wsub = sub * (w[rows] * rmask)[:, :, None]
-        return cols, jnp.einsum("grc,grd->gcd", wsub, sub)
+    def _blocks(J, w, groups: RowGroups):
+        """[(flat indices into an (n, n) matrix, values)] of each bucket's J_g^T diag(w_g) J_g."""
+        n = J.shape[1]
+        out = []
+        for rows, cols in groups.buckets:
+            sub = J[rows[:, :, None], cols[:, None, :]]
+            blocks = jnp.einsum("grc,grd->gcd", sub * w[rows][:, :, None], sub)
+            out.append(((cols[:, :, None] * n + cols[:, None, :]).reshape(-1), blocks.reshape(-1)))
+        return out
 
     def gram_sum(self, terms, n, diag):
-        """sum of J^T diag(w) J over ``terms`` [(J, w, packed), ...] plus diag(``diag``), (n, n),
-        assembled with one scatter-add (padding adds zeros at (0, 0))."""
+        """sum of J^T diag(w) J over ``terms`` [(J, w, groups), ...] plus diag(``diag``), (n, n),
+        assembled with one scatter-add."""
         idx, vals = [np.arange(n) * (n + 1)], [diag]
-        for J, w, packed in terms:
-            if packed is None or J.shape[0] == 0:
+        for J, w, groups in terms:
+            if groups is None or J.shape[0] == 0:
                 continue
-            cols, blocks = self._blocks(J, w, packed)
-            idx.append((cols[:, :, None] * n + cols[:, None, :]).reshape(-1))
-            vals.append(blocks.reshape(-1))
+            for i, v in self._blocks(J, w, groups):
+                idx.append(i)
+                vals.append(v)
         flat = jnp.zeros(n * n, diag.dtype).at[np.concatenate(idx)].add(jnp.concatenate(vals))
         return flat.reshape(n, n)
 
     @staticmethod
-    def gram(J, w, packed, n):
-        """J^T diag(w) J (n, n) from the groups ``packed`` (J zero outside them)."""
-        if packed is None or J.shape[0] == 0:
+    def gram(J, w, groups: RowGroups, n):
+        """J^T diag(w) J (n, n) from the row groups (J zero outside them)."""
+        if groups is None or J.shape[0] == 0 or not groups.buckets:
             return jnp.zeros((n, n), J.dtype)
-        cols, blocks = JacobianStructure._blocks(J, w, packed)
-        return jnp.zeros((n, n), J.dtype).at[cols[:, :, None], cols[:, None, :]].add(blocks)
+        parts = JacobianStructure._blocks(J, w, groups)
+        idx = np.concatenate([i for i, _ in parts])
+        return jnp.zeros(n * n, J.dtype).at[idx].add(jnp.concatenate([v for _, v in parts])).reshape(n, n)
 
 
 @struct.dataclass

@@ -37,11 +37,8 @@ def _spd_with_pattern(st, rng, ridge):
     """sum over the structure's groups of a random Gram matrix on the group's columns, plus
     ridge I: SPD, with nonzeros exactly inside the pattern (what the solver's J^T J is)."""
     A = ridge * np.eye(st.n)
-    for packed in (st.eq, st.ineq, st.residual):
-        if packed is None:
-            continue
-        for c, m in zip(packed[2], packed[3]):
-            c = c[m]
+    for groups in (st.eq, st.ineq, st.residual):
+        for _, c in groups or ():
             G = rng.standard_normal((len(c), 2)) * 3.0 ** rng.integers(-3, 4, (len(c), 1))
             A[np.ix_(c, c)] += G @ G.T
     return A

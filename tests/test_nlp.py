@@ -96,25 +96,23 @@ def test_nodewise_jacobians_equal_jacfwd(nlps, formulation):
     # The hooks are the keys of compiled-callback caches (IPOPT's, by equality): one structure per NLP.
     assert nlp.jacobians() == nlp.jacobians() and nlp.jacobian_structure() is st
     w = np.random.default_rng(2).random(Jc.shape[0])
-    for J, packed, ww in ((np.asarray(Jc_ref), st.eq, w), (np.asarray(Jg_ref), st.ineq, np.ones(Jg.shape[0]))):
-        rows, rmask, cols, cmask = packed
+    for J, groups, ww in ((np.asarray(Jc_ref), st.eq, w), (np.asarray(Jg_ref), st.ineq, np.ones(Jg.shape[0]))):
         count = np.zeros(J.shape[0], int)
         inside = np.zeros(J.shape, bool)
-        for r, rm, cc, cm in zip(rows, rmask, cols, cmask):
-            count[r[rm]] += 1
-            inside[np.ix_(r[rm], cc[cm])] = True
+        for r, cc in groups:
+            count[r] += 1
+            inside[np.ix_(r, cc)] = True
         np.testing.assert_array_equal(count, 1)
         assert np.all(J[~inside] == 0.0), f"{formulation}: nonzero Jacobian entries outside the declared structure"
         dense = J.T @ (ww[:, None] * J)
-        blockwise = np.asarray(st.gram(jnp.asarray(J), jnp.asarray(ww), packed, J.shape[1]))
+        blockwise = np.asarray(st.gram(jnp.asarray(J), jnp.asarray(ww), groups, J.shape[1]))
         assert np.max(np.abs(blockwise - dense)) <= JAC_RTOL * np.max(np.abs(dense))
     # The cost residual's groups, which complete the pattern the LM systems are solved in by block
     # elimination (every J^T J term lies inside the union of the groups' columns x columns).
     Jr = np.asarray(nlp.residual_jac(z, p))
-    rows, rmask, cols, cmask = st.residual
     inside = np.zeros(Jr.shape, bool)
-    for r, rm, cc, cm in zip(rows, rmask, cols, cmask):
-        inside[np.ix_(r[rm], cc[cm])] = True
+    for r, cc in st.residual:
+        inside[np.ix_(r, cc)] = True
     assert np.all(Jr[~inside] == 0.0) and np.all(inside.sum(axis=0)[Jr.any(axis=0)] > 0)
     P = st.pattern()
     for J in (np.asarray(Jc_ref), np.asarray(Jg_ref), Jr):
