@@ -756,11 +756,13 @@ class GaitNLP:
         * the periodicity and origin rows; columns: q and q' at node 0, q at node K-1, q'+, T;
         * the cost residual's rows at node k (:meth:`residual`); columns: q_b' at node k.
 
-        The block elimination (:mod:`qdz.elimination`) is planned on the coarser pattern of
-        whole nodes (``pattern_groups``: a node's variables with the shared ones; an interval's
-        three nodes' q, q', q'' with T), where the variables of one node field share their
-        adjacency and the plan eliminates each node's u, lambda, lambda_c and the midpoints in
-        two levels.
+        The block elimination (:mod:`qdz.elimination`) is planned on a coarser pattern
+        (``pattern_groups``): each node group over the whole state (q, q', q'') of its node
+        instead of some of it, an interval's defects over its three nodes' states and T, the
+        periodicity over the states of nodes 0 and K-1.  There the state variables of a node
+        share one adjacency, and the plan eliminates each node's u, lambda, lambda_c (and the
+        impact's q'+, Lambda, Lambda_c), then the midpoints' states, in two levels (on the
+        component-wise pattern the states' adjacencies differ and the plan fragments).
 
         A test checks the claim against the dense Jacobian at random points."""
         from .solver import JacobianStructure
@@ -768,7 +770,6 @@ class GaitNLP:
         K, N = self.n_nodes, self.n_intervals
         idx = self.layout.index
         n = self.formulation.n
-        local = self._node_local_index()
 
         def offsets(shapes, names):
             out, off = {}, 0
@@ -800,6 +801,8 @@ class GaitNLP:
                     else:
                         mine.append([fields, [rows_of[block][entry]]])
                 groups += [(np.concatenate(r), columns(f, k)) for f, r in mine]
+                # The elimination's pattern: the same blocks over the whole state of the node.
+                pattern_groups.extend(columns(tuple(f) + STATE * bool(set(f) & set(STATE)), k) for f, _ in mine)
             return groups
 
         def eq_present(k):
@@ -822,9 +825,10 @@ class GaitNLP:
                 out += [("impact_friction", 0), ("liftoff_velocity", 0)]
             return sorted(out, key=lambda be: -len(BLOCK_FIELDS[be[0]]))
 
+        STATE = ("q", "dq", "ddq")
+        pattern_groups = []
         eq_groups = node_groups(er, eq_present)
         ineq_groups = node_groups(ir, ineq_present)
-        pattern_groups = list(local)
         for i in range(N):
             nodes = [2 * i, 2 * i + 1, 2 * i + 2]
             for x, xdot, blocks in (("q", "dq", DEFECTS[:2]), ("dq", "ddq", DEFECTS[2:])):
@@ -837,6 +841,7 @@ class GaitNLP:
         rows = np.concatenate([er["periodic_q"][0], er["periodic_dq"][0], er["origin"][0]])
         cols = np.concatenate([idx.q[0], idx.dq[0], idx.q[K - 1], idx.dq_plus, [int(idx.T)]])
         eq_groups.append((rows, cols))
+        pattern_groups.append(np.concatenate([cols] + [np.ravel(getattr(idx, f)[[0, K - 1]]) for f in STATE]))
         # The cost residual sqrt(2) q_b' (6 rows per node, :meth:`residual`).
         residual_groups = [(6 * k + np.arange(6), idx.dq[k, :6]) for k in range(K)]
         return JacobianStructure.create(eq_groups, ineq_groups, self.layout.size, residual_groups, pattern_groups)

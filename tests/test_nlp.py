@@ -118,11 +118,14 @@ def test_nodewise_jacobians_equal_jacfwd(nlps, formulation):
     for J in (np.asarray(Jc_ref), np.asarray(Jg_ref), Jr):
         assert not np.any((J.T @ J != 0.0) & ~P), f"{formulation}: J^T J outside the elimination pattern"
     # Planned down to any saving (these test NLPs are small), the first level eliminates every
-    # node's torques and contact forces.
+    # node's torques and contact forces, each as one block (the plan's pattern gives them one
+    # adjacency: their node's state).
     first = Elimination.plan(P, min_saving=0.0).levels[0]
-    assert first.blocks.shape[0] == nlp.n_nodes
-    local = nlp._node_local_index()[:, 3 * nlp.formulation.n:3 * nlp.formulation.n + first.blocks.shape[1]]
-    assert sorted(map(tuple, np.sort(first.blocks, axis=1))) == sorted(map(tuple, np.sort(local, axis=1)))
+    blocks = {tuple(sorted(b[m])) for b, m in zip(first.blocks, first.bmask)}
+    idx = nlp.layout.index
+    for k in range(nlp.n_nodes):
+        forces = np.concatenate([np.ravel(getattr(idx, f)[k]) for f in ("u", "lam", "lam_c")])
+        assert tuple(sorted(forces)) in blocks, f"{formulation}: node {k}'s u, lambda, lambda_c not one block"
 
 
 def _close(name, a, b):
