@@ -143,27 +143,39 @@ class Elimination:
         then :meth:`solve_factored`.  NaN where A is not positive definite, as a Cholesky gives."""
         return self.solve_factored(self.factor(A, dense_factor, dense_solve), b, dense_solve)
 
-    def factor(self, A, dense_factor: Callable, dense_solve: Callable):
-        """The factorization of A (n, n) SPD with nonzeros inside the plan's pattern, for
-        :meth:`solve_factored`: per level the blocks' factors, B_b and A_b^-1 B_b, and the
-        remainder's factor (a list of arrays).  ``dense_factor(M)`` factorizes one dense SPD
-        matrix (its Cholesky factor) and ``dense_solve(L, rhs)`` solves with it (rhs a vector or a
-        matrix); both are called on each small block, one after another (``lax.map``), and on the
-        remainder."""
+    def factor(self, A, dense_factor: Callable, dense_solve: Callable, shift=None):
+        """The factorization of A + diag(``shift``) (A (n, n) SPD with nonzeros inside the plan's
+        pattern; shift (n,) or None) for :meth:`solve_factored`: per level the blocks' factors,
+        B_b and A_b^-1 B_b, and the remainder's factor (a list of arrays).  The shift is added
+        to the diagonal blocks as they are gathered (the sum A + diag(shift) itself is never
+        formed: the same additions, on the entries that are read).  ``dense_factor(M)``
+        factorizes one dense SPD matrix (its Cholesky factor) and ``dense_solve(L, rhs)`` solves
+        with it (rhs a vector or a matrix); both are called on each small block, one after
+        another (``lax.map``), and on the remainder."""
         factors = []
         M = A
+        d = shift  # the shift still to add (on the first level, or on the remainder)
         for lv in self.levels:
             E, em, N, nm = lv.blocks, lv.bmask, lv.neighbours, lv.nmask
             eye = jnp.eye(E.shape[1], dtype=M.dtype)
-            Ab = jnp.where(em[:, :, None] & em[:, None, :], M[E[:, :, None], E[:, None, :]], eye)
+            Ab = M[E[:, :, None], E[:, None, :]]
+            if d is not None:
+                Ab = Ab.at[:, np.arange(E.shape[1]), np.arange(E.shape[1])].add(d[E])
+            Ab = jnp.where(em[:, :, None] & em[:, None, :], Ab, eye)
             Bb = jnp.where(em[:, :, None] & nm[:, None, :], M[E[:, :, None], N[:, None, :]], 0.0)
             Lb = jax.lax.map(dense_factor, Ab)
             X = jax.lax.map(lambda lb: dense_solve(*lb), (Lb, Bb))  # (nb, e, m): A_b^-1 B_b
             S = jnp.matmul(jnp.swapaxes(Bb, 1, 2), X)  # (nb, m, m): B_b^T A_b^-1 B_b
             Lb, X, S = _barrier((Lb, X, S))
             keep, nn = lv.keep, lv.next_neighbours
-            M = _barrier(M[keep[:, None], keep[None, :]].at[nn[:, :, None], nn[:, None, :]].add(-S, mode="drop"))
+            Mk = M[keep[:, None], keep[None, :]]
+            if d is not None:
+                Mk = Mk.at[np.arange(keep.size), np.arange(keep.size)].add(d[keep])
+                d = None
+            M = _barrier(Mk.at[nn[:, :, None], nn[:, None, :]].add(-S, mode="drop"))
             factors.append((Lb, Bb, X))
+        if d is not None:  # no levels: the dense solve of A + diag(shift)
+            M = M.at[np.arange(M.shape[0]), np.arange(M.shape[0])].add(d)
         return factors + [dense_factor(M)]
 
     def solve_factored(self, factors, b, dense_solve: Callable):

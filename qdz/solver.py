@@ -355,11 +355,12 @@ class JacobianStructure:
         positive definite): block elimination when planned, else a dense Cholesky."""
         return self.solve_factored(self.factor(A), b)
 
-    def factor(self, A):
-        """A's factorization for :meth:`solve_factored` (block elimination when planned)."""
+    def factor(self, A, shift=None):
+        """The factorization of A + diag(``shift``) (shift (n,), default none) for
+        :meth:`solve_factored` (block elimination when planned)."""
         if self.elimination is None:
-            return cholesky_factor(A)
-        return self.elimination.factor(A, cholesky_factor, cholesky_solve_factored)
+            return cholesky_factor(_shifted(A, shift))
+        return self.elimination.factor(A, cholesky_factor, cholesky_solve_factored, shift)
 
     def solve_factored(self, F, b):
         """A^-1 b from :meth:`factor`'s F: no factorization, a few triangular solves."""
@@ -390,6 +391,18 @@ class JacobianStructure:
                 vals.append(v)
         flat = jnp.zeros(n * n, diag.dtype).at[np.concatenate(idx)].add(jnp.concatenate(vals))
         return flat.reshape(n, n)
+
+    @staticmethod
+    def transpose_dot(J, v, groups: RowGroups):
+        """J^T v (n,) from the row groups (J zero outside them), v (rows of J,)."""
+        n = J.shape[1]
+        if groups is None or J.shape[0] == 0 or not groups.buckets:
+            return jnp.zeros(n, J.dtype)
+        idx, vals = [], []
+        for rows, cols in groups.buckets:
+            idx.append(cols.reshape(-1))
+            vals.append(jnp.einsum("grc,gr->gc", J[rows[:, :, None], cols[:, None, :]], v[rows]).reshape(-1))
+        return jnp.zeros(n, J.dtype).at[np.concatenate(idx)].add(jnp.concatenate(vals))
 
     @staticmethod
     def gram(J, w, groups: RowGroups, n):
@@ -462,11 +475,12 @@ class _Problem:
         :meth:`JacobianStructure.solve`)."""
         return self.solve_factored(self.factor(A), b)
 
-    def factor(self, A):
-        """A's factorization (block elimination when the structure has a plan, else Cholesky)."""
+    def factor(self, A, shift=None):
+        """The factorization of A + diag(``shift``) (block elimination when the structure has a
+        plan, else Cholesky)."""
         if self.structure is not None and self.residual is not None:
-            return self.structure.factor(A)
-        return cholesky_factor(A)
+            return self.structure.factor(A, shift)
+        return cholesky_factor(_shifted(A, shift))
 
     def solve_factored(self, F, b):
         """A^-1 b from :meth:`factor`'s F."""
@@ -589,7 +603,13 @@ class _Problem:
                 return Jc.T @ Jc
 
             H = wf * H + mu * (eq_gram() + ineq_gram(act_i) + jnp.diag(bound_diag))
-        constraint_grad = Jc.T @ lam_new + jg_t(nu_new)
+        if self.structure is not None:
+            # J^T v by the row groups: ~3,000 products instead of a pass over the dense 4 MB J_c.
+            tdot = self.structure.transpose_dot
+            constraint_grad = (tdot(Jc, lam_new, self.structure.eq)
+                               + tdot(Jgi, nu_new[:mi], self.structure.ineq) - nu_new[mi:mi + n] + nu_new[mi + n:])
+        else:
+            constraint_grad = Jc.T @ lam_new + jg_t(nu_new)
         grad = wf * grad_f + constraint_grad
         viol = _violation(c, g, mask)
         finite = finite & jnp.all(jnp.isfinite(c)) & jnp.all(jnp.isfinite(g)) & jnp.all(jnp.isfinite(grad))
@@ -669,6 +689,14 @@ def _lanewise_on_cpu(fn):
         return jax.lax.platform_dependent(*args, cpu=one_by_one, default=jax.vmap(fn)), True
 
     return functools.wraps(fn)(wrapped)
+
+
+def _shifted(A, shift):
+    """A + diag(shift) (A when shift is None)."""
+    if shift is None:
+        return A
+    i = jnp.arange(A.shape[0])
+    return A.at[i, i].add(shift)
 
 
 @_lanewise_on_cpu
@@ -809,7 +837,9 @@ def step(problem: _Problem, state: State, options: Options) -> State:
     scale = jnp.maximum(dH, 1.0 / problem.typical ** 2)
 
     def attempt(delta):
-        F = problem.factor(H + delta * jnp.diag(scale))
+        # H + delta diag(scale), formed inside the factorization: the elimination reads only
+        # H's blocks, so the 721 x 721 sum is never materialized (the same sums, bit for bit).
+        F = problem.factor(H, delta * scale)
         v = -problem.solve_factored(F, grad)
         factor_ok = jnp.all(jnp.isfinite(v))
         v = jnp.where(factor_ok, v, 0.0)

@@ -149,3 +149,20 @@ def test_one_factorization_solves_several_right_hand_sides(planned):
     bound = BACKWARD_C * n * np.finfo(float).eps * np.linalg.cond(A)
     np.testing.assert_allclose(X1[0], x1, rtol=0, atol=bound * np.max(np.abs(x1)))
     np.testing.assert_allclose(2 * X2[1], x1, rtol=0, atol=bound * np.max(np.abs(x1)))
+
+
+@pytest.mark.parametrize("planned", [True, False])
+def test_a_shifted_factorization_equals_the_shifted_matrix_bit_for_bit(planned):
+    """factor(A, shift) adds the LM damping delta * scale to the diagonal as the blocks are read;
+    it must be the factorization of A + diag(shift) itself, to the last bit (the same additions
+    on the same entries), planned or dense, and with A's own diagonal kept as it is."""
+    st, n = _banded_arrow()
+    st.elimination = _plan(st) if planned else None
+    rng = np.random.default_rng(5)
+    A = _spd_with_pattern(st, rng, 0.0)  # singular without the shift (rank 2 per group)
+    shift = 10.0 ** rng.uniform(-8, 1, n)
+    b = rng.standard_normal(n)
+    x = np.asarray(jax.jit(lambda A, s, b: st.solve_factored(st.factor(A, s), b))(A, shift, b))
+    ref = np.asarray(jax.jit(st.solve)(A + np.diag(shift), b))
+    assert np.all(np.isfinite(x))
+    np.testing.assert_array_equal(x, ref)

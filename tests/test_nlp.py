@@ -107,6 +107,9 @@ def test_nodewise_jacobians_equal_jacfwd(nlps, formulation):
         dense = J.T @ (ww[:, None] * J)
         blockwise = np.asarray(st.gram(jnp.asarray(J), jnp.asarray(ww), groups, J.shape[1]))
         assert np.max(np.abs(blockwise - dense)) <= JAC_RTOL * np.max(np.abs(dense))
+        # J^T v by the groups (the constraint gradient of every iteration), likewise.
+        Jtv = np.asarray(st.transpose_dot(jnp.asarray(J), jnp.asarray(ww - 0.5), groups))
+        assert np.max(np.abs(Jtv - J.T @ (ww - 0.5))) <= JAC_RTOL * np.max(np.abs(J.T @ (ww - 0.5)))
     # The cost residual's groups, which complete the pattern the LM systems are solved in by block
     # elimination (every J^T J term lies inside the union of the groups' columns x columns).
     Jr = np.asarray(nlp.residual_jac(z, p))
