@@ -44,8 +44,8 @@ class Terms:
     Jdot_dq: jax.Array
 
 
-def _kinematics(mech: Mechanism, q: jax.Array, dq: jax.Array | None = None):
-    m = mech.mjx
+def _kinematics(mech: Mechanism, q: jax.Array, dq: jax.Array | None = None, model=None):
+    m = mech.mjx if model is None else model
     d = mjx.make_data(m)
     qpos = jnp.zeros(m.nq, q.dtype).at[mech.qpos_of].set(q)
     d = d.replace(qpos=qpos)
@@ -73,8 +73,10 @@ def _jacobians(mech, m, d):
     return jnp.swapaxes(jacp, 1, 2)[..., mech.qpos_of]
 
 
-def terms(mech: Mechanism, q: jax.Array, dq: jax.Array) -> Terms:
-    """All rigid-body terms of ``mech`` at (q, dq), each (n,) in the mechanism's coordinates.
+def terms(mech: Mechanism, q: jax.Array, dq: jax.Array, model=None) -> Terms:
+    """All rigid-body terms of ``mech`` at (q, dq), each (n,) in the mechanism's coordinates
+    (``model``: an MJX model to use instead of ``mech.mjx``, of the same tree; see
+    :func:`paired_terms`).
 
     J'q' is the acceleration of each contact point at q'' = 0, computed from MJX's body
     velocities (``cvel``) and the dof velocity derivatives (``cdof_dot``) as MuJoCo's
@@ -83,7 +85,7 @@ def terms(mech: Mechanism, q: jax.Array, dq: jax.Array) -> Terms:
     the com of the body's root, plus the convective term w x v_point.  (A second-order forward-mode
     derivative of the point positions gives the same numbers, at several times the compile time.)
     """
-    m, d = _kinematics(mech, q, dq)
+    m, d = _kinematics(mech, q, dq, model)
     D, H, d = _inertia_and_bias(mech, m, d)
     sites = mech.point_sites
     p = d.site_xpos[sites]
@@ -98,6 +100,51 @@ def terms(mech: Mechanism, q: jax.Array, dq: jax.Array) -> Terms:
     v_point = vel[:, 3:] + jnp.cross(w, r)
     Jdot_dq = acc[:, 3:] + jnp.cross(acc[:, :3], r) + jnp.cross(w, v_point)
     return Terms(D=D, H=H, p=p, J=J, Jdot_dq=Jdot_dq)
+
+
+#: MJX model fields that may differ between two mechanisms :func:`paired_terms` evaluates
+#: together: ``body_pos`` (batched), and fields the rigid-body terms do not read (compile-time
+#: statistics, the constraint solver's and actuators' reference inertias, names).
+_PAIRED_FREE = ("body_pos", "stat", "body_invweight0", "dof_invweight0", "dof_M0", "actuator_acc0", "names")
+
+
+def pairable(a: Mechanism, b: Mechanism) -> bool:
+    """Whether two mechanisms differ only in their bodies' positions (the Vision 60's front and
+    rear bipeds: the same tree, the hips 0.65 m apart), so that :func:`paired_terms` can
+    evaluate both in one batched MJX pass."""
+    key = (id(a), id(b))
+    if key not in _PAIRABLE:
+        ok = (a.qpos_of.tolist() == b.qpos_of.tolist() and a.point_sites.tolist() == b.point_sites.tolist()
+              and a.n_base == b.n_base and np.array_equal(_dof_support(a), _dof_support(b)))
+        import dataclasses
+        for f in dataclasses.fields(a.mjx):
+            if not ok or f.name in _PAIRED_FREE:
+                continue
+            x, y = getattr(a.mjx, f.name), getattr(b.mjx, f.name)
+            lx, tx = jax.tree.flatten(x)
+            ly, ty = jax.tree.flatten(y)
+            ok = tx == ty and all(np.shape(u) == np.shape(v) and np.array_equal(np.asarray(u), np.asarray(v))
+                                  for u, v in zip(lx, ly))
+        _PAIRABLE[key] = (ok, a, b)  # the mechanisms kept alive so that their ids stay theirs
+    return _PAIRABLE[key][0]
+
+
+_PAIRABLE: dict = {}
+
+
+def paired_terms(a: Mechanism, b: Mechanism, qa, dqa, qb, dqb) -> tuple[Terms, Terms]:
+    """(terms(a, qa, dqa), terms(b, qb, dqb)), as one MJX evaluation vmapped over the two when
+    :func:`pairable` (the same numbers to round-off, with half the operations in the program:
+    on the CPU, where a gait iteration is bounded by the count of small operations rather than
+    by arithmetic, that is most of the two calls' cost; BENCHMARKS.md, session 20), else as
+    two calls."""
+    if not pairable(a, b):
+        return terms(a, qa, dqa), terms(b, qb, dqb)
+    m = a.mjx
+    pos = jnp.stack([jnp.asarray(a.mjx.body_pos), jnp.asarray(b.mjx.body_pos)])
+    t = jax.vmap(lambda p, q, dq: terms(a, q, dq, m.replace(body_pos=p)))(pos, jnp.stack([qa, qb]),
+                                                                           jnp.stack([dqa, dqb]))
+    return jax.tree.map(lambda x: x[0], t), jax.tree.map(lambda x: x[1], t)
 
 
 def _dof_support(mech: Mechanism) -> np.ndarray:

@@ -89,7 +89,7 @@ from flax import struct
 from . import bezier
 from .collocation import hermite_simpson_defects
 from .decomposition import biped_eom_residual, symmetric_impact_residual_from_terms
-from .dynamics import terms
+from .dynamics import paired_terms, terms
 from .model import FRONT_LEGS, REAR_LEGS, Robot
 from .spec import GaitParams, GaitSpec
 
@@ -351,7 +351,8 @@ class Decomposed(Formulation):
 
     def terms(self, q, dq):
         A = jnp.asarray(self.A)
-        return terms(self.robot.front, q, dq), terms(self.robot.rear, A @ q, A @ dq)
+        # Both bipeds in one batched MJX pass (they differ only in where the hips sit).
+        return paired_terms(self.robot.front, self.robot.rear, q, dq, A @ q, A @ dq)
 
     def algebra(self, t, q, dq, ddq, u, lam, lam_c, dq_plus, Lambda, Lambda_c):
         A = jnp.asarray(self.A)

@@ -42,6 +42,29 @@ def test_biped_terms_match_mujoco_c(robot, states, evaluated, which, key):
         assert err <= MJX_VS_C_RTOL, f"{which} biped {key} at state {i}: MJX vs MuJoCo C rel err {err:.2e}"
 
 
+#: paired_terms against two terms calls: the same operations, batched over the two bipeds, so
+#: round-off only (measured 0 to 6e-16 relative); 1e-13 leaves room for XLA fusing them otherwise.
+PAIRED_RTOL = 1e-13
+
+
+def test_paired_biped_terms_equal_two_calls(robot, states):
+    """The decomposed NLP evaluates the front and rear bipeds in one batched MJX pass: they differ
+    only in their hips' positions.  Each biped's terms from it equal its own call (which the test
+    above checks against MuJoCo C); a pair of different trees is not batched."""
+    assert dyn.pairable(robot.front, robot.rear)
+    assert not dyn.pairable(robot.front, robot.quad)
+    q, dq, _ = states
+    fi, ri = robot.front_coords, robot.rear_coords
+    paired = jax.jit(jax.vmap(lambda a, b, c, d: dyn.paired_terms(robot.front, robot.rear, a, b, c, d)))(
+        q[:, fi], dq[:, fi], q[:, ri], dq[:, ri])
+    alone = jax.jit(jax.vmap(lambda a, b, c, d: (dyn.terms(robot.front, a, b), dyn.terms(robot.rear, c, d))))(
+        q[:, fi], dq[:, fi], q[:, ri], dq[:, ri])
+    for which, got, ref in zip(("front", "rear"), paired, alone):
+        for key in ("D", "H", "p", "J", "Jdot_dq"):
+            err = rel_err(getattr(got, key), getattr(ref, key))
+            assert err <= PAIRED_RTOL, f"{which} {key}: paired vs alone rel err {err:.2e}"
+
+
 def test_actuation_matrix(robot):
     B = robot.quad.B
     assert B.shape == (18, 12)
