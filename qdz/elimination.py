@@ -11,9 +11,10 @@ dense Cholesky (125 MFLOP) was the largest single part of a CPU iteration (BENCH
   another) and its Schur update B_b^T A_b^-1 B_b is added into the remaining variables' matrix;
 * what remains after the last level is solved densely.
 
-For the decomposed gait at 11 nodes: level 1 removes the 11 nodes' 24 (u, lambda, lambda_c), level
-2 the (q, q', q'') of the five midpoint nodes (with, at the last interval, its end node's), and
-the dense remainder is 241 of the 721 variables.  The arithmetic is block Gaussian elimination in another order: the same
+For the decomposed gait at 11 nodes (planned on the pattern :meth:`qdz.nlp.GaitNLP.jacobian_structure`
+declares): level 1 removes the 11 nodes' 24 (u, lambda, lambda_c) and the impulses (Lambda,
+Lambda_c), level 2 the (q, q', q'') of the five midpoint nodes and q'+, and the dense remainder
+is 253 of the 721 variables: the six end nodes' states, alpha and T.  The arithmetic is block Gaussian elimination in another order: the same
 solution, with the rounding of a Cholesky in that order (backward stable for any order on an SPD
 matrix).  The plan is built once in numpy from the declared pattern (static) and applied with
 gathers, small factorizations and scatter-adds (traced).
@@ -39,8 +40,9 @@ MAX_NEIGHBOUR_FRACTION = 0.5
 #: floating-point operations ((r^3 - r'^3) / 3): each level costs a gather, a run of small
 #: factorizations and a scatter-add, about 1 ms on the project's 2-core CPU for the gait NLP's
 #: first level, where the dense Cholesky runs at ~15-20 GFLOP/s.  For the decomposed gait at 11
-#: nodes this keeps two levels (721 -> 457 -> 241); a third (241 -> 181, 2.7 MFLOP) cost more
-#: than it saved (BENCHMARKS.md, session 9).
+#: nodes this keeps two levels (721 -> 445 -> 253); a third cost more than it saved, on session
+#: 9's pattern (241 -> 181, 2.7 MFLOP) and on session 20's (253 -> 145: factor and solve 2.90
+#: ms against 2.63; BENCHMARKS.md).
 MIN_LEVEL_SAVING_FLOP = 2e7
 #: At most this many levels.
 MAX_LEVELS = 6
