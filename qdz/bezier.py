@@ -9,35 +9,49 @@ Derivatives are Bezier polynomials of the forward differences of the coefficient
 B'(s) = M sum_k (alpha_{k+1} - alpha_k) b_{k, M-1}(s).  Time derivatives for s = t / T follow by the
 chain rule: dB/dt = B'(s) / T, d2B/dt2 = B''(s) / T^2.
 
-All functions take coefficients of shape (..., M + 1) (one row per output) and are jit/vmap-able.
+All functions take coefficients of shape (..., M + 1) (one row per output) and are jit/vmap-able;
+given only NumPy arrays they compute in NumPy.
 """
 
 from __future__ import annotations
 
 import math
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
 
-def basis(degree: int, s) -> jnp.ndarray:
+def _xp(*xs):
+    """The array namespace for the arguments: ``jax.numpy`` when any is a JAX array (a tracer
+    inside jit too), else NumPy, so that an initial guess computes in NumPy instead of
+    dispatching a small device program for every eager operation (each read back from the
+    persistent compilation cache in a fresh process: ~1.2 s of the first gait's guess,
+    BENCHMARKS.md, session 20)."""
+    return jnp if any(isinstance(x, jax.Array) for x in xs) else np
+
+
+def basis(degree: int, s):
     """Bernstein basis b_{k, M}(s) for k = 0..M: shape s.shape + (M + 1,)."""
-    s = jnp.asarray(s)[..., None]
+    xp = _xp(s)
+    s = xp.asarray(s, dtype=float)[..., None]
     k = np.arange(degree + 1)
-    return jnp.asarray([math.comb(degree, int(i)) for i in k], float) * s ** k * (1.0 - s) ** (degree - k)
+    return xp.asarray([math.comb(degree, int(i)) for i in k], float) * s ** k * (1.0 - s) ** (degree - k)
 
 
 def evaluate(alpha, s):
     """B(s): alpha (..., M + 1), s scalar or (P,) -> (..., ) or (..., P)."""
-    alpha = jnp.asarray(alpha)
+    xp = _xp(alpha, s)
+    alpha = xp.asarray(alpha, dtype=float)
     b = basis(alpha.shape[-1] - 1, s)
-    return jnp.einsum("...k,pk->...p", alpha, jnp.atleast_2d(b)).reshape(alpha.shape[:-1] + jnp.shape(s))
+    return xp.einsum("...k,pk->...p", alpha, xp.atleast_2d(b)).reshape(alpha.shape[:-1] + np.shape(s))
 
 
 def derivative_coefficients(alpha):
     """Coefficients (..., M) of dB/ds, a degree M - 1 Bezier polynomial."""
-    alpha = jnp.asarray(alpha)
-    return (alpha.shape[-1] - 1) * jnp.diff(alpha, axis=-1)
+    xp = _xp(alpha)
+    alpha = xp.asarray(alpha, dtype=float)
+    return (alpha.shape[-1] - 1) * xp.diff(alpha, axis=-1)
 
 
 def evaluate_with_derivatives(alpha, s):
@@ -49,7 +63,7 @@ def evaluate_with_derivatives(alpha, s):
 
 def time_derivatives(alpha, t, T):
     """Reference B(t / T) and its first and second time derivatives at times t."""
-    b, db, ddb = evaluate_with_derivatives(alpha, jnp.asarray(t) / T)
+    b, db, ddb = evaluate_with_derivatives(alpha, _xp(t, T).asarray(t) / T)
     return b, db / T, ddb / T ** 2
 
 

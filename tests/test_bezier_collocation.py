@@ -64,6 +64,20 @@ def test_bezier_derivatives_match_finite_differences_and_autodiff():
     np.testing.assert_allclose(db * T, ad.T, atol=ROUNDOFF * 100)
 
 
+def test_bezier_numpy_in_numpy_out_equals_jax():
+    """Given NumPy arrays the Bezier functions compute in NumPy (the initial guess: no device
+    programs), given JAX arrays or inside jit in JAX; the two agree to round-off."""
+    rng = np.random.default_rng(3)
+    alpha, s = rng.normal(size=(6, 6)), np.linspace(0.0, 1.0, 11)
+    host = bezier.evaluate_with_derivatives(alpha, s)
+    device = bezier.evaluate_with_derivatives(jnp.asarray(alpha), jnp.asarray(s))
+    traced = jax.jit(bezier.evaluate_with_derivatives)(alpha, s)
+    for h, d, t in zip(host, device, traced):
+        assert type(h) is np.ndarray and isinstance(d, jax.Array) and isinstance(t, jax.Array)
+        np.testing.assert_allclose(h, d, rtol=0, atol=ROUNDOFF * np.max(np.abs(d)))
+        np.testing.assert_allclose(h, t, rtol=0, atol=ROUNDOFF * np.max(np.abs(t)))
+
+
 def test_bezier_fit_recovers_a_bezier_polynomial():
     rng = np.random.default_rng(2)
     alpha = rng.normal(size=(2, 6))
