@@ -13,6 +13,7 @@ Jacobians:
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Sequence
 
 import jax
@@ -116,7 +117,6 @@ def pairable(a: Mechanism, b: Mechanism) -> bool:
     if key not in _PAIRABLE:
         ok = (a.qpos_of.tolist() == b.qpos_of.tolist() and a.point_sites.tolist() == b.point_sites.tolist()
               and a.n_base == b.n_base and np.array_equal(_dof_support(a), _dof_support(b)))
-        import dataclasses
         for f in dataclasses.fields(a.mjx):
             if not ok or f.name in _PAIRED_FREE:
                 continue

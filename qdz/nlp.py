@@ -788,8 +788,8 @@ class GaitNLP:
         ir = offsets(self.ineq_shapes, INEQ_BLOCKS)
 
         def node_groups(rows_of, present):
-            """One group per node and distinct field set; a block joins the first group of its
-            node whose fields include its own."""
+            """[(rows, fields, node)]: one group per node and distinct field set; a block joins
+            the first group of its node whose fields include its own."""
             groups = []
             for k in range(K):
                 mine = []  # [fields, rows]
@@ -801,9 +801,7 @@ class GaitNLP:
                             break
                     else:
                         mine.append([fields, [rows_of[block][entry]]])
-                groups += [(np.concatenate(r), columns(f, k)) for f, r in mine]
-                # The elimination's pattern: the same blocks over the whole state of the node.
-                pattern_groups.extend(columns(tuple(f) + STATE * bool(set(f) & set(STATE)), k) for f, _ in mine)
+                groups += [(np.concatenate(r), f, k) for f, r in mine]
             return groups
 
         def eq_present(k):
@@ -826,10 +824,12 @@ class GaitNLP:
                 out += [("impact_friction", 0), ("liftoff_velocity", 0)]
             return sorted(out, key=lambda be: -len(BLOCK_FIELDS[be[0]]))
 
-        STATE = ("q", "dq", "ddq")
-        pattern_groups = []
-        eq_groups = node_groups(er, eq_present)
-        ineq_groups = node_groups(ir, ineq_present)
+        state = ("q", "dq", "ddq")
+        eq_nodes, ineq_nodes = node_groups(er, eq_present), node_groups(ir, ineq_present)
+        eq_groups = [(r, columns(f, k)) for r, f, k in eq_nodes]
+        ineq_groups = [(r, columns(f, k)) for r, f, k in ineq_nodes]
+        # The elimination's pattern: the same blocks over the whole state of their node.
+        pattern_groups = [columns(tuple(f) + state * bool(set(f) & set(state)), k) for _, f, k in eq_nodes + ineq_nodes]
         for i in range(N):
             nodes = [2 * i, 2 * i + 1, 2 * i + 2]
             for x, xdot, blocks in (("q", "dq", DEFECTS[:2]), ("dq", "ddq", DEFECTS[2:])):
@@ -842,7 +842,7 @@ class GaitNLP:
         rows = np.concatenate([er["periodic_q"][0], er["periodic_dq"][0], er["origin"][0]])
         cols = np.concatenate([idx.q[0], idx.dq[0], idx.q[K - 1], idx.dq_plus, [int(idx.T)]])
         eq_groups.append((rows, cols))
-        pattern_groups.append(np.concatenate([cols] + [np.ravel(getattr(idx, f)[[0, K - 1]]) for f in STATE]))
+        pattern_groups.append(np.concatenate([cols] + [np.ravel(getattr(idx, f)[[0, K - 1]]) for f in state]))
         # The cost residual sqrt(2) q_b' (6 rows per node, :meth:`residual`).
         residual_groups = [(6 * k + np.arange(6), idx.dq[k, :6]) for k in range(K)]
         return JacobianStructure.create(eq_groups, ineq_groups, self.layout.size, residual_groups, pattern_groups)

@@ -288,8 +288,7 @@ class RowGroups:
 
     def __init__(self, groups):
         self.groups = tuple((np.asarray(r, np.int64).reshape(-1), np.asarray(c, np.int64).reshape(-1))
-                            for r, c in groups)
-        self.groups = tuple(g for g in self.groups if g[0].size > 0)
+                            for r, c in groups if np.size(r) > 0)
         shapes: dict[tuple[int, int], list] = {}
         for r, c in self.groups:
             shapes.setdefault((r.size, c.size), []).append((r, c))
@@ -297,9 +296,6 @@ class RowGroups:
 
     def __iter__(self):
         return iter(self.groups)
-
-    def __len__(self):
-        return len(self.groups)
 
 
 class JacobianStructure:
@@ -404,14 +400,9 @@ class JacobianStructure:
             vals.append(jnp.einsum("grc,gr->gc", J[rows[:, :, None], cols[:, None, :]], v[rows]).reshape(-1))
         return jnp.zeros(n, J.dtype).at[np.concatenate(idx)].add(jnp.concatenate(vals))
 
-    @staticmethod
-    def gram(J, w, groups: RowGroups, n):
+    def gram(self, J, w, groups: RowGroups, n):
         """J^T diag(w) J (n, n) from the row groups (J zero outside them)."""
-        if groups is None or J.shape[0] == 0 or not groups.buckets:
-            return jnp.zeros((n, n), J.dtype)
-        parts = JacobianStructure._blocks(J, w, groups)
-        idx = np.concatenate([i for i, _ in parts])
-        return jnp.zeros(n * n, J.dtype).at[idx].add(jnp.concatenate([v for _, v in parts])).reshape(n, n)
+        return self.gram_sum([(J, w, groups)], n, jnp.zeros(n, J.dtype))
 
 
 @struct.dataclass
@@ -555,9 +546,6 @@ class _Problem:
         nu_new = jnp.where(active, nu + mu * g, 0.0)
         bound_diag = active[mi:mi + n].astype(z.dtype) + active[mi + n:].astype(z.dtype)
 
-        def jg_t(w):  # J_g^T w for w over (ineq, lower, upper)
-            return Jgi.T @ w[:mi] - w[mi:mi + n] + w[mi + n:]
-
         if self.residual is not None:
             r = self.residual(z, self.params)
             Jr = self.jac(self.residual_jac, lambda x: self.residual(x, self.params), z)
@@ -609,7 +597,7 @@ class _Problem:
             constraint_grad = (tdot(Jc, lam_new, self.structure.eq)
                                + tdot(Jgi, nu_new[:mi], self.structure.ineq) - nu_new[mi:mi + n] + nu_new[mi + n:])
         else:
-            constraint_grad = Jc.T @ lam_new + jg_t(nu_new)
+            constraint_grad = Jc.T @ lam_new + (Jgi.T @ nu_new[:mi] - nu_new[mi:mi + n] + nu_new[mi + n:])
         grad = wf * grad_f + constraint_grad
         viol = _violation(c, g, mask)
         finite = finite & jnp.all(jnp.isfinite(c)) & jnp.all(jnp.isfinite(g)) & jnp.all(jnp.isfinite(grad))
