@@ -106,8 +106,18 @@ _OPTIONAL = {"name", "description", "formulation", "nodes", "frequency", "period
 #: 121 iterations, 21.9 -> 26.3 ms, 1.07x, compile 106 -> 153 s.  20 of 21 converge either way
 #: (the amble neither).  A 7-11 % faster solve does not pay for ~50 s more compile on issue 6's
 #: cold start; a spec may set ``solver: {geodesic: true}`` (BENCHMARKS.md, sessions 12 and 13).
+#: ``delta_min`` 1e-14 (Options: 1e-12): the floor under the LM damping, relative to the curvature's
+#: diagonal.  Traced in a gait-4 solve, most iterations after the feasibility phase are full steps that
+#: the model predicts exactly (rho 0.99) yet cut the violation and the cost only ~6 % each, with the
+#: damping sitting on the floor: the directions left to move in have curvature below 1e-12 of the
+#: diagonal (the nearly dependent impact rows), and there the damping, not the curvature, sets the
+#: step.  Over the 4 x 4 grid (one process, interleaved): median 179.5 -> 129.5 iterations, median
+#: solve 3.07 -> 2.46 s, 16 of 16 converged, median cost 5.8e-7 -> 3.9e-7; 1e-13: 136.5, 1e-16: 129.5,
+#: 1e-10: 484.5 with 5 of 16 failing.  Gaits 1-4: 169/103/175/169 -> 133/93/106/148 iterations, all
+#: validated and standing 20 s.  ``configs/paper/gait4_full.yaml`` keeps 1e-12: its optimum at 1e-14
+#: rolls over in the replay (BENCHMARKS.md, session 21).
 GAIT_SOLVER_DEFAULTS = {"tol_stationarity": 1e-4, "tol_violation": 1e-6, "max_feasibility": 10,
-                        "backtrack": 3, "delta_shrink": 0.01}
+                        "backtrack": 3, "delta_shrink": 0.01, "delta_min": 1e-14}
 #: Options fields a spec may set, with their types.
 _SOLVER_FIELDS = {f.name: f.type for f in dataclasses.fields(Options)}
 

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from qdz.solver import Options, Status, solve, solve_with_history, status_name
+from qdz.spec import GAIT_SOLVER_DEFAULTS
 
 #: The solver stops at max violation <= tol_violation = 1e-8 (the default); near a regular
 #: solution the distance to the optimum is of the same order (the KKT matrix is well conditioned
@@ -21,8 +22,9 @@ OPTS = Options()
 KNOWN_OPTS = Options(tol_stationarity=1e-7)
 #: The same with the gait specs' LM rule (step halving, fast damping decrease): the optima must not
 #: depend on how the inner solve gets there.
-LM_RULES = {"nielsen": KNOWN_OPTS, "backtracking": KNOWN_OPTS.replace(backtrack=3, delta_shrink=0.01),
-            "geodesic": KNOWN_OPTS.replace(backtrack=3, delta_shrink=0.01, geodesic=True)}
+GAIT_LM = {k: GAIT_SOLVER_DEFAULTS[k] for k in ("backtrack", "delta_shrink", "delta_min")}
+LM_RULES = {"nielsen": KNOWN_OPTS, "backtracking": KNOWN_OPTS.replace(**GAIT_LM),
+            "geodesic": KNOWN_OPTS.replace(**GAIT_LM, geodesic=True)}
 #: A lane solved inside a vmapped batch against the same problem alone: the same iterations (checked
 #: exactly), but batched kernels may round differently.  The last steps are limited by the
 #: tolerances (the iterate is accurate to ~Z_TOL, a few 1e-7 off the optimum in the last lane) and a

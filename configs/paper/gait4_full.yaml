@@ -15,3 +15,9 @@ bezier_degree: 5
 # bit); the full-body optimum without it stands the front toes 12.0 cm out and rolls over at 1.85 s
 # in the replay, with it walks 20 s (BENCHMARKS.md, session 17).
 stance_width: 0.125
+# The LM damping's floor of session 20 (1e-12; the gait default is now 1e-14, qdz.spec).  At 1e-14 the
+# full-body solve from the guess converges (189 iterations) to a cheaper optimum (cost 7.8e-8 against
+# 4.3e-7) that rolls over at 6.5 s in the replay; at 1e-12 it walks 20 s (BENCHMARKS.md, session 21).
+# The full-body NLP's optima differ in how the trunk's roll is carried, which the replay tells apart.
+solver:
+  delta_min: 1.0e-12
