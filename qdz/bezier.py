@@ -22,18 +22,18 @@ import jax.numpy as jnp
 import numpy as np
 
 
-def _xp(*xs):
+def array_namespace(*xs):
     """The array namespace for the arguments: ``jax.numpy`` when any is a JAX array (a tracer
-    inside jit too), else NumPy, so that an initial guess computes in NumPy instead of
-    dispatching a small device program for every eager operation (each read back from the
-    persistent compilation cache in a fresh process: ~1.2 s of the first gait's guess,
-    BENCHMARKS.md, session 20)."""
+    inside jit too), else NumPy, so that an initial guess or a composed gait computes in NumPy
+    instead of dispatching a small device program for every eager operation (each compiled, or
+    read back from the persistent compilation cache, in a fresh process: ~1.2 s of the first
+    gait's guess, BENCHMARKS.md, session 20; ~0.6 s of composing it, session 21)."""
     return jnp if any(isinstance(x, jax.Array) for x in xs) else np
 
 
 def basis(degree: int, s):
     """Bernstein basis b_{k, M}(s) for k = 0..M: shape s.shape + (M + 1,)."""
-    xp = _xp(s)
+    xp = array_namespace(s)
     s = xp.asarray(s, dtype=float)[..., None]
     k = np.arange(degree + 1)
     return xp.asarray([math.comb(degree, int(i)) for i in k], float) * s ** k * (1.0 - s) ** (degree - k)
@@ -41,7 +41,7 @@ def basis(degree: int, s):
 
 def evaluate(alpha, s):
     """B(s): alpha (..., M + 1), s scalar or (P,) -> (..., ) or (..., P)."""
-    xp = _xp(alpha, s)
+    xp = array_namespace(alpha, s)
     alpha = xp.asarray(alpha, dtype=float)
     b = basis(alpha.shape[-1] - 1, s)
     return xp.einsum("...k,pk->...p", alpha, xp.atleast_2d(b)).reshape(alpha.shape[:-1] + np.shape(s))
@@ -49,7 +49,7 @@ def evaluate(alpha, s):
 
 def derivative_coefficients(alpha):
     """Coefficients (..., M) of dB/ds, a degree M - 1 Bezier polynomial."""
-    xp = _xp(alpha)
+    xp = array_namespace(alpha)
     alpha = xp.asarray(alpha, dtype=float)
     return (alpha.shape[-1] - 1) * xp.diff(alpha, axis=-1)
 
@@ -63,7 +63,7 @@ def evaluate_with_derivatives(alpha, s):
 
 def time_derivatives(alpha, t, T):
     """Reference B(t / T) and its first and second time derivatives at times t."""
-    b, db, ddb = evaluate_with_derivatives(alpha, _xp(t, T).asarray(t) / T)
+    b, db, ddb = evaluate_with_derivatives(alpha, array_namespace(t, T).asarray(t) / T)
     return b, db / T, ddb / T ** 2
 
 

@@ -218,9 +218,10 @@ class Layout:
     def ravel(self, v: Variables):
         """Variables -> z (..., size); the inverse of :meth:`unravel`."""
         leaves = jax.tree.leaves(v)
+        xp = bezier.array_namespace(*leaves)  # numpy in, numpy out (as unravel)
         idx = jax.tree.leaves(self.index)
-        batch = jnp.shape(leaves[0])[: jnp.ndim(leaves[0]) - idx[0].ndim]
-        return jnp.concatenate([jnp.reshape(a, batch + (-1,)) for a in leaves], axis=-1)
+        batch = np.shape(leaves[0])[: np.ndim(leaves[0]) - idx[0].ndim]
+        return xp.concatenate([xp.reshape(xp.asarray(a, float), batch + (-1,)) for a in leaves], axis=-1)
 
     def full(self, value: float, **fields) -> Variables:
         """A Variables filled with ``value`` except the given fields (broadcast to shape)."""
@@ -286,7 +287,7 @@ class Formulation:
 
     def compose_alpha(self, alpha) -> jax.Array:
         """(12, M + 1) quadruped Bezier coefficients from the formulation's ``alpha``."""
-        return jnp.asarray(self.compose_matrix[6:, 6:]) @ alpha
+        return bezier.array_namespace(alpha).asarray(self.compose_matrix[6:, 6:]) @ alpha
 
 
 class Full(Formulation):
@@ -873,13 +874,17 @@ class GaitNLP:
         lam_lo[..., 2] = 0.0
         Lam_lo = np.full(lay.shapes.Lambda, -inf)
         Lam_lo[..., 2] = 0.0
-        tau = jnp.minimum(p.torque_limit, jnp.asarray(self.robot.torque_limit))
-        qlo = jnp.asarray(qlo).at[:, BASE_HEIGHT].set(p.base_height_min)
-        qhi = jnp.asarray(qhi).at[:, BASE_HEIGHT].set(p.base_height_max)
+        xp = bezier.array_namespace(*jax.tree.leaves(p))  # NumPy params: NumPy bounds, no eager jnp
+        tau = xp.minimum(p.torque_limit, xp.asarray(self.robot.torque_limit))
+        if xp is np:
+            qlo[:, BASE_HEIGHT], qhi[:, BASE_HEIGHT] = p.base_height_min, p.base_height_max
+        else:
+            qlo = jnp.asarray(qlo).at[:, BASE_HEIGHT].set(p.base_height_min)
+            qhi = jnp.asarray(qhi).at[:, BASE_HEIGHT].set(p.base_height_max)
         lower = lay.full(-inf, lam=lam_lo, Lambda=Lam_lo, dq=dqlo, dq_plus=dqlo[0]).replace(
-            q=qlo, u=jnp.broadcast_to(-tau, lay.shapes.u), T=p.period_min)
+            q=qlo, u=xp.broadcast_to(-tau, lay.shapes.u), T=p.period_min)
         upper = lay.full(inf, dq=dqhi, dq_plus=dqhi[0]).replace(
-            q=qhi, u=jnp.broadcast_to(tau, lay.shapes.u), T=p.period_max)
+            q=qhi, u=xp.broadcast_to(tau, lay.shapes.u), T=p.period_max)
         return lay.ravel(lower), lay.ravel(upper)
 
     # ---- reports -------------------------------------------------------------------------------
@@ -903,7 +908,7 @@ class GaitNLP:
         eq, ineq = jax.device_get(blocks)
         out = {k: np.max(np.abs(np.asarray(b)), axis=-1) for k, b in eq.items()}
         out.update({k: np.max(np.maximum(np.asarray(b), 0.0), axis=-1) for k, b in ineq.items()})
-        lo, hi = (np.asarray(b) for b in self.bounds(p))
+        lo, hi = self.bounds(jax.tree.map(np.asarray, p))
         zz = np.asarray(z)
         out["bounds"] = np.array([max(np.max(np.maximum(lo - zz, 0.0)), np.max(np.maximum(zz - hi, 0.0)))])
         return out
@@ -914,11 +919,12 @@ class GaitNLP:
         q = C q_f and likewise for the rates, alpha composed for all 12 joints; the connection
         wrench and impulse are dropped (they are internal to the decomposition)."""
         f = self.formulation
-        C = jnp.asarray(f.compose_matrix)
+        xp = bezier.array_namespace(v.q)  # numpy in, numpy out
+        C = xp.asarray(f.compose_matrix)
         K = v.q.shape[-2]
-        return Variables(q=v.q @ C.T, dq=v.dq @ C.T, ddq=v.ddq @ C.T, u=v.u, lam=v.lam, lam_c=jnp.zeros((K, 0)),
+        return Variables(q=v.q @ C.T, dq=v.dq @ C.T, ddq=v.ddq @ C.T, u=v.u, lam=v.lam, lam_c=xp.zeros((K, 0)),
                          alpha=f.compose_alpha(v.alpha), T=v.T, dq_plus=C @ v.dq_plus, Lambda=v.Lambda,
-                         Lambda_c=jnp.zeros(0))
+                         Lambda_c=xp.zeros(0))
 
 
 def _flat(blocks: dict, names) -> jax.Array:

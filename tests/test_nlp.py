@@ -31,6 +31,9 @@ CONSISTENT_TOL = 1e-10
 #: leaves room for the pre-asymptotic range and still fails for any first- or second-order error.
 DEFECT_RATIO = 8.0
 SMALL_K = 3
+#: NumPy against jax.numpy for the same linear maps (the composition matrices hold 0 and +-1): the
+#: same products summed in possibly another order, round-off of values ~1: 1e-14.
+NUMPY_TOL = 1e-14
 
 
 @pytest.fixture(scope="module")
@@ -48,6 +51,26 @@ def _point(nlp, seed, scale=1e-2):
     """A realistic point: the initial guess, perturbed."""
     z = np.asarray(nlp.layout.ravel(initial_guess(nlp, SPEC.params())))
     return jnp.asarray(z + scale * np.random.default_rng(seed).normal(size=z.size) * np.maximum(1.0, np.abs(z)))
+
+
+def test_numpy_in_numpy_out_as_jax(nlps):
+    """ravel, to_full and bounds compute in NumPy when given NumPy (composing a gait dispatches no
+    eager device programs; BENCHMARKS.md, session 21) and give the jax.numpy path's numbers."""
+    p = SPEC.params()
+    p_np = jax.tree.map(np.asarray, p)
+    for nlp in nlps.values():
+        z = np.random.default_rng(1).normal(size=nlp.layout.size)
+        v = nlp.layout.unravel(z)
+        z_again = nlp.layout.ravel(v)
+        assert isinstance(z_again, np.ndarray)
+        np.testing.assert_array_equal(z_again, z)
+        full_np, full_jax = nlp.to_full(v), nlp.to_full(nlp.layout.unravel(jnp.asarray(z)))
+        for a, b in zip(jax.tree.leaves(full_np), jax.tree.leaves(full_jax)):
+            assert isinstance(a, np.ndarray) and isinstance(b, jax.Array)
+            np.testing.assert_allclose(a, np.asarray(b), rtol=0, atol=NUMPY_TOL)
+        for a, b in zip(nlp.bounds(p_np), nlp.bounds(p)):
+            assert isinstance(a, np.ndarray) and isinstance(b, jax.Array)
+            np.testing.assert_array_equal(a, np.asarray(b))
 
 
 def test_layout_round_trip_and_index_coverage(nlps):
