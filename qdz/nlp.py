@@ -285,8 +285,9 @@ class Formulation:
         """(n_out, 2) bounds on the output joints from bounds (12, 2) on the quadruped's joints."""
         return np.array(rng, float)
 
-    def compose_alpha(self, alpha) -> jax.Array:
-        """(12, M + 1) quadruped Bezier coefficients from the formulation's ``alpha``."""
+    def compose_alpha(self, alpha):
+        """(12, M + 1) quadruped Bezier coefficients from the formulation's ``alpha`` (NumPy for
+        NumPy, else JAX)."""
         return bezier.array_namespace(alpha).asarray(self.compose_matrix[6:, 6:]) @ alpha
 
 
@@ -859,7 +860,8 @@ class GaitNLP:
         return self.layout.ravel(mags)
 
     def bounds(self, p: GaitParams):
-        """(lower, upper), each (size,): see the module docstring."""
+        """(lower, upper), each (size,): see the module docstring.  NumPy arrays when every leaf of
+        ``p`` is NumPy, else JAX (inside jit too)."""
         lay = self.layout
         f = self.formulation
         inf = np.inf
