@@ -221,7 +221,7 @@ class Layout:
         xp = bezier.array_namespace(*leaves)  # numpy in, numpy out (as unravel)
         idx = jax.tree.leaves(self.index)
         batch = np.shape(leaves[0])[: np.ndim(leaves[0]) - idx[0].ndim]
-        return xp.concatenate([xp.reshape(xp.asarray(a, float), batch + (-1,)) for a in leaves], axis=-1)
+        return xp.concatenate([xp.reshape(a, batch + (-1,)) for a in leaves], axis=-1)
 
     def full(self, value: float, **fields) -> Variables:
         """A Variables filled with ``value`` except the given fields (broadcast to shape)."""
@@ -878,11 +878,8 @@ class GaitNLP:
         Lam_lo[..., 2] = 0.0
         xp = bezier.array_namespace(*jax.tree.leaves(p))  # NumPy params: NumPy bounds, no eager jnp
         tau = xp.minimum(p.torque_limit, xp.asarray(self.robot.torque_limit))
-        if xp is np:
-            qlo[:, BASE_HEIGHT], qhi[:, BASE_HEIGHT] = p.base_height_min, p.base_height_max
-        else:
-            qlo = jnp.asarray(qlo).at[:, BASE_HEIGHT].set(p.base_height_min)
-            qhi = jnp.asarray(qhi).at[:, BASE_HEIGHT].set(p.base_height_max)
+        height = np.arange(lay.shapes.q[1]) == BASE_HEIGHT
+        qlo, qhi = xp.where(height, p.base_height_min, qlo), xp.where(height, p.base_height_max, qhi)
         lower = lay.full(-inf, lam=lam_lo, Lambda=Lam_lo, dq=dqlo, dq_plus=dqlo[0]).replace(
             q=qlo, u=xp.broadcast_to(-tau, lay.shapes.u), T=p.period_min)
         upper = lay.full(inf, dq=dqhi, dq_plus=dqhi[0]).replace(
