@@ -259,7 +259,7 @@ def bench_batch(configs: Path, gait: str, sizes, repeat: int, max_iter: int | No
 
 def bench_step(configs: Path, gait: str, sizes, repeat: int):
     """Where one solver iteration's time goes, for a vmapped batch of ``gait`` variants at its
-    initial guess: the linearization (constraint values and Jacobians, the blockwise Gauss–Newton
+    initial guess (a batch of 1: the unbatched functions, as a single solve runs them): the linearization (constraint values and Jacobians, the blockwise Gauss–Newton
     matrix, the merit's gradient), the KKT certificate (:func:`qdz.solver.kkt_certificate`'s
     multipliers, computed when an iterate is feasible; under vmap, on every lane and every
     iteration), one factorization and solve of the LM system, and one merit evaluation (each
@@ -304,16 +304,21 @@ def bench_step(configs: Path, gait: str, sizes, repeat: int):
             s = solver.init(prob, z, options)
             return prob.merit(z, s.lam, s.nu, s.mu, prob.gmask(z), 1.0)
 
-        lin_b = jax.jit(jax.vmap(lambda z, p: lin(z, p, -1.0)))
+        # One lane is solved unbatched (as :func:`qdz.pipeline.solve_spec` does), so it is timed
+        # unbatched: a vmapped batch of one costs ~4x as much on the CPU (BENCHMARKS.md, session 22).
+        lanes = (lambda fn: fn) if B == 1 else jax.vmap
+        if B == 1:
+            z0, params = jax.tree.map(lambda x: x[0], (z0, params))
+        lin_b = jax.jit(lanes(lambda z, p: lin(z, p, -1.0)))
         t0 = time.perf_counter()
         L = jax.block_until_ready(lin_b(z0, params))
         first = {"linearize": time.perf_counter() - t0}
-        H = L["H"] + 1e-3 * jnp.eye(z0.shape[1])
+        H = L["H"] + 1e-3 * jnp.eye(z0.shape[-1])
         parts = [("linearize", lin_b, (z0, params)),
-                 ("certificate", jax.jit(jax.vmap(certificate)),
-                  (z0, params) + tuple(jax.block_until_ready(jax.jit(jax.vmap(pieces))(z0, params)))),
-                 ("LM solve (block elimination)", jax.jit(jax.vmap(factor)), (H, L["grad"])),
-                 ("merit", jax.jit(jax.vmap(merit)), (z0, params))]
+                 ("certificate", jax.jit(lanes(certificate)),
+                  (z0, params) + tuple(jax.block_until_ready(jax.jit(lanes(pieces))(z0, params)))),
+                 ("LM solve (block elimination)", jax.jit(lanes(factor)), (H, L["grad"])),
+                 ("merit", jax.jit(lanes(merit)), (z0, params))]
         out[B] = {}
         for name, fn, args in parts:
             t0 = time.perf_counter()
