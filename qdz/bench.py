@@ -259,8 +259,9 @@ def bench_batch(configs: Path, gait: str, sizes, repeat: int, max_iter: int | No
 
 def bench_step(configs: Path, gait: str, sizes, repeat: int):
     """Where one solver iteration's time goes, for a vmapped batch of ``gait`` variants at its
-    initial guess (a batch of 1: the unbatched functions, as a single solve runs them): the linearization (constraint values and Jacobians, the blockwise Gauss–Newton
-    matrix, the merit's gradient), the KKT certificate (:func:`qdz.solver.kkt_certificate`'s
+    initial guess (a batch of 1: the unbatched functions, as a single solve runs them): the
+    linearization (constraint values and Jacobians, the blockwise Gauss–Newton matrix, the
+    merit's gradient), the KKT certificate (:func:`qdz.solver.kkt_certificate`'s
     multipliers, computed when an iterate is feasible; under vmap, on every lane and every
     iteration), one factorization and solve of the LM system, and one merit evaluation (each
     damping tried costs the last two)."""
@@ -305,7 +306,7 @@ def bench_step(configs: Path, gait: str, sizes, repeat: int):
             return prob.merit(z, s.lam, s.nu, s.mu, prob.gmask(z), 1.0)
 
         # One lane is solved unbatched (as :func:`qdz.pipeline.solve_spec` does), so it is timed
-        # unbatched: a vmapped batch of one costs ~4x as much on the CPU (BENCHMARKS.md, session 22).
+        # unbatched: a vmapped batch of one costs ~3x as much on the CPU (BENCHMARKS.md, session 22).
         lanes = (lambda fn: fn) if B == 1 else jax.vmap
         if B == 1:
             z0, params = jax.tree.map(lambda x: x[0], (z0, params))
