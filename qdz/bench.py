@@ -33,6 +33,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .runtime import blas_threads
+
 PAPER_GAITS = ("gait1", "gait2", "gait3", "gait4", "amble")
 #: The paper's Table I: NLP time per gait with FROST + IPOPT on an i7-6820HQ (s).
 PAPER_NLP_S = {"gait1": 3.54, "gait2": 5.34, "gait3": 3.72, "gait4": 1.75, "amble": 5.45}
@@ -68,7 +70,11 @@ def machine() -> str:
         pass
     dev = jax.devices()[0]
     kind = getattr(dev, "device_kind", dev.platform)
-    return f"{cpu}, {os.cpu_count()} cores; JAX {jax.__version__} on {dev.platform} ({kind}); float64"
+    from .runtime import blas_thread_count
+
+    blas = blas_thread_count()
+    return (f"{cpu}, {os.cpu_count()} cores; JAX {jax.__version__} on {dev.platform} ({kind}); float64; "
+            f"BLAS threads {'the library default' if blas is None else blas}")
 
 
 def _table(header, rows) -> str:
@@ -97,10 +103,11 @@ def _warm_qdz(spec, repeat: int, options=None):
     z0 = jnp.asarray(nlp.layout.ravel(initial_guess(nlp, p, spec.standing_height)), float)
     program, compile_s = _qdz_program(nlp, z0, p, options)
     times = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        res = jax.block_until_ready(program(z0, p, options))
-        times.append(time.perf_counter() - t0)
+    with blas_threads():  # as solve_spec runs it
+        for _ in range(repeat):
+            t0 = time.perf_counter()
+            res = jax.block_until_ready(program(z0, p, options))
+            times.append(time.perf_counter() - t0)
     from .solver import status_name
 
     return _median(times), int(res.iterations), status_name(res.status), compile_s
@@ -236,10 +243,11 @@ def bench_batch(configs: Path, gait: str, sizes, repeat: int, max_iter: int | No
         program, compile_s = batch_program(nlp, z0, params, options, lanes="vmap")
         times = []
         stats = _memory()
-        for _ in range(repeat):
-            t0 = time.perf_counter()
-            res = jax.block_until_ready(program(z0, params, options))
-            times.append(time.perf_counter() - t0)
+        with blas_threads():  # as run_sweep runs it
+            for _ in range(repeat):
+                t0 = time.perf_counter()
+                res = jax.block_until_ready(program(z0, params, options))
+                times.append(time.perf_counter() - t0)
         peak = _memory(stats)
         t = _median(times)
         base = base or t
@@ -326,10 +334,11 @@ def bench_step(configs: Path, gait: str, sizes, repeat: int):
             jax.block_until_ready(fn(*args))
             compile_s = first.get(name, time.perf_counter() - t0)
             times = []
-            for _ in range(repeat):
-                t0 = time.perf_counter()
-                jax.block_until_ready(fn(*args))
-                times.append(time.perf_counter() - t0)
+            with blas_threads():
+                for _ in range(repeat):
+                    t0 = time.perf_counter()
+                    jax.block_until_ready(fn(*args))
+                    times.append(time.perf_counter() - t0)
             t = _median(times)
             out[B][name] = t
             rows.append([B, name, f"{1e3 * t:.2f}", f"{1e6 * t / B:.1f}", f"{compile_s:.0f}"])

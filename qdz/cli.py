@@ -20,9 +20,10 @@ from .errors import InputError
 
 
 def _setup(args) -> None:
-    from .runtime import enable_compilation_cache, enable_float64
+    from .runtime import blas_thread_count, enable_compilation_cache, enable_float64
 
     enable_float64()
+    blas_thread_count()  # a bad QDZ_BLAS_THREADS is refused before any work
     # Only the commands that compile JAX programs have the cache options (validate, replay and the
     # library commands run MuJoCo's C engine): the others leave the cache alone.
     if hasattr(args, "no_cache") and not args.no_cache:

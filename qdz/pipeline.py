@@ -35,6 +35,7 @@ from .errors import InputError
 from .gait import Gait, compose, save_gait
 from .model import Robot, load_robot
 from .nlp import GaitNLP
+from .runtime import blas_threads
 from .solver import Options, status_name
 from .spec import GaitSpec
 
@@ -466,9 +467,10 @@ def solve_spec(spec: GaitSpec, *, solver: str = "qdz", options: Options | None =
     z0 = jnp.asarray(z0, float)
     if solver == "qdz":
         program, compile_s = _qdz_program(nlp, z0, p, options)
-        t0 = time.perf_counter()
-        res = jax.block_until_ready(program(z0, p, options))
-        solve_s = time.perf_counter() - t0
+        with blas_threads():
+            t0 = time.perf_counter()
+            res = jax.block_until_ready(program(z0, p, options))
+            solve_s = time.perf_counter() - t0
         z = np.asarray(res.z)
         stats = dict(status=status_name(res.status), converged=bool(res.converged), iterations=int(res.iterations),
                      max_violation=float(res.max_violation), objective=float(res.objective),

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 from pathlib import Path
 
@@ -15,6 +16,49 @@ def enable_float64() -> None:
     import jax
 
     jax.config.update("jax_enable_x64", True)
+
+
+#: Environment variable giving the number of BLAS threads for qdz's solves on the CPU (see
+#: :func:`blas_threads`): a positive integer, or "default" to leave the BLAS library's own choice.
+BLAS_THREADS_ENV = "QDZ_BLAS_THREADS"
+
+
+def blas_thread_count(n: int | str | None = None) -> int | None:
+    """The BLAS thread count :func:`blas_threads` applies: ``n``, else ``$QDZ_BLAS_THREADS``, else
+    1; None for "default" (leave the library's own).  Anything else raises
+    :class:`~qdz.errors.InputError` naming the value (the CLI checks it before any work)."""
+    raw = os.environ.get(BLAS_THREADS_ENV, "1") if n is None else n
+    if isinstance(raw, str) and raw.strip().lower() == "default":
+        return None
+    text = str(raw).strip()
+    if not isinstance(raw, bool) and text.isdigit() and int(text) >= 1:
+        return int(text)
+    from .errors import InputError
+
+    where = f"environment variable {BLAS_THREADS_ENV}" if n is None else "blas_threads"
+    raise InputError(None, None, raw, f"{where} must be a positive integer or 'default'")
+
+
+def blas_threads(n: int | str | None = None):
+    """A context manager that runs the BLAS and LAPACK kernels of qdz's compiled solves with
+    :func:`blas_thread_count` threads (default 1), restoring the previous counts after.
+
+    On the CPU, XLA calls LAPACK (the solver's Cholesky factorizations and triangular solves) from
+    its own threads, in the OpenBLAS that SciPy ships, which by default starts one thread per
+    core.  The gait NLP's systems are small (a 253 x 253 dense remainder for the 11-node
+    decomposed gait), so OpenBLAS's threads mostly spin against XLA's: on 2 cores one thread cut
+    gait 1's solve by a third and gait 4's by a fifth (BENCHMARKS.md, session 23).  A fixed count
+    also fixes the kernels' rounding, which otherwise depends on the machine's core count.
+    ``"default"`` (or ``QDZ_BLAS_THREADS=default``) changes nothing.  The limit is applied by
+    threadpoolctl to every BLAS library loaded in the process (while the context is open); it does
+    not touch XLA's own thread pool, the GPU, or IPOPT's linear solver.
+    """
+    count = blas_thread_count(n)
+    if count is None:
+        return contextlib.nullcontext()
+    from threadpoolctl import threadpool_limits
+
+    return threadpool_limits(limits=count, user_api="blas")
 
 
 def default_cache_dir() -> Path | None:

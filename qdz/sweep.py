@@ -521,7 +521,18 @@ def run_sweep(cfg: SweepConfig, lib: str | os.PathLike, *, batch_size: int | Non
     rest stays PENDING); ``on_batch(k)`` is called after batch k is committed.  ``lanes``: how a
     device solves its lanes (:func:`qdz.pipeline.lane_mode`: vmapped on GPUs, mapped one by one
     on the CPU; or 'pool': ``pool_lanes`` vmapped lanes refilled from the batch's points, default a
-    quarter of the batch).  ``devices``: shard over the first that many visible devices (default all)."""
+    quarter of the batch).  ``devices``: shard over the first that many visible devices (default all).
+    The solves run with :func:`qdz.runtime.blas_threads`' BLAS thread count."""
+    from .runtime import blas_threads
+
+    with blas_threads():
+        return _run_sweep(cfg, lib, batch_size=batch_size, progress=progress, max_batches=max_batches,
+                          on_batch=on_batch, lanes=lanes, devices=devices, pool_lanes=pool_lanes)
+
+
+def _run_sweep(cfg: SweepConfig, lib: str | os.PathLike, *, batch_size: int | None = None, progress: bool = True,
+               max_batches: int | None = None, on_batch: Callable[[int], None] | None = None,
+               lanes: str = "auto", devices: int | None = None, pool_lanes: int | None = None) -> SweepReport:
     import jax
     import jax.numpy as jnp
 

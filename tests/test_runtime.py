@@ -1,0 +1,67 @@
+"""Process-wide settings of qdz.runtime: the BLAS thread count of the CPU solves."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from threadpoolctl import threadpool_info
+
+import qdz
+from qdz.cli import main
+from qdz.runtime import BLAS_THREADS_ENV, blas_thread_count, blas_threads
+
+VISION60 = Path(__file__).resolve().parent.parent / "configs" / "robots" / "vision60.yaml"
+
+
+def _blas_threads():
+    """{library path: thread count} of every BLAS library loaded in this process."""
+    return {i["filepath"]: i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"}
+
+
+def test_blas_threads_limits_and_restores(monkeypatch):
+    """Inside the context every loaded BLAS library (SciPy's OpenBLAS, which XLA's LAPACK calls
+    use, among them) runs one thread; after it, each has its old count again."""
+    monkeypatch.delenv(BLAS_THREADS_ENV, raising=False)
+    jax.block_until_ready(jnp.linalg.cholesky(jnp.eye(3)))  # XLA's LAPACK kernels are loaded
+    before = _blas_threads()
+    assert before, "no BLAS library loaded: the limit would have nothing to act on"
+    with blas_threads():
+        assert set(_blas_threads().values()) == {1}
+        # a LAPACK call under the limit gives the right answer
+        A = np.array([[4.0, 2.0], [2.0, 3.0]])
+        np.testing.assert_allclose(np.asarray(jnp.linalg.cholesky(jnp.asarray(A))), np.linalg.cholesky(A), rtol=1e-15)
+    assert _blas_threads() == before
+
+
+def test_blas_threads_from_the_environment(monkeypatch):
+    monkeypatch.setenv(BLAS_THREADS_ENV, "default")
+    assert blas_thread_count() is None
+    before = _blas_threads()
+    with blas_threads():
+        assert _blas_threads() == before, "'default' leaves the libraries alone"
+    monkeypatch.setenv(BLAS_THREADS_ENV, " 2 ")
+    assert blas_thread_count() == 2
+    assert blas_thread_count(3) == 3, "an explicit count wins over the environment"
+
+
+@pytest.mark.parametrize("value", ["0", "-1", "two", "1.5", ""])
+def test_bad_blas_threads_is_refused(monkeypatch, value, capsys):
+    """A bad QDZ_BLAS_THREADS: one message naming the variable and the value, exit status 2 from
+    the CLI before any work."""
+    monkeypatch.setenv(BLAS_THREADS_ENV, value)
+    with pytest.raises(qdz.InputError, match=BLAS_THREADS_ENV) as info:
+        blas_thread_count()
+    assert repr(value) in str(info.value)
+    assert main(["check-model", str(VISION60), "--no-cache"]) == 2
+    err = capsys.readouterr().err
+    assert BLAS_THREADS_ENV in err and err.count("\n") == 1
+
+
+def test_bad_blas_threads_argument():
+    for bad in (0, True, "x"):
+        with pytest.raises(qdz.InputError, match="blas_threads"):
+            blas_threads(bad)
