@@ -533,12 +533,16 @@ def gait_metadata(spec: GaitSpec, robot: Robot, nlp: GaitNLP, solver: str, stats
 
 
 def machine_info() -> dict:
-    """Where a result was computed: platform, processor, CPU count, Python, jax and its back end."""
+    """Where a result was computed: platform, processor, CPU count, Python, jax and its back end,
+    and the BLAS thread count of the solves (:func:`qdz.runtime.blas_thread_count`; None: the
+    library's default), on which the CPU kernels' rounding, and so the iterations, depend."""
     import jax
+
+    from .runtime import blas_thread_count
 
     return {"platform": platform.platform(), "processor": platform.processor() or platform.machine(),
             "cpu_count": os.cpu_count(), "python": platform.python_version(), "jax": jax.__version__,
-            "backend": jax.default_backend()}
+            "backend": jax.default_backend(), "blas_threads": blas_thread_count()}
 
 
 def write_solution(solution: Solution, directory: str | os.PathLike, *, force: bool = False,

@@ -170,7 +170,8 @@ def report_markdown(summary: dict) -> str:
     lines = [
         "# qdz reproduction of Ma & Ames (ICRA 2020)", "",
         f"Date {summary['date']}; machine: {m['processor']}, {m['cpu_count']} CPUs, {m['platform']}, "
-        f"Python {m['python']}, jax {m['jax']} ({m['backend']}); solver: {summary['solver']}; replay "
+        f"Python {m['python']}, jax {m['jax']} ({m['backend']}), BLAS threads {m.get('blas_threads') or 'default'}; "
+        f"solver: {summary['solver']}; replay "
         f"{summary['seconds']:g} s per gait. Overall: **{'PASSED' if summary['passed'] else 'FAILED'}**.", "",
         "Frequency is the gait-cycle frequency: a cycle is two steps, so the step lasts T = 1 / (2 f) "
         "(see `qdz.spec`).", "",

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import subprocess
 import sys
 
@@ -51,6 +52,8 @@ def test_solve_writes_a_gait_and_reports_its_status(solved, capsys):
     assert meta["robot"]["asset_sha256"] == qdz.load_robot(ROOT / "configs/robots/vision60.yaml").asset_hash
     assert set(meta["timings"]) == {"compile_s", "solve_s", "total_s", "program"}
     assert meta["timings"]["program"] == "compiled"  # --no-cache: no program kept for the next process
+    if "QDZ_BLAS_THREADS" not in os.environ:
+        assert meta["machine"]["blas_threads"] == 1, "the solves' BLAS thread count is recorded (default 1)"
     gait = load_gait(out)
     # T is a decision variable pinned by its bounds T_min = T_max = 1 / (2 f), which the solver meets
     # to its tol_violation (absolute, in s here).
