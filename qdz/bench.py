@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .runtime import blas_threads
+from .runtime import blas_thread_count, blas_threads
 
 PAPER_GAITS = ("gait1", "gait2", "gait3", "gait4", "amble")
 #: The paper's Table I: NLP time per gait with FROST + IPOPT on an i7-6820HQ (s).
@@ -70,8 +70,6 @@ def machine() -> str:
         pass
     dev = jax.devices()[0]
     kind = getattr(dev, "device_kind", dev.platform)
-    from .runtime import blas_thread_count
-
     blas = blas_thread_count()
     return (f"{cpu}, {os.cpu_count()} cores; JAX {jax.__version__} on {dev.platform} ({kind}); float64; "
             f"BLAS threads {'the library default' if blas is None else blas}")
