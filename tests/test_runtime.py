@@ -8,7 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from threadpoolctl import threadpool_info
+from threadpoolctl import threadpool_info, threadpool_limits
 
 import qdz
 from qdz.cli import main
@@ -27,22 +27,25 @@ def test_blas_threads_limits_and_restores(monkeypatch):
     use, among them) runs one thread; after it, each has its old count again."""
     monkeypatch.delenv(BLAS_THREADS_ENV, raising=False)
     jax.block_until_ready(jnp.linalg.cholesky(jnp.eye(3)))  # XLA's LAPACK kernels are loaded
-    before = _blas_threads()
-    assert before, "no BLAS library loaded: the limit would have nothing to act on"
-    with blas_threads():
-        assert set(_blas_threads().values()) == {1}
-        # a LAPACK call under the limit gives the right answer
-        A = np.array([[4.0, 2.0], [2.0, 3.0]])
-        np.testing.assert_allclose(np.asarray(jnp.linalg.cholesky(jnp.asarray(A))), np.linalg.cholesky(A), rtol=1e-15)
-    assert _blas_threads() == before
+    assert _blas_threads(), "no BLAS library loaded: the limit would have nothing to act on"
+    with threadpool_limits(limits=3, user_api="blas"):  # a known count other than 1, whatever the machine
+        before = _blas_threads()
+        assert set(before.values()) == {3}
+        with blas_threads():
+            assert set(_blas_threads().values()) == {1}
+            # a LAPACK call under the limit gives the right answer
+            A = np.array([[4.0, 2.0], [2.0, 3.0]])
+            np.testing.assert_allclose(np.asarray(jnp.linalg.cholesky(jnp.asarray(A))), np.linalg.cholesky(A),
+                                       rtol=1e-15)
+        assert _blas_threads() == before
 
 
 def test_blas_threads_from_the_environment(monkeypatch):
     monkeypatch.setenv(BLAS_THREADS_ENV, "default")
     assert blas_thread_count() is None
-    before = _blas_threads()
-    with blas_threads():
-        assert _blas_threads() == before, "'default' leaves the libraries alone"
+    with threadpool_limits(limits=3, user_api="blas"):
+        with blas_threads():
+            assert set(_blas_threads().values()) == {3}, "'default' leaves the libraries alone"
     monkeypatch.setenv(BLAS_THREADS_ENV, " 2 ")
     assert blas_thread_count() == 2
     assert blas_thread_count(3) == 3, "an explicit count wins over the environment"

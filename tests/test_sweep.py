@@ -123,6 +123,7 @@ def test_continuation_sweep_starts_each_point_from_its_parents_solution(tmp_path
 
     from qdz.guess import initial_guess
     from qdz.pipeline import batch_program, nlp_for
+    from qdz.runtime import blas_threads
     from qdz.solver import status_name
 
     f = tmp_path / "smoke.yaml"
@@ -143,8 +144,9 @@ def test_continuation_sweep_starts_each_point_from_its_parents_solution(tmp_path
     z0 = jnp.asarray(np.stack([guess[0]] + [zs[0]] * 3))
     program, compile_s = batch_program(nlp, z0, params, options, lanes="pool", pool_lanes=1)
     assert compile_s == 0.0  # the sweep's own program
-    warm = jax.device_get(program(z0, params, options))
-    cold = jax.device_get(program(jnp.asarray(np.stack(guess)), params, options))
+    with blas_threads():  # as run_sweep runs it: the kernels' rounding depends on the thread count
+        warm = jax.device_get(program(z0, params, options))
+        cold = jax.device_get(program(jnp.asarray(np.stack(guess)), params, options))
     for i, p in enumerate(man["points"]):
         assert p["status"] == status_name(warm.status[i]) and p["iterations"] == int(warm.iterations[i]), i
         np.testing.assert_array_equal(zs[i], warm.z[i])
