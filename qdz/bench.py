@@ -81,6 +81,20 @@ def _table(header, rows) -> str:
     return "\n".join(lines)
 
 
+def _timed(call, repeat: int):
+    """(wall times of ``repeat`` calls of ``call()``, each to completion, and the last result), under
+    :func:`qdz.runtime.blas_threads` as :func:`qdz.pipeline.solve_spec` and ``run_sweep`` run."""
+    import jax
+
+    times, res = [], None
+    with blas_threads():
+        for _ in range(repeat):
+            t0 = time.perf_counter()
+            res = jax.block_until_ready(call())
+            times.append(time.perf_counter() - t0)
+    return times, res
+
+
 def _spec(configs: Path, name: str):
     from .spec import load_spec
 
@@ -89,7 +103,6 @@ def _spec(configs: Path, name: str):
 
 def _warm_qdz(spec, repeat: int, options=None):
     """(median solve s, iterations, status, compile s) of qdz's solver on one spec, compiled once."""
-    import jax
     import jax.numpy as jnp
 
     from .guess import initial_guess
@@ -100,12 +113,7 @@ def _warm_qdz(spec, repeat: int, options=None):
     options = options or spec.options()
     z0 = jnp.asarray(nlp.layout.ravel(initial_guess(nlp, p, spec.standing_height)), float)
     program, compile_s = _qdz_program(nlp, z0, p, options)
-    times = []
-    with blas_threads():  # as solve_spec runs it
-        for _ in range(repeat):
-            t0 = time.perf_counter()
-            res = jax.block_until_ready(program(z0, p, options))
-            times.append(time.perf_counter() - t0)
+    times, res = _timed(lambda: program(z0, p, options), repeat)
     from .solver import status_name
 
     return _median(times), int(res.iterations), status_name(res.status), compile_s
@@ -226,8 +234,6 @@ def batch_problem(spec, lanes: int, spread: float = 0.1):
 def bench_batch(configs: Path, gait: str, sizes, repeat: int, max_iter: int | None = None):
     """A vmapped batch of ``gait`` variants, one compiled program per batch size; ``max_iter``
     caps the iterations (the per-iteration cost of a batch without solving it to the end)."""
-    import jax
-
     from .pipeline import batch_program
 
     spec = _spec(configs, gait)
@@ -239,13 +245,8 @@ def bench_batch(configs: Path, gait: str, sizes, repeat: int, max_iter: int | No
     for B in sizes:
         nlp, z0, params = batch_problem(spec, B)
         program, compile_s = batch_program(nlp, z0, params, options, lanes="vmap")
-        times = []
         stats = _memory()
-        with blas_threads():  # as run_sweep runs it
-            for _ in range(repeat):
-                t0 = time.perf_counter()
-                res = jax.block_until_ready(program(z0, params, options))
-                times.append(time.perf_counter() - t0)
+        times, res = _timed(lambda: program(z0, params, options), repeat)
         peak = _memory(stats)
         t = _median(times)
         base = base or t
@@ -331,12 +332,7 @@ def bench_step(configs: Path, gait: str, sizes, repeat: int):
             t0 = time.perf_counter()
             jax.block_until_ready(fn(*args))
             compile_s = first.get(name, time.perf_counter() - t0)
-            times = []
-            with blas_threads():
-                for _ in range(repeat):
-                    t0 = time.perf_counter()
-                    jax.block_until_ready(fn(*args))
-                    times.append(time.perf_counter() - t0)
+            times, _ = _timed(lambda: fn(*args), repeat)
             t = _median(times)
             out[B][name] = t
             rows.append([B, name, f"{1e3 * t:.2f}", f"{1e6 * t / B:.1f}", f"{compile_s:.0f}"])
