@@ -171,7 +171,7 @@ def cmd_reproduce(args) -> int:
     from .reproduce import reproduce
 
     ok = reproduce(args.configs, args.out, force=args.force, seconds=args.seconds, solver=args.solver,
-                   formulations=args.formulations)
+                   formulations=args.formulations, overlap=not args.serial)
     return 0 if ok else 1
 
 
@@ -292,6 +292,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="comma-separated formulations to solve every spec with (default: each spec's own; "
                         "'decomposed,full' adds the full-body baseline for every gait)")
     p.add_argument("--force", action="store_true", help="replace existing results in --out")
+    p.add_argument("--serial", action="store_true",
+                   help="one stage at a time: do not validate and replay a gait while the next one is solved "
+                        "(solve times then measured with nothing else running)")
     _cache_args(p)
     p.set_defaults(func=cmd_reproduce)
 

@@ -12,6 +12,8 @@ from __future__ import annotations
 import datetime
 import json
 import os
+from concurrent.futures import Future, ThreadPoolExecutor
+from contextlib import nullcontext
 from pathlib import Path
 
 import numpy as np
@@ -48,9 +50,11 @@ def find_specs(configs) -> list[Path]:
 
 
 def reproduce(configs, out, *, force: bool = False, seconds: float = 20.0, solver: str = "qdz",
-              formulations: str | list[str] | None = None, video: bool = False) -> bool:
+              formulations: str | list[str] | None = None, video: bool = False, overlap: bool = True) -> bool:
     """Run the whole reproduction (see the module docstring).  Returns True when every gait
-    converged, validated and survived the replay (and the amble kept its speed)."""
+    converged, validated and survived the replay (and the amble kept its speed).  ``overlap``:
+    validate and replay each gait on a second thread while the next one is solved (False: one
+    stage after another, for solve times measured with nothing else running)."""
     from tqdm.auto import tqdm
 
     from .pipeline import full_start, machine_info, nlp_for, robot_for, solve_spec, write_solution
@@ -85,18 +89,12 @@ def reproduce(configs, out, *, force: bool = False, seconds: float = 20.0, solve
                 raise InputError(path, None, None, "already exists; pass --force to replace the results")
     out.mkdir(parents=True, exist_ok=True)
 
-    rows, gaits = [], {}
+    gaits = {}
     bar = tqdm(total=3 * (len(jobs) + len(refined)), desc="reproduce", unit="task", dynamic_ncols=True)
 
-    def run(spec, gait_dir, start="guess", z0=None):
+    def check(spec, robot, gait_dir, sol, start, baseline):
+        """Validate, replay and plot one solved gait; its row of the report."""
         label = gait_dir.name
-        bar.set_postfix_str(f"{label}: solve")
-        sol = solve_spec(spec, solver=solver, z0=z0)
-        write_solution(sol, gait_dir, force=True)
-        gaits[label] = sol.gait
-        bar.update()
-        bar.set_postfix_str(f"{label}: validate")
-        robot = robot_for(spec)
         val = validate(sol.gait, robot)
         (gait_dir / "validation.json").write_text(json.dumps(val.to_dict(), indent=2) + "\n")
         bar.update()
@@ -108,34 +106,56 @@ def reproduce(configs, out, *, force: bool = False, seconds: float = 20.0, solve
         speed_ok = True
         if abs(spec.speed) > 0:
             speed_ok = abs(rep.speed - spec.speed) <= SPEED_TOLERANCE * abs(spec.speed)
-        rows.append({"name": spec.name, "label": label, "formulation": spec.formulation, "dir": gait_dir.name,
-                     "start": start, "baseline": False,
-                     "frequency": spec.frequency[0], "period": sol.gait.period,
-                     "clearance": spec.clearance_min, "speed": spec.speed,
-                     "status": sol.status, "converged": sol.converged, "iterations": sol.iterations,
-                     "max_violation": sol.max_violation, "stationarity": sol.stationarity,
-                     "objective": sol.objective, **{k: sol.timings[k] for k in ("compile_s", "solve_s", "total_s")},
-                     "validated": val.passed, "failed_checks": [c.name for c in val.checks if not c.passed],
-                     "dynamics_residual": next(c.value for c in val.checks if c.name == "dynamics"),
-                     "impact_map_error": val.impact.dq_plus_error,
-                     "off_ansatz": None if np.isnan(val.impact.off_ansatz) else val.impact.off_ansatz,
-                     "planned_torque_mean": val.torque_mean.tolist(), "planned_torque_peak": float(np.max(val.torque_peak)),
-                     "survived": rep.survived, "fell": rep.fell, "fall_reason": rep.reason, "replay_speed": rep.speed,
-                     "speed_ok": speed_ok, "height_band": list(rep.height_band), "roll_band": list(rep.roll_band),
-                     "pitch_band": list(rep.pitch_band), "replay_torque_mean": rep.torque_mean.tolist(),
-                     "touchdown_ms": rep.touchdown_summary()["mean_ms"], "contact_timeconst": rep.contact_timeconst,
-                     "figures": {k: os.path.relpath(v, out) for k, v in figures.items()}})
         tqdm.write(f"{label}: {sol.status} in {sol.iterations} it ({sol.timings['solve_s']:.2f} s), "
                    f"validation {'passed' if val.passed else 'FAILED'}, replay "
                    f"{'no fall' if not rep.fell else 'FELL at %.2f s' % rep.survived}, speed {rep.speed:+.3f} m/s")
+        return {"name": spec.name, "label": label, "formulation": spec.formulation, "dir": gait_dir.name,
+                "start": start, "baseline": baseline,
+                "frequency": spec.frequency[0], "period": sol.gait.period,
+                "clearance": spec.clearance_min, "speed": spec.speed,
+                "status": sol.status, "converged": sol.converged, "iterations": sol.iterations,
+                "max_violation": sol.max_violation, "stationarity": sol.stationarity,
+                "objective": sol.objective, **{k: sol.timings[k] for k in ("compile_s", "solve_s", "total_s")},
+                "validated": val.passed, "failed_checks": [c.name for c in val.checks if not c.passed],
+                "dynamics_residual": next(c.value for c in val.checks if c.name == "dynamics"),
+                "impact_map_error": val.impact.dq_plus_error,
+                "off_ansatz": None if np.isnan(val.impact.off_ansatz) else val.impact.off_ansatz,
+                "planned_torque_mean": val.torque_mean.tolist(), "planned_torque_peak": float(np.max(val.torque_peak)),
+                "survived": rep.survived, "fell": rep.fell, "fall_reason": rep.reason, "replay_speed": rep.speed,
+                "speed_ok": speed_ok, "height_band": list(rep.height_band), "roll_band": list(rep.roll_band),
+                "pitch_band": list(rep.pitch_band), "replay_torque_mean": rep.torque_mean.tolist(),
+                "touchdown_ms": rep.touchdown_summary()["mean_ms"], "contact_timeconst": rep.contact_timeconst,
+                "figures": {k: os.path.relpath(v, out) for k, v in figures.items()}}
 
-    for spec, gait_dir in jobs:
-        run(spec, gait_dir)
-        if gait_dir.name in refined:
-            rows[-1]["baseline"] = True  # judged by its refined solve below
-            source, refined_dir = refined[gait_dir.name]
-            z0 = full_start(nlp_for(spec), gaits[source], source)
-            run(spec, refined_dir, start=f"from {source}", z0=z0)
+    # The solves run here one after another (one compiled program serves them); each solved gait's
+    # validation, replay and figures run on one worker thread while the next gait is solved
+    # (``overlap``): the solve is one XLA call that releases the GIL, and the replay is MuJoCo and
+    # NumPy, so on two cores they take about the time of the longer of the two.  A video is
+    # rendered on the main thread (an OpenGL context may be bound to it).
+    overlap = overlap and not video
+    rows = []
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="qdz-replay") if overlap else nullcontext() as pool:
+        def run(spec, gait_dir, start="guess", z0=None, baseline=False):
+            label = gait_dir.name
+            bar.set_postfix_str(f"{label}: solve")
+            sol = solve_spec(spec, solver=solver, z0=z0)
+            write_solution(sol, gait_dir, force=True)
+            gaits[label] = sol.gait
+            bar.update()
+            for r in rows:  # a failed check stops the run at once, not after the last solve
+                if isinstance(r, Future) and r.done() and r.exception() is not None:
+                    r.result()
+            job = (spec, robot_for(spec), gait_dir, sol, start, baseline)
+            rows.append(pool.submit(check, *job) if pool is not None else check(*job))
+
+        for spec, gait_dir in jobs:
+            # A gait with a refined full-body solve below is judged by that one.
+            run(spec, gait_dir, baseline=gait_dir.name in refined)
+            if gait_dir.name in refined:
+                source, refined_dir = refined[gait_dir.name]
+                z0 = full_start(nlp_for(spec), gaits[source], source)
+                run(spec, refined_dir, start=f"from {source}", z0=z0)
+        rows = [r.result() if isinstance(r, Future) else r for r in rows]
     bar.close()
     ok = all(r["converged"] and r["validated"] and not r["fell"] and r["speed_ok"] for r in rows if not r["baseline"])
     summary = {"date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),

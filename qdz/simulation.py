@@ -32,6 +32,7 @@ type (the rows of Table II), and time series for the plots (:mod:`qdz.plots`).
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 from pathlib import Path
 
@@ -58,6 +59,9 @@ TOUCHDOWN_FORCE = 0.01
 MIN_TIMECONST_STEPS = 2
 #: Samples recorded per second for plots and statistics.
 RECORD_RATE = 500.0
+#: Simulation steps whose references :func:`replay` evaluates in one vectorized call (and whose
+#: tracking and torque statistics it sums at once): 4,096 steps are 2 s at 0.5 ms, 0.4 MB of buffers.
+REPLAY_CHUNK = 4096
 JOINT_TYPES = ("hip roll", "hip pitch", "knee")
 
 
@@ -194,26 +198,56 @@ def replay(gait: Gait, robot: Robot, seconds: float = 20.0, *, kp=KP, kd=KD, fee
         renderer, camera = _renderer(model, video_size)
     f6 = np.zeros(6)
     T = gait.period
+    u_lo, u_hi = lo * gear, hi * gear
+    is_trunk = np.isin(np.arange(model.ngeom), list(trunk_geoms))
+    is_floor = np.isin(np.arange(model.ngeom), list(floor))
     # Step k (1, 2, ...) spans [(k - 1) T, k T); the toes that swing in the gait's step strike on odd
     # k, the gait's stance toes (their relabeled images) on even k.
     strikers = (np.flatnonzero(~gait.stance), np.flatnonzero(gait.stance))
     n_strikes = int(np.floor(seconds / T + 0.5))
     touchdown = np.full((n_strikes, 2), np.nan)
+    timing = [True] * n_strikes  # strike k's touchdowns still to be found
     weight = float(np.sum(model.body_mass)) * float(np.linalg.norm(model.opt.gravity))
+    # The references (and planned torques) of REPLAY_CHUNK steps at a time, evaluated at once at the
+    # times MuJoCo will reach (each mj_step adds the timestep to data.time, as np.add.accumulate
+    # does, one addition after another); a step whose time differs evaluates its own.  The tracking
+    # and torque statistics are summed over each chunk's recorded rows.
+    theta_buf, ref_buf, u_buf = (np.empty((REPLAY_CHUNK, 12)) for _ in range(3))
+    n_buf = 0
+
+    def flush():
+        nonlocal err2, u_abs, u_peak, n_err, n_buf
+        if n_buf:
+            err2 = err2 + np.sum((theta_buf[:n_buf] - ref_buf[:n_buf]) ** 2, axis=0)
+            u_abs = u_abs + np.sum(np.abs(u_buf[:n_buf]), axis=0)
+            u_peak = max(u_peak, float(np.max(np.abs(u_buf[:n_buf]))))
+            n_err += n_buf
+            n_buf = 0
+
     try:
         for i in range(n_steps):
+            j = i % REPLAY_CHUNK
+            if j == 0:
+                flush()
+                m = min(REPLAY_CHUNK, n_steps - i)
+                times = np.add.accumulate(np.concatenate([[data.time], np.full(m - 1, dt)]))
+                refs, drefs = gait.reference(times)
+                planned = gait.planned_torque(times) if feedforward else None
             t = data.time
-            ref, dref = gait.reference(t)
+            if t == times[j]:
+                ref, dref = refs[j], drefs[j]
+                ff = planned[j] if feedforward else None
+            else:
+                ref, dref = gait.reference(t)
+                ff = gait.planned_torque(t) if feedforward else None
             theta, dtheta = data.qpos[jq], data.qvel[jv]
             u = -kp_j * (theta - ref) - kd_j * (dtheta - dref)
             if feedforward:
-                u = u + gait.planned_torque(t)
-            u = np.clip(u, lo * gear, hi * gear)
+                u = u + ff
+            u = np.minimum(np.maximum(u, u_lo), u_hi)
             data.ctrl[acts] = u / gear
-            err2 += (theta - ref) ** 2
-            n_err += 1
-            u_abs += np.abs(u)
-            u_peak = max(u_peak, float(np.max(np.abs(u))))
+            theta_buf[n_buf], ref_buf[n_buf], u_buf[n_buf] = theta, ref, u
+            n_buf += 1
             if i % every == 0:
                 grf = _toe_forces(model, data, geom_leg, f6)
                 base = data.qpos[bq].copy()
@@ -227,26 +261,27 @@ def replay(gait: Gait, robot: Robot, seconds: float = 20.0, *, kp=KP, kd=KD, fee
                 next_frame += 1.0 / video_fps
             mujoco.mj_step(model, data)
             # The contacts in data are those of the state mj_step started from, at time t.
-            k = int(np.floor(t / T + 0.5))  # the strike k T nearest to t
-            if 1 <= k <= n_strikes and np.isnan(touchdown[k - 1]).any():
+            k = math.floor(t / T + 0.5)  # the strike k T nearest to t
+            if 1 <= k <= n_strikes and timing[k - 1]:
                 normal = _toe_forces(model, data, geom_leg, f6)[:, 2]  # the floor's normal is z
-                for j, leg in enumerate(strikers[(k - 1) % 2]):
-                    if np.isnan(touchdown[k - 1, j]) and normal[leg] > TOUCHDOWN_FORCE * weight:
-                        touchdown[k - 1, j] = t - k * T
-            z, yaw_pitch_roll = data.qpos[bq[2]], data.qpos[bq[3:]]
+                for j2, leg in enumerate(strikers[(k - 1) % 2]):
+                    if np.isnan(touchdown[k - 1, j2]) and normal[leg] > TOUCHDOWN_FORCE * weight:
+                        touchdown[k - 1, j2] = t - k * T
+                timing[k - 1] = bool(np.isnan(touchdown[k - 1]).any())
+            qpos = data.qpos
+            z, pitch, roll = float(qpos[bq[2]]), float(qpos[bq[4]]), float(qpos[bq[5]])
             if abs(z - nominal) > HEIGHT_BAND * abs(nominal):
                 fell, reason = True, f"base height {z:.3f} m outside {nominal:.3f} m +- {100 * HEIGHT_BAND:.0f} %"
-            elif max(abs(yaw_pitch_roll[1]), abs(yaw_pitch_roll[2])) > ATTITUDE_LIMIT:
-                fell, reason = True, (f"attitude |pitch| {abs(yaw_pitch_roll[1]):.2f}, |roll| {abs(yaw_pitch_roll[2]):.2f} "
+            elif max(abs(pitch), abs(roll)) > ATTITUDE_LIMIT:
+                fell, reason = True, (f"attitude |pitch| {abs(pitch):.2f}, |roll| {abs(roll):.2f} "
                                       f"rad beyond {ATTITUDE_LIMIT}")
-            else:
-                for c in range(data.ncon):
-                    con = data.contact[c]
-                    if (con.geom1 in trunk_geoms and con.geom2 in floor) or (con.geom2 in trunk_geoms and con.geom1 in floor):
-                        fell, reason = True, "trunk touched the floor"
-                        break
+            elif data.ncon:
+                g1, g2 = data.contact.geom1, data.contact.geom2
+                if ((is_trunk[g1] & is_floor[g2]) | (is_trunk[g2] & is_floor[g1])).any():
+                    fell, reason = True, "trunk touched the floor"
             if fell:
                 break
+        flush()
     finally:
         if renderer is not None:
             renderer.close()

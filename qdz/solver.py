@@ -192,9 +192,9 @@ class State:
       delta: () LM damping.
       delta_factor: () growth factor for the next rejection (Nielsen's rule).
       omega: () current inner tolerance.
-      violation: () max violation at z.
+      violation: () max violation at z (+inf before the first step has evaluated it).
       violation_ref: () violation at the last outer update.
-      objective: () f(z).
+      objective: () f(z) (NaN before the first step).
       stationarity: () scaled ||grad_z L||_inf at z.
       accepted: () bool, whether the current inner solve accepted any step.
       inner: () int, LM iterations in the current outer iteration.
@@ -786,25 +786,24 @@ def _certify(lam, grad_f, rows, keep, lo_act, hi_act, act, partnered, norms, me,
 
 
 def init(problem: _Problem, z0, options: Options) -> State:
-    """The initial state at z0 (multipliers zero, penalty mu0).  Only values are computed here;
-    the first :func:`step` linearizes."""
+    """The initial state at z0 (multipliers zero, penalty mu0).  Nothing is evaluated here: the
+    first :func:`step` linearizes at z0 and finds f, the violation and whether they are finite
+    there (NONFINITE), so the state's ``violation`` is +inf and its ``objective`` NaN until then.
+    One evaluation of the constraints fewer in the compiled program (two in a pool's): on the gait
+    NLP it was a fifth of the program's instructions (BENCHMARKS.md, session 24)."""
     z0 = jnp.asarray(z0, dtype=jnp.result_type(float))
-    mask = problem.gmask(z0)
-    c, g = problem.cg(z0)
-    f = problem.f(z0)
-    lam = jnp.zeros_like(c)
-    nu = jnp.zeros_like(g)
+    c, g = jax.eval_shape(problem.cg, z0)
+    lam = jnp.zeros(c.shape, z0.dtype)
+    nu = jnp.zeros(g.shape, z0.dtype)
     mu = jnp.asarray(options.mu0, z0.dtype)
-    viol = _violation(c, g, mask)
-    finite = jnp.isfinite(f) & jnp.all(jnp.isfinite(c)) & jnp.all(jnp.isfinite(g))
-    status = jnp.where(finite, Status.RUNNING, Status.NONFINITE)
     zero = jnp.zeros((), jnp.int32)
     return State(z=z0, lam=lam, nu=nu, mu=mu, delta=jnp.asarray(options.delta0, z0.dtype),
                  delta_factor=jnp.asarray(2.0, z0.dtype), omega=jnp.asarray(options.omega0, z0.dtype),
-                 violation=viol, violation_ref=jnp.asarray(jnp.inf, z0.dtype), objective=f,
+                 violation=jnp.asarray(jnp.inf, z0.dtype), violation_ref=jnp.asarray(jnp.inf, z0.dtype),
+                 objective=jnp.asarray(jnp.nan, z0.dtype),
                  stationarity=jnp.asarray(jnp.inf, z0.dtype),
                  accepted=jnp.asarray(False), inner=zero, outer=zero, iterations=zero, factorizations=zero,
-                 status=jnp.asarray(status, jnp.int32),
+                 status=jnp.asarray(Status.RUNNING, jnp.int32),
                  phase=jnp.asarray(0 if options.feasibility_first else 1, jnp.int32))
 
 
@@ -973,7 +972,7 @@ def terminate(state: State) -> jax.Array:
 
 def _result(problem: _Problem, s: State, wall_time) -> Result:
     """The result of a final state; f and the violation at z are the state's (evaluated where z
-    was: the initial point, or the trial step that was accepted), not evaluated again."""
+    was: by the linearization at z, or by the trial step that was accepted), not evaluated again."""
     return Result(z=s.z, objective=s.objective, max_violation=s.violation, stationarity=s.stationarity,
                   multipliers_eq=s.lam, multipliers_ineq=s.nu,
                   iterations=s.iterations, outer_iterations=s.outer, factorizations=s.factorizations,

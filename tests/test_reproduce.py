@@ -327,3 +327,39 @@ def test_report_markdown():
     assert "| gait4 | decomposed | 20.0 | -0.120 | -22.1 |" in text and "| amble | decomposed | 20.0 | +0.333 |" in text
     assert "Contact: the robot's scene (time constant 0.02 s)." in text
     assert "[joints](gait4/replay/joints.png)" in text
+
+
+def test_reproduce_overlapped_equals_serial(solved, tmp_path):
+    """``reproduce`` on two gaits, each one's validation and replay overlapping the next one's solve
+    (the default), writes what it writes one stage at a time: the same rows in the specs' order, the
+    same numbers but the timings, the same gait arrays and replay reports; an existing output is
+    refused unless forced."""
+    from qdz.reproduce import reproduce
+
+    specs = tmp_path / "specs"
+    specs.mkdir()
+    robot = (ROOT / "configs" / "robots" / "vision60.yaml").as_posix()
+    for name in ("gait1", "gait2"):
+        text = (ROOT / "configs" / "paper" / f"{name}.yaml").read_text()
+        assert "robot: ../robots/vision60.yaml" in text
+        (specs / f"{name}.yaml").write_text(text.replace("robot: ../robots/vision60.yaml", f"robot: {robot}"))
+    timing = {"compile_s", "solve_s", "total_s"}
+    summaries = {}
+    for overlap in (True, False):
+        out = tmp_path / f"overlap-{overlap}"
+        reproduce(specs, out, seconds=0.3, overlap=overlap)
+        summaries[overlap] = json.loads((out / "summary.json").read_text())
+        assert [r["label"] for r in summaries[overlap]["gaits"]] == ["gait1", "gait2"]
+    for a, b in zip(summaries[True]["gaits"], summaries[False]["gaits"]):
+        assert {k: v for k, v in a.items() if k not in timing} == {k: v for k, v in b.items() if k not in timing}
+        for file in ("gait.npz", "replay.json", "validation.json"):
+            x, y = (tmp_path / f"overlap-{o}" / a["dir"] / file for o in (True, False))
+            if file.endswith(".npz"):
+                with np.load(x, allow_pickle=False) as p, np.load(y, allow_pickle=False) as q:
+                    for k in p.files:
+                        np.testing.assert_array_equal(p[k], q[k], err_msg=k)
+            else:  # the figures' paths name their directories
+                x, y = ({k: v for k, v in json.loads(f.read_text()).items() if k != "figures"} for f in (x, y))
+                assert x == y, file
+    with pytest.raises(qdz.InputError, match="already exists"):
+        reproduce(specs, tmp_path / "overlap-True", seconds=0.3)
