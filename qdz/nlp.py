@@ -262,6 +262,18 @@ class Formulation:
         return len(self.joints)
 
     def terms(self, q, dq):
+        """The rigid-body terms at (q, dq) (:meth:`_terms`), through one ``jax.jit`` per
+        formulation: MJX's Python is traced once per argument shape, and every other use in a
+        program (the values, their Jacobians, under vmap, inside ``eval_shape``) transforms that
+        jaxpr instead of tracing MJX again.  The gait solve used the terms at six places, whose
+        tracing was three quarters of the solver program's (BENCHMARKS.md, session 24)."""
+        return self._terms_jit(q, dq)
+
+    @functools.cached_property
+    def _terms_jit(self):
+        return jax.jit(self._terms)
+
+    def _terms(self, q, dq):
         raise NotImplementedError
 
     def algebra(self, t, q, dq, ddq, u, lam, lam_c, dq_plus, Lambda, Lambda_c) -> dict[str, jax.Array]:
@@ -306,7 +318,7 @@ class Full(Formulation):
         self.impact_rows = 24
         self.impact_momentum = np.arange(24) < 18
 
-    def terms(self, q, dq):
+    def _terms(self, q, dq):
         return terms(self.robot.quad, q, dq)
 
     def algebra(self, t, q, dq, ddq, u, lam, lam_c, dq_plus, Lambda, Lambda_c):
@@ -351,7 +363,7 @@ class Decomposed(Formulation):
         self._uf = np.concatenate([np.arange(3 * leg, 3 * leg + 3) for leg in FRONT_LEGS])
         self._ur = np.concatenate([np.arange(3 * leg, 3 * leg + 3) for leg in REAR_LEGS])
 
-    def terms(self, q, dq):
+    def _terms(self, q, dq):
         A = jnp.asarray(self.A)
         # Both bipeds in one batched MJX pass (they differ only in where the hips sit).
         return paired_terms(self.robot.front, self.robot.rear, q, dq, A @ q, A @ dq)
@@ -897,6 +909,19 @@ class GaitNLP:
     def _blocks(self):
         """:meth:`blocks`, jitted (compiled once per NLP; :meth:`violations`)."""
         return jax.jit(self.blocks)
+
+    def split_blocks(self, c, g) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+        """:meth:`blocks` from the flat vectors :meth:`eq` (m_e,) and :meth:`ineq` (m_i,) (numpy):
+        each block is its slice, in EQ_BLOCKS / INEQ_BLOCKS order, reshaped."""
+        out = []
+        for flat, shapes, names in ((c, self.eq_shapes, EQ_BLOCKS), (g, self.ineq_shapes, INEQ_BLOCKS)):
+            flat = np.asarray(flat, float)
+            sizes = [int(np.prod(shapes[k])) for k in names]
+            if flat.shape != (sum(sizes),):
+                raise ValueError(f"expected {sum(sizes)} rows, got shape {flat.shape}")
+            parts = np.split(flat, np.cumsum(sizes)[:-1])
+            out.append({k: part.reshape(shapes[k]) for k, part in zip(names, parts)})
+        return out[0], out[1]
 
     def violations(self, z, p: GaitParams, blocks=None) -> dict[str, np.ndarray]:
         """Per block, the largest violation at each entry (node, interval or 1): |c| for equalities,

@@ -476,6 +476,7 @@ def solve_spec(spec: GaitSpec, *, solver: str = "qdz", options: Options | None =
                      max_violation=float(res.max_violation), objective=float(res.objective),
                      stationarity=float(res.stationarity))
         source = program.source
+        values = (np.asarray(res.eq_values), np.asarray(res.ineq_values))
     else:
         from .ipopt import solve_ipopt
 
@@ -485,22 +486,25 @@ def solve_spec(spec: GaitSpec, *, solver: str = "qdz", options: Options | None =
         z = np.asarray(out["z"])
         compile_s, solve_s = out["compile_time"], out["wall_time"]
         source = "ipopt callbacks"
+        values = None
         stats = dict(status=out["status"], converged=bool(out["converged"]), iterations=int(out["iterations"]),
                      max_violation=float(out["max_violation"]), objective=float(out["objective"]),
                      stationarity=float("nan"))
     timings = {"compile_s": compile_s, "solve_s": solve_s, "total_s": time.perf_counter() - t_start,
                "program": source}
-    return solution_of(spec, robot, nlp, z, solver, stats, options, timings)
+    return solution_of(spec, robot, nlp, z, solver, stats, options, timings, values)
 
 
 def solution_of(spec: GaitSpec, robot: Robot, nlp: GaitNLP, z, solver: str, stats: dict, options: Options,
-                timings: dict) -> Solution:
+                timings: dict, values=None) -> Solution:
     """The :class:`Solution` of ``spec`` at the solver's point ``z``: the composed gait, its
     metadata and the per-block violations.  ``stats``: status, converged, iterations,
-    max_violation, objective, stationarity."""
+    max_violation, objective, stationarity.  ``values``: (c, g), the equalities and inequalities
+    at z as the solver evaluated them (qdz's :class:`~qdz.solver.Result` has them), else they
+    are evaluated here (:func:`block_values`: one more program to compile, ~8 s on 2 cores)."""
     z = np.asarray(z)
     p = spec.params()
-    blocks = block_values(nlp, z, p)
+    blocks = block_values(nlp, z, p) if values is None else nlp.split_blocks(*values)
     violations = nlp.violations(z, p, blocks)
     rows = tuple(sum(int(np.prod(np.shape(b))) for b in part.values()) for part in blocks)
     meta = gait_metadata(spec, robot, nlp, solver, stats, options, timings, rows)

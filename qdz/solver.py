@@ -195,6 +195,8 @@ class State:
       violation: () max violation at z (+inf before the first step has evaluated it).
       violation_ref: () violation at the last outer update.
       objective: () f(z) (NaN before the first step).
+      eq_values: (m_e,) c(z) (NaN before the first step).
+      ineq_values: (m_i - 2 n,) g(z) without the bounds (NaN before the first step).
       stationarity: () scaled ||grad_z L||_inf at z.
       accepted: () bool, whether the current inner solve accepted any step.
       inner: () int, LM iterations in the current outer iteration.
@@ -215,6 +217,8 @@ class State:
     violation: jax.Array
     violation_ref: jax.Array
     objective: jax.Array
+    eq_values: jax.Array
+    ineq_values: jax.Array
     stationarity: jax.Array
     accepted: jax.Array
     inner: jax.Array
@@ -234,6 +238,8 @@ class Result:
       objective: () f(z).
       max_violation: () largest equality, inequality or bound violation.
       stationarity: () scaled ||grad_z L||_inf.
+      eq_values: (m_e,) the equalities c(z), evaluated where max_violation was.
+      ineq_values: (m_i,) the inequalities g(z) (without the bounds), likewise.
       multipliers_eq: (m_e,) lambda.
       multipliers_ineq: (m_i + 2 n,) nu for the inequalities, then the lower and upper bounds
         (zero where a bound is infinite).
@@ -250,6 +256,8 @@ class Result:
     objective: jax.Array
     max_violation: jax.Array
     stationarity: jax.Array
+    eq_values: jax.Array
+    ineq_values: jax.Array
     multipliers_eq: jax.Array
     multipliers_ineq: jax.Array
     iterations: jax.Array
@@ -793,6 +801,7 @@ def init(problem: _Problem, z0, options: Options) -> State:
     NLP it was a fifth of the program's instructions (BENCHMARKS.md, session 24)."""
     z0 = jnp.asarray(z0, dtype=jnp.result_type(float))
     c, g = jax.eval_shape(problem.cg, z0)
+    mi = jax.eval_shape(problem._ineq, z0).shape[0]
     lam = jnp.zeros(c.shape, z0.dtype)
     nu = jnp.zeros(g.shape, z0.dtype)
     mu = jnp.asarray(options.mu0, z0.dtype)
@@ -800,8 +809,8 @@ def init(problem: _Problem, z0, options: Options) -> State:
     return State(z=z0, lam=lam, nu=nu, mu=mu, delta=jnp.asarray(options.delta0, z0.dtype),
                  delta_factor=jnp.asarray(2.0, z0.dtype), omega=jnp.asarray(options.omega0, z0.dtype),
                  violation=jnp.asarray(jnp.inf, z0.dtype), violation_ref=jnp.asarray(jnp.inf, z0.dtype),
-                 objective=jnp.asarray(jnp.nan, z0.dtype),
-                 stationarity=jnp.asarray(jnp.inf, z0.dtype),
+                 objective=jnp.asarray(jnp.nan, z0.dtype), eq_values=jnp.full(c.shape, jnp.nan, z0.dtype),
+                 ineq_values=jnp.full((mi,), jnp.nan, z0.dtype), stationarity=jnp.asarray(jnp.inf, z0.dtype),
                  accepted=jnp.asarray(False), inner=zero, outer=zero, iterations=zero, factorizations=zero,
                  status=jnp.asarray(Status.RUNNING, jnp.int32),
                  phase=jnp.asarray(0 if options.feasibility_first else 1, jnp.int32))
@@ -818,6 +827,7 @@ def step(problem: _Problem, state: State, options: Options) -> State:
     lin = problem.linearize(s.z, s.lam, s.nu, s.mu, mask, options.curvature,
                             options.tol_violation, wf)
     grad, H = lin["grad"], lin["H"]
+    mi = lin["act_i"].shape[0]  # the inequalities without the bounds
 
     # ---- LM step, retried with more damping until accepted (at most max_tries) ----------------
     dH = jnp.abs(jnp.diag(H))
@@ -861,7 +871,7 @@ def step(problem: _Problem, state: State, options: Options) -> State:
                           + 0.5 * (t ** 2 * vHv + t ** 3 * vHa + 0.25 * t ** 4 * aHa))
             rho = (lin["merit"] - merit_trial) / jnp.where(predicted > 0, predicted, jnp.inf)
             ok = factor_ok & jnp.isfinite(merit_trial) & (predicted > 0) & (rho > 1e-4)
-            return rho, ok, f_t, _violation(c_t, g_t, mask)
+            return rho, ok, f_t, _violation(c_t, g_t, mask), c_t, g_t[:mi]
 
         # The full step, then up to ``backtrack`` halvings along the same path (merit evaluations,
         # no new factorization), the first acceptable one kept: one trial in the program, not a
@@ -877,17 +887,18 @@ def step(problem: _Problem, state: State, options: Options) -> State:
             return (k == 0) | (~ok & factor_ok & (k <= options.backtrack))
 
         zero = jnp.zeros_like(gv)
-        _, t, rho, ok, f_t, viol_t = lane_while(rejected, shorter, (jnp.zeros((), jnp.int32), jnp.ones_like(gv), zero,
-                                                                    jnp.asarray(False), zero, zero))
+        _, t, rho, ok, f_t, viol_t, c_t, gi_t = lane_while(
+            rejected, shorter, (jnp.zeros((), jnp.int32), jnp.ones_like(gv), zero, jnp.asarray(False), zero, zero,
+                                jnp.zeros_like(lin["c"]), jnp.zeros_like(lin["g"][:mi])))
         t = jnp.where(ok, t, 1.0)  # a rejected attempt reports its full step (the stall test's size)
-        return t * v + 0.5 * t ** 2 * a, rho, ok, factor_ok, t == 1.0, f_t, viol_t
+        return t * v + 0.5 * t ** 2 * a, rho, ok, factor_ok, t == 1.0, f_t, viol_t, c_t, gi_t
 
     def retry(carry):
         tries, delta, factor, *_ = carry
-        dz, rho, accept, factor_ok, full, f_t, viol_t = attempt(delta)
+        dz, rho, accept, factor_ok, full, f_t, viol_t, c_t, gi_t = attempt(delta)
         next_delta = jnp.where(accept, delta, delta * factor)
         next_factor = jnp.where(accept, factor, factor * 2.0)
-        return tries + 1, next_delta, next_factor, dz, rho, accept, factor_ok, full, f_t, viol_t
+        return tries + 1, next_delta, next_factor, dz, rho, accept, factor_ok, full, f_t, viol_t, c_t, gi_t
 
     # An iteration that ends the inner solve (known from the linearization alone) makes an outer
     # update instead of a step: no LM system is solved for it.
@@ -902,9 +913,10 @@ def step(problem: _Problem, state: State, options: Options) -> State:
 
     zero = jnp.zeros_like(s.z)
     init_carry = (jnp.zeros((), jnp.int32), s.delta, s.delta_factor, zero, jnp.zeros_like(s.delta),
-                  jnp.asarray(False), jnp.asarray(False), jnp.asarray(True), lin["f"], lin["viol"])
+                  jnp.asarray(False), jnp.asarray(False), jnp.asarray(True), lin["f"], lin["viol"], lin["c"],
+                  lin["g"][:mi])
     # Under vmap the retries run only on the lanes still retrying (qdz.lanes), not the whole batch.
-    tries, delta, factor, dz, rho, accept, factor_ok, full, f_t, viol_t = lane_while(again, retry, init_carry)
+    tries, delta, factor, dz, rho, accept, factor_ok, full, f_t, viol_t, c_t, gi_t = lane_while(again, retry, init_carry)
     tiny = jnp.max(jnp.abs(dz), initial=0.0) <= 1e-15 * (1.0 + jnp.max(jnp.abs(s.z), initial=0.0))
     # Nielsen's rule after a full step; a shortened step keeps the damping.
     delta_acc = jnp.where(full, delta * jnp.maximum(options.delta_shrink, 1.0 - (2.0 * rho - 1.0) ** 3), delta)
@@ -955,6 +967,7 @@ def step(problem: _Problem, state: State, options: Options) -> State:
     # f and the violation at the new z: the accepted trial's (its merit evaluated them), else z's own.
     moved = accept & ~inner_done
     new = new.replace(violation=jnp.where(moved, viol_t, viol), objective=jnp.where(moved, f_t, f),
+                      eq_values=jnp.where(moved, c_t, lin["c"]), ineq_values=jnp.where(moved, gi_t, lin["g"][:mi]),
                       stationarity=lin["stationarity"],
                       factorizations=s.factorizations + tries)
     capped = (new.iterations >= options.max_iter) | (new.outer >= options.max_outer)
@@ -974,7 +987,7 @@ def _result(problem: _Problem, s: State, wall_time) -> Result:
     """The result of a final state; f and the violation at z are the state's (evaluated where z
     was: by the linearization at z, or by the trial step that was accepted), not evaluated again."""
     return Result(z=s.z, objective=s.objective, max_violation=s.violation, stationarity=s.stationarity,
-                  multipliers_eq=s.lam, multipliers_ineq=s.nu,
+                  eq_values=s.eq_values, ineq_values=s.ineq_values, multipliers_eq=s.lam, multipliers_ineq=s.nu,
                   iterations=s.iterations, outer_iterations=s.outer, factorizations=s.factorizations,
                   penalty=s.mu, status=s.status, converged=s.status == Status.SUCCESS,
                   wall_time=jnp.asarray(wall_time, s.z.dtype))

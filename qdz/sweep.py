@@ -653,7 +653,8 @@ def _run_sweep(cfg: SweepConfig, lib: str | os.PathLike, *, batch_size: int | No
             timings = {"compile_s": compile_s, "solve_s": solve_s, "total_s": compile_s + solve_s,
                        "batch_lanes": B, "devices": n_dev}
             with jax.default_device(host):
-                sol = solution_of(s, robot, nlp, res.z[i], "qdz", stats, options, timings)
+                sol = solution_of(s, robot, nlp, res.z[i], "qdz", stats, options, timings,
+                                  values=(res.eq_values[i], res.ineq_values[i]))
             rel = _point_dir(p["index"], len(man["points"]))
             buf = io.BytesIO()
             np.save(buf, np.asarray(res.z[i]), allow_pickle=False)

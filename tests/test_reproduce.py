@@ -181,6 +181,30 @@ def test_same_config_gives_identical_arrays(solved):
         np.testing.assert_array_equal(getattr(again, key), getattr(first, key), err_msg=key)
 
 
+#: The violation report from the solver's own constraint values against the constraints evaluated
+#: again at the solution by another program (GaitNLP.blocks): the same function at the same z,
+#: compiled apart, so they agree to round-off of the scaled rows, O(1) in size: 1e-10 leaves ~1e5
+#: ulps for differently fused arithmetic through the dynamics and nothing for a wrong row.
+REPORT_ATOL = 1e-10
+
+
+def test_violation_report_is_the_solvers_own(solved):
+    """The per-block violations of a qdz solve come from the constraint values the solver returns
+    (no second program): they are the blocks of eq and ineq at the solution, and their worst is the
+    solver's max_violation."""
+    from qdz.pipeline import block_values, nlp_for
+
+    spec = qdz.load_spec(GAIT)
+    sol = solve_spec(spec)
+    nlp = nlp_for(spec)
+    again = nlp.violations(sol.z, spec.params(), block_values(nlp, sol.z, spec.params()))
+    assert sol.violations.keys() == again.keys()
+    for k in again:
+        np.testing.assert_allclose(sol.violations[k], again[k], rtol=0, atol=REPORT_ATOL, err_msg=k)
+    worst = max(float(np.max(v)) for v in sol.violations.values())
+    assert worst == pytest.approx(sol.max_violation, rel=0, abs=REPORT_ATOL)
+
+
 def test_failed_solve_exits_1_with_diagnostics(tmp_path, capsys):
     """A spec that cannot be met (1 N m cannot hold the robot up) ends unconverged: exit 1, and the
     gait directory still holds the diagnostics."""
@@ -272,9 +296,10 @@ def test_impact_map_solves_eq2(solved, robot):
 
 def test_second_process_reads_the_solver_program_back(tmp_path):
     """With the compilation cache on (the CLI's default), the first process exports the compiled
-    solver program and the constraint-block program (the violation report) next to JAX's cache; a
-    second process reads both back instead of tracing and lowering qdz's Python, and solves to the
-    same arrays and the same per-block violations, bit for bit."""
+    solver program next to JAX's cache (the only program a qdz solve compiles: the violation report
+    comes from the constraint values the solver returns); a second process reads it back instead of
+    tracing and lowering qdz's Python, and solves to the same arrays and the same per-block
+    violations, bit for bit."""
     cache = tmp_path / "cache"
     metas, arrays, diagnostics = [], [], []
     for k in range(2):
@@ -287,7 +312,7 @@ def test_second_process_reads_the_solver_program_back(tmp_path):
         with np.load(out / "gait.npz", allow_pickle=False) as npz:
             arrays.append({name: npz[name] for name in npz.files})
     assert [m["timings"]["program"] for m in metas] == ["stored", "read back"]
-    assert len(list((cache / "qdz-programs").glob("*.jaxexport"))) == 2
+    assert len(list((cache / "qdz-programs").glob("*.jaxexport"))) == 1
     assert diagnostics[0] == diagnostics[1]
     for name in arrays[0]:
         np.testing.assert_array_equal(arrays[0][name], arrays[1][name], err_msg=name)

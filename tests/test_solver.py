@@ -336,6 +336,22 @@ def test_iteration_cap():
     assert res.status_name() == "MAX_ITERATIONS" and int(res.iterations) == 3
 
 
+def test_result_carries_the_constraint_values_at_its_point():
+    """Result.eq_values / ineq_values are c and g (without the bounds) at Result.z, where its
+    objective and max_violation were evaluated: the same program's arithmetic, so equal to a few
+    ulps; also after an iteration cap (z mid-way) and for a lane that ran one step."""
+    eq = lambda z, p: jnp.array([z[0] - z[1] ** 3 + 0.1, z[0] + z[1] - 0.5])
+    ineq = lambda z, p: jnp.array([z[0] ** 2 - 0.8])
+    f = lambda z, p: (1 - z[0]) ** 2 + 100 * (z[1] - z[0] ** 2) ** 2
+    for opts in (OPTS, Options(max_iter=3), Options(max_iter=1)):
+        res = solve(f, jnp.array([-1.2, 1.0]), eq=eq, ineq=ineq, lower=-2.0, upper=2.0, options=opts)
+        np.testing.assert_allclose(res.eq_values, eq(res.z, None), rtol=0, atol=1e-14)
+        np.testing.assert_allclose(res.ineq_values, ineq(res.z, None), rtol=0, atol=1e-14)
+        worst = max(float(jnp.max(jnp.abs(res.eq_values))), float(jnp.max(res.ineq_values)), 0.0)
+        assert float(res.max_violation) == pytest.approx(worst, rel=1e-12, abs=1e-15)
+        np.testing.assert_allclose(float(res.objective), float(f(res.z, None)), rtol=1e-13)
+
+
 def test_history_outside_jit(capsys):
     kwargs, z0, opt = PROBLEMS["hs071"]
     kwargs = dict(kwargs)
