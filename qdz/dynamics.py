@@ -103,6 +103,16 @@ def terms(mech: Mechanism, q: jax.Array, dq: jax.Array, model=None) -> Terms:
     return Terms(D=D, H=H, p=p, J=J, Jdot_dq=Jdot_dq)
 
 
+def terms_shape(mech: Mechanism) -> Terms:
+    """The shapes and dtypes of :func:`terms` of ``mech`` (``jax.ShapeDtypeStruct`` leaves), from
+    the mechanism alone: no tracing of MJX."""
+    n, k = len(mech.qpos_of), len(mech.point_sites)
+    f = jnp.result_type(float)
+    return Terms(D=jax.ShapeDtypeStruct((n, n), f), H=jax.ShapeDtypeStruct((n,), f),
+                 p=jax.ShapeDtypeStruct((k, 3), f), J=jax.ShapeDtypeStruct((k, 3, n), f),
+                 Jdot_dq=jax.ShapeDtypeStruct((k, 3), f))
+
+
 #: MJX model fields that may differ between two mechanisms :func:`paired_terms` evaluates
 #: together: ``body_pos`` (batched), and fields the rigid-body terms do not read (compile-time
 #: statistics, the constraint solver's and actuators' reference inertias, names).

@@ -77,6 +77,7 @@ the dense matrix through the layout's index arrays.  :meth:`GaitNLP.eq_jac` equa
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 from typing import Any, Callable
@@ -89,7 +90,7 @@ from flax import struct
 from . import bezier
 from .collocation import hermite_simpson_defects
 from .decomposition import biped_eom_residual, symmetric_impact_residual_from_terms
-from .dynamics import paired_terms, terms
+from .dynamics import paired_terms, terms, terms_shape
 from .model import FRONT_LEGS, REAR_LEGS, Robot
 from .spec import GaitParams, GaitSpec
 
@@ -267,13 +268,31 @@ class Formulation:
         program (the values, their Jacobians, under vmap, inside ``eval_shape``) transforms that
         jaxpr instead of tracing MJX again.  The gait solve used the terms at six places, whose
         tracing was three quarters of the solver program's (BENCHMARKS.md, session 24)."""
+        if self._shapes_only:
+            return jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), self._terms_shape())
         return self._terms_jit(q, dq)
 
     @functools.cached_property
     def _terms_jit(self):
         return jax.jit(self._terms)
 
+    #: True inside :meth:`shapes_only`.
+    _shapes_only = False
+
+    @contextlib.contextmanager
+    def shapes_only(self):
+        """Within it :meth:`terms` gives zeros of the terms' shapes (:meth:`_terms_shape`), for
+        ``jax.eval_shape`` of the constraints without tracing MJX (:attr:`GaitNLP.eq_shapes`)."""
+        self._shapes_only = True
+        try:
+            yield
+        finally:
+            self._shapes_only = False
+
     def _terms(self, q, dq):
+        raise NotImplementedError
+
+    def _terms_shape(self):
         raise NotImplementedError
 
     def algebra(self, t, q, dq, ddq, u, lam, lam_c, dq_plus, Lambda, Lambda_c) -> dict[str, jax.Array]:
@@ -321,6 +340,9 @@ class Full(Formulation):
     def _terms(self, q, dq):
         return terms(self.robot.quad, q, dq)
 
+    def _terms_shape(self):
+        return terms_shape(self.robot.quad)
+
     def algebra(self, t, q, dq, ddq, u, lam, lam_c, dq_plus, Lambda, Lambda_c):
         r = t.D @ ddq + t.H - jnp.asarray(self.robot.quad.B) @ u
         for k, toe in enumerate(STANCE):
@@ -362,6 +384,9 @@ class Decomposed(Formulation):
         self.impact_momentum = np.concatenate([np.ones(12), np.zeros(3), np.ones(12), np.zeros(3)]).astype(bool)
         self._uf = np.concatenate([np.arange(3 * leg, 3 * leg + 3) for leg in FRONT_LEGS])
         self._ur = np.concatenate([np.arange(3 * leg, 3 * leg + 3) for leg in REAR_LEGS])
+
+    def _terms_shape(self):
+        return terms_shape(self.robot.front), terms_shape(self.robot.rear)
 
     def _terms(self, q, dq):
         A = jnp.asarray(self.A)
@@ -470,8 +495,12 @@ class GaitNLP:
 
     @functools.cached_property
     def _block_shapes(self):
-        """Both blocks' shapes from one abstract evaluation of :meth:`blocks`."""
-        eq, ineq = jax.eval_shape(self.blocks, jax.ShapeDtypeStruct((self.layout.size,), float), _params_template())
+        """Both blocks' shapes from one abstract evaluation of :meth:`blocks`, with the terms'
+        shapes in place of MJX (which would take seconds to trace; a process that reads the solver
+        program back traces nothing)."""
+        with self.formulation.shapes_only():
+            eq, ineq = jax.eval_shape(self.blocks, jax.ShapeDtypeStruct((self.layout.size,), float),
+                                      _params_template())
         return {k: eq[k].shape for k in EQ_BLOCKS}, {k: ineq[k].shape for k in INEQ_BLOCKS}
 
     @property

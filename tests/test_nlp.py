@@ -98,6 +98,32 @@ def test_block_names_and_sizes(nlps):
     assert d.ineq_shapes["swing_height"] == (SMALL_K - 2, 2) and d.ineq_shapes["clearance"] == (1, 4)
 
 
+def test_block_shapes_without_mjx_equal_the_traced_ones(nlps):
+    """eq_shapes / ineq_shapes come from an abstract evaluation with the terms' shapes in place of
+    MJX (so that a process reading the solver program back traces nothing); they are the blocks'
+    shapes with MJX traced, and split_blocks cuts the flat vectors (eq, ineq: the blocks
+    concatenated in order) back into those blocks, exactly."""
+    import qdz.nlp as nlp_module
+
+    for f, nlp in nlps.items():
+        z = jax.ShapeDtypeStruct((nlp.layout.size,), jnp.float64)
+        eq, ineq = jax.eval_shape(nlp.blocks, z, nlp_module._params_template())
+        assert {k: v.shape for k, v in eq.items()} == nlp.eq_shapes, f
+        assert {k: v.shape for k, v in ineq.items()} == nlp.ineq_shapes, f
+        zz = _point(nlp, 3)
+        e, i = jax.jit(nlp.blocks)(zz, SPEC.params())
+        flat_e = np.concatenate([np.asarray(e[k]).reshape(-1) for k in EQ_BLOCKS])
+        flat_i = np.concatenate([np.asarray(i[k]).reshape(-1) for k in INEQ_BLOCKS])
+        assert flat_e.shape == jax.eval_shape(nlp.eq, z, nlp_module._params_template()).shape
+        se, si = nlp.split_blocks(flat_e, flat_i)
+        for k in EQ_BLOCKS:
+            np.testing.assert_array_equal(se[k], e[k], err_msg=k)
+        for k in INEQ_BLOCKS:
+            np.testing.assert_array_equal(si[k], i[k], err_msg=k)
+        with pytest.raises(ValueError, match="rows"):
+            nlp.split_blocks(flat_e[:-1], flat_i)
+
+
 @pytest.mark.parametrize("formulation", ["decomposed", "full"])
 def test_nodewise_jacobians_equal_jacfwd(nlps, formulation):
     nlp = nlps[formulation]
