@@ -801,7 +801,7 @@ def init(problem: _Problem, z0, options: Options) -> State:
     NLP it was a fifth of the program's instructions (BENCHMARKS.md, session 24)."""
     z0 = jnp.asarray(z0, dtype=jnp.result_type(float))
     c, g = jax.eval_shape(problem.cg, z0)
-    mi = jax.eval_shape(problem._ineq, z0).shape[0]
+    mi = g.shape[0] - 2 * z0.shape[-1]  # g holds the inequalities, then the 2 n bound rows
     lam = jnp.zeros(c.shape, z0.dtype)
     nu = jnp.zeros(g.shape, z0.dtype)
     mu = jnp.asarray(options.mu0, z0.dtype)
