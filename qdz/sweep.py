@@ -78,6 +78,7 @@ import os
 import shutil
 import tempfile
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any, Callable
 
@@ -530,6 +531,11 @@ def run_sweep(cfg: SweepConfig, lib: str | os.PathLike, *, batch_size: int | Non
                           on_batch=on_batch, lanes=lanes, devices=devices, pool_lanes=pool_lanes)
 
 
+#: On a one-device CPU, solve the next batch beside the current one on a second thread (without
+#: warm starts; see _run_sweep).  False: one batch at a time (for timing the difference).
+SIDE_BY_SIDE = True
+
+
 def _run_sweep(cfg: SweepConfig, lib: str | os.PathLike, *, batch_size: int | None = None, progress: bool = True,
                max_batches: int | None = None, on_batch: Callable[[int], None] | None = None,
                lanes: str = "auto", devices: int | None = None, pool_lanes: int | None = None) -> SweepReport:
@@ -621,63 +627,90 @@ def _run_sweep(cfg: SweepConfig, lib: str | os.PathLike, *, batch_size: int | No
         return dict(chunk=chunk, specs=specs, args=args, program=program, compile_s=compile_s,
                     k_batch=k_batch)
 
-    def launch(b: dict) -> dict:
-        """Dispatch batch b (asynchronously: the call returns before the device is done)."""
-        say(f"batch {b['k_batch']}: program {b['program'].source} in {b['compile_s']:.1f} s; solving ...")
-        b["t0"] = time.perf_counter()
-        b["out"] = b["program"](*b["args"])
-        return b
-
     # While the device solves batch k, the host prepares batch k+1 (guesses) and then, once k+1 is
     # dispatched, writes batch k's gaits: on a GPU that host work was 20 % of the wall time
     # (BENCHMARKS.md).  Warm starts need batch k's solutions first, so there it stays serial.
     # The host work runs on the CPU device: on a GPU it would queue behind the solve on the GPU.
+    # On a one-device CPU, batch k+1 is solved beside batch k, each call on a thread of its own:
+    # XLA's CPU operations are small and mostly run on the calling thread, so two calls use two
+    # cores (1.3-1.6x the throughput of one after the other, every lane's arithmetic the same;
+    # BENCHMARKS.md, session 24), where two dispatches from one thread would run in turn.  Their
+    # solve times then overlap.
     overlap = cfg.warm_start == "none"
-    current = launch(prepare(0)) if chunks else None
-    for k in range(len(chunks)):
-        nxt = prepare(k + 1) if overlap and k + 1 < len(chunks) else None
-        res = jax.block_until_ready(current["out"])
-        solve_s = time.perf_counter() - current["t0"]
-        if nxt is not None:
-            nxt = launch(nxt)
-        chunk, specs, compile_s = current["chunk"], current["specs"], current["compile_s"]
-        res = jax.tree.map(np.asarray, res)
-        say(f"batch {current['k_batch']}: solved in {solve_s:.1f} s (slowest lane {int(np.max(res.iterations))} "
-            f"iterations, {int(np.sum(res.converged))}/{B} lanes converged); writing gaits ...")
-        compile_total += compile_s
-        solve_total += solve_s
-        for i, (p, s) in enumerate(zip(chunk, specs)):
-            stats = dict(status=status_name(res.status[i]), converged=bool(res.converged[i]),
-                         iterations=int(res.iterations[i]), max_violation=float(res.max_violation[i]),
-                         objective=float(res.objective[i]), stationarity=float(res.stationarity[i]))
-            timings = {"compile_s": compile_s, "solve_s": solve_s, "total_s": compile_s + solve_s,
-                       "batch_lanes": B, "devices": n_dev}
-            with jax.default_device(host):
-                sol = solution_of(s, robot, nlp, res.z[i], "qdz", stats, options, timings,
-                                  values=(res.eq_values[i], res.ineq_values[i]))
-            rel = _point_dir(p["index"], len(man["points"]))
-            buf = io.BytesIO()
-            np.save(buf, np.asarray(res.z[i]), allow_pickle=False)
-            # A directory here is a killed batch's (the manifest does not list it): replaced.
-            write_solution(sol, lib / rel, force=True, extra_files={Z_FILE: buf.getvalue()})
-            p.update(status=stats["status"], path=rel, iterations=stats["iterations"],
-                     max_violation=stats["max_violation"], objective=stats["objective"],
-                     stationarity=stats["stationarity"], peak_torque=float(np.max(np.abs(sol.gait.u))),
-                     period=float(sol.gait.period), batch=len(man["batches"]))
-        man["batches"].append({"index": len(man["batches"]), "points": [p["index"] for p in chunk], "lanes": B,
-                               "devices": n_dev, "backend": mesh.devices.flat[0].platform, "lane_mode": mode,
-                               "pool_lanes": pool_lanes if mode == "pool" else None,
-                               "compile_s": compile_s,
-                               "solve_s": solve_s, "finished": _now()})
-        write_json_atomic(lib / MANIFEST, man)  # the commit point of this batch
-        done_batches += 1
-        solved += len(chunk)
-        ok, bad = counts()
-        bar.update(len(chunk))
-        bar.set_postfix(converged=ok, failed=bad)
-        if on_batch is not None:
-            on_batch(done_batches)
-        current = nxt if nxt is not None else (launch(prepare(k + 1)) if k + 1 < len(chunks) else None)
+    side_by_side = (SIDE_BY_SIDE and overlap and n_dev == 1 and mesh.devices.flat[0].platform == "cpu"
+                    and len(chunks) > 1)
+    runner = ThreadPoolExecutor(max_workers=2, thread_name_prefix="qdz-batch") if side_by_side else None
+
+    def launch(b: dict) -> dict:
+        """Dispatch batch b (asynchronously: the call returns before the device is done)."""
+        say(f"batch {b['k_batch']}: program {b['program'].source} in {b['compile_s']:.1f} s; solving ...")
+        b["t0"] = time.perf_counter()
+        if runner is None:
+            b["out"] = b["program"](*b["args"])
+        else:
+            def solve():
+                out = jax.block_until_ready(b["program"](*b["args"]))
+                b["t1"] = time.perf_counter()
+                return out
+
+            b["out"] = runner.submit(solve)
+        return b
+
+    try:
+        current = launch(prepare(0)) if chunks else None
+        for k in range(len(chunks)):
+            nxt = prepare(k + 1) if overlap and k + 1 < len(chunks) else None
+            if nxt is not None and runner is not None:
+                nxt = launch(nxt)  # solved beside batch k
+            if runner is not None:
+                res = current["out"].result()
+                solve_s = current["t1"] - current["t0"]
+            else:
+                res = jax.block_until_ready(current["out"])
+                solve_s = time.perf_counter() - current["t0"]
+                if nxt is not None:
+                    nxt = launch(nxt)
+            chunk, specs, compile_s = current["chunk"], current["specs"], current["compile_s"]
+            res = jax.tree.map(np.asarray, res)
+            say(f"batch {current['k_batch']}: solved in {solve_s:.1f} s (slowest lane {int(np.max(res.iterations))} "
+                f"iterations, {int(np.sum(res.converged))}/{B} lanes converged); writing gaits ...")
+            compile_total += compile_s
+            solve_total += solve_s
+            for i, (p, s) in enumerate(zip(chunk, specs)):
+                stats = dict(status=status_name(res.status[i]), converged=bool(res.converged[i]),
+                             iterations=int(res.iterations[i]), max_violation=float(res.max_violation[i]),
+                             objective=float(res.objective[i]), stationarity=float(res.stationarity[i]))
+                timings = {"compile_s": compile_s, "solve_s": solve_s, "total_s": compile_s + solve_s,
+                           "batch_lanes": B, "devices": n_dev}
+                with jax.default_device(host):
+                    sol = solution_of(s, robot, nlp, res.z[i], "qdz", stats, options, timings,
+                                      values=(res.eq_values[i], res.ineq_values[i]))
+                rel = _point_dir(p["index"], len(man["points"]))
+                buf = io.BytesIO()
+                np.save(buf, np.asarray(res.z[i]), allow_pickle=False)
+                # A directory here is a killed batch's (the manifest does not list it): replaced.
+                write_solution(sol, lib / rel, force=True, extra_files={Z_FILE: buf.getvalue()})
+                p.update(status=stats["status"], path=rel, iterations=stats["iterations"],
+                         max_violation=stats["max_violation"], objective=stats["objective"],
+                         stationarity=stats["stationarity"], peak_torque=float(np.max(np.abs(sol.gait.u))),
+                         period=float(sol.gait.period), batch=len(man["batches"]))
+            man["batches"].append({"index": len(man["batches"]), "points": [p["index"] for p in chunk], "lanes": B,
+                                   "devices": n_dev, "backend": mesh.devices.flat[0].platform, "lane_mode": mode,
+                                   "pool_lanes": pool_lanes if mode == "pool" else None,
+                                   "compile_s": compile_s,
+                                   "solve_s": solve_s, "finished": _now()})
+            write_json_atomic(lib / MANIFEST, man)  # the commit point of this batch
+            done_batches += 1
+            solved += len(chunk)
+            ok, bad = counts()
+            bar.update(len(chunk))
+            bar.set_postfix(converged=ok, failed=bad)
+            if on_batch is not None:
+                on_batch(done_batches)
+            current = nxt if nxt is not None else (launch(prepare(k + 1)) if k + 1 < len(chunks) else None)
+    finally:
+        if runner is not None:
+            runner.shutdown(wait=True, cancel_futures=True)
     bar.close()
     ok, bad = counts()
     return SweepReport(solved=solved, skipped=skipped, converged=ok, failed=bad, batches=done_batches,

@@ -255,6 +255,24 @@ def test_sweep_points_equal_single_solves(resumed):
             np.testing.assert_array_equal(arrays[p["index"]][k], v, err_msg=k)
 
 
+def test_batches_solved_side_by_side_equal_the_resumed_library(resumed, tmp_path):
+    """On a one-device CPU, a sweep of two batches solves the second beside the first (each call on
+    its own thread): the library equals the one solved a batch at a time (the resumed one), bit for
+    bit, batch by batch, and each batch records its own solve time."""
+    r = resumed
+    lib = tmp_path / "lib"
+    report = run_sweep(r["cfg"], lib, batch_size=2, progress=False)
+    assert (report.solved, report.batches) == (4, 2)
+    man = read_manifest(lib)
+    assert [b["points"] for b in man["batches"]] == [[0, 1], [2, 3]]
+    assert all(b["solve_s"] > 0 for b in man["batches"])
+    ours, ref = _arrays(lib, man), _arrays(r["lib"], r["man"])
+    for p, q in zip(man["points"], r["man"]["points"]):
+        assert (p["status"], p["iterations"]) == (q["status"], q["iterations"])
+        for k in ref[q["index"]]:
+            np.testing.assert_array_equal(ours[p["index"]][k], ref[q["index"]][k], err_msg=k)
+
+
 def test_sharded_over_4_host_devices_equals_unsharded(resumed, tmp_path):
     """Two grid points in one batch of 4 lanes (2 of them padding) sharded over 4 host devices (a
     fresh process: XLA_FLAGS must be set before JAX starts) against the same points unsharded.
