@@ -200,7 +200,8 @@ def cmd_sweep(args) -> int:
     rep = run_sweep(cfg, args.out, batch_size=args.batch_size, progress=not args.no_progress, lanes=args.lanes,
                     devices=args.devices, pool_lanes=args.pool_lanes)
     print(f"solved     {rep.solved} now ({rep.skipped} finished before) in {rep.batches} batches of {rep.lanes} "
-          f"lanes ({rep.lane_mode}) on {rep.devices} device(s): solve {rep.solve_s:.1f} s, compile {rep.compile_s:.1f} s")
+          f"lanes ({rep.lane_mode}) on {rep.devices} device(s): solve {rep.solve_s:.1f} s, compile {rep.compile_s:.1f} s, "
+          f"wall {rep.wall_s:.1f} s")
     print(summary_text(args.out))
     return 0
 

@@ -415,8 +415,10 @@ def _clean_leftovers(lib: Path) -> None:
 @dataclasses.dataclass
 class SweepReport:
     """What :func:`sweep` did: points solved now, already finished before, converged and failed
-    counts over the whole library, the batches run, compile and solve seconds, devices, lanes per
-    batch and how they were solved ('vmap' or 'map')."""
+    counts over the whole library, the batches run, compile and solve seconds (the sum of the
+    batches' own times, which overlap when two batches are solved side by side on the CPU), devices,
+    lanes per batch, how they were solved ('vmap', 'map' or 'pool'), and the wall time of the
+    whole run (guesses, compile, solves and writing)."""
 
     solved: int
     skipped: int
@@ -428,6 +430,7 @@ class SweepReport:
     devices: int
     lanes: int
     lane_mode: str
+    wall_s: float = float("nan")
 
 
 def _mesh(devices: int | None = None):
@@ -547,6 +550,7 @@ def _run_sweep(cfg: SweepConfig, lib: str | os.PathLike, *, batch_size: int | No
                            write_solution)
     from .solver import status_name
 
+    t_start = time.perf_counter()
     lib = Path(lib)
     mesh = _mesh(devices)
     n_dev = mesh.devices.size
@@ -714,7 +718,8 @@ def _run_sweep(cfg: SweepConfig, lib: str | os.PathLike, *, batch_size: int | No
     bar.close()
     ok, bad = counts()
     return SweepReport(solved=solved, skipped=skipped, converged=ok, failed=bad, batches=done_batches,
-                       compile_s=compile_total, solve_s=solve_total, devices=n_dev, lanes=B, lane_mode=mode)
+                       compile_s=compile_total, solve_s=solve_total, devices=n_dev, lanes=B, lane_mode=mode,
+                       wall_s=time.perf_counter() - t_start)
 
 
 # --------------------------------------------------------------------------------------------

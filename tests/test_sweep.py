@@ -262,7 +262,7 @@ def test_batches_solved_side_by_side_equal_the_resumed_library(resumed, tmp_path
     r = resumed
     lib = tmp_path / "lib"
     report = run_sweep(r["cfg"], lib, batch_size=2, progress=False)
-    assert (report.solved, report.batches) == (4, 2)
+    assert (report.solved, report.batches) == (4, 2) and 0 < report.wall_s < np.inf
     man = read_manifest(lib)
     assert [b["points"] for b in man["batches"]] == [[0, 1], [2, 3]]
     assert all(b["solve_s"] > 0 for b in man["batches"])
