@@ -177,8 +177,8 @@ def replay(gait: Gait, robot: Robot, seconds: float = 20.0, *, kp=KP, kd=KD, fee
     mujoco.mj_forward(model, data)
 
     trunk = model.body(robot.config.trunk or robot.spec.worldbody.bodies[0].name).id
-    trunk_geoms = {g for g in range(model.ngeom) if model.geom_bodyid[g] == trunk}
-    floor = {g for g in range(model.ngeom) if model.geom_bodyid[g] == 0}
+    is_trunk = model.geom_bodyid == trunk  # (ngeom,) masks of the trunk's and the floor's geoms
+    is_floor = model.geom_bodyid == 0
     toe_body = [model.site_bodyid[model.site(leg.toe).id] for leg in robot.config.legs]
     geom_leg = {g: i for i, b in enumerate(toe_body) for g in range(model.ngeom) if model.geom_bodyid[g] == b}
 
@@ -199,8 +199,6 @@ def replay(gait: Gait, robot: Robot, seconds: float = 20.0, *, kp=KP, kd=KD, fee
     f6 = np.zeros(6)
     T = gait.period
     u_lo, u_hi = lo * gear, hi * gear
-    is_trunk = np.isin(np.arange(model.ngeom), list(trunk_geoms))
-    is_floor = np.isin(np.arange(model.ngeom), list(floor))
     # Step k (1, 2, ...) spans [(k - 1) T, k T); the toes that swing in the gait's step strike on odd
     # k, the gait's stance toes (their relabeled images) on even k.
     strikers = (np.flatnonzero(~gait.stance), np.flatnonzero(gait.stance))

@@ -828,6 +828,7 @@ def step(problem: _Problem, state: State, options: Options) -> State:
                             options.tol_violation, wf)
     grad, H = lin["grad"], lin["H"]
     mi = lin["act_i"].shape[0]  # the inequalities without the bounds
+    gi = lin["g"][:mi]
 
     # ---- LM step, retried with more damping until accepted (at most max_tries) ----------------
     dH = jnp.abs(jnp.diag(H))
@@ -845,7 +846,7 @@ def step(problem: _Problem, state: State, options: Options) -> State:
             # Geodesic acceleration: the step t v + t^2 / 2 a follows the merit's residual R along
             # its second directional derivative, a = -A^-1 J_R^T R''(v, v) (module docstring).
             if options.geodesic_derivative == "difference":
-                at_z = (lin["r"], lin["c"], lin["g"][:lin["act_i"].shape[0]])  # (r, c, g_ineq) at z
+                at_z = (lin["r"], lin["c"], gi)  # (r, c, g_ineq) at z
                 r2, c2, g2 = problem.second_difference(s.z, v, at_z)
             else:
                 r2, c2, g2 = problem.second_directional(s.z, v)
@@ -889,7 +890,7 @@ def step(problem: _Problem, state: State, options: Options) -> State:
         zero = jnp.zeros_like(gv)
         _, t, rho, ok, f_t, viol_t, c_t, gi_t = lane_while(
             rejected, shorter, (jnp.zeros((), jnp.int32), jnp.ones_like(gv), zero, jnp.asarray(False), zero, zero,
-                                jnp.zeros_like(lin["c"]), jnp.zeros_like(lin["g"][:mi])))
+                                jnp.zeros_like(lin["c"]), jnp.zeros_like(gi)))
         t = jnp.where(ok, t, 1.0)  # a rejected attempt reports its full step (the stall test's size)
         return t * v + 0.5 * t ** 2 * a, rho, ok, factor_ok, t == 1.0, f_t, viol_t, c_t, gi_t
 
@@ -913,8 +914,7 @@ def step(problem: _Problem, state: State, options: Options) -> State:
 
     zero = jnp.zeros_like(s.z)
     init_carry = (jnp.zeros((), jnp.int32), s.delta, s.delta_factor, zero, jnp.zeros_like(s.delta),
-                  jnp.asarray(False), jnp.asarray(False), jnp.asarray(True), lin["f"], lin["viol"], lin["c"],
-                  lin["g"][:mi])
+                  jnp.asarray(False), jnp.asarray(False), jnp.asarray(True), lin["f"], lin["viol"], lin["c"], gi)
     # Under vmap the retries run only on the lanes still retrying (qdz.lanes), not the whole batch.
     tries, delta, factor, dz, rho, accept, factor_ok, full, f_t, viol_t, c_t, gi_t = lane_while(again, retry, init_carry)
     tiny = jnp.max(jnp.abs(dz), initial=0.0) <= 1e-15 * (1.0 + jnp.max(jnp.abs(s.z), initial=0.0))
@@ -967,7 +967,7 @@ def step(problem: _Problem, state: State, options: Options) -> State:
     # f and the violation at the new z: the accepted trial's (its merit evaluated them), else z's own.
     moved = accept & ~inner_done
     new = new.replace(violation=jnp.where(moved, viol_t, viol), objective=jnp.where(moved, f_t, f),
-                      eq_values=jnp.where(moved, c_t, lin["c"]), ineq_values=jnp.where(moved, gi_t, lin["g"][:mi]),
+                      eq_values=jnp.where(moved, c_t, lin["c"]), ineq_values=jnp.where(moved, gi_t, gi),
                       stationarity=lin["stationarity"],
                       factorizations=s.factorizations + tries)
     capped = (new.iterations >= options.max_iter) | (new.outer >= options.max_outer)
