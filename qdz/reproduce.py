@@ -115,6 +115,7 @@ def reproduce(configs, out, *, force: bool = False, seconds: float = 20.0, solve
                 "clearance": spec.clearance_min, "speed": spec.speed,
                 "status": sol.status, "converged": sol.converged, "iterations": sol.iterations,
                 "max_violation": sol.max_violation, "stationarity": sol.stationarity,
+                "tol_violation": sol.gait.metadata.get("solver", {}).get("options", {}).get("tol_violation"),
                 "objective": sol.objective, **{k: sol.timings[k] for k in ("compile_s", "solve_s", "total_s")},
                 "validated": val.passed, "failed_checks": [c.name for c in val.checks if not c.passed],
                 "dynamics_residual": next(c.value for c in val.checks if c.name == "dynamics"),
@@ -183,6 +184,12 @@ def _paper_name(name: str) -> str:
     return name[: -len("_full")] if name.endswith("_full") else name
 
 
+def _violation(row: dict) -> str:
+    """A Table I cell: the largest violation and, where recorded, the tolerance it was held to."""
+    tol = row.get("tol_violation")
+    return f"{row['max_violation']:.1e}" + ("" if tol is None else f" ({tol:.0e})")
+
+
 def report_markdown(summary: dict) -> str:
     """report.md from the summary (Tables I and II beside the paper's)."""
     rows = summary["gaits"]
@@ -196,17 +203,21 @@ def report_markdown(summary: dict) -> str:
         "Frequency is the gait-cycle frequency: a cycle is two steps, so the step lasts T = 1 / (2 f) "
         "(see `qdz.spec`).", "",
         "## Table I: gait generation", "",
-        "| gait | formulation | start | frequency (Hz) | T (s) | clearance (cm) | speed (m/s) | status | iterations | "
-        "solve (s) | compile (s) | paper: IPOPT iterations | paper: IPOPT (s) | paper: NLP (s) |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| gait | formulation | start | frequency (Hz) | T (s) | clearance (cm) | speed (m/s) | status | "
+        "max violation (tolerance) | iterations | solve (s) | compile (s) | paper: IPOPT iterations | "
+        "paper: IPOPT (s) | paper: NLP (s) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         p = TABLE_I.get(_paper_name(r["name"]))
         paper = f"{p[2]} | {p[3]:.2f} | {p[4]:.2f}" if p else "- | - | -"
         lines.append(f"| {r['label']} | {r['formulation']} | {r.get('start', 'guess')} | {r['frequency']:.3g} | {r['period']:.4f} | "
-                     f"{100 * r['clearance']:.3g} | {r['speed']:g} | {r['status']} | {r['iterations']} | "
+                     f"{100 * r['clearance']:.3g} | {r['speed']:g} | {r['status']} | {_violation(r)} | {r['iterations']} | "
                      f"{r['solve_s']:.2f} | {r['compile_s']:.1f} | {paper} |")
-    lines += ["", "Solve time excludes compilation; the compile column is 0 when a compiled program was reused "
+    lines += ["", "Max violation: the largest constraint violation in the NLP's scaled rows (forces by m g, "
+              "momenta by m sqrt(g l)), and the tolerance the gait was solved to: qdz's gait default 1e-6, or "
+              "the spec's own (the amble: the paper's 1e-5, Sec. IV; configs/paper/amble.yaml says why).", "",
+              "Solve time excludes compilation; the compile column is 0 when a compiled program was reused "
               "(same formulation and node count). A full-body spec whose gait a decomposed spec also asks for "
               "is solved twice: from qdz's guess (the paper's full-body baseline, ref. [22], for the timing "
               "comparison) and refined from the decomposed solution (start 'from ...'), which is feasible for "

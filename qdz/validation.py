@@ -36,37 +36,66 @@ import numpy as np
 
 from .gait import Gait
 from .model import Robot
+from .spec import GAIT_SOLVER_DEFAULTS
 
 GRAVITY = 9.81
 
 #: Check name -> (tolerance, unit, why).
 TOLERANCES = {
-    # The issue's acceptance bound.  The NLP imposes the dynamics to tol_violation (1e-8) on the
-    # same scale, and the decomposition is exact (Proposition 1), so a correct gait is far below.
+    # The issue's acceptance bound.  The NLP imposes the dynamics to tol_violation (1e-6 of m g) on
+    # the same scale, and the decomposition is exact (Proposition 1), so a correct gait is far below.
     "dynamics": (1e-4, "relative to m g", "eq. (1) at the nodes; acceptance criterion of the reproduction"),
     "impact_momentum": (1e-4, "relative to m sqrt(g l)", "eq. (2), momentum rows; same bound as eq. (1)"),
-    "impact_velocity": (1e-6, "m/s", "eq. (2): striking toes at rest after impact; imposed to 1e-8"),
+    # The checks from here to "periodic_dq" marked SOLVER_BOUND are rows or bounds the NLP imposes
+    # unscaled, in these units, to the solver's tol_violation: their tolerance is the gait's own
+    # tol_violation (1e-6, the gait default, when the gait records none or a smaller one).
+    "impact_velocity": (1e-6, "m/s", "eq. (2): striking toes at rest after impact"),
     # Stance toes are held by J q'' + J' q' = 0 at the nodes and by the Hermite-Simpson defects in
     # between, so their positions drift by the collocation error, O(h^4); 1 mm is a tenth of the
     # 2 cm toe sphere and far below what a contact model resolves.
     "stance_height": (1e-3, "m", "stance toes on the floor at every node"),
     "stance_slip": (1e-3, "m", "stance toes' horizontal drift from node 0"),
     "stance_velocity": (1e-2, "m/s", "stance toes at rest at every node (collocation error of q')"),
-    "swing_height": (1e-6, "m", "swing toes never below the floor (imposed to 1e-8)"),
-    "landing_height": (1e-6, "m", "swing toes on the floor at t = T (imposed to 1e-8)"),
-    # The NLP imposes the pyramid on forces (N) and impulses (N s) to tol_violation = 1e-8 in those
-    # units; a ratio |f_t| / (mu f_z) is no test where f_z is itself ~0 (a toe that barely strikes).
+    "swing_height": (1e-6, "m", "swing toes never below the floor"),
+    "landing_height": (1e-6, "m", "swing toes on the floor at t = T"),
+    # The NLP imposes the pyramid on forces (N) and impulses (N s) in those units; a ratio
+    # |f_t| / (mu f_z) is no test where f_z is itself ~0 (a toe that barely strikes).
     "friction": (1e-6, "N or N s", "max(|f_x|, |f_y|) - mu f_z over stance forces and impact impulses"),
     "friction_use": (1.0 + 1e-6, "fraction of the pyramid", "max(|f_x|, |f_y|) / (mu f_z) where f_z > 1 N"),
     "normal_force": (1e-6, "N", "-min f_z over the stance forces (a pull on the floor)"),
     "torque": (None, "N m", "largest |u| (bound: the spec's torque limit)"),
     "joint_limits": (1e-9, "rad", "largest excursion beyond a joint limit"),
-    # Imposed as bounds on the nodes' rates and q'+, which a solution may exceed by the solver's
-    # tol_violation (1e-6); no limit where the robot config gives none.
+    # Bounds on the nodes' rates and q'+; no limit where the robot config gives none.
     "joint_velocity": (1e-6, "rad/s", "largest |theta'| beyond the robot's speed limit (nodes 0..K-1, and q'+ as node K)"),
     "periodic_q": (1e-6, "m or rad", "R q(T) - v T e_x - q(0)"),
     "periodic_dq": (1e-6, "m/s or rad/s", "R q'+ - q'(0)"),
 }
+
+#: The checks of rows the NLP imposes unscaled to the solver's ``tol_violation`` (see
+#: :func:`check_tolerance`); the others are physical bounds that do not move with the solver.
+SOLVER_BOUND = ("impact_velocity", "swing_height", "landing_height", "friction", "friction_use", "normal_force",
+                "joint_velocity", "periodic_q", "periodic_dq")
+
+
+def check_tolerance(name: str, tol_violation: float | None = None) -> float:
+    """The tolerance of check ``name`` for a gait solved to ``tol_violation`` (None: not recorded).
+
+    A :data:`SOLVER_BOUND` check's bound is what the solver promised: the 1e-6 in its tolerance
+    (:data:`TOLERANCES`; the gait default tol_violation) becomes ``tol_violation`` where that is
+    larger, so that a gait solved to a looser tolerance (the amble, to the paper's 1e-5:
+    ``configs/paper/amble.yaml``) is held to its own, and a tighter one still to 1e-6.  The
+    physical bounds (dynamics, impact momentum, the stance toes, torques, joint limits) do not move.
+    Each printed check names the tolerance it used.
+    """
+    tol = TOLERANCES[name][0]
+    if name not in SOLVER_BOUND or tol_violation is None or not math.isfinite(tol_violation):
+        return tol
+    slack = max(float(tol_violation), _GAIT_TOL_VIOLATION)
+    return 1.0 + slack if name == "friction_use" else slack
+
+
+#: The gait default tol_violation, the slack in the SOLVER_BOUND entries of :data:`TOLERANCES`.
+_GAIT_TOL_VIOLATION = GAIT_SOLVER_DEFAULTS["tol_violation"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -276,11 +305,11 @@ def validate(gait: Gait, robot: Robot) -> Validation:
         ("periodic_q", np.max(np.abs(per_q)), f"coordinate {int(np.argmax(np.abs(per_q)))}"),
         ("periodic_dq", np.max(np.abs(per_dq)), f"coordinate {int(np.argmax(np.abs(per_dq)))}"),
     ]
+    tol_violation = gait.metadata.get("solver", {}).get("options", {}).get("tol_violation")
     out = []
     for name, value, where in checks:
-        tol, unit, _ = TOLERANCES[name]
-        if name == "torque":
-            tol = torque_limit + 1e-6
+        unit = TOLERANCES[name][1]
+        tol = torque_limit + 1e-6 if name == "torque" else check_tolerance(name, tol_violation)
         out.append(Check(name, float(value), float(tol), unit, where))
     return Validation(checks=tuple(out), dynamics_residual=dyn, torque_peak=np.max(u_abs, axis=0),
                       torque_mean=np.mean(u_abs.reshape(K, 4, 3), axis=(0, 1)), impact=impact)

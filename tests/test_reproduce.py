@@ -267,6 +267,28 @@ def test_validate_checks_the_joint_speed_limits(solved, robot):
     assert not after.passed and after.value == pytest.approx(0.25) and after.where == f"node {gait.t.size}, joint 0"
 
 
+
+def test_validate_holds_solver_bounds_to_the_gait_tolerance(solved, robot):
+    """The checks of rows the solver imposes to its tol_violation (``SOLVER_BOUND``) are held to
+    the gait's own tolerance where it is looser than the default 1e-6 (the amble's 1e-5), never
+    looser than 1e-6, and the physical bounds do not move with it."""
+    gait = load_gait(solved[1])
+    dq = gait.dq.copy()
+    dq[3, 6 + 5] = robot.velocity_limit[5] + 5e-6  # 5e-6 rad/s past the knee's limit
+    fast = gait.replace(dq=dq)
+
+    def with_tol(g, tol):
+        meta = dict(g.metadata, solver=dict(g.metadata["solver"], options={"tol_violation": tol}))
+        return {c.name: c for c in validate(g.replace(metadata=meta), robot).checks}
+
+    for tol, passes in ((1e-8, False), (1e-6, False), (1e-5, True)):
+        checks = with_tol(fast, tol)
+        assert checks["joint_velocity"].passed is passes
+        assert checks["joint_velocity"].tol == max(tol, 1e-6)
+        assert checks["friction_use"].tol == 1.0 + max(tol, 1e-6)
+        assert checks["dynamics"].tol == 1e-4 and checks["stance_height"].tol == 1e-3
+        assert checks["joint_limits"].tol == 1e-9
+
 #: The impact map is a float64 solve of the 24 x 24 KKT system of eq. (2); put back into the
 #: gait, eq. (2)'s residuals (validate's own, independent evaluation) are round-off: measured
 #: 7e-21 (gait 1) and 7e-17 (the amble, 0.9 N s of impulse), so 1e-12 leaves room for a condition
@@ -340,15 +362,20 @@ def test_report_markdown():
 
     machine = {"platform": "Linux", "processor": "x86_64", "cpu_count": 2, "python": "3.11", "jax": "0.10.2",
                "backend": "cpu"}
-    rows = [_report_row(), _report_row(name="amble", label="amble", speed=0.35, status="MAX_ITERATIONS",
-                                       converged=False, validated=False, failed_checks=["impact_momentum"],
-                                       replay_speed=0.333)]
+    rows = [_report_row(tol_violation=1e-6),
+            _report_row(name="amble", label="amble", speed=0.35, status="MAX_ITERATIONS", converged=False,
+                        validated=False, failed_checks=["impact_momentum"], replay_speed=0.333,
+                        max_violation=1.2e-5, tol_violation=1e-5)]
     text = report_markdown({"date": "2026-12-17", "machine": machine, "solver": "qdz", "seconds": 20.0,
                             "passed": False, "gaits": rows})
     assert "Overall: **FAILED**" in text
     it, ipopt_s, nlp_s = TABLE_I["gait4"][2:5]
-    assert f"| SUCCESS | 176 | 4.58 | 0.0 | {it} | {ipopt_s:.2f} | {nlp_s:.2f} |" in text
-    assert "| MAX_ITERATIONS | 176 |" in text and "failed: impact_momentum" in text
+    assert f"| SUCCESS | 1.0e-06 (1e-06) | 176 | 4.58 | 0.0 | {it} | {ipopt_s:.2f} | {nlp_s:.2f} |" in text
+    assert "| MAX_ITERATIONS | 1.2e-05 (1e-05) | 176 |" in text and "failed: impact_momentum" in text
+    # a summary written before the tolerance was recorded still renders
+    old = report_markdown({"date": "2026-12-17", "machine": machine, "solver": "qdz", "seconds": 20.0,
+                           "passed": True, "gaits": [_report_row()]})
+    assert "| SUCCESS | 1.0e-06 | 176 |" in old
     assert "| gait4 | decomposed | 20.0 | -0.120 | -22.1 |" in text and "| amble | decomposed | 20.0 | +0.333 |" in text
     assert "Contact: the robot's scene (time constant 0.02 s)." in text
     assert "[joints](gait4/replay/joints.png)" in text
