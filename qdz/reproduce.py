@@ -218,7 +218,7 @@ def report_markdown(summary: dict) -> str:
               "momenta by m sqrt(g l)), and the tolerance the gait was solved to: qdz's gait default 1e-6, or "
               "the spec's own (the amble: the paper's 1e-5, Sec. IV; configs/paper/amble.yaml says why).", "",
               "Solve time excludes compilation; the compile column is 0 when a compiled program was reused "
-              "(same formulation and node count). A full-body spec whose gait a decomposed spec also asks for "
+              "(same formulation, node count and iteration caps). A full-body spec whose gait a decomposed spec also asks for "
               "is solved twice: from qdz's guess (the paper's full-body baseline, ref. [22], for the timing "
               "comparison) and refined from the decomposed solution (start 'from ...'), which is feasible for "
               "the full-body NLP; the refined gait is the one the overall verdict judges.", "",
