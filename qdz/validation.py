@@ -46,9 +46,9 @@ TOLERANCES = {
     # the same scale, and the decomposition is exact (Proposition 1), so a correct gait is far below.
     "dynamics": (1e-4, "relative to m g", "eq. (1) at the nodes; acceptance criterion of the reproduction"),
     "impact_momentum": (1e-4, "relative to m sqrt(g l)", "eq. (2), momentum rows; same bound as eq. (1)"),
-    # The checks from here to "periodic_dq" marked SOLVER_BOUND are rows or bounds the NLP imposes
-    # unscaled, in these units, to the solver's tol_violation: their tolerance is the gait's own
-    # tol_violation (1e-6, the gait default, when the gait records none or a smaller one).
+    # The checks named in SOLVER_BOUND (below) are rows or bounds the NLP imposes unscaled, in these
+    # units, to the solver's tol_violation: their 1e-6 (the gait default) becomes the gait's own
+    # tol_violation where that is larger (check_tolerance).
     "impact_velocity": (1e-6, "m/s", "eq. (2): striking toes at rest after impact"),
     # Stance toes are held by J q'' + J' q' = 0 at the nodes and by the Hermite-Simpson defects in
     # between, so their positions drift by the collocation error, O(h^4); 1 mm is a tenth of the
@@ -76,6 +76,9 @@ TOLERANCES = {
 SOLVER_BOUND = ("impact_velocity", "swing_height", "landing_height", "friction", "friction_use", "normal_force",
                 "joint_velocity", "periodic_q", "periodic_dq")
 
+#: The gait default tol_violation, the slack in the SOLVER_BOUND entries of :data:`TOLERANCES`.
+_GAIT_TOL_VIOLATION = GAIT_SOLVER_DEFAULTS["tol_violation"]
+
 
 def check_tolerance(name: str, tol_violation: float | None = None) -> float:
     """The tolerance of check ``name`` for a gait solved to ``tol_violation`` (None: not recorded).
@@ -92,10 +95,6 @@ def check_tolerance(name: str, tol_violation: float | None = None) -> float:
         return tol
     slack = max(float(tol_violation), _GAIT_TOL_VIOLATION)
     return 1.0 + slack if name == "friction_use" else slack
-
-
-#: The gait default tol_violation, the slack in the SOLVER_BOUND entries of :data:`TOLERANCES`.
-_GAIT_TOL_VIOLATION = GAIT_SOLVER_DEFAULTS["tol_violation"]
 
 
 @dataclasses.dataclass(frozen=True)

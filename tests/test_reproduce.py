@@ -267,7 +267,6 @@ def test_validate_checks_the_joint_speed_limits(solved, robot):
     assert not after.passed and after.value == pytest.approx(0.25) and after.where == f"node {gait.t.size}, joint 0"
 
 
-
 def test_validate_holds_solver_bounds_to_the_gait_tolerance(solved, robot):
     """The checks of rows the solver imposes to its tol_violation (``SOLVER_BOUND``) are held to
     the gait's own tolerance where it is looser than the default 1e-6 (the amble's 1e-5), never
@@ -288,6 +287,7 @@ def test_validate_holds_solver_bounds_to_the_gait_tolerance(solved, robot):
         assert checks["friction_use"].tol == 1.0 + max(tol, 1e-6)
         assert checks["dynamics"].tol == 1e-4 and checks["stance_height"].tol == 1e-3
         assert checks["joint_limits"].tol == 1e-9
+
 
 #: The impact map is a float64 solve of the 24 x 24 KKT system of eq. (2); put back into the
 #: gait, eq. (2)'s residuals (validate's own, independent evaluation) are round-off: measured
