@@ -61,3 +61,14 @@ def test_missing_config_file_from_the_shell(tmp_path):
     assert out.returncode == 2, out.stderr
     assert f"{missing}: file not found" in out.stderr
     assert "Traceback" not in out.stderr and out.stdout == ""
+
+
+def test_mjx_is_imported_only_when_used():
+    """Importing qdz and its CLI does not import MuJoCo MJX (~0.85 s: its collision modules pull in
+    trimesh and SciPy), so that a process whose solver program is read back from the cache never
+    pays for it; the first use imports it, without its "Failed to import warp" line on stdout."""
+    code = ("import sys, qdz, qdz.cli, qdz.pipeline; assert 'mujoco.mjx' not in sys.modules; "
+            "from qdz._mjx import mjx; mjx.put_model; assert 'mujoco.mjx' in sys.modules")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout == ""
