@@ -74,13 +74,17 @@ class Solution:
         """A one-screen text summary."""
         s = self.spec
         f_lo, f_hi = s.frequency
+        # the tolerances the solve was held to (its recorded options; the spec's when none are)
+        used = self.gait.metadata.get("solver", {}).get("options") or {}
+        tol_v = used.get("tol_violation", s.options().tol_violation)
+        tol_s = used.get("tol_stationarity", s.options().tol_stationarity)
         lines = [
             f"gait       {s.name} ({s.formulation}, K = {s.nodes}, Bezier degree {s.bezier_degree})",
             f"spec       frequency {_span(f_lo, f_hi)} Hz (T = {self.gait.period:.4f} s), clearance "
             f"{_span(s.clearance_min, s.clearance_max)} m, speed {s.speed:g} m/s, |u| <= {s.torque_limit:g} N m",
             f"solver     {self.solver}: {self.status} after {self.iterations} iterations",
-            f"           max violation {self.max_violation:.2e}, stationarity {self.stationarity:.2e}, "
-            f"cost {self.objective:.4e}",
+            f"           max violation {self.max_violation:.2e} (tolerance {tol_v:g}), stationarity "
+            f"{self.stationarity:.2e} (tolerance {tol_s:g}), cost {self.objective:.4e}",
             f"time       compile {self.timings['compile_s']:.1f} s ({self.timings.get('program', '-')}), "
             f"solve {self.timings['solve_s']:.2f} s, "
             f"total {self.timings['total_s']:.1f} s",
@@ -88,7 +92,7 @@ class Solution:
             f"speed {self.gait.speed:+.3f} m/s",
         ]
         if not self.converged:
-            tol = self.spec.options().tol_violation
+            tol = tol_v
             bad = worst_blocks(self.violations, tol)
             if bad:
                 lines.append(f"violated blocks (worst entry, above tol_violation {tol:g}):")
