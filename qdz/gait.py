@@ -97,6 +97,12 @@ class Gait:
         """Average forward speed over the step, (x(T) - x(0)) / T (m/s)."""
         return float((self.q[-1, 0] - self.q[0, 0]) / self.period)
 
+    @property
+    def solver_options(self) -> dict:
+        """The solver options the gait was solved with (gait.json's ``solver.options``: the
+        tolerances it was held to among them); empty when none are recorded."""
+        return dict((self.metadata.get("solver") or {}).get("options") or {})
+
     def arrays(self) -> dict[str, np.ndarray]:
         return {k: getattr(self, k) for k in ARRAYS}
 

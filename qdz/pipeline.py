@@ -75,7 +75,7 @@ class Solution:
         s = self.spec
         f_lo, f_hi = s.frequency
         # the tolerances the solve was held to (its recorded options; the spec's when none are)
-        used = self.gait.metadata.get("solver", {}).get("options") or {}
+        used = self.gait.solver_options
         tol_v = used.get("tol_violation", s.options().tol_violation)
         tol_s = used.get("tol_stationarity", s.options().tol_stationarity)
         lines = [

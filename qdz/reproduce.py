@@ -115,7 +115,7 @@ def reproduce(configs, out, *, force: bool = False, seconds: float = 20.0, solve
                 "clearance": spec.clearance_min, "speed": spec.speed,
                 "status": sol.status, "converged": sol.converged, "iterations": sol.iterations,
                 "max_violation": sol.max_violation, "stationarity": sol.stationarity,
-                "tol_violation": sol.gait.metadata.get("solver", {}).get("options", {}).get("tol_violation"),
+                "tol_violation": sol.gait.solver_options.get("tol_violation"),
                 "objective": sol.objective, **{k: sol.timings[k] for k in ("compile_s", "solve_s", "total_s")},
                 "validated": val.passed, "failed_checks": [c.name for c in val.checks if not c.passed],
                 "dynamics_residual": next(c.value for c in val.checks if c.name == "dynamics"),

@@ -304,7 +304,7 @@ def validate(gait: Gait, robot: Robot) -> Validation:
         ("periodic_q", np.max(np.abs(per_q)), f"coordinate {int(np.argmax(np.abs(per_q)))}"),
         ("periodic_dq", np.max(np.abs(per_dq)), f"coordinate {int(np.argmax(np.abs(per_dq)))}"),
     ]
-    tol_violation = gait.metadata.get("solver", {}).get("options", {}).get("tol_violation")
+    tol_violation = gait.solver_options.get("tol_violation")
     out = []
     for name, value, where in checks:
         unit = TOLERANCES[name][1]
