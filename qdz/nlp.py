@@ -80,6 +80,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import functools
+import threading
 from typing import Any, Callable
 
 import jax
@@ -234,6 +235,10 @@ class Layout:
 # --------------------------------------------------------------------------------------------
 # The two models: decomposed front biped, full quadruped
 # --------------------------------------------------------------------------------------------
+#: The formulation inside :meth:`Formulation.shapes_only` on this thread (attribute ``formulation``).
+_SHAPES_ONLY = threading.local()
+
+
 class Formulation:
     """What the NLP needs from a model (see :class:`Decomposed` and :class:`Full`).
 
@@ -268,7 +273,7 @@ class Formulation:
         program (the values, their Jacobians, under vmap, inside ``eval_shape``) transforms that
         jaxpr instead of tracing MJX again.  The gait solve used the terms at six places, whose
         tracing was three quarters of the solver program's (BENCHMARKS.md, session 24)."""
-        if self._shapes_only:
+        if getattr(_SHAPES_ONLY, "formulation", None) is self:
             return jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), self._terms_shape())
         return self._terms_jit(q, dq)
 
@@ -276,18 +281,18 @@ class Formulation:
     def _terms_jit(self):
         return jax.jit(self._terms)
 
-    #: True inside :meth:`shapes_only`.
-    _shapes_only = False
-
     @contextlib.contextmanager
     def shapes_only(self):
         """Within it :meth:`terms` gives zeros of the terms' shapes (:meth:`_terms_shape`), for
-        ``jax.eval_shape`` of the constraints without tracing MJX (:attr:`GaitNLP.eq_shapes`)."""
-        self._shapes_only = True
+        ``jax.eval_shape`` of the constraints without tracing MJX (:attr:`GaitNLP.eq_shapes`).
+        Only on the calling thread: another thread tracing a solver program meanwhile (a sweep's
+        batches side by side) still gets the real terms."""
+        before = getattr(_SHAPES_ONLY, "formulation", None)
+        _SHAPES_ONLY.formulation = self
         try:
             yield
         finally:
-            self._shapes_only = False
+            _SHAPES_ONLY.formulation = before
 
     def _terms(self, q, dq):
         raise NotImplementedError

@@ -75,9 +75,9 @@ class Solution:
         s = self.spec
         f_lo, f_hi = s.frequency
         # the tolerances the solve was held to (its recorded options; the spec's when none are)
-        used = self.gait.solver_options
-        tol_v = used.get("tol_violation", s.options().tol_violation)
-        tol_s = used.get("tol_stationarity", s.options().tol_stationarity)
+        used, spec_options = self.gait.solver_options, s.options()
+        tol_v = used.get("tol_violation", spec_options.tol_violation)
+        tol_s = used.get("tol_stationarity", spec_options.tol_stationarity)
         lines = [
             f"gait       {s.name} ({s.formulation}, K = {s.nodes}, Bezier degree {s.bezier_degree})",
             f"spec       frequency {_span(f_lo, f_hi)} Hz (T = {self.gait.period:.4f} s), clearance "
