@@ -1031,23 +1031,38 @@ def _scatter_nodes(J, idx, axes, size):
 
     J is a tuple over inputs of pytrees whose leaves are (K, r, *input_shape); idx the matching
     index pytrees; axes says per input whether it is per node (0: index leaves (K, *shape)) or
-    shared by all nodes (None: index leaves (*shape))."""
-    flat_j, flat_i, flat_a = [], [], []
+    shared by all nodes (None: index leaves (*shape)).
+
+    :class:`Layout` keeps each leaf contiguous in z (a per-node leaf node after node), so the
+    dense rows are the leaves' blocks concatenated in z's order: a per-node leaf's (K, r, S)
+    spread on its (K, K S) block diagonal, a shared leaf's as it is, zeros between.  One
+    concatenation instead of a scatter-add per leaf, whose index arrays cost ~3 ms of gait 4's
+    ~9 ms node Jacobians (BENCHMARKS.md, session 26); the same entries bit for bit."""
+    pieces = []
+    K = r = None
     for jt, it, ax in zip(J, idx, axes):
-        jl, il = jax.tree.leaves(jt), jax.tree.leaves(it)
-        flat_j += jl
-        flat_i += il
-        flat_a += [ax] * len(il)
-    K = flat_j[0].shape[0]
-    in_nd = np.ndim(flat_i[0]) - (1 if flat_a[0] == 0 else 0)
-    r = int(np.prod(flat_j[0].shape[1: flat_j[0].ndim - in_nd]))
-    out = jnp.zeros((K, r, size), flat_j[0].dtype)
-    kk = np.arange(K)[:, None, None]
-    rr = np.arange(r)[None, :, None]
-    for j, i, ax in zip(flat_j, flat_i, flat_a):
-        i = np.asarray(i)
-        if i.size == 0:
-            continue
-        cols = i.reshape(K, 1, -1) if ax == 0 else i.reshape(1, 1, -1)
-        out = out.at[kk, rr, cols].add(j.reshape(K, r, -1))
-    return out
+        for j, i in zip(jax.tree.leaves(jt), jax.tree.leaves(it)):
+            i = np.asarray(i)
+            K, r = j.shape[0], int(np.prod(j.shape[1: j.ndim - (i.ndim - (1 if ax == 0 else 0))]))
+            if i.size == 0:
+                continue
+            start = int(i.reshape(-1)[0])
+            if not np.array_equal(i.reshape(-1), start + np.arange(i.size)):
+                raise ValueError("_scatter_nodes needs each input leaf contiguous in z, node after node")
+            j = j.reshape(K, r, -1)
+            if ax == 0:
+                S = j.shape[-1]
+                j = jnp.where(np.eye(K, dtype=bool)[:, None, :, None], j[:, :, None, :], 0.0).reshape(K, r, K * S)
+            pieces.append((start, j))
+    pieces.sort(key=lambda sp: sp[0])
+    out, at = [], 0
+    for start, j in pieces:
+        if start < at:
+            raise ValueError("_scatter_nodes: input leaves overlap in z")
+        if start > at:
+            out.append(jnp.zeros((K, r, start - at), j.dtype))
+        out.append(j)
+        at = start + j.shape[-1]
+    if at < size:
+        out.append(jnp.zeros((K, r, size - at), pieces[0][1].dtype))
+    return jnp.concatenate(out, axis=-1)
