@@ -74,23 +74,42 @@ def _jacobians(mech, m, d):
     return jnp.swapaxes(jacp, 1, 2)[..., mech.qpos_of]
 
 
-def terms(mech: Mechanism, q: jax.Array, dq: jax.Array, model=None) -> Terms:
-    """All rigid-body terms of ``mech`` at (q, dq), each (n,) in the mechanism's coordinates
-    (``model``: an MJX model to use instead of ``mech.mjx``, of the same tree; see
-    :func:`paired_terms`).
+@struct.dataclass
+class PositionTerms:
+    """The terms of a mechanism that depend on q alone, and MJX's data at q (after
+    ``kinematics``, ``com_pos`` and ``crb``) from which :func:`velocity_terms` goes on.
 
-    J'q' is the acceleration of each contact point at q'' = 0, computed from MJX's body
-    velocities (``cvel``) and the dof velocity derivatives (``cdof_dot``) as MuJoCo's
-    ``mj_objectAcceleration`` does: the body's com-based spatial bias acceleration
-    a_b = sum over the dofs j supporting b of cdof_dot_j q'_j, moved to the point at offset r from
-    the com of the body's root, plus the convective term w x v_point.  (A second-order forward-mode
-    derivative of the point positions gives the same numbers, at several times the compile time.)
+    Attributes:
+      D: (n, n) mass matrix, armature included.
+      p: (k, 3) world positions of the contact points.
+      J: (k, 3, n) translational Jacobians of the contact points.
+      data: ``mjx.Data`` at q (qvel not yet set).
     """
-    m, d = _kinematics(mech, q, dq, model)
-    D, H, d = _inertia_and_bias(mech, m, d)
+
+    D: jax.Array
+    p: jax.Array
+    J: jax.Array
+    data: object
+
+
+def position_terms(mech: Mechanism, q: jax.Array, model=None) -> PositionTerms:
+    """The q-dependent half of :func:`terms` (see there for ``model``): kinematics, the mass matrix
+    and the contact points.  Split from the velocity half so that a forward-mode Jacobian over
+    (q, q') can push only q's tangents through it (q' does not reach it): the gait NLP's node
+    Jacobians (:meth:`qdz.nlp.GaitNLP._node_jacobians`; BENCHMARKS.md, session 26)."""
+    m, d = _kinematics(mech, q, None, model)
+    D, d = _inertia(mech, m, d)
     sites = mech.point_sites
-    p = d.site_xpos[sites]
-    J = _jacobians(mech, m, d)
+    return PositionTerms(D=D, p=d.site_xpos[sites], J=_jacobians(mech, m, d), data=d)
+
+
+def velocity_terms(mech: Mechanism, pt: PositionTerms, dq: jax.Array, model=None) -> Terms:
+    """:func:`terms` at (q, dq) from the :func:`position_terms` ``pt`` at q (the same ``model``)."""
+    m = mech.mjx if model is None else model
+    d = pt.data.replace(qvel=jnp.zeros(m.nv, dq.dtype).at[mech.qpos_of].set(dq))
+    H, d = _bias(mech, m, d)
+    sites = mech.point_sites
+    p = pt.p
     body = m.site_bodyid[sites]
     qvel = d.qvel
     support = jnp.asarray(_dof_support(mech))[body]                   # (k, nv)
@@ -100,7 +119,22 @@ def terms(mech: Mechanism, q: jax.Array, dq: jax.Array, model=None) -> Terms:
     w = vel[:, :3]
     v_point = vel[:, 3:] + jnp.cross(w, r)
     Jdot_dq = acc[:, 3:] + jnp.cross(acc[:, :3], r) + jnp.cross(w, v_point)
-    return Terms(D=D, H=H, p=p, J=J, Jdot_dq=Jdot_dq)
+    return Terms(D=pt.D, H=H, p=p, J=pt.J, Jdot_dq=Jdot_dq)
+
+
+def terms(mech: Mechanism, q: jax.Array, dq: jax.Array, model=None) -> Terms:
+    """All rigid-body terms of ``mech`` at (q, dq), each (n,) in the mechanism's coordinates
+    (``model``: an MJX model to use instead of ``mech.mjx``, of the same tree; see
+    :func:`paired_terms`): :func:`velocity_terms` of :func:`position_terms`.
+
+    J'q' is the acceleration of each contact point at q'' = 0, computed from MJX's body
+    velocities (``cvel``) and the dof velocity derivatives (``cdof_dot``) as MuJoCo's
+    ``mj_objectAcceleration`` does: the body's com-based spatial bias acceleration
+    a_b = sum over the dofs j supporting b of cdof_dot_j q'_j, moved to the point at offset r from
+    the com of the body's root, plus the convective term w x v_point.  (A second-order forward-mode
+    derivative of the point positions gives the same numbers, at several times the compile time.)
+    """
+    return velocity_terms(mech, position_terms(mech, q, model), dq, model)
 
 
 def terms_shape(mech: Mechanism) -> Terms:
@@ -148,13 +182,32 @@ def paired_terms(a: Mechanism, b: Mechanism, qa, dqa, qb, dqb) -> tuple[Terms, T
     on the CPU, where a gait iteration is bounded by the count of small operations rather than
     by arithmetic, that is most of the two calls' cost; BENCHMARKS.md, session 20), else as
     two calls."""
+    return paired_velocity_terms(a, b, paired_position_terms(a, b, qa, qb), dqa, dqb)
+
+
+def paired_position_terms(a: Mechanism, b: Mechanism, qa, qb):
+    """(position_terms(a, qa), position_terms(b, qb)), batched over the two when :func:`pairable`
+    (then one :class:`PositionTerms` with a leading axis of 2), else a tuple."""
     if not pairable(a, b):
-        return terms(a, qa, dqa), terms(b, qb, dqb)
+        return position_terms(a, qa), position_terms(b, qb)
     m = a.mjx
-    pos = jnp.stack([jnp.asarray(a.mjx.body_pos), jnp.asarray(b.mjx.body_pos)])
-    t = jax.vmap(lambda p, q, dq: terms(a, q, dq, m.replace(body_pos=p)))(pos, jnp.stack([qa, qb]),
-                                                                           jnp.stack([dqa, dqb]))
+    return jax.vmap(lambda p, q: position_terms(a, q, m.replace(body_pos=p)))(_paired_body_pos(a, b),
+                                                                            jnp.stack([qa, qb]))
+
+
+def paired_velocity_terms(a: Mechanism, b: Mechanism, pts, dqa, dqb) -> tuple[Terms, Terms]:
+    """(terms(a, qa, dqa), terms(b, qb, dqb)) from :func:`paired_position_terms` ``pts``."""
+    if not pairable(a, b):
+        return velocity_terms(a, pts[0], dqa), velocity_terms(b, pts[1], dqb)
+    m = a.mjx
+    t = jax.vmap(lambda p, pt, dq: velocity_terms(a, pt, dq, m.replace(body_pos=p)))(_paired_body_pos(a, b), pts,
+                                                                                   jnp.stack([dqa, dqb]))
     return jax.tree.map(lambda x: x[0], t), jax.tree.map(lambda x: x[1], t)
+
+
+def _paired_body_pos(a: Mechanism, b: Mechanism):
+    """(2, nbody, 3): the two mechanisms' ``body_pos``, the one field in which they differ."""
+    return jnp.stack([jnp.asarray(a.mjx.body_pos), jnp.asarray(b.mjx.body_pos)])
 
 
 def _dof_support(mech: Mechanism) -> np.ndarray:
@@ -175,13 +228,22 @@ def inertia_and_bias(mech: Mechanism, q: jax.Array, dq: jax.Array) -> tuple[jax.
 
 
 def _inertia_and_bias(mech, m, d):
+    D, d = _inertia(mech, m, d)
+    H, d = _bias(mech, m, d)
+    return D, H, d
+
+
+def _inertia(mech, m, d):
     d = mjx.crb(m, d)
     idx = mech.qpos_of
-    D = mjx.full_m(m, d)[idx][:, idx]
+    return mjx.full_m(m, d)[idx][:, idx], d
+
+
+def _bias(mech, m, d):
     d = mjx.com_vel(m, d)
     d = mjx.passive(m, d)
     d = mjx.rne(m, d)
-    return D, (d.qfrc_bias - d.qfrc_passive)[idx], d
+    return (d.qfrc_bias - d.qfrc_passive)[mech.qpos_of], d
 
 
 def _stack(t: Terms, contacts: Sequence[int]):

@@ -91,7 +91,8 @@ from flax import struct
 from . import bezier
 from .collocation import hermite_simpson_defects
 from .decomposition import biped_eom_residual, symmetric_impact_residual_from_terms
-from .dynamics import paired_terms, terms, terms_shape
+from .dynamics import (paired_position_terms, paired_velocity_terms, position_terms, terms_shape,
+                       velocity_terms)
 from .model import FRONT_LEGS, REAR_LEGS, Robot
 from .spec import GaitParams, GaitSpec
 
@@ -268,8 +269,8 @@ class Formulation:
         return len(self.joints)
 
     def terms(self, q, dq):
-        """The rigid-body terms at (q, dq) (:meth:`_terms`), through one ``jax.jit`` per
-        formulation: MJX's Python is traced once per argument shape, and every other use in a
+        """The rigid-body terms at (q, dq): :meth:`velocity` of :meth:`position`, each through one
+        ``jax.jit`` per formulation: MJX's Python is traced once per argument shape, and every other use in a
         program (the values, their Jacobians, under vmap, inside ``eval_shape``) transforms that
         jaxpr instead of tracing MJX again.  The gait solve used the terms at six places, whose
         tracing was three quarters of the solver program's (BENCHMARKS.md, session 24)."""
@@ -279,7 +280,24 @@ class Formulation:
 
     @functools.cached_property
     def _terms_jit(self):
-        return jax.jit(self._terms)
+        return jax.jit(lambda q, dq: self.velocity(self.position(q), dq))
+
+    def position(self, q):
+        """The terms' q-dependent half at q (:func:`qdz.dynamics.position_terms`; a pytree that
+        :meth:`velocity` takes), through one ``jax.jit``."""
+        return self._position_jit(q)
+
+    def velocity(self, a, dq):
+        """The terms at (q, dq) from :meth:`position`'s ``a`` at q, through one ``jax.jit``."""
+        return self._velocity_jit(a, dq)
+
+    @functools.cached_property
+    def _position_jit(self):
+        return jax.jit(self._position)
+
+    @functools.cached_property
+    def _velocity_jit(self):
+        return jax.jit(self._velocity)
 
     @contextlib.contextmanager
     def shapes_only(self):
@@ -294,7 +312,10 @@ class Formulation:
         finally:
             _SHAPES_ONLY.formulation = before
 
-    def _terms(self, q, dq):
+    def _position(self, q):
+        raise NotImplementedError
+
+    def _velocity(self, a, dq):
         raise NotImplementedError
 
     def _terms_shape(self):
@@ -342,8 +363,11 @@ class Full(Formulation):
         self.impact_rows = 24
         self.impact_momentum = np.arange(24) < 18
 
-    def _terms(self, q, dq):
-        return terms(self.robot.quad, q, dq)
+    def _position(self, q):
+        return position_terms(self.robot.quad, q)
+
+    def _velocity(self, a, dq):
+        return velocity_terms(self.robot.quad, a, dq)
 
     def _terms_shape(self):
         return terms_shape(self.robot.quad)
@@ -393,10 +417,12 @@ class Decomposed(Formulation):
     def _terms_shape(self):
         return terms_shape(self.robot.front), terms_shape(self.robot.rear)
 
-    def _terms(self, q, dq):
-        A = jnp.asarray(self.A)
+    def _position(self, q):
         # Both bipeds in one batched MJX pass (they differ only in where the hips sit).
-        return paired_terms(self.robot.front, self.robot.rear, q, dq, A @ q, A @ dq)
+        return paired_position_terms(self.robot.front, self.robot.rear, q, jnp.asarray(self.A) @ q)
+
+    def _velocity(self, a, dq):
+        return paired_velocity_terms(self.robot.front, self.robot.rear, a, dq, jnp.asarray(self.A) @ dq)
 
     def algebra(self, t, q, dq, ddq, u, lam, lam_c, dq_plus, Lambda, Lambda_c):
         A = jnp.asarray(self.A)
@@ -558,13 +584,17 @@ class GaitNLP:
         sh = shared_vars(v)
         s = jnp.asarray(self.phases)
 
-        def one(nv, sk):
-            def through_state(q, dq):
-                t = self.formulation.terms(q, dq)
-                out = self._node(t, nv.replace(q=q, dq=dq), sh, sk, p.friction)
-                return out, (out, t)
+        f = self.formulation
 
-            Js, (out, t) = jax.jacfwd(through_state, argnums=(0, 1), has_aux=True)(nv.q, nv.dq)
+        def one(nv, sk):
+            def through_state(a, q, dq):
+                t = f.velocity(a, dq)
+                return self._node(t, nv.replace(q=q, dq=dq), sh, sk, p.friction), t
+
+            # Forward mode over (q, q'), as jax.jacfwd, but MJX's q-dependent half (kinematics,
+            # mass matrix, contact Jacobians) sees only q's n tangents: q' does not reach it, and
+            # jacfwd would push 2 n tangents through it, n of them zero (BENCHMARKS.md, session 26).
+            Js, out, t = _state_jacobian(f.position, through_state, nv.q, nv.dq)
 
             def rest(ddq, u, lam, lam_c, shared):
                 return self._node(t, nv.replace(ddq=ddq, u=u, lam=lam, lam_c=lam_c), shared, sk, p.friction)
@@ -1066,3 +1096,26 @@ def _scatter_nodes(J, idx, axes, size):
     if at < size:
         out.append(jnp.zeros((K, r, size - at), pieces[0][1].dtype))
     return jnp.concatenate(out, axis=-1)
+
+
+def _state_jacobian(position, through, q, dq):
+    """(Js, out, aux) for out, aux = through(position(q), q, dq): Js maps each leaf of out to its
+    Jacobians (d/dq, d/dq') of shapes out.shape + q.shape, as ``jax.jacfwd(..., argnums=(0, 1))``
+    gives them; ``position`` is differentiated along q's directions only.  Integer leaves of
+    position's output (MJX's data carries some) get float0 tangents."""
+    n = q.shape[0]
+    eye = jnp.eye(n, dtype=q.dtype)
+    a, a_dot = jax.vmap(lambda e: jax.jvp(position, (q,), (e,)), out_axes=(None, 0))(eye)
+
+    def lanes(x, xd):  # the q lanes' tangents, then zeros for the q' lanes
+        if not jnp.issubdtype(jnp.result_type(x), jnp.inexact):
+            return np.zeros((2 * n,) + np.shape(x), jax.dtypes.float0)
+        return jnp.concatenate([xd, jnp.zeros_like(xd)])
+
+    a_dot = jax.tree.map(lanes, a, a_dot)
+    zero = jnp.zeros_like(eye)
+    q_dot, dq_dot = jnp.concatenate([eye, zero]), jnp.concatenate([zero, eye])
+    (out, aux), (out_dot, _) = jax.vmap(lambda ad, qd, dqd: jax.jvp(through, (a, q, dq), (ad, qd, dqd)),
+                                        in_axes=(0, 0, 0), out_axes=(None, 0))(a_dot, q_dot, dq_dot)
+    Js = jax.tree.map(lambda x: (jnp.moveaxis(x[:n], 0, -1), jnp.moveaxis(x[n:], 0, -1)), out_dot)
+    return Js, out, aux
