@@ -83,7 +83,9 @@ def enable_compilation_cache(path: str | os.PathLike | None = None) -> Path | No
         return None
     cache.mkdir(parents=True, exist_ok=True)
     jax.config.update("jax_compilation_cache_dir", str(cache))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    # Kept: programs that take 0.1 s or more to compile (the solver, the guess's two affine maps at
+    # 0.23-0.25 s each, BENCHMARKS.md session 26), not single eager operations (~0.01 s each).
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.1)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
     global PROGRAM_DIR
     PROGRAM_DIR = cache / PROGRAMS
