@@ -270,9 +270,9 @@ class Formulation:
 
     def terms(self, q, dq):
         """The rigid-body terms at (q, dq): :meth:`velocity` of :meth:`position`, each through one
-        ``jax.jit`` per formulation: MJX's Python is traced once per argument shape, and every other use in a
-        program (the values, their Jacobians, under vmap, inside ``eval_shape``) transforms that
-        jaxpr instead of tracing MJX again.  The gait solve used the terms at six places, whose
+        ``jax.jit`` per formulation: MJX's Python is traced once per argument shape, and every
+        other use in a program (the values, their Jacobians, under vmap, inside ``eval_shape``)
+        transforms those jaxprs instead of tracing MJX again.  The gait solve used the terms at six places, whose
         tracing was three quarters of the solver program's (BENCHMARKS.md, session 24)."""
         if getattr(_SHAPES_ONLY, "formulation", None) is self:
             return jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), self._terms_shape())
@@ -1066,8 +1066,9 @@ def _scatter_nodes(J, idx, axes, size):
     :class:`Layout` keeps each leaf contiguous in z (a per-node leaf node after node), so the
     dense rows are the leaves' blocks concatenated in z's order: a per-node leaf's (K, r, S)
     spread on its (K, K S) block diagonal, a shared leaf's as it is, zeros between.  One
-    concatenation instead of a scatter-add per leaf, whose index arrays cost ~3 ms of gait 4's
-    ~9 ms node Jacobians (BENCHMARKS.md, session 26); the same entries bit for bit."""
+    concatenation instead of a scatter-add per leaf with full index arrays: gait 4's node
+    Jacobians jitted alone 9.0 -> 6.7 ms (BENCHMARKS.md, session 26); the same entries bit for
+    bit."""
     pieces = []
     K = r = None
     for jt, it, ax in zip(J, idx, axes):
