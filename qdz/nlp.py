@@ -272,8 +272,9 @@ class Formulation:
         """The rigid-body terms at (q, dq): :meth:`velocity` of :meth:`position`, each through one
         ``jax.jit`` per formulation: MJX's Python is traced once per argument shape, and every
         other use in a program (the values, their Jacobians, under vmap, inside ``eval_shape``)
-        transforms those jaxprs instead of tracing MJX again.  The gait solve used the terms at six places, whose
-        tracing was three quarters of the solver program's (BENCHMARKS.md, session 24)."""
+        transforms those jaxprs instead of tracing MJX again.  The gait solve used the terms at
+        six places, whose tracing was three quarters of the solver program's (BENCHMARKS.md,
+        session 24)."""
         if getattr(_SHAPES_ONLY, "formulation", None) is self:
             return jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), self._terms_shape())
         return self._terms_jit(q, dq)
