@@ -180,6 +180,31 @@ def test_nodewise_jacobians_equal_jacfwd(nlps, formulation):
         assert tuple(sorted(forces)) in blocks, f"{formulation}: node {k}'s u, lambda, lambda_c not one block"
 
 
+def test_state_jacobian_equals_jacfwd_with_position_tangents_only():
+    """nlp._state_jacobian (the node Jacobians' forward mode, q's tangents alone through the
+    q-dependent half) gives jax.jacfwd's Jacobians of the composition, with an integer leaf in
+    the half's output (MJX's data carries some) passed through."""
+    from qdz.nlp import _state_jacobian
+
+    def position(q):
+        return {"s": jnp.sin(q) * q[0], "ids": jnp.arange(3), "m": jnp.outer(q, jnp.cos(q))}
+
+    def through(a, q, dq):
+        out = {"r": a["m"] @ dq + a["s"] * dq ** 2 + q[a["ids"][2]], "v": jnp.sum(a["s"] * q) * dq[:2]}
+        return out, a["s"]
+
+    q = jnp.array([0.3, -1.2, 0.7, 2.0])
+    dq = jnp.array([1.5, 0.1, -0.4, 0.9])
+    Js, out, aux = _state_jacobian(position, through, q, dq)
+    ref = jax.jacfwd(lambda q, dq: through(position(q), q, dq)[0], argnums=(0, 1))(q, dq)
+    for k in ("r", "v"):
+        for got, want in zip(Js[k], ref[k]):
+            assert got.shape == want.shape
+            np.testing.assert_array_equal(got, want)  # the same products in the same order: bit for bit
+    np.testing.assert_array_equal(aux, jnp.sin(q) * q[0])
+    np.testing.assert_array_equal(out["r"], through(position(q), q, dq)[0]["r"])
+
+
 def _close(name, a, b):
     a, b = np.asarray(a), np.asarray(b)
     err = np.max(np.abs(a - b)) / max(np.max(np.abs(b)), 1e-300)
