@@ -224,13 +224,9 @@ def _dof_support(mech: Mechanism) -> np.ndarray:
 
 def inertia_and_bias(mech: Mechanism, q: jax.Array, dq: jax.Array) -> tuple[jax.Array, jax.Array]:
     """D(q) (n, n) and H(q, dq) (n,) alone (see :class:`Terms`)."""
-    return _inertia_and_bias(mech, *_kinematics(mech, q, dq))[:2]
-
-
-def _inertia_and_bias(mech, m, d):
+    m, d = _kinematics(mech, q, dq)
     D, d = _inertia(mech, m, d)
-    H, d = _bias(mech, m, d)
-    return D, H, d
+    return D, _bias(mech, m, d)[0]
 
 
 def _inertia(mech, m, d):

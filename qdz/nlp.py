@@ -609,7 +609,7 @@ class GaitNLP:
         axes = (0, 0, 0, 0, 0, 0, None)
         dense = {}
         for name in out:
-            dense[name] = _scatter_nodes(jac[name], inputs, axes, lay.size)
+            dense[name] = _dense_node_rows(jac[name], inputs, axes, lay.size)
         return out, dense
 
     # ---- second derivatives ------------------------------------------------------------------
@@ -1057,7 +1057,7 @@ def lateral_reach(robot: Robot) -> float:
     return float(abs(d.xanchor[roll][1]) + np.linalg.norm(d.xanchor[pitch] - d.xanchor[roll]) + leg_reach(robot))
 
 
-def _scatter_nodes(J, idx, axes, size):
+def _dense_node_rows(J, idx, axes, size):
     """Dense rows (K, r, size) from per-node Jacobians.
 
     J is a tuple over inputs of pytrees whose leaves are (K, r, *input_shape); idx the matching
@@ -1080,7 +1080,7 @@ def _scatter_nodes(J, idx, axes, size):
                 continue
             start = int(i.reshape(-1)[0])
             if not np.array_equal(i.reshape(-1), start + np.arange(i.size)):
-                raise ValueError("_scatter_nodes needs each input leaf contiguous in z, node after node")
+                raise ValueError("_dense_node_rows needs each input leaf contiguous in z, node after node")
             j = j.reshape(K, r, -1)
             if ax == 0:
                 S = j.shape[-1]
@@ -1090,7 +1090,7 @@ def _scatter_nodes(J, idx, axes, size):
     out, at = [], 0
     for start, j in pieces:
         if start < at:
-            raise ValueError("_scatter_nodes: input leaves overlap in z")
+            raise ValueError("_dense_node_rows: input leaves overlap in z")
         if start > at:
             out.append(jnp.zeros((K, r, start - at), j.dtype))
         out.append(j)

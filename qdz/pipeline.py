@@ -92,10 +92,9 @@ class Solution:
             f"speed {self.gait.speed:+.3f} m/s",
         ]
         if not self.converged:
-            tol = tol_v
-            bad = worst_blocks(self.violations, tol)
+            bad = worst_blocks(self.violations, tol_v)
             if bad:
-                lines.append(f"violated blocks (worst entry, above tol_violation {tol:g}):")
+                lines.append(f"violated blocks (worst entry, above tol_violation {tol_v:g}):")
                 for name, v in bad[:12]:
                     lines.append(f"  {name:26s} {v['max']:.2e} at {v['where']}")
                 if bad[0][0] == "impact" and s.formulation == "decomposed":
