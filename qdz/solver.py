@@ -625,7 +625,7 @@ class _Problem:
             def certify():
                 cert, lam_ls, nu_ls = _ls_multipliers(grad_f, Jc, Jgi, gi, z, self.lower, self.upper,
                                                       ACTIVE_FACTOR * tol_violation, eq_gram(), ineq_gram,
-                                                      self.solve)
+                                                      self.factor, self.solve_factored)
                 return cert / gscale, lam_ls, nu_ls
 
             def skip():
@@ -650,6 +650,14 @@ class _Problem:
 #: with 1e-16 (BENCHMARKS.md, session 8).  A smaller ridge cannot flatter the test: the residual is
 #: recomputed with the multipliers used, plus a bound on the rounding of that product.
 LS_RIDGES = (1e-12, 1e-14, 1e-16)
+#: Steps of iterated Tikhonov refinement of each ridge's multipliers, on its own factorization
+#: (:func:`_ls_multipliers`).  The ridged normal equations square J's conditioning; where rows are
+#: nearly dependent they leave the fit a residual and can give an active inequality's multiplier
+#: the wrong sign, which the certificate charges.  At the amble's valley floor (BENCHMARKS.md,
+#: session 27: stationary to 3.3e-7 by an SVD least squares) one solve per ridge certified 2.3e-4
+#: and the lane stalled at max_outer; two steps certify ~1e-5.  Each step costs one solve with the
+#: factorization at hand, no factorization.
+LS_REFINE = 2
 #: The geodesic acceleration's second difference probes GEODESIC_PROBE times the LM step, at least
 #: GEODESIC_PROBE_MIN in typical units (:meth:`_Problem.second_difference`).  0.1: Transtrum &
 #: Sethna's choice for the step; 1e-4: the rounding 4 eps |P| / k^2 of a probe that short is ~1e-8
@@ -720,7 +728,7 @@ def kkt_certificate(grad_f, Jc, Jgi, gi, z, lower, upper, act_tol):
 
 
 def _ls_multipliers(grad_f, Jc, Jgi, gi, z, lower, upper, act_tol, gram_eq=None, ineq_gram=None,
-                    solve=None):
+                    factor=None, solve_factored=None):
     """(certificate, lambda (m_e,), nu (m_i + 2 n,)).  The certificate is an upper bound on min ||grad f + J_c^T lambda + J_g^T nu - nu_lo + nu_hi||_inf over free
     lambda and nonnegative nu, nu_lo, nu_hi supported on the active rows (g_i > -act_tol, bounds
     within act_tol): the stationarity of the best multipliers, independent of the AL's estimates.
@@ -742,7 +750,14 @@ def _ls_multipliers(grad_f, Jc, Jgi, gi, z, lower, upper, act_tol, gram_eq=None,
     ``ineq_gram(w)`` = J_g^T diag(w) J_g, blockwise for the gait NLP; dense products when not
     given), so the certificate costs one n x n factorization per ridge (:data:`LS_RIDGES`)
     instead of forming and factorizing the (m_e + m_i)-square A A^T: for the gait NLP about
-    1.3 GFLOP less per ridge."""
+    1.3 GFLOP less per ridge.  ``factor`` / ``solve_factored`` factorize and solve that system
+    (default a dense Cholesky; the solver passes its block elimination).
+
+    Each ridge's multipliers are then refined by :data:`LS_REFINE` steps of iterated Tikhonov on
+    the same factorization, lambda <- lambda - A (A^T A + eps I)^-1 r with r = g + A^T lambda: the
+    residual's component along a singular direction sigma of A shrinks by eps / (sigma^2 + eps) a
+    step, so the ridge's bias falls to its power k + 1 while the ridge still damps the directions
+    below sqrt(eps)."""
     n, me, mi = z.size, Jc.shape[0], Jgi.shape[0]
     act = gi > -act_tol
     lo_act = jnp.isfinite(lower) & (z - lower <= act_tol)
@@ -756,7 +771,8 @@ def _ls_multipliers(grad_f, Jc, Jgi, gi, z, lower, upper, act_tol, gram_eq=None,
         def ineq_gram(w):
             return (Jgi * w[:, None]).T @ Jgi
     AtA = (gram_eq + ineq_gram(act.astype(z.dtype))) * keep[:, None] * keep[None, :]
-    solve = cholesky_solve if solve is None else solve
+    factor = cholesky_factor if factor is None else factor
+    solve_factored = cholesky_solve_factored if solve_factored is None else solve_factored
     # The ridges relative to the largest diagonal entry of A A^T (the rows' squared norms).
     top = jnp.maximum(jnp.max(jnp.sum(A * A, axis=1), initial=0.0), 1.0)
     norms = jnp.max(jnp.abs(Jgi), axis=1, initial=0.0)
@@ -769,8 +785,11 @@ def _ls_multipliers(grad_f, Jc, Jgi, gi, z, lower, upper, act_tol, gram_eq=None,
     gamma = (me + mi) * jnp.finfo(z.dtype).eps
     best = None
     for rel in LS_RIDGES:
-        y = solve(AtA + rel * top * jnp.eye(n, dtype=AtA.dtype), grad_f * keep)
-        cand = _certify(-(A @ y), grad_f, rows, keep, lo_act, hi_act, act, partnered, norms, me, gamma)
+        F = factor(AtA + rel * top * jnp.eye(n, dtype=AtA.dtype))
+        lam = -(A @ solve_factored(F, grad_f * keep))
+        for _ in range(LS_REFINE):
+            lam = lam - A @ solve_factored(F, grad_f * keep + A.T @ lam)
+        cand = _certify(lam, grad_f, rows, keep, lo_act, hi_act, act, partnered, norms, me, gamma)
         best = cand if best is None else jax.tree.map(lambda a, b: jnp.where(cand[0] < best[0], a, b), cand, best)
     return best
 

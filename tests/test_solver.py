@@ -421,6 +421,29 @@ def test_kkt_certificate_on_dependent_rows_pairs_and_bounds():
     assert float(kkt_certificate(-e0, empty, Jg, inactive, z, lower, lower.at[1:].set(jnp.inf), tol)) <= scale
 
 
+def test_kkt_certificate_resolves_nearly_dependent_rows():
+    """Rows with singular values 1, 1e-6 and 1e-7 (the gait NLP's impact rows are nearly dependent
+    like this; BENCHMARKS.md, session 27) and a gradient along the smallest singular direction:
+    multipliers exist (of size 1e7) and cancel it.  The smallest ridge (1e-16 of the largest row
+    norm) leaves a fraction eps / (sigma^2 + eps) = 1e-2 of that component, and each refinement
+    step (LS_REFINE) multiplies it by 1e-2 again: ~1e-2, 1e-4, 1e-6 after 0, 1, 2 steps (measured
+    6e-3, 6e-5, 5e-7; the rounding floor is ~5e-9).  The bound 1e-5 holds with two steps and
+    fails with fewer."""
+    from qdz.solver import LS_REFINE, kkt_certificate
+
+    assert LS_REFINE >= 2
+    rng = np.random.default_rng(1)
+    n = 6
+    u, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    v, _ = np.linalg.qr(rng.normal(size=(n, 3)))
+    Jc = jnp.asarray(u @ np.diag([1.0, 1e-6, 1e-7]) @ v.T)
+    Jg = jnp.zeros((0, n))
+    z, inf = jnp.zeros(n), jnp.full(n, jnp.inf)
+    w = jnp.asarray(v[:, 2])  # grad f along the smallest singular direction: multipliers ~1e7
+    cert = float(kkt_certificate(w, Jc, Jg, jnp.zeros(0), z, -inf, inf, 1e-8))
+    assert cert <= 1e-5
+
+
 def test_stuck_near_feasibility_is_stalled_not_infeasible():
     """x = 0 and x = 1e-6 cannot both hold, but the least violation, 5e-7, is below tol_infeasible:
     a verdict of infeasibility there would mislead (it is what ill-conditioning near a feasible point
