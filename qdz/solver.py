@@ -783,12 +783,13 @@ def _ls_multipliers(grad_f, Jc, Jgi, gi, z, lower, upper, act_tol, gram_eq=None,
     partnered = jnp.any(opposite & act[:, None] & act[None, :] & ~jnp.eye(mi, dtype=bool), axis=1)
     # |fl(rows^T lam) - rows^T lam| <= gamma |rows|^T |lam| (the standard bound for a sum of m terms).
     gamma = (me + mi) * jnp.finfo(z.dtype).eps
+    g_kept = grad_f * keep
     best = None
     for rel in LS_RIDGES:
         F = factor(AtA + rel * top * jnp.eye(n, dtype=AtA.dtype))
-        lam = -(A @ solve_factored(F, grad_f * keep))
+        lam = -(A @ solve_factored(F, g_kept))
         for _ in range(LS_REFINE):
-            lam = lam - A @ solve_factored(F, grad_f * keep + A.T @ lam)
+            lam = lam - A @ solve_factored(F, g_kept + A.T @ lam)
         cand = _certify(lam, grad_f, rows, keep, lo_act, hi_act, act, partnered, norms, me, gamma)
         best = cand if best is None else jax.tree.map(lambda a, b: jnp.where(cand[0] < best[0], a, b), cand, best)
     return best

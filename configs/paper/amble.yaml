@@ -19,7 +19,7 @@ bezier_degree: 5
 # with ~0.5 N s a toe and its impact rows stop near 6e-6 (BENCHMARKS.md, sessions 16-17 and 25).
 # qdz validate then holds the rows the solver imposes to this tolerance too (qdz.validation,
 # SOLVER_BOUND); the physical checks (eq. (1), eq. (2)'s momentum, 1e-4) are unchanged.  Its
-# endgame at this tolerance is slow (stationarity, every inner solve at its cap): 616-1,473
-# iterations where it converges; where it stalls it stops at the 40 outer iterations, after
-# 1,265-1,469 (BENCHMARKS.md, session 27), so the cap of 2000 is not what binds there.
+# endgame at this tolerance is slow (stationarity, every inner solve at its cap): 533-574
+# iterations from five perturbed starts since the certificate's refinement (BENCHMARKS.md, session
+# 27); the cap of 2000 leaves room for the rounding of another machine.
 solver: {tol_violation: 1.0e-5, max_iter: 2000}
