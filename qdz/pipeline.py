@@ -361,17 +361,20 @@ def _compile_through_cache(file: Path | None, make, leaves, what: str):
     only compiled when there is no cache ('compiled').  A damaged entry is rebuilt."""
     import jax
 
+    from .runtime import compiler_options
+
+    xla_options = compiler_options(jax.default_backend())  # XLA passes chosen for the platform
     if file is not None and file.is_file():
         from jax import export
 
         try:
             exp = export.deserialize(bytearray(file.read_bytes()))
-            return jax.jit(exp.call).lower(*leaves).compile(), "read back"
+            return jax.jit(exp.call).lower(*leaves).compile(xla_options), "read back"
         except Exception:  # noqa: BLE001  (a stale or damaged entry: rebuilt below)
             file.unlink(missing_ok=True)
     jitted = make()
     if file is None:
-        return jitted.lower(*leaves).compile(), "compiled"
+        return jitted.lower(*leaves).compile(xla_options), "compiled"
     from jax import export
 
     exp = export.export(jitted)(*leaves)
@@ -385,8 +388,8 @@ def _compile_through_cache(file: Path | None, make, leaves, what: str):
 
         tmp.unlink(missing_ok=True)
         warnings.warn(f"qdz: {what} is not kept for the next process ({exc})", stacklevel=4)
-        return jitted.lower(*leaves).compile(), "compiled"
-    return jax.jit(exp.call).lower(*leaves).compile(), "stored"
+        return jitted.lower(*leaves).compile(xla_options), "compiled"
+    return jax.jit(exp.call).lower(*leaves).compile(xla_options), "stored"
 
 
 def block_values(nlp: GaitNLP, z, p) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:

@@ -61,6 +61,25 @@ def blas_threads(n: int | str | None = None):
     return threadpool_limits(limits=count, user_api="blas")
 
 
+#: XLA passes qdz turns off when it compiles its programs for the CPU (:func:`compiler_options`).
+#: While-loop-invariant code motion hoists what a loop body does not change out of the loop and
+#: carries it in the loop's state.  On the solver's program (one ``while_loop`` of 40,000 HLO
+#: instructions) it cost 10.9 of 72 s of XLA's compile and made no iteration faster: without it
+#: the compile took 58 s instead of 72, gaits 1-4 solved 0.95-0.99x as long (in-process A/B, 8
+#: rounds) and every iterate was bit for bit the same (BENCHMARKS.md, session 28).  Code motion
+#: moves operations without changing them, so the arithmetic cannot differ.
+CPU_DISABLED_PASSES = ("while-loop-invariant-code-motion",)
+
+
+def compiler_options(platform: str) -> dict[str, str] | None:
+    """XLA compiler options for qdz's compiled programs on ``platform`` ('cpu', 'gpu', ...):
+    on the CPU, :data:`CPU_DISABLED_PASSES` turned off; None (XLA's defaults) elsewhere, and
+    wherever ``$XLA_FLAGS`` already chooses the disabled passes (the user's choice is kept)."""
+    if platform != "cpu" or "xla_disable_hlo_passes" in os.environ.get("XLA_FLAGS", ""):
+        return None
+    return {"xla_disable_hlo_passes": ",".join(CPU_DISABLED_PASSES)}
+
+
 def default_cache_dir() -> Path | None:
     """``$QDZ_CACHE_DIR`` if set (None if empty or 'off'), else ``~/.cache/qdz/jax``."""
     value = os.environ.get(CACHE_ENV)

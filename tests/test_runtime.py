@@ -1,4 +1,5 @@
-"""Process-wide settings of qdz.runtime: the BLAS thread count of the CPU solves."""
+"""Process-wide settings of qdz.runtime: the BLAS thread count of the CPU solves, and the XLA
+compiler options of qdz's programs."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ from threadpoolctl import threadpool_info, threadpool_limits
 
 import qdz
 from qdz.cli import main
-from qdz.runtime import BLAS_THREADS_ENV, blas_thread_count, blas_threads
+from qdz.runtime import BLAS_THREADS_ENV, blas_thread_count, blas_threads, compiler_options
 
 VISION60 = Path(__file__).resolve().parent.parent / "configs" / "robots" / "vision60.yaml"
 
@@ -68,3 +69,37 @@ def test_bad_blas_threads_argument():
     for bad in (0, True, "x"):
         with pytest.raises(qdz.InputError, match="blas_threads"):
             blas_threads(bad)
+
+
+def test_compiler_options_by_platform(monkeypatch):
+    monkeypatch.delenv("XLA_FLAGS", raising=False)
+    assert compiler_options("cpu") == {"xla_disable_hlo_passes": "while-loop-invariant-code-motion"}
+    assert compiler_options("gpu") is None
+    # A user's own choice of disabled passes is left alone.
+    monkeypatch.setenv("XLA_FLAGS", "--xla_disable_hlo_passes=dce")
+    assert compiler_options("cpu") is None
+
+
+def test_cpu_compiler_options_leave_the_arithmetic_unchanged(monkeypatch):
+    """A while loop whose body recomputes a loop-invariant matrix product (what code motion
+    would hoist) and solves with it: compiled with qdz's CPU options and with XLA's defaults,
+    the results are bit for bit equal, since the disabled pass only moves operations."""
+    monkeypatch.delenv("XLA_FLAGS", raising=False)
+    rng = np.random.default_rng(0)
+    A = jnp.asarray(rng.standard_normal((24, 24)))
+    b = jnp.asarray(rng.standard_normal(24))
+
+    def loop(A, b):
+        def body(carry):
+            i, x = carry
+            M = A @ A.T + 24.0 * jnp.eye(24)  # invariant in the loop
+            return i + 1, x + jnp.linalg.solve(M, b - M @ x)
+
+        return jax.lax.while_loop(lambda c: c[0] < 7, body, (0, jnp.zeros_like(b)))[1]
+
+    lowered = jax.jit(loop).lower(A, b)
+    ours, xla = lowered.compile(compiler_options("cpu")), lowered.compile()
+    assert ours.as_text() != xla.as_text()  # the option reached XLA: the programs differ
+    ours, xla = np.asarray(ours(A, b)), np.asarray(xla(A, b))
+    assert np.array_equal(ours, xla)
+    assert np.allclose(ours, np.linalg.solve(np.asarray(A @ A.T) + 24 * np.eye(24), np.asarray(b)))
