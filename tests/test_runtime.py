@@ -102,4 +102,7 @@ def test_cpu_compiler_options_leave_the_arithmetic_unchanged(monkeypatch):
     assert ours.as_text() != xla.as_text()  # the option reached XLA: the programs differ
     ours, xla = np.asarray(ours(A, b)), np.asarray(xla(A, b))
     assert np.array_equal(ours, xla)
-    assert np.allclose(ours, np.linalg.solve(np.asarray(A @ A.T) + 24 * np.eye(24), np.asarray(b)))
+    # And they are the solution: M = A A^T + 24 I is well conditioned (cond ~ 5), and seven
+    # refinement steps from 0 leave only float64 rounding, far below 1e-12 relative.
+    expected = np.linalg.solve(np.asarray(A) @ np.asarray(A).T + 24 * np.eye(24), np.asarray(b))
+    np.testing.assert_allclose(ours, expected, rtol=1e-12, atol=0)
