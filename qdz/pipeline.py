@@ -364,17 +364,21 @@ def _compile_through_cache(file: Path | None, make, leaves, what: str):
     from .runtime import compiler_options
 
     xla_options = compiler_options(jax.default_backend())  # XLA passes chosen for the platform
+
+    def compiled(fn):
+        return fn.lower(*leaves).compile(xla_options)
+
     if file is not None and file.is_file():
         from jax import export
 
         try:
             exp = export.deserialize(bytearray(file.read_bytes()))
-            return jax.jit(exp.call).lower(*leaves).compile(xla_options), "read back"
+            return compiled(jax.jit(exp.call)), "read back"
         except Exception:  # noqa: BLE001  (a stale or damaged entry: rebuilt below)
             file.unlink(missing_ok=True)
     jitted = make()
     if file is None:
-        return jitted.lower(*leaves).compile(xla_options), "compiled"
+        return compiled(jitted), "compiled"
     from jax import export
 
     exp = export.export(jitted)(*leaves)
@@ -388,8 +392,8 @@ def _compile_through_cache(file: Path | None, make, leaves, what: str):
 
         tmp.unlink(missing_ok=True)
         warnings.warn(f"qdz: {what} is not kept for the next process ({exc})", stacklevel=4)
-        return jitted.lower(*leaves).compile(xla_options), "compiled"
-    return jax.jit(exp.call).lower(*leaves).compile(xla_options), "stored"
+        return compiled(jitted), "compiled"
+    return compiled(jax.jit(exp.call)), "stored"
 
 
 def block_values(nlp: GaitNLP, z, p) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
