@@ -231,37 +231,54 @@ def batch_problem(spec, lanes: int, spread: float = 0.1):
     return nlp, jnp.tile(z0, (lanes, 1)), params
 
 
+def _program_bytes(program) -> int:
+    """The device memory one compiled program needs (bytes): its arguments, outputs and
+    temporaries by XLA's memory analysis (aliased buffers counted once), 0 where the backend does
+    not say.  Unlike the runtime's peak, it is the program's own, whatever ran before it."""
+    try:
+        m = program.compiled.memory_analysis()
+        return int(m.argument_size_in_bytes + m.output_size_in_bytes + m.temp_size_in_bytes
+                   - m.alias_size_in_bytes)
+    except Exception:  # noqa: BLE001  (no analysis on this backend)
+        return 0
+
+
 def bench_batch(configs: Path, gait: str, sizes, repeat: int, max_iter: int | None = None):
-    """A vmapped batch of ``gait`` variants, one compiled program per batch size; ``max_iter``
-    caps the iterations (the per-iteration cost of a batch without solving it to the end)."""
+    """A vmapped batch of ``gait`` variants, one compiled program per batch size, smallest first
+    (each time is compared with the smallest batch's, and the runtime's peak memory, which never
+    goes down in a process, is then the peak of the largest program so far); ``max_iter`` caps
+    the iterations (the per-iteration cost of a batch without solving it to the end)."""
     from .pipeline import batch_program
 
     spec = _spec(configs, gait)
     options = spec.options()
     if max_iter is not None:
         options = options.replace(max_iter=max_iter)
+    sizes = sorted(set(int(b) for b in sizes))
     rows, out = [], {}
     base = None
     for B in sizes:
         nlp, z0, params = batch_problem(spec, B)
         program, compile_s = batch_program(nlp, z0, params, options, lanes="vmap")
-        stats = _memory()
         times, res = _timed(lambda: program(z0, params, options), repeat)
-        peak = _memory(stats)
+        peak = _peak_bytes()
+        need = _program_bytes(program)
         t = _median(times)
         base = base or t
         status = np.asarray(res.status)
         ok = int(np.sum(status == 0))
         out[B] = dict(seconds=t, per_lane=t / B, compile_s=compile_s, converged=ok,
-                      max_iterations=int(np.max(np.asarray(res.iterations))), peak_bytes=peak)
+                      max_iterations=int(np.max(np.asarray(res.iterations))), peak_bytes=peak,
+                      program_bytes=need)
         slowest = int(np.max(np.asarray(res.iterations)))
         rows.append([B, f"{t:.2f}", f"{1e3 * t / B:.1f}", f"{t / base:.2f}", f"{ok}/{B}",
                      slowest, f"{1e6 * t / B / max(slowest, 1):.0f}", f"{compile_s:.0f}",
-                     f"{peak / B / 2**20:.1f}" if peak else "-"])
+                     f"{need / B / 2**20:.1f}" if need else "-",
+                     f"{peak / 2**30:.2f}" if peak else "-"])
         print(f"  batch {B}: {t:.2f} s ({1e3 * t / B:.1f} ms/lane), {ok}/{B} converged", file=sys.stderr, flush=True)
-    return out, _table(["lanes", "batch solve (s)", "ms per lane", "time / time of 1 lane", "converged",
+    return out, _table(["lanes", "batch solve (s)", "ms per lane", f"time / time of {sizes[0]} lane(s)", "converged",
                         "iterations (slowest lane)", "us per lane-iteration", "compile (s)",
-                        "peak device MiB per lane"], rows)
+                        "program MiB per lane", "process peak GiB"], rows)
 
 
 def bench_step(configs: Path, gait: str, sizes, repeat: int):
@@ -340,16 +357,15 @@ def bench_step(configs: Path, gait: str, sizes, repeat: int):
     return out, _table(["lanes", "part of an iteration", "batch (ms)", "us per lane", "first call (s)"], rows)
 
 
-def _memory(before=None):
-    """Peak device memory in use (bytes), where the backend reports it (GPUs do; CPUs do not)."""
+def _peak_bytes() -> int:
+    """The runtime's peak device memory in use so far in this process (bytes), where the backend
+    reports it (GPUs do; CPUs do not: 0)."""
     import jax
 
     try:
         stats = jax.devices()[0].memory_stats() or {}
     except Exception:  # noqa: BLE001  (backends without memory statistics)
         stats = {}
-    if before is None:
-        return stats
     return int(stats.get("peak_bytes_in_use", 0))
 
 
