@@ -145,6 +145,13 @@ class Options:
       feasibility_first: start with the feasibility phase (static).
       max_outer: cap on outer iterations (static).
       max_tries: cap on damping increases within one iteration (static).
+      retry: where an iteration's retries (a rejected step tried again with more damping) run
+        (static): 'in-step' (a loop inside :func:`step`), 'next-step' (one damping per call of
+        :func:`step`: a rejected attempt's next damping is tried by the next call, which
+        linearizes again at the same z; the iterates, iteration and factorization counts are
+        those of 'in-step', bit for bit on the CPU) or 'auto' (the default: 'next-step' for a
+        vmapped batch of several lanes off the CPU, where a retry loop runs until the batch's
+        last lane is done with it, else 'in-step'; see :func:`batched_options`).
       backtrack: halvings of a rejected step tried before the damping grows (static; 0: none).
       geodesic_alpha: the largest 2 ||a|| / ||v|| (in the damping's norm) at which a geodesic
         acceleration a is used (Transtrum & Sethna's 0.75; see the module docstring).
@@ -172,6 +179,7 @@ class Options:
     max_feasibility: int = struct.field(pytree_node=False, default=100)
     max_outer: int = struct.field(pytree_node=False, default=40)
     max_tries: int = struct.field(pytree_node=False, default=8)
+    retry: str = struct.field(pytree_node=False, default="auto")
     backtrack: int = struct.field(pytree_node=False, default=0)
     geodesic_alpha: float = 0.75
     curvature: str = struct.field(pytree_node=False, default="gauss-newton")
@@ -203,6 +211,9 @@ class State:
       outer: () int, outer iterations done.
       iterations: () int, LM iterations done in total.
       factorizations: () int, LM systems factorized in total (one per damping tried).
+      tries: () int, dampings tried so far in the current iteration (``retry='next-step'``:
+        an iteration that has not yet accepted a step spans several calls of :func:`step`; 0
+        between iterations, and always with ``retry='in-step'``).
       status: () int, a :class:`Status` code (RUNNING until done).
       phase: () int, 0 while finding a feasible point (objective left out), 1 after.
     """
@@ -227,6 +238,7 @@ class State:
     factorizations: jax.Array
     status: jax.Array
     phase: jax.Array
+    tries: jax.Array
 
 
 @struct.dataclass
@@ -833,14 +845,40 @@ def init(problem: _Problem, z0, options: Options) -> State:
                  ineq_values=jnp.full((mi,), jnp.nan, z0.dtype), stationarity=jnp.asarray(jnp.inf, z0.dtype),
                  accepted=jnp.asarray(False), inner=zero, outer=zero, iterations=zero, factorizations=zero,
                  status=jnp.asarray(Status.RUNNING, jnp.int32),
-                 phase=jnp.asarray(0 if options.feasibility_first else 1, jnp.int32))
+                 phase=jnp.asarray(0 if options.feasibility_first else 1, jnp.int32), tries=zero)
+
+
+RETRIES = ("auto", "in-step", "next-step")
+#: The values each string option of :class:`Options` may take.
+CHOICES = {"curvature": ("gauss-newton", "exact"), "geodesic_derivative": ("difference", "forward-mode"),
+           "retry": RETRIES}
+
+
+def batched_options(options: Options, lanes: int, platform: str | None = None) -> Options:
+    """``options`` for a vmapped batch of ``lanes`` lanes on ``platform`` (default JAX's default
+    backend), with ``retry='auto'`` resolved: 'next-step' for several lanes off the CPU, else
+    'in-step'.  Under vmap a retry loop runs its body until the last lane is done retrying; on
+    the GPU sweep some lane of hundreds nearly always needs 5-7 dampings, so every step paid for
+    that many sequential attempts (BENCHMARKS.md, session 30).  With 'next-step' every call of
+    :func:`step` makes one attempt on every lane.  On the CPU the lanes run one after another
+    (:func:`_lanewise_on_cpu`), where the loop costs nothing extra and linearizing again would."""
+    if options.retry != "auto":
+        return options
+    platform = platform or jax.default_backend()
+    return options.replace(retry="next-step" if lanes > 1 and platform != "cpu" else "in-step")
 
 
 def step(problem: _Problem, state: State, options: Options) -> State:
-    """One iteration: an LM step on the merit, or, when the inner solve is done, an outer update."""
+    """One iteration: an LM step on the merit, or, when the inner solve is done, an outer update.
+    With ``options.retry == 'next-step'`` one damping of an iteration (see :class:`Options`):
+    a rejected attempt that the iteration would retry returns the state with the next damping,
+    the iteration not yet counted."""
     if options.geodesic_derivative not in ("difference", "forward-mode"):
         raise ValueError("geodesic_derivative must be 'difference' or 'forward-mode', "
                          f"got {options.geodesic_derivative!r}")
+    if options.retry not in RETRIES:
+        raise ValueError(f"retry must be one of {', '.join(RETRIES)}, got {options.retry!r}")
+    next_step = options.retry == "next-step"
     s = state
     mask = problem.gmask(s.z)
     wf = (s.phase == 1).astype(s.z.dtype)
@@ -927,6 +965,8 @@ def step(problem: _Problem, state: State, options: Options) -> State:
     ends_inner = jnp.where(s.phase == 0, feasible | (s.inner >= options.max_feasibility),
                            lin["stationarity"] <= s.omega) | (s.inner >= options.max_inner) \
         | (s.delta >= options.delta_max)
+    if next_step:  # decided at the iteration's first call, with its damping (s.delta is a retry's)
+        ends_inner = ends_inner & (s.tries == 0)
 
     def again(carry):
         tries, delta, _, _, _, accept, *_ = carry
@@ -935,8 +975,12 @@ def step(problem: _Problem, state: State, options: Options) -> State:
     zero = jnp.zeros_like(s.z)
     init_carry = (jnp.zeros((), jnp.int32), s.delta, s.delta_factor, zero, jnp.zeros_like(s.delta),
                   jnp.asarray(False), jnp.asarray(False), jnp.asarray(True), lin["f"], lin["viol"], lin["c"], gi)
-    # Under vmap the retries run only on the lanes still retrying (qdz.lanes), not the whole batch.
-    tries, delta, factor, dz, rho, accept, factor_ok, full, f_t, viol_t, c_t, gi_t = lane_while(again, retry, init_carry)
+    if next_step:  # one attempt (none when the iteration makes an outer update)
+        out = lane_while(lambda c: (c[0] == 0) & ~ends_inner, retry, init_carry)
+        more = ~out[5] & (s.tries + out[0] < options.max_tries) & (out[1] < options.delta_max) & ~ends_inner
+    else:  # under vmap the retries run only on the lanes still retrying (qdz.lanes), not the whole batch
+        out = lane_while(again, retry, init_carry)
+    tries, delta, factor, dz, rho, accept, factor_ok, full, f_t, viol_t, c_t, gi_t = out
     tiny = jnp.max(jnp.abs(dz), initial=0.0) <= 1e-15 * (1.0 + jnp.max(jnp.abs(s.z), initial=0.0))
     # Nielsen's rule after a full step; a shortened step keeps the damping.
     delta_acc = jnp.where(full, delta * jnp.maximum(options.delta_shrink, 1.0 - (2.0 * rho - 1.0) ** 3), delta)
@@ -993,7 +1037,11 @@ def step(problem: _Problem, state: State, options: Options) -> State:
     capped = (new.iterations >= options.max_iter) | (new.outer >= options.max_outer)
     status = jnp.where(~lin["finite"], Status.NONFINITE,
                        jnp.where((new.status == Status.RUNNING) & capped, Status.MAX_ITERATIONS, new.status))
-    new = new.replace(status=jnp.asarray(status, jnp.int32))
+    new = new.replace(status=jnp.asarray(status, jnp.int32), tries=jnp.zeros((), jnp.int32))
+    if next_step:  # a rejected attempt the iteration retries: only the damping (and the count) moves on
+        pending = s.replace(delta=delta, delta_factor=factor, tries=s.tries + tries,
+                            factorizations=s.factorizations + tries)
+        new = jax.tree.map(lambda a, b: jnp.where(more, a, b), pending, new)
     # A lane that is done stays frozen.
     return jax.tree.map(lambda old, nw: jnp.where(s.status == Status.RUNNING, nw, old), s, new)
 
@@ -1122,6 +1170,7 @@ def solve_pool(build: Callable, z0s, params, options: Options, lanes: int, paren
     """
     n_problems = z0s.shape[0]
     lanes = max(1, min(int(lanes), n_problems))
+    options = batched_options(options, lanes)
     if parents is None:
         parents = jnp.full((n_problems, 1), -1, jnp.int32)
     parents = jnp.asarray(parents, jnp.int32)

@@ -61,7 +61,7 @@ from flax import struct
 
 from .config import check_keys, expect, load_yaml
 from .errors import InputError
-from .solver import Options
+from .solver import CHOICES, Options
 
 FORMULATIONS = ("decomposed", "full")
 #: Steps in one cycle of the gait: the NLP's step and its relabeled mirror (frequency = 1 / (2 T)).
@@ -311,6 +311,9 @@ def _solver_options(path, section) -> tuple[tuple[str, Any], ...]:
         default = getattr(Options(), key)
         if isinstance(default, bool):  # before int: a bool is an int
             expect(path, f"solver.{key}", value, bool, "true or false")
+        elif isinstance(default, str):
+            if value not in CHOICES[key]:
+                raise InputError(path, f"solver.{key}", value, f"must be one of {', '.join(CHOICES[key])}")
         elif isinstance(default, int):
             value = _integer(path, f"solver.{key}", value)
             if value < 1:

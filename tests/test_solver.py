@@ -104,6 +104,38 @@ def test_vmapped_batch_equals_lanes_alone():
     np.testing.assert_allclose(batch.z[2], [-1.0, 0.0], atol=Z_TOL, err_msg="the bound y >= 0 is active")
 
 
+#: Problems whose solves retry dampings (more factorizations than iterations), with an LM rule.
+RETRYING = [("active bound", "nielsen"), ("hs071", "backtracking"), ("rosenbrock on a disc", "backtracking")]
+
+
+@pytest.mark.parametrize("name, rule", RETRYING)
+def test_retries_in_the_next_step_equal_the_retry_loop(name, rule):
+    """retry='next-step' (one damping per call of step, the rest in the next calls) is the same
+    algorithm as the retry loop: the same iterates, iterations and factorizations, bit for bit
+    (the linearization at the same z is the same arithmetic), unbatched and in a vmapped batch
+    (each against the loop in the same mode: batched kernels may round differently)."""
+    for mode in ("jit", "vmap"):
+        loop = _solve(name, mode, LM_RULES[rule].replace(retry="in-step"))
+        steps = _solve(name, mode, LM_RULES[rule].replace(retry="next-step"))
+        # An outer update factorizes nothing, so more factorizations than iterations means that
+        # some iteration tried several dampings: the comparison covers the retries.
+        assert int(loop.factorizations) > int(loop.iterations), f"{name}: no retries to compare"
+        np.testing.assert_array_equal(steps.z, loop.z, err_msg=f"{name} ({mode})")
+        for field in ("iterations", "factorizations", "outer_iterations", "status"):
+            assert int(getattr(steps, field)) == int(getattr(loop, field)), f"{name} ({mode}): {field}"
+
+
+def test_auto_retry_is_next_step_only_for_batches_off_the_cpu():
+    from qdz.solver import batched_options
+
+    assert batched_options(OPTS, 512, "gpu").retry == "next-step"
+    assert batched_options(OPTS, 1, "gpu").retry == "in-step"
+    assert batched_options(OPTS, 512, "cpu").retry == "in-step"
+    assert batched_options(OPTS.replace(retry="in-step"), 512, "gpu").retry == "in-step"
+    with pytest.raises(ValueError, match="retry must be one of"):
+        solve(lambda z, p: z @ z, jnp.ones(2), options=OPTS.replace(retry="later"))
+
+
 def _pool_kwargs(target):  # the pool tests' problem: the unit circle, y >= 0, nearest to target
     return dict(eq=lambda z, p: jnp.array([z[0] ** 2 + z[1] ** 2 - 1.0]), lower=jnp.array([-jnp.inf, 0.0]),
                 params=target)

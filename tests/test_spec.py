@@ -50,6 +50,7 @@ def test_defaults_and_ranges(tmp_path):
     assert spec.options().tol_stationarity == 1e-4  # the gait default under the file's overrides
     assert not spec.options().geodesic
     assert load_spec(_spec(tmp_path, "solver: {geodesic: true}\n")).options().geodesic
+    assert load_spec(_spec(tmp_path, "solver: {retry: next-step}\n")).options().retry == "next-step"
     assert spec.standing_height is None and load_spec(_spec(tmp_path, "standing_height: 0.6\n")).standing_height == 0.6
     p = spec.params()
     assert float(p.period_max) == 0.5 and float(p.speed) == 0.2
@@ -77,6 +78,8 @@ def test_defaults_and_ranges(tmp_path):
     ("solver: {max_iters: 5}\n", BASE, "solver.max_iters", "unknown key"),
     ("solver: {max_iter: 0}\n", BASE, "solver.max_iter", "at least 1"),
     ("solver: {geodesic: 1}\n", BASE, "solver.geodesic", "true or false"),
+    ("solver: {retry: later}\n", BASE, "solver.retry", "must be one of auto, in-step, next-step"),
+    ("solver: {curvature: 1.0}\n", BASE, "solver.curvature", "must be one of gauss-newton, exact"),
     ("speed: .nan\n", BASE, "speed", "finite"),
     ("stance_width: -0.1\n", BASE, "stance_width", "negative"),
     ("stance_width: .inf\n", BASE, "stance_width", "finite"),
