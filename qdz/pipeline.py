@@ -301,9 +301,8 @@ def _program(nlp: GaitNLP, z0, p, options: Options, batched: bool, mesh=None, la
     import jax
     from jax.sharding import PartitionSpec as P
 
-    from .solver import batched_options, solve_pool, solve_problem
+    from .solver import solve_pool, solve_problem
 
-    platform = mesh.devices.flat[0].platform if mesh is not None else jax.default_backend()
     mode = lane_mode(lanes, mesh.devices.flat[0].platform if mesh is not None else None) if batched else None
     n_dev = 1 if mesh is None else mesh.devices.size
     pool_lanes = pool_lane_count(pool_lanes, z0.shape[0], n_dev) if mode == "pool" else None
@@ -331,9 +330,7 @@ def _program(nlp: GaitNLP, z0, p, options: Options, batched: bool, mesh=None, la
             def fn(z0, p, options, parents):
                 return solve_pool(build, z0, p, options, pool_lanes // n_dev, parents)
         elif mode == "vmap":
-            def fn(z0, p, options):
-                options = batched_options(options, z0.shape[0], platform)
-                return jax.vmap(one, in_axes=(0, 0, None))(z0, p, options)
+            fn = jax.vmap(one, in_axes=(0, 0, None))
         else:
             def fn(z0, p, options):
                 return jax.lax.map(lambda zp: one(zp[0], zp[1], options), (z0, p))

@@ -146,12 +146,15 @@ class Options:
       max_outer: cap on outer iterations (static).
       max_tries: cap on damping increases within one iteration (static).
       retry: where an iteration's retries (a rejected step tried again with more damping) run
-        (static): 'in-step' (a loop inside :func:`step`), 'next-step' (one damping per call of
-        :func:`step`: a rejected attempt's next damping is tried by the next call, which
-        linearizes again at the same z; the iterates, iteration and factorization counts are
-        those of 'in-step', bit for bit on the CPU) or 'auto' (the default: 'next-step' for a
-        vmapped batch of several lanes off the CPU, where a retry loop runs until the batch's
-        last lane is done with it, else 'in-step'; see :func:`batched_options`).
+        (static): 'in-step' (the default: a loop inside :func:`step`) or 'next-step' (one
+        damping per call of :func:`step`: a rejected attempt's next damping is tried by the next
+        call, which linearizes again at the same z).  The iterates and the iteration and
+        factorization counts are the same, bit for bit on the CPU; only the cost differs.  A
+        single solve pays a linearization more per retry with 'next-step' (gait 4 on the CPU:
+        +25 %).  Under vmap a retry loop runs until the batch's last lane is done retrying, and
+        in a GPU sweep of hundreds of lanes some lane needs 5-7 dampings at nearly every
+        iteration, so 'next-step', one attempt per lane per call, is expected to be 2-4x faster
+        there (BENCHMARKS.md, session 30: predicted, not yet measured on a GPU).
       backtrack: halvings of a rejected step tried before the damping grows (static; 0: none).
       geodesic_alpha: the largest 2 ||a|| / ||v|| (in the damping's norm) at which a geodesic
         acceleration a is used (Transtrum & Sethna's 0.75; see the module docstring).
@@ -179,7 +182,7 @@ class Options:
     max_feasibility: int = struct.field(pytree_node=False, default=100)
     max_outer: int = struct.field(pytree_node=False, default=40)
     max_tries: int = struct.field(pytree_node=False, default=8)
-    retry: str = struct.field(pytree_node=False, default="auto")
+    retry: str = struct.field(pytree_node=False, default="in-step")
     backtrack: int = struct.field(pytree_node=False, default=0)
     geodesic_alpha: float = 0.75
     curvature: str = struct.field(pytree_node=False, default="gauss-newton")
@@ -848,24 +851,10 @@ def init(problem: _Problem, z0, options: Options) -> State:
                  phase=jnp.asarray(0 if options.feasibility_first else 1, jnp.int32), tries=zero)
 
 
-RETRIES = ("auto", "in-step", "next-step")
+RETRIES = ("in-step", "next-step")
 #: The values each string option of :class:`Options` may take.
 CHOICES = {"curvature": ("gauss-newton", "exact"), "geodesic_derivative": ("difference", "forward-mode"),
            "retry": RETRIES}
-
-
-def batched_options(options: Options, lanes: int, platform: str | None = None) -> Options:
-    """``options`` for a vmapped batch of ``lanes`` lanes on ``platform`` (default JAX's default
-    backend), with ``retry='auto'`` resolved: 'next-step' for several lanes off the CPU, else
-    'in-step'.  Under vmap a retry loop runs its body until the last lane is done retrying; on
-    the GPU sweep some lane of hundreds nearly always needs 5-7 dampings, so every step paid for
-    that many sequential attempts (BENCHMARKS.md, session 30).  With 'next-step' every call of
-    :func:`step` makes one attempt on every lane.  On the CPU the lanes run one after another
-    (:func:`_lanewise_on_cpu`), where the loop costs nothing extra and linearizing again would."""
-    if options.retry != "auto":
-        return options
-    platform = platform or jax.default_backend()
-    return options.replace(retry="next-step" if lanes > 1 and platform != "cpu" else "in-step")
 
 
 def step(problem: _Problem, state: State, options: Options) -> State:
@@ -1170,7 +1159,6 @@ def solve_pool(build: Callable, z0s, params, options: Options, lanes: int, paren
     """
     n_problems = z0s.shape[0]
     lanes = max(1, min(int(lanes), n_problems))
-    options = batched_options(options, lanes)
     if parents is None:
         parents = jnp.full((n_problems, 1), -1, jnp.int32)
     parents = jnp.asarray(parents, jnp.int32)

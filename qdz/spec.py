@@ -286,7 +286,7 @@ def load_spec(path: str | os.PathLike) -> GaitSpec:
     height = (None, None)  # base_height: absent = no bound; a number, or {min, max} with either end open
     if data.get("base_height") is not None:
         height = _range(path, "base_height", data["base_height"], open_ends=True, positive=True)
-    solver = _solver_options(path, data.get("solver", {}))
+    solver = solver_options(path, data.get("solver", {}))
     standing = data.get("standing_height")
     if standing is not None:
         standing = _number(path, "standing_height", standing, positive=True)
@@ -302,7 +302,9 @@ def load_spec(path: str | os.PathLike) -> GaitSpec:
     return spec
 
 
-def _solver_options(path, section) -> tuple[tuple[str, Any], ...]:
+def solver_options(path, section) -> tuple[tuple[str, Any], ...]:
+    """A ``solver:`` section (``path``: the file it is in) checked against :class:`Options`'
+    fields and types, as sorted (key, value) pairs; else :class:`InputError` naming the key."""
     if not isinstance(section, dict):
         raise InputError(path, "solver", section, "must be a mapping of qdz.solver.Options fields")
     check_keys(path, section, "solver", set(), set(_SOLVER_FIELDS))

@@ -11,6 +11,7 @@ A sweep config (``configs/sweeps/*.yaml``) is a base gait spec and grid axes::
     batch_size: 4                      # lanes per batch (one compiled call); default 64 (the CLI may override)
     warm_start: none                   # 'none' (default), 'neighbour' or 'continuation' (see below)
     seed_stride: 8                     # with 'continuation': grid steps between seed points (default 8)
+    solver: {retry: next-step}         # optional: qdz.solver.Options over the base spec's own
 
 Axes (:data:`AXES`): ``frequency`` (gait-cycle frequency, Hz: the step duration T = 1 / (2 f) is
 fixed), ``clearance`` (swing-toe height at mid-step, m, fixed), ``speed`` (m/s), ``torque_limit``
@@ -86,7 +87,7 @@ import numpy as np
 
 from .config import check_keys, expect, load_yaml
 from .errors import InputError
-from .spec import STEPS_PER_CYCLE, GaitSpec, load_spec
+from .spec import STEPS_PER_CYCLE, GaitSpec, load_spec, solver_options
 
 MANIFEST = "manifest.json"
 GAITS = "gaits"
@@ -95,6 +96,9 @@ FORMAT = "qdz-gait-library"
 FORMAT_VERSION = 1
 PENDING = "PENDING"
 WARM_STARTS = ("none", "neighbour", "continuation")
+#: Solver options that change what a solve costs, not its result (:class:`qdz.solver.Options`):
+#: left out of a library's identity, so a library may be resumed with another value.
+SAME_RESULTS = ("retry",)
 #: Grid steps between continuation seeds (``seed_stride``) unless the config says otherwise.
 DEFAULT_SEED_STRIDE = 8
 DEFAULT_BATCH = 64
@@ -201,7 +205,7 @@ class SweepConfig:
         ident = {"base": spec, "robot": {"name": robot.name, "asset_sha256": robot.asset_hash},
                  "grid": {a: list(v) for a, v in self.axes}, "warm_start": self.warm_start,
                  "solver": {f.name: getattr(self.base.options(), f.name)
-                            for f in dataclasses.fields(self.base.options())}}
+                            for f in dataclasses.fields(self.base.options()) if f.name not in SAME_RESULTS}}
         if self.warm_start != "none":
             ident["batch_size"] = self.batch_size
         if self.warm_start == "continuation":
@@ -245,7 +249,7 @@ def load_sweep(path: str | os.PathLike) -> SweepConfig:
     path = Path(path)
     data = load_yaml(path)
     check_keys(path, data, "", {"base", "grid"},
-               {"name", "description", "batch_size", "warm_start", "seed_stride"})
+               {"name", "description", "batch_size", "warm_start", "seed_stride", "solver"})
     name = expect(path, "name", data.get("name", path.stem), str, "a string")
     description = expect(path, "description", data.get("description", ""), str, "a string")
     base_value = expect(path, "base", data["base"], str, "a path to a gait spec")
@@ -253,6 +257,9 @@ def load_sweep(path: str | os.PathLike) -> SweepConfig:
     if not base_file.is_file():
         raise InputError(path, "base", base_value, f"gait spec not found ({base_file})")
     base = load_spec(base_file)
+    if "solver" in data:  # over the base spec's own solver section (checked as a spec's is)
+        merged = {**dict(base.solver), **dict(solver_options(path, data["solver"]))}
+        base = base.replace(solver=tuple(sorted(merged.items())))
     batch = expect(path, "batch_size", data.get("batch_size", DEFAULT_BATCH), int, "an integer")
     if batch < 1:
         raise InputError(path, "batch_size", batch, "must be at least 1")

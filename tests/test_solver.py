@@ -125,14 +125,8 @@ def test_retries_in_the_next_step_equal_the_retry_loop(name, rule):
             assert int(getattr(steps, field)) == int(getattr(loop, field)), f"{name} ({mode}): {field}"
 
 
-def test_auto_retry_is_next_step_only_for_batches_off_the_cpu():
-    from qdz.solver import batched_options
-
-    assert batched_options(OPTS, 512, "gpu").retry == "next-step"
-    assert batched_options(OPTS, 1, "gpu").retry == "in-step"
-    assert batched_options(OPTS, 512, "cpu").retry == "in-step"
-    assert batched_options(OPTS.replace(retry="in-step"), 512, "gpu").retry == "in-step"
-    with pytest.raises(ValueError, match="retry must be one of"):
+def test_retry_is_checked():
+    with pytest.raises(ValueError, match="retry must be one of in-step, next-step"):
         solve(lambda z, p: z @ z, jnp.ones(2), options=OPTS.replace(retry="later"))
 
 

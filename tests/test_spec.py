@@ -78,7 +78,7 @@ def test_defaults_and_ranges(tmp_path):
     ("solver: {max_iters: 5}\n", BASE, "solver.max_iters", "unknown key"),
     ("solver: {max_iter: 0}\n", BASE, "solver.max_iter", "at least 1"),
     ("solver: {geodesic: 1}\n", BASE, "solver.geodesic", "true or false"),
-    ("solver: {retry: later}\n", BASE, "solver.retry", "must be one of auto, in-step, next-step"),
+    ("solver: {retry: later}\n", BASE, "solver.retry", "must be one of in-step, next-step"),
     ("solver: {curvature: 1.0}\n", BASE, "solver.curvature", "must be one of gauss-newton, exact"),
     ("speed: .nan\n", BASE, "speed", "finite"),
     ("stance_width: -0.1\n", BASE, "stance_width", "negative"),

@@ -66,6 +66,9 @@ def test_other_config_errors(tmp_path):
     assert exc.value.key == "seed_stride"
     with pytest.raises(qdz.InputError, match="at least 1"):
         load_sweep(_config(tmp_path, "  clearance: [0.1]", "warm_start: continuation\nseed_stride: 0\n"))
+    with pytest.raises(qdz.InputError, match="must be one of in-step, next-step") as exc:
+        load_sweep(_config(tmp_path, "  clearance: [0.1]", "solver: {retry: sometimes}\n"))
+    assert exc.value.key == "solver.retry"
     f = tmp_path / "nobase.yaml"
     f.write_text("base: missing.yaml\ngrid: {clearance: [0.1]}\n")
     with pytest.raises(qdz.InputError, match="gait spec not found") as exc:
@@ -161,6 +164,12 @@ def test_cli_refuses_a_bad_pool_lane_count(tmp_path, capsys):
     assert not lib.exists()
 
 
+@pytest.mark.parametrize("config", sorted((ROOT / "configs" / "sweeps").glob("*.yaml")), ids=lambda f: f.stem)
+def test_shipped_sweep_configs_load(config):
+    cfg = load_sweep(config)
+    assert cfg.size == int(np.prod(cfg.shape)) >= 1
+
+
 def test_grid_points_and_specs(tmp_path):
     cfg = load_sweep(SMOKE)
     pts = cfg.points()
@@ -171,6 +180,14 @@ def test_grid_points_and_specs(tmp_path):
     assert spec.speed == cfg.base.speed and spec.nodes == cfg.base.nodes
     lin = load_sweep(_config(tmp_path, "  clearance: {start: 0.08, stop: 0.16, num: 5}"))
     np.testing.assert_allclose(lin.axes[0][1], [0.08, 0.10, 0.12, 0.14, 0.16], rtol=0, atol=1e-15)
+    # A solver section goes over the base spec's options (gait 4's come from the gait defaults)
+    # and into the library's identity, except what changes only the cost (retry).
+    retry = load_sweep(_config(tmp_path, "  clearance: [0.1]", "solver: {retry: next-step, max_iter: 500}\n",
+                               name="retry.yaml"))
+    opts = retry.spec_at(retry.points()[0]["params"]).options()
+    assert (opts.retry, opts.max_iter, opts.backtrack) == ("next-step", 500, cfg.base.options().backtrack)
+    ident = retry.identity()["solver"]
+    assert ident["max_iter"] == 500 and "retry" not in ident
     wide = load_sweep(_config(tmp_path, "  stance_width: [0.0, 0.14]", name="wide.yaml"))
     assert [float(wide.spec_at(p["params"]).params().stance_width) for p in wide.points()] == [0.0, 0.14]
 

@@ -1,0 +1,14 @@
+# The 32 x 32 map of frequency_clearance.yaml with each LM retry in the next solver step
+# (qdz.solver.Options.retry): the same algorithm and results (the library's identity leaves
+# retry out), one damping per lane per step instead of a retry loop that runs until a batch's last
+# lane is done with it.  For the GPU A/B against frequency_clearance.yaml (BENCHMARKS.md,
+# session 30: expected 2-4x faster on a pool of hundreds of lanes, not yet measured), e.g.
+#   qdz sweep configs/sweeps/frequency_clearance_next_step.yaml --out lib/fc-next --lanes pool --pool-lanes 512
+description: "32 x 32 frequency x clearance, stepping in place, LM retries in the next step"
+base: ../paper/gait4.yaml
+grid:
+  frequency: {start: 2.0, stop: 3.0, num: 32}
+  clearance: {start: 0.08, stop: 0.16, num: 32}
+batch_size: 1024
+warm_start: none
+solver: {retry: next-step}
