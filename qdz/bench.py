@@ -9,8 +9,9 @@ Sections, each a function that returns rows and a Markdown table:
   without the compilation cache, filling an empty one, and with it warm.
 * :func:`bench_nodes`: cost against the number of collocation nodes.
 * :func:`bench_batch`: a vmapped batch of gait problems (one compiled program), 1 to 1,024 lanes:
-  time per batch and per lane, on whatever device JAX runs on (the GPU too), with the peak
-  device memory where the backend reports it.
+  time per batch and per lane, on whatever device JAX runs on (the GPU too), smallest first, with
+  each program's own device memory (XLA's memory analysis) and the process's peak where the
+  backend reports it.
 
 Times are medians over ``repeat`` runs in this process (these machines are shared and noisy; a
 median of a few is robust to one slow run).  The machine, the device, the command and the commit
