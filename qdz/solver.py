@@ -29,7 +29,8 @@ Algorithm (Powell–Hestenes–Rockafellar augmented Lagrangian around Levenberg
   be indefinite: a failed factorization counts as a rejected step.  Within one iteration the step is retried with a larger delta (up to
   ``max_tries`` times) until it is accepted, so that each linearization is used until it yields
   a step (``retry='next-step'``: the same retries, one per call of :func:`step`, for vmapped lanes
-  that would otherwise wait for the batch's slowest retry loop).  A step is accepted when the ratio rho of actual to predicted decrease exceeds 1e-4.
+  that would otherwise wait for the batch's slowest retry loop).  A step is accepted when the
+  ratio rho of actual to predicted decrease exceeds 1e-4.
   With ``backtrack`` = k > 0, a rejected step's halvings dz/2, ..., dz/2^k are tried in turn (a
   merit evaluation each, no new factorization) and the first acceptable one is taken.  After a
   full step delta shrinks by max(``delta_shrink``, 1 - (2 rho - 1)^3) (Nielsen's rule; his cap is

@@ -48,9 +48,10 @@ same batch or an earlier one (then read from the library).  What it buys: at the
 32 x 32 grid a point started from a solved neighbour needs 30 to 90 iterations against 65 to 350
 from the guess (BENCHMARKS.md, session 11): half the work, which is what the CPU pays for.  A
 GPU pays for the pool's critical path instead (one H200, session 30: 307.6 s against 90.2 s from
-the guess, a few warm starts of 580-990 iterations chaining ~1,480 pool iterations).  The start of each point, and so its result, depends
-on the seeds and on which parents share its batch, but not on the pool's lane count or on timing;
-with several devices a parent counts only when it is in the same device's part of the batch.
+the guess, a few warm starts of 580-990 iterations chaining ~1,480 pool iterations).  The start
+of each point, and so its result, depends on the seeds and on which parents share its batch, but
+not on the pool's lane count or on timing; with several devices a parent counts only when it is
+in the same device's part of the batch.
 
 **The library** ``LIB``:
 

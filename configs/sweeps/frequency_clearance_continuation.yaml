@@ -4,8 +4,8 @@
 # BENCHMARKS.md, session 11).  Sized for one GPU: one batch of 1,024 points on pool lanes
 # (--pool-lanes, default a quarter of the batch).  Measured on one H200 (session 30): 307.6 s,
 # 1,022 / 1,024 converged, slower than frequency_clearance.yaml's pool from the guess (90.2 s in
-# session 10, older code): it halves the work, but a few warm starts needed 580-990 iterations and the chain of dependent
-# solves, not the lane count, set the time.
+# session 10, older code): it halves the work, but a few warm starts needed 580-990 iterations
+# and the chain of dependent solves, not the lane count, set the time.
 description: "32 x 32 frequency x clearance, stepping in place, by continuation from 16 seeds"
 base: ../paper/gait4.yaml
 grid:
