@@ -104,19 +104,23 @@ def test_vmapped_batch_equals_lanes_alone():
     np.testing.assert_allclose(batch.z[2], [-1.0, 0.0], atol=Z_TOL, err_msg="the bound y >= 0 is active")
 
 
-#: Problems whose solves retry dampings (more factorizations than iterations), with an LM rule.
-RETRYING = [("active bound", "nielsen"), ("hs071", "backtracking"), ("rosenbrock on a disc", "backtracking")]
+#: Problems whose solves retry dampings (more factorizations than iterations), with an LM rule
+#: and max_tries: rosenbrock's solve has an iteration of 8 tries, the default cap; hs071's has
+#: iterations of 6 and 7, so a cap of 3 ends them unaccepted (the next iteration goes on from the
+#: grown damping).
+RETRYING = [("active bound", "nielsen", 8), ("hs071", "backtracking", 8), ("rosenbrock on a disc", "backtracking", 8),
+            ("hs071", "backtracking", 3)]
 
 
-@pytest.mark.parametrize("name, rule", RETRYING)
-def test_retries_in_the_next_step_equal_the_retry_loop(name, rule):
+@pytest.mark.parametrize("name, rule, max_tries", RETRYING)
+def test_retries_in_the_next_step_equal_the_retry_loop(name, rule, max_tries):
     """retry='next-step' (one damping per call of step, the rest in the next calls) is the same
     algorithm as the retry loop: the same iterates, iterations and factorizations, bit for bit
     (the linearization at the same z is the same arithmetic), unbatched and in a vmapped batch
     (each against the loop in the same mode: batched kernels may round differently)."""
     for mode in ("jit", "vmap"):
-        loop = _solve(name, mode, LM_RULES[rule].replace(retry="in-step"))
-        steps = _solve(name, mode, LM_RULES[rule].replace(retry="next-step"))
+        loop = _solve(name, mode, LM_RULES[rule].replace(retry="in-step", max_tries=max_tries))
+        steps = _solve(name, mode, LM_RULES[rule].replace(retry="next-step", max_tries=max_tries))
         # An outer update factorizes nothing, so more factorizations than iterations means that
         # some iteration tried several dampings: the comparison covers the retries.
         assert int(loop.factorizations) > int(loop.iterations), f"{name}: no retries to compare"
