@@ -968,7 +968,7 @@ def step(problem: _Problem, state: State, options: Options) -> State:
                   jnp.asarray(False), jnp.asarray(False), jnp.asarray(True), lin["f"], lin["viol"], lin["c"], gi)
     if next_step:  # one attempt (none when the iteration makes an outer update)
         out = lane_while(lambda c: (c[0] == 0) & ~ends_inner, retry, init_carry)
-        more = ~out[5] & (s.tries + out[0] < options.max_tries) & (out[1] < options.delta_max) & ~ends_inner
+        more = again((s.tries + out[0],) + out[1:])  # the loop's own test, on the iteration's tries so far
     else:  # under vmap the retries run only on the lanes still retrying (qdz.lanes), not the whole batch
         out = lane_while(again, retry, init_carry)
     tries, delta, factor, dz, rho, accept, factor_ok, full, f_t, viol_t, c_t, gi_t = out
