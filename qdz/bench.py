@@ -276,7 +276,8 @@ def bench_batch(configs: Path, gait: str, sizes, repeat: int, max_iter: int | No
                      slowest, f"{1e6 * t / B / max(slowest, 1):.0f}", f"{compile_s:.0f}",
                      f"{need / B / 2**20:.1f}" if need else "-",
                      f"{peak / 2**30:.2f}" if peak else "-"])
-        print(f"  batch {B}: {t:.2f} s ({1e3 * t / B:.1f} ms/lane), {ok}/{B} converged", file=sys.stderr, flush=True)
+        print(f"  batch {B}: {t:.2f} s ({1e3 * t / B:.1f} ms/lane), {ok}/{B} converged, compile {compile_s:.0f} s, "
+              f"program {need / 2**20:.0f} MiB, process peak {peak / 2**30:.2f} GiB", file=sys.stderr, flush=True)
     return out, _table(["lanes", "batch solve (s)", "ms per lane", f"time / time of {sizes[0]} lane(s)", "converged",
                         "iterations (slowest lane)", "us per lane-iteration", "compile (s)",
                         "program MiB per lane", "process peak GiB"], rows)
