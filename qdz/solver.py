@@ -155,8 +155,9 @@ class Options:
         single solve pays a linearization more per retry with 'next-step' (gait 4 on the CPU:
         +25 %).  Under vmap a retry loop runs until the batch's last lane is done retrying, and
         in a GPU sweep of hundreds of lanes some lane needs 5-7 dampings at nearly every
-        iteration, so 'next-step', one attempt per lane per call, is expected to be 2-4x faster
-        there (BENCHMARKS.md, session 30: predicted, not yet measured on a GPU).
+        iteration; 'next-step' makes one attempt per lane per call instead.  On one H200's pool
+        of 512 lanes it solved the 32 x 32 sweep 1.12x faster, with a longer compile
+        (BENCHMARKS.md, session 31), so the loop stays the default.
       backtrack: halvings of a rejected step tried before the damping grows (static; 0: none).
       geodesic_alpha: the largest 2 ||a|| / ||v|| (in the damping's norm) at which a geodesic
         acceleration a is used (Transtrum & Sethna's 0.75; see the module docstring).
