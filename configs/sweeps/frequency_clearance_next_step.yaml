@@ -1,7 +1,7 @@
 # The 32 x 32 map of frequency_clearance.yaml with each LM retry in the next solver step
 # (qdz.solver.Options.retry): the same algorithm, bit for bit the same results on the CPU (the
-# library's identity leaves retry out), one damping per lane per step instead of a retry loop that runs until a batch's last
-# lane is done with it.  The GPU A/B against frequency_clearance.yaml (BENCHMARKS.md, session
+# library's identity leaves retry out), one damping per lane per step instead of a retry loop
+# that runs until a batch's last lane is done with it.  The GPU A/B against frequency_clearance.yaml (BENCHMARKS.md, session
 # 31, one H200, a pool of 512 lanes): solve 80.5 s against 90.1 s (1.12x; compile 96.5 s against
 # 76.8 s); on a GPU the libraries agree in status, not point for point (the programs round
 # differently).  E.g.
