@@ -99,8 +99,9 @@ FORMAT = "qdz-gait-library"
 FORMAT_VERSION = 1
 PENDING = "PENDING"
 WARM_STARTS = ("none", "neighbour", "continuation")
-#: Solver options that change what a solve costs, not its result (:class:`qdz.solver.Options`):
-#: left out of a library's identity, so a library may be resumed with another value.
+#: Solver options that change what a solve costs, not its algorithm (:class:`qdz.solver.Options`;
+#: the same iterates bit for bit on the CPU, on a GPU the two programs round differently): left
+#: out of a library's identity, so a library may be resumed with another value.
 SAME_RESULTS = ("retry",)
 #: Grid steps between continuation seeds (``seed_stride``) unless the config says otherwise.
 DEFAULT_SEED_STRIDE = 8
