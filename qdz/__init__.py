@@ -10,18 +10,19 @@ from __future__ import annotations
 
 __version__ = "0.1.0"
 
-from .config import RobotConfig, load_robot_config, load_yaml
-from .errors import InputError
-from .gait import Gait, compose, load_gait, save_gait
-from .guess import initial_guess
-from .model import Mechanism, Robot, load_robot
-from .nlp import GaitNLP, Variables
-from .pipeline import Solution, solve_spec, write_solution
-from .simulation import Replay, replay
-from .runtime import enable_compilation_cache, enable_float64
-from .spec import GaitParams, GaitSpec, load_spec
-from .sweep import SweepConfig, load_sweep, replay_library, run_sweep
-from .validation import Validation, validate
+from qdz import _compat
+from qdz.config import RobotConfig, load_robot_config, load_yaml
+from qdz.errors import InputError
+from qdz.gait.files import Gait, compose, load_gait, save_gait
+from qdz.gait.guess import initial_guess
+from qdz.gait.nlp import GaitNLP, Variables
+from qdz.gait.spec import GaitParams, GaitSpec, load_spec
+from qdz.robot.model import Mechanism, Robot, load_robot
+from qdz.sim.replay import Replay, replay
+from qdz.sim.validation import Validation, validate
+from qdz.workflows.pipeline import Solution, solve_spec, write_solution
+from qdz.workflows.runtime import enable_compilation_cache, enable_float64
+from qdz.workflows.sweep import SweepConfig, load_sweep, replay_library, run_sweep
 
 __all__ = [
     "Gait",
@@ -56,3 +57,6 @@ __all__ = [
     "validate",
     "write_solution",
 ]
+
+# Old flat module paths (qdz.nlp, qdz.pipeline, ...) import with a DeprecationWarning.
+_compat.install()

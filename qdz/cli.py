@@ -15,12 +15,12 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__
-from .errors import InputError
+from qdz import __version__
+from qdz.errors import InputError
 
 
 def _setup(args) -> None:
-    from .runtime import blas_thread_count, enable_compilation_cache, enable_float64
+    from qdz.workflows.runtime import blas_thread_count, enable_compilation_cache, enable_float64
 
     enable_float64()
     blas_thread_count()  # a bad QDZ_BLAS_THREADS is refused before any work
@@ -32,49 +32,79 @@ def _setup(args) -> None:
 
 def cmd_check_model(args) -> int:
     """Load a robot config, print its summary, and check its dynamics against MuJoCo C."""
-    from .checks import run_checks
-    from .model import LEG_JOINTS, LEG_NAMES, load_robot
+    from qdz.robot.model import LEG_JOINTS, LEG_NAMES, load_robot
+    from qdz.robot.reference import run_checks
 
     robot = load_robot(args.config)
     q = robot.quad
     if not args.json:
         print(f"robot      {robot.name}  ({robot.config.file})")
         print(f"asset      {robot.config.asset}  sha256 {robot.asset_hash[:16]}")
-        print(f"mass       {robot.mass:.4f} kg (front biped {robot.front.mj_model.body_subtreemass[0]:.4f}, "
-              f"rear biped {robot.rear.mj_model.body_subtreemass[0]:.4f})")
+        print(
+            f"mass       {robot.mass:.4f} kg (front biped {robot.front.mj_model.body_subtreemass[0]:.4f}, "
+            f"rear biped {robot.rear.mj_model.body_subtreemass[0]:.4f})"
+        )
         print(f"dof        {q.n} ({q.n_base} base + 12 joints), {len(q.inputs)} actuators")
-        print("mirror S   hip roll %+d, hip pitch %+d, knee %+d" % tuple(robot.mirror))
+        s = robot.mirror
+        print(f"mirror S   hip roll {s[0]:+.0f}, hip pitch {s[1]:+.0f}, knee {s[2]:+.0f}")
         for leg in robot.config.legs:
             sl = robot.leg_slice(leg.index)
-            lims = ", ".join(f"[{lo:+.3g}, {hi:+.3g}]" for lo, hi in robot.joint_range[sl.start - 6:sl.stop - 6])
-            print(f"leg {leg.index} {LEG_NAMES[leg.index]}   '{leg.label}': joints {', '.join(leg.joints)}; "
-                  f"toe {leg.toe}; limits {lims}")
-        print(f"torques    |u| <= {', '.join(f'{v:g}' for v in sorted(set(robot.torque_limit)))} N m (actuator limits)")
-        speeds = ", ".join(f"{kind.replace('_', ' ')} {v:g}" for kind, v in zip(LEG_JOINTS, robot.velocity_limit[:3]))
+            lims = ", ".join(
+                f"[{lo:+.3g}, {hi:+.3g}]"
+                for lo, hi in robot.joint_range[sl.start - 6 : sl.stop - 6]
+            )
+            print(
+                f"leg {leg.index} {LEG_NAMES[leg.index]}   '{leg.label}': joints {', '.join(leg.joints)}; "
+                f"toe {leg.toe}; limits {lims}"
+            )
+        print(
+            f"torques    |u| <= {', '.join(f'{v:g}' for v in sorted(set(robot.torque_limit)))} N m (actuator limits)"
+        )
+        speeds = ", ".join(
+            f"{kind.replace('_', ' ')} {v:g}"
+            for kind, v in zip(LEG_JOINTS, robot.velocity_limit[:3])
+        )
         print(f"speeds     |theta'| <= {speeds} rad/s (velocity_limits)")
-        print(f"checking dynamics at {args.states} random states (first run compiles, ~1 min) ...", flush=True)
+        print(
+            f"checking dynamics at {args.states} random states (first run compiles, ~1 min) ...",
+            flush=True,
+        )
     t0 = time.perf_counter()
     checks = run_checks(robot, args.states, args.seed)
     elapsed = time.perf_counter() - t0
     ok = all(c.passed for c in checks)
     if args.json:
-        print(json.dumps({"robot": robot.name, "config": str(robot.config.file), "mass": robot.mass,
-                          "passed": ok, "seconds": elapsed,
-                          "checks": [{"name": c.name, "error": c.error, "tol": c.tol, "passed": c.passed}
-                                     for c in checks]}, indent=2))
+        print(
+            json.dumps(
+                {
+                    "robot": robot.name,
+                    "config": str(robot.config.file),
+                    "mass": robot.mass,
+                    "passed": ok,
+                    "seconds": elapsed,
+                    "checks": [
+                        {"name": c.name, "error": c.error, "tol": c.tol, "passed": c.passed}
+                        for c in checks
+                    ],
+                },
+                indent=2,
+            )
+        )
     else:
         width = max(len(c.name) for c in checks)
         for c in checks:
-            print(f"  {'ok  ' if c.passed else 'FAIL'}  {c.name:<{width}}  {c.error:9.2e}  (tol {c.tol:.0e})")
+            print(
+                f"  {'ok  ' if c.passed else 'FAIL'}  {c.name:<{width}}  {c.error:9.2e}  (tol {c.tol:.0e})"
+            )
         print(f"{'all checks passed' if ok else 'SOME CHECKS FAILED'} in {elapsed:.1f} s")
     return 0 if ok else 1
 
 
 def cmd_solve(args) -> int:
     """Solve one gait spec and write its gait directory (gait.npz, gait.json, diagnostics.json)."""
-    from .gait import JSON
-    from .pipeline import solve_spec, write_solution
-    from .spec import load_spec
+    from qdz.gait.files import JSON
+    from qdz.gait.spec import load_spec
+    from qdz.workflows.pipeline import solve_spec, write_solution
 
     spec = load_spec(args.config)
     out = Path(args.out)
@@ -84,17 +114,25 @@ def cmd_solve(args) -> int:
         spec = spec.replace(formulation=args.formulation)
     z0 = None
     if args.init_from:
-        from .gait import load_gait
-        from .pipeline import full_start, nlp_for
+        from qdz.gait.files import load_gait
+        from qdz.workflows.pipeline import full_start, nlp_for
 
         z0 = full_start(nlp_for(spec), load_gait(args.init_from), args.init_from)
-    print(f"solving {spec.name} ({spec.formulation}) with {args.solver}; the first solve in a process compiles "
-          f"(minutes without the compilation cache) ...", file=sys.stderr, flush=True)
+    print(
+        f"solving {spec.name} ({spec.formulation}) with {args.solver}; the first solve in a process compiles "
+        f"(minutes without the compilation cache) ...",
+        file=sys.stderr,
+        flush=True,
+    )
     sol = solve_spec(spec, solver=args.solver, z0=z0)
     write_solution(sol, out, force=args.force)
     if args.json:
         meta = json.loads((out / JSON).read_text())
-        print(json.dumps({"out": str(out), "solver": meta["solver"], "timings": meta["timings"]}, indent=2))
+        print(
+            json.dumps(
+                {"out": str(out), "solver": meta["solver"], "timings": meta["timings"]}, indent=2
+            )
+        )
     else:
         print(sol.summary())
         print(f"wrote      {out}/")
@@ -103,9 +141,9 @@ def cmd_solve(args) -> int:
 
 def cmd_validate(args) -> int:
     """Check a gait in the full quadruped's equations (1) and (2) with MuJoCo's C engine."""
-    from .gait import load_gait
-    from .pipeline import robot_of_gait
-    from .validation import validate
+    from qdz.gait.files import load_gait
+    from qdz.sim.validation import validate
+    from qdz.workflows.pipeline import robot_of_gait
 
     gait = load_gait(args.gait)
     robot = robot_of_gait(gait, args.gait)
@@ -116,49 +154,84 @@ def cmd_validate(args) -> int:
         print(f"validating {args.gait} against the full quadruped (MuJoCo C)")
         width = max(len(c.name) for c in val.checks)
         for c in val.checks:
-            print(f"  {'ok  ' if c.passed else 'FAIL'}  {c.name:<{width}}  {c.value:10.3e}  (<= {c.tol:.3g} "
-                  f"{c.unit}){'  at ' + c.where if c.where and not c.passed else ''}")
+            print(
+                f"  {'ok  ' if c.passed else 'FAIL'}  {c.name:<{width}}  {c.value:10.3e}  (<= {c.tol:.3g} "
+                f"{c.unit}){'  at ' + c.where if c.where and not c.passed else ''}"
+            )
         tm = val.torque_mean
-        print(f"  planned mean |u|: hip roll {tm[0]:.2f}, hip pitch {tm[1]:.2f}, knee {tm[2]:.2f} N m")
+        print(
+            f"  planned mean |u|: hip roll {tm[0]:.2f}, hip pitch {tm[1]:.2f}, knee {tm[2]:.2f} N m"
+        )
         im = val.impact
-        off = "" if math.isnan(im.off_ansatz) else f"; the rear legs leave the ansatz by {im.off_ansatz:.2e} rad/s"
-        print(f"  the quadruped's impact map (2) from the plan's pre-impact state: q'+ within "
-              f"{im.dq_plus_error:.2e} of the plan's (at {im.coordinate}), impulses within {im.impulse_error:.2e} N s{off}")
+        off = (
+            ""
+            if math.isnan(im.off_ansatz)
+            else f"; the rear legs leave the ansatz by {im.off_ansatz:.2e} rad/s"
+        )
+        print(
+            f"  the quadruped's impact map (2) from the plan's pre-impact state: q'+ within "
+            f"{im.dq_plus_error:.2e} of the plan's (at {im.coordinate}), impulses within {im.impulse_error:.2e} N s{off}"
+        )
         print("all checks passed" if val.passed else "SOME CHECKS FAILED")
     return 0 if val.passed else 1
 
 
 def cmd_replay(args) -> int:
     """Simulate a gait in MuJoCo under the paper's PD law (22) and report, plot, or film it."""
-    from .gait import load_gait
-    from .pipeline import robot_of_gait
-    from .plots import plot_all
-    from .simulation import JOINT_TYPES, replay
+    from qdz.gait.files import load_gait
+    from qdz.sim.plots import plot_all
+    from qdz.sim.replay import JOINT_TYPES, replay
+    from qdz.workflows.pipeline import robot_of_gait
 
     if not args.seconds > 0:
         raise InputError(None, "--seconds", args.seconds, "must be positive")
     gait = load_gait(args.gait)
     robot = robot_of_gait(gait, args.gait)
-    rep = replay(gait, robot, args.seconds, feedforward=args.feedforward, contact_timeconst=args.contact_timeconst,
-                 video=args.video)
-    figures = {} if args.no_plots else plot_all(gait, rep, Path(args.plots or Path(args.gait) / "replay"))
+    rep = replay(
+        gait,
+        robot,
+        args.seconds,
+        feedforward=args.feedforward,
+        contact_timeconst=args.contact_timeconst,
+        video=args.video,
+    )
+    figures = (
+        {} if args.no_plots else plot_all(gait, rep, Path(args.plots or Path(args.gait) / "replay"))
+    )
     if args.json:
         print(json.dumps({**rep.to_dict(), "figures": figures, "video": args.video}, indent=2))
     else:
-        law = "PD law (22) plus the planned torques (not the paper's law)" if rep.feedforward else "PD law (22)"
-        print(f"replay     {args.gait}: {args.seconds:g} s, {law}, k_p 230/230/300, k_d 5; contact time "
-              f"constant {rep.contact_timeconst:g} s")
-        print(f"survived   {rep.survived:.2f} s" + (f"  FELL: {rep.reason}" if rep.fell else "  (no fall)"))
-        print(f"base       height {rep.height_band[0]:.3f}..{rep.height_band[1]:.3f} m (planned mean "
-              f"{rep.nominal_height:.3f}), roll {rep.roll_band[0]:+.3f}..{rep.roll_band[1]:+.3f}, pitch "
-              f"{rep.pitch_band[0]:+.3f}..{rep.pitch_band[1]:+.3f} rad")
+        law = (
+            "PD law (22) plus the planned torques (not the paper's law)"
+            if rep.feedforward
+            else "PD law (22)"
+        )
+        print(
+            f"replay     {args.gait}: {args.seconds:g} s, {law}, k_p 230/230/300, k_d 5; contact time "
+            f"constant {rep.contact_timeconst:g} s"
+        )
+        print(
+            f"survived   {rep.survived:.2f} s"
+            + (f"  FELL: {rep.reason}" if rep.fell else "  (no fall)")
+        )
+        print(
+            f"base       height {rep.height_band[0]:.3f}..{rep.height_band[1]:.3f} m (planned mean "
+            f"{rep.nominal_height:.3f}), roll {rep.roll_band[0]:+.3f}..{rep.roll_band[1]:+.3f}, pitch "
+            f"{rep.pitch_band[0]:+.3f}..{rep.pitch_band[1]:+.3f} rad"
+        )
         print(f"speed      {rep.speed:+.3f} m/s (planned {gait.speed:+.3f})")
-        print("mean |u|   " + ", ".join(f"{n} {v:.2f}" for n, v in zip(JOINT_TYPES, rep.torque_mean)) + " N m")
+        print(
+            "mean |u|   "
+            + ", ".join(f"{n} {v:.2f}" for n, v in zip(JOINT_TYPES, rep.torque_mean))
+            + " N m"
+        )
         print(f"tracking   RMS {np.min(rep.tracking_rms):.4f}..{np.max(rep.tracking_rms):.4f} rad")
         td = rep.touchdown_summary()
         if td["mean_ms"] is not None:
-            print(f"touchdown  {td['mean_ms']:+.1f} ms from the planned strike on average ({td['earliest_ms']:+.1f}.."
-                  f"{td['latest_ms']:+.1f}; - is early), {td['strikes']} strikes, {td['missed']} missed")
+            print(
+                f"touchdown  {td['mean_ms']:+.1f} ms from the planned strike on average ({td['earliest_ms']:+.1f}.."
+                f"{td['latest_ms']:+.1f}; - is early), {td['strikes']} strikes, {td['missed']} missed"
+            )
         for name, path in figures.items():
             print(f"figure     {path}")
         if args.video:
@@ -168,16 +241,23 @@ def cmd_replay(args) -> int:
 
 def cmd_reproduce(args) -> int:
     """Solve, validate and replay every gait spec in a directory and write a report (Tables I, II)."""
-    from .reproduce import reproduce
+    from qdz.workflows.reproduce import reproduce
 
-    ok = reproduce(args.configs, args.out, force=args.force, seconds=args.seconds, solver=args.solver,
-                   formulations=args.formulations, overlap=not args.serial)
+    ok = reproduce(
+        args.configs,
+        args.out,
+        force=args.force,
+        seconds=args.seconds,
+        solver=args.solver,
+        formulations=args.formulations,
+        overlap=not args.serial,
+    )
     return 0 if ok else 1
 
 
 def cmd_bench(args) -> int:
     """Measure gait generation speed (qdz against IPOPT, formulations, cold start, nodes, batch)."""
-    from .bench import run
+    from qdz.workflows.bench import run
 
     run(args, "qdz bench " + " ".join(sys.argv[2:]))
     return 0
@@ -185,30 +265,43 @@ def cmd_bench(args) -> int:
 
 def cmd_sweep(args) -> int:
     """Solve a grid of gaits (a sweep config) in compiled, sharded batches into a resumable gait library."""
-    from .sweep import load_sweep, run_sweep, summary_text
+    from qdz.workflows.sweep import load_sweep, run_sweep, summary_text
 
     cfg = load_sweep(args.config)
     if args.batch_size is not None and args.batch_size < 1:
         raise InputError(None, "--batch-size", args.batch_size, "must be at least 1")
     import jax
 
-    print(f"sweep {cfg.name}: {cfg.size} points ({' x '.join(f'{len(v)} {a}' for a, v in cfg.axes)}) on "
-          f"{args.devices or jax.device_count()} {jax.default_backend()} device(s); the first batch compiles (minutes without "
-          f"the compilation cache) ...", file=sys.stderr, flush=True)
+    print(
+        f"sweep {cfg.name}: {cfg.size} points ({' x '.join(f'{len(v)} {a}' for a, v in cfg.axes)}) on "
+        f"{args.devices or jax.device_count()} {jax.default_backend()} device(s); the first batch compiles (minutes without "
+        f"the compilation cache) ...",
+        file=sys.stderr,
+        flush=True,
+    )
     if args.pool_lanes is not None and args.pool_lanes < 1:
         raise InputError(None, "--pool-lanes", args.pool_lanes, "must be at least 1")
-    rep = run_sweep(cfg, args.out, batch_size=args.batch_size, progress=not args.no_progress, lanes=args.lanes,
-                    devices=args.devices, pool_lanes=args.pool_lanes)
-    print(f"solved     {rep.solved} now ({rep.skipped} finished before) in {rep.batches} batches of {rep.lanes} "
-          f"lanes ({rep.lane_mode}) on {rep.devices} device(s): solve {rep.solve_s:.1f} s, compile {rep.compile_s:.1f} s, "
-          f"wall {rep.wall_s:.1f} s")
+    rep = run_sweep(
+        cfg,
+        args.out,
+        batch_size=args.batch_size,
+        progress=not args.no_progress,
+        lanes=args.lanes,
+        devices=args.devices,
+        pool_lanes=args.pool_lanes,
+    )
+    print(
+        f"solved     {rep.solved} now ({rep.skipped} finished before) in {rep.batches} batches of {rep.lanes} "
+        f"lanes ({rep.lane_mode}) on {rep.devices} device(s): solve {rep.solve_s:.1f} s, compile {rep.compile_s:.1f} s, "
+        f"wall {rep.wall_s:.1f} s"
+    )
     print(summary_text(args.out))
     return 0
 
 
 def cmd_library(args) -> int:
     """Summarise a gait library and draw its heat maps."""
-    from .sweep import heatmaps, summary, summary_text
+    from qdz.workflows.sweep import heatmaps, summary, summary_text
 
     if args.json:
         print(json.dumps(summary(args.lib), indent=2))
@@ -223,119 +316,219 @@ def cmd_library(args) -> int:
 
 def cmd_replay_library(args) -> int:
     """Replay every converged gait of a library in MuJoCo (parallel processes); record survival."""
-    from .sweep import replay_library, summary_text
+    from qdz.workflows.sweep import replay_library, summary_text
 
     if args.workers is not None and args.workers < 1:
         raise InputError(None, "--workers", args.workers, "must be at least 1")
-    replay_library(args.lib, seconds=args.seconds, workers=args.workers, force=args.force,
-                   progress=not args.no_progress)
+    replay_library(
+        args.lib,
+        seconds=args.seconds,
+        workers=args.workers,
+        force=args.force,
+        progress=not args.no_progress,
+    )
     print(summary_text(args.lib))
     return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog="qdz", description="Rapid quadruped gait generation by decomposition into two bipeds (Ma & Ames, ICRA 2020).")
+        prog="qdz",
+        description="Rapid quadruped gait generation by decomposition into two bipeds (Ma & Ames, ICRA 2020).",
+    )
     parser.add_argument("--version", action="version", version=f"qdz {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
 
-    p = sub.add_parser("check-model", help="load a robot config and check its dynamics against MuJoCo C",
-                       description=cmd_check_model.__doc__)
+    p = sub.add_parser(
+        "check-model",
+        help="load a robot config and check its dynamics against MuJoCo C",
+        description=cmd_check_model.__doc__,
+    )
     p.add_argument("config", help="robot config YAML (e.g. configs/robots/vision60.yaml)")
-    p.add_argument("--states", type=int, default=5, help="number of random states to check (default 5)")
+    p.add_argument(
+        "--states", type=int, default=5, help="number of random states to check (default 5)"
+    )
     p.add_argument("--seed", type=int, default=0, help="seed of the random states (default 0)")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     _cache_args(p)
     p.set_defaults(func=cmd_check_model)
 
-    p = sub.add_parser("solve", help="solve one gait spec and write its gait directory", description=cmd_solve.__doc__)
+    p = sub.add_parser(
+        "solve",
+        help="solve one gait spec and write its gait directory",
+        description=cmd_solve.__doc__,
+    )
     p.add_argument("config", help="gait spec YAML (e.g. configs/paper/gait4.yaml)")
-    p.add_argument("--out", required=True, help="gait directory to write (refused if it exists, unless --force)")
-    p.add_argument("--solver", choices=("qdz", "ipopt"), default="qdz", help="qdz's AL/LM solver (default) or IPOPT")
-    p.add_argument("--formulation", choices=("decomposed", "full"), default=None,
-                   help="override the spec's formulation")
-    p.add_argument("--init-from", default=None, metavar="GAIT",
-                   help="start a full-body solve from this gait directory (e.g. the decomposed solution) "
-                        "instead of qdz's guess")
+    p.add_argument(
+        "--out",
+        required=True,
+        help="gait directory to write (refused if it exists, unless --force)",
+    )
+    p.add_argument(
+        "--solver",
+        choices=("qdz", "ipopt"),
+        default="qdz",
+        help="qdz's AL/LM solver (default) or IPOPT",
+    )
+    p.add_argument(
+        "--formulation",
+        choices=("decomposed", "full"),
+        default=None,
+        help="override the spec's formulation",
+    )
+    p.add_argument(
+        "--init-from",
+        default=None,
+        metavar="GAIT",
+        help="start a full-body solve from this gait directory (e.g. the decomposed solution) "
+        "instead of qdz's guess",
+    )
     p.add_argument("--force", action="store_true", help="replace an existing gait directory")
     p.add_argument("--json", action="store_true", help="print the solver statistics as JSON")
     _cache_args(p)
     p.set_defaults(func=cmd_solve)
 
-    p = sub.add_parser("validate", help="check a gait against the full quadruped with MuJoCo C",
-                       description=cmd_validate.__doc__)
+    p = sub.add_parser(
+        "validate",
+        help="check a gait against the full quadruped with MuJoCo C",
+        description=cmd_validate.__doc__,
+    )
     p.add_argument("gait", help="gait directory (written by qdz solve)")
     p.add_argument("--json", action="store_true", help="print the checks as JSON")
     p.set_defaults(func=cmd_validate)
 
-    p = sub.add_parser("replay", help="simulate a gait in MuJoCo under the PD law (22)", description=cmd_replay.__doc__)
+    p = sub.add_parser(
+        "replay",
+        help="simulate a gait in MuJoCo under the PD law (22)",
+        description=cmd_replay.__doc__,
+    )
     p.add_argument("gait", help="gait directory (written by qdz solve)")
     p.add_argument("--seconds", type=float, default=20.0, help="simulated time (default 20 s)")
-    p.add_argument("--contact-timeconst", type=float, default=None, metavar="S",
-                   help="contact time constant, MuJoCo's solref[0] (default: the scene's, 0.02 s); a diagnostic "
-                        "of how the replay depends on the contact's softness")
-    p.add_argument("--feedforward", action="store_true",
-                   help="add the planned torques to the PD law: not the paper's law (22), a diagnostic of whether a "
-                        "failure is the PD tracking's or the plan's")
-    p.add_argument("--video", default=None, help="write an MP4 (MUJOCO_GL=osmesa or egl when headless)")
-    p.add_argument("--plots", default=None, help="directory for the PNG figures (default GAIT/replay)")
+    p.add_argument(
+        "--contact-timeconst",
+        type=float,
+        default=None,
+        metavar="S",
+        help="contact time constant, MuJoCo's solref[0] (default: the scene's, 0.02 s); a diagnostic "
+        "of how the replay depends on the contact's softness",
+    )
+    p.add_argument(
+        "--feedforward",
+        action="store_true",
+        help="add the planned torques to the PD law: not the paper's law (22), a diagnostic of whether a "
+        "failure is the PD tracking's or the plan's",
+    )
+    p.add_argument(
+        "--video", default=None, help="write an MP4 (MUJOCO_GL=osmesa or egl when headless)"
+    )
+    p.add_argument(
+        "--plots", default=None, help="directory for the PNG figures (default GAIT/replay)"
+    )
     p.add_argument("--no-plots", action="store_true", help="do not write figures")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.set_defaults(func=cmd_replay)
 
-    p = sub.add_parser("reproduce", help="the paper's Tables I and II: solve, validate and replay every spec",
-                       description=cmd_reproduce.__doc__)
+    p = sub.add_parser(
+        "reproduce",
+        help="the paper's Tables I and II: solve, validate and replay every spec",
+        description=cmd_reproduce.__doc__,
+    )
     p.add_argument("configs", help="directory of gait specs (e.g. configs/paper)")
-    p.add_argument("--out", required=True, help="output directory (one gait directory per spec, report.md)")
+    p.add_argument(
+        "--out", required=True, help="output directory (one gait directory per spec, report.md)"
+    )
     p.add_argument("--seconds", type=float, default=20.0, help="replay duration (default 20 s)")
     p.add_argument("--solver", choices=("qdz", "ipopt"), default="qdz")
-    p.add_argument("--formulations", default=None,
-                   help="comma-separated formulations to solve every spec with (default: each spec's own; "
-                        "'decomposed,full' adds the full-body baseline for every gait)")
+    p.add_argument(
+        "--formulations",
+        default=None,
+        help="comma-separated formulations to solve every spec with (default: each spec's own; "
+        "'decomposed,full' adds the full-body baseline for every gait)",
+    )
     p.add_argument("--force", action="store_true", help="replace existing results in --out")
-    p.add_argument("--serial", action="store_true",
-                   help="one stage at a time: do not validate and replay a gait while the next one is solved "
-                        "(solve times then measured with nothing else running)")
+    p.add_argument(
+        "--serial",
+        action="store_true",
+        help="one stage at a time: do not validate and replay a gait while the next one is solved "
+        "(solve times then measured with nothing else running)",
+    )
     _cache_args(p)
     p.set_defaults(func=cmd_reproduce)
 
-    p = sub.add_parser("sweep", help="solve a grid of gaits in compiled, sharded batches into a resumable library",
-                       description=cmd_sweep.__doc__)
+    p = sub.add_parser(
+        "sweep",
+        help="solve a grid of gaits in compiled, sharded batches into a resumable library",
+        description=cmd_sweep.__doc__,
+    )
     p.add_argument("config", help="sweep config YAML (e.g. configs/sweeps/smoke.yaml)")
-    p.add_argument("--out", required=True, help="library directory (created, or resumed if made by this config)")
-    p.add_argument("--batch-size", type=int, default=None,
-                   help="lanes per batch, one compiled call (default: the config's; rounded up to a multiple of the devices)")
-    p.add_argument("--devices", type=int, default=None,
-                   help="shard each batch over the first N visible devices (default: all of them)")
-    p.add_argument("--lanes", choices=("auto", "vmap", "map", "pool"), default="auto",
-                   help="how each device solves its lanes: vmapped in lockstep, one by one in the program, or "
-                        "pool: the batch's points on --pool-lanes vmapped lanes, each refilled with the next "
-                        "point when its own is done (default auto: map on the CPU, vmap on GPUs)")
-    p.add_argument("--pool-lanes", type=int, default=None,
-                   help="with --lanes pool: vmapped lanes in all (default: a quarter of the batch size)")
+    p.add_argument(
+        "--out",
+        required=True,
+        help="library directory (created, or resumed if made by this config)",
+    )
+    p.add_argument(
+        "--batch-size",
+        type=int,
+        default=None,
+        help="lanes per batch, one compiled call (default: the config's; rounded up to a multiple of the devices)",
+    )
+    p.add_argument(
+        "--devices",
+        type=int,
+        default=None,
+        help="shard each batch over the first N visible devices (default: all of them)",
+    )
+    p.add_argument(
+        "--lanes",
+        choices=("auto", "vmap", "map", "pool"),
+        default="auto",
+        help="how each device solves its lanes: vmapped in lockstep, one by one in the program, or "
+        "pool: the batch's points on --pool-lanes vmapped lanes, each refilled with the next "
+        "point when its own is done (default auto: map on the CPU, vmap on GPUs)",
+    )
+    p.add_argument(
+        "--pool-lanes",
+        type=int,
+        default=None,
+        help="with --lanes pool: vmapped lanes in all (default: a quarter of the batch size)",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     _cache_args(p)
     p.set_defaults(func=cmd_sweep)
 
-    p = sub.add_parser("library", help="summarise a gait library and draw heat maps", description=cmd_library.__doc__)
+    p = sub.add_parser(
+        "library",
+        help="summarise a gait library and draw heat maps",
+        description=cmd_library.__doc__,
+    )
     p.add_argument("lib", help="library directory (written by qdz sweep)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.add_argument("--no-plots", action="store_true", help="do not write LIB/heatmaps/*.png")
     p.set_defaults(func=cmd_library)
 
-    p = sub.add_parser("replay-library", help="replay every converged gait of a library in MuJoCo",
-                       description=cmd_replay_library.__doc__)
+    p = sub.add_parser(
+        "replay-library",
+        help="replay every converged gait of a library in MuJoCo",
+        description=cmd_replay_library.__doc__,
+    )
     p.add_argument("lib", help="library directory (written by qdz sweep)")
-    p.add_argument("--seconds", type=float, default=20.0, help="simulated time per gait (default 20 s)")
-    p.add_argument("--workers", type=int, default=None, help="parallel processes (default: the CPU count)")
+    p.add_argument(
+        "--seconds", type=float, default=20.0, help="simulated time per gait (default 20 s)"
+    )
+    p.add_argument(
+        "--workers", type=int, default=None, help="parallel processes (default: the CPU count)"
+    )
     p.add_argument("--force", action="store_true", help="replay gaits already replayed")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_replay_library)
 
-    from .bench import add_arguments
+    from qdz.workflows.bench import add_arguments
 
-    p = sub.add_parser("bench", help="measure gait generation speed (optionally appended to BENCHMARKS.md)",
-                       description=cmd_bench.__doc__)
+    p = sub.add_parser(
+        "bench",
+        help="measure gait generation speed (optionally appended to BENCHMARKS.md)",
+        description=cmd_bench.__doc__,
+    )
     add_arguments(p)
     _cache_args(p)
     p.set_defaults(func=cmd_bench)
@@ -343,8 +536,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _cache_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--cache-dir", default=None,
-                   help="JAX compilation cache directory (default $QDZ_CACHE_DIR or ~/.cache/qdz/jax)")
+    p.add_argument(
+        "--cache-dir",
+        default=None,
+        help="JAX compilation cache directory (default $QDZ_CACHE_DIR or ~/.cache/qdz/jax)",
+    )
     p.add_argument("--no-cache", action="store_true", help="do not use the JAX compilation cache")
 
 

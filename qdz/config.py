@@ -29,12 +29,13 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import yaml
 
-from .errors import InputError
+from qdz.errors import InputError
 
 #: (end, side) -> paper leg index (DESIGN.md section 1).
 LEG_INDEX = {("front", "left"): 0, ("rear", "left"): 1, ("front", "right"): 2, ("rear", "right"): 3}
@@ -65,7 +66,9 @@ def check_keys(file, mapping: Mapping, prefix: str, required: set[str], optional
     for key in mapping:
         if key not in required | optional:
             known = ", ".join(sorted(required | optional))
-            raise InputError(file, _join(prefix, key), mapping[key], f"unknown key (known keys: {known})")
+            raise InputError(
+                file, _join(prefix, key), mapping[key], f"unknown key (known keys: {known})"
+            )
     for key in sorted(required):
         if key not in mapping:
             raise InputError(file, _join(prefix, key), None, "required key is missing")
@@ -129,8 +132,17 @@ def load_robot_config(path: str | os.PathLike) -> RobotConfig:
             raise InputError(path, key, entry, "must be a mapping with joints, toe, end, side")
         check_keys(path, entry, key, {"joints", "toe", "end", "side"}, set())
         joints = entry["joints"]
-        if not (isinstance(joints, list) and len(joints) == 3 and all(isinstance(j, str) for j in joints)):
-            raise InputError(path, f"{key}.joints", joints, "must list three joint names: hip roll, hip pitch, knee")
+        if not (
+            isinstance(joints, list)
+            and len(joints) == 3
+            and all(isinstance(j, str) for j in joints)
+        ):
+            raise InputError(
+                path,
+                f"{key}.joints",
+                joints,
+                "must list three joint names: hip roll, hip pitch, knee",
+            )
         toe = expect(path, f"{key}.toe", entry["toe"], str, "a site name")
         end = entry["end"]
         if end not in ("front", "rear"):
@@ -140,19 +152,34 @@ def load_robot_config(path: str | os.PathLike) -> RobotConfig:
             raise InputError(path, f"{key}.side", side, "must be 'left' or 'right'")
         index = LEG_INDEX[(end, side)]
         if index in legs:
-            raise InputError(path, f"{key}.end", end, f"two legs are {end}-{side} ({legs[index].label} and {label})")
+            raise InputError(
+                path,
+                f"{key}.end",
+                end,
+                f"two legs are {end}-{side} ({legs[index].label} and {label})",
+            )
         legs[index] = LegConfig(str(label), index, tuple(joints), toe, end, side)
     names = [j for leg in legs.values() for j in leg.joints]
     for leg in legs.values():
         for j in leg.joints:
             if names.count(j) > 1:
-                raise InputError(path, f"legs.{leg.label}.joints", j, "joint named by more than one leg entry")
+                raise InputError(
+                    path, f"legs.{leg.label}.joints", j, "joint named by more than one leg entry"
+                )
     toes = [leg.toe for leg in legs.values()]
     for leg in legs.values():
         if toes.count(leg.toe) > 1:
-            raise InputError(path, f"legs.{leg.label}.toe", leg.toe, "toe site named by more than one leg")
-    optional = {"velocity_limits": _velocity_limits(path, data["velocity_limits"])} if "velocity_limits" in data else {}
-    return RobotConfig(path, name, asset, scene, trunk, tuple(legs[i] for i in range(4)), **optional)
+            raise InputError(
+                path, f"legs.{leg.label}.toe", leg.toe, "toe site named by more than one leg"
+            )
+    optional = (
+        {"velocity_limits": _velocity_limits(path, data["velocity_limits"])}
+        if "velocity_limits" in data
+        else {}
+    )
+    return RobotConfig(
+        path, name, asset, scene, trunk, tuple(legs[i] for i in range(4)), **optional
+    )
 
 
 #: The joint types of a leg, in the order of each leg's ``joints``.
@@ -162,7 +189,12 @@ JOINT_TYPES = ("hip_roll", "hip_pitch", "knee")
 def _velocity_limits(path: Path, value: Any) -> tuple[float, float, float]:
     """``velocity_limits``: a mapping of joint types to positive speeds (rad/s); inf where absent."""
     if not isinstance(value, dict) or not value:
-        raise InputError(path, "velocity_limits", value, f"must map joint types ({', '.join(JOINT_TYPES)}) to rad/s")
+        raise InputError(
+            path,
+            "velocity_limits",
+            value,
+            f"must map joint types ({', '.join(JOINT_TYPES)}) to rad/s",
+        )
     check_keys(path, value, "velocity_limits", set(), set(JOINT_TYPES))
     for kind, v in value.items():
         key = f"velocity_limits.{kind}"

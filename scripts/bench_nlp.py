@@ -40,19 +40,25 @@ def main() -> None:
     args = ap.parse_args()
     jax.config.update("jax_enable_x64", True)
     import qdz
-    from qdz.guess import initial_guess
-    from qdz.nlp import GaitNLP
-    from qdz.spec import load_spec
+    from qdz.gait.guess import initial_guess
+    from qdz.gait.nlp import GaitNLP
+    from qdz.gait.spec import load_spec
 
     spec = load_spec(args.spec)
     robot = qdz.load_robot(spec.robot)
     p = spec.params()
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
-    print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
-          f"{jax.device_count()} {jax.default_backend()} device(s), jax {jax.__version__}, commit {commit}")
+    commit = subprocess.run(
+        ["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True
+    ).stdout.strip()
+    print(
+        f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
+        f"{jax.device_count()} {jax.default_backend()} device(s), jax {jax.__version__}, commit {commit}"
+    )
     print(f"spec: {spec.name}, K = {args.nodes} nodes, median of {args.repeat} calls")
-    print("| formulation | variables | equalities | inequalities | constraints: compile (s) | constraints (ms) "
-          "| + Jacobians: compile (s) | + Jacobians (ms) |")
+    print(
+        "| formulation | variables | equalities | inequalities | constraints: compile (s) | constraints (ms) "
+        "| + Jacobians: compile (s) | + Jacobians (ms) |"
+    )
     print("|---|---|---|---|---|---|---|---|")
     rows = {}
     for form in ("decomposed", "full"):
@@ -66,11 +72,15 @@ def main() -> None:
             out[name] = _median_ms(compiled, (z, p), args.repeat)
         c, g = nlp.constraints(z, p)
         rows[form] = out
-        print(f"| {form} | {nlp.layout.size} | {c.size} | {g.size} | {out['values_compile']:.1f} | "
-              f"{out['values']:.2f} | {out['jacobians_compile']:.1f} | {out['jacobians']:.2f} |")
+        print(
+            f"| {form} | {nlp.layout.size} | {c.size} | {g.size} | {out['values_compile']:.1f} | "
+            f"{out['values']:.2f} | {out['jacobians_compile']:.1f} | {out['jacobians']:.2f} |"
+        )
     d, f = rows["decomposed"], rows["full"]
-    print(f"full / decomposed time: constraints {f['values'] / d['values']:.2f}, "
-          f"with Jacobians {f['jacobians'] / d['jacobians']:.2f}")
+    print(
+        f"full / decomposed time: constraints {f['values'] / d['values']:.2f}, "
+        f"with Jacobians {f['jacobians'] / d['jacobians']:.2f}"
+    )
 
 
 if __name__ == "__main__":

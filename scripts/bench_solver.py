@@ -24,13 +24,17 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=20)
     args = ap.parse_args()
     jax.config.update("jax_enable_x64", True)
-    from qdz import ipopt
-    from qdz.solver import solve
     from test_solver import PROBLEMS
 
-    print(f"machine: {platform.processor() or platform.machine()}, {jax.device_count()} {jax.default_backend()} "
-          f"device(s), jax {jax.__version__}")
-    print("| problem | qdz iters | qdz time (ms) | IPOPT iters | IPOPT time (ms) | IPOPT / qdz time |")
+    from qdz.solver import ipopt, solve
+
+    print(
+        f"machine: {platform.processor() or platform.machine()}, {jax.device_count()} {jax.default_backend()} "
+        f"device(s), jax {jax.__version__}"
+    )
+    print(
+        "| problem | qdz iters | qdz time (ms) | IPOPT iters | IPOPT time (ms) | IPOPT / qdz time |"
+    )
     print("|---|---|---|---|---|---|")
     for name, (kwargs, z0, _) in PROBLEMS.items():
         kw = dict(kwargs)
@@ -49,8 +53,10 @@ def main() -> None:
             ip = ipopt.solve_ipopt(objective, z0, **kw)
             ip_times.append(ip["wall_time"])
         theirs = statistics.median(ip_times)
-        print(f"| {name} | {int(res.iterations)} ({int(res.outer_iterations)} outer) | {ours * 1e3:.2f} | "
-              f"{ip['iterations']} | {theirs * 1e3:.2f} | {theirs / ours:.1f} |")
+        print(
+            f"| {name} | {int(res.iterations)} ({int(res.outer_iterations)} outer) | {ours * 1e3:.2f} | "
+            f"{ip['iterations']} | {theirs * 1e3:.2f} | {theirs / ours:.1f} |"
+        )
 
 
 if __name__ == "__main__":

@@ -32,6 +32,6 @@ if [ -n "${SWEEP:-1}" ] && [ "${SWEEP:-1}" != 0 ]; then
   done
 fi
 if [ -n "${BENCH_BATCH:-}" ]; then
-  python3 -m qdz.bench --sections "${BENCH_SECTIONS:-batch}" --batch "$BENCH_BATCH" --repeat "${BENCH_REPEAT:-3}" \
+  python3 -m qdz.workflows.bench --sections "${BENCH_SECTIONS:-batch}" --batch "$BENCH_BATCH" --repeat "${BENCH_REPEAT:-3}" \
     --no-ipopt ${BENCH_ARGS:-} 2>&1 | tee "$OUT/bench.log"
 fi

@@ -15,7 +15,9 @@ import numpy as np
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("spec")
     ap.add_argument("--formulation", choices=("decomposed", "full"), default=None)
     ap.add_argument("--max-iter", type=int, default=1000)
@@ -24,9 +26,9 @@ def main() -> None:
     args = ap.parse_args()
 
     import qdz
-    from qdz.guess import initial_guess
-    from qdz.ipopt import solve_ipopt
-    from qdz.pipeline import nlp_for
+    from qdz.gait.guess import initial_guess
+    from qdz.solver.ipopt import solve_ipopt
+    from qdz.workflows.pipeline import nlp_for
 
     qdz.enable_float64()
     spec = qdz.load_spec(args.spec)
@@ -36,12 +38,26 @@ def main() -> None:
     p = spec.params()
     z0 = nlp.layout.ravel(initial_guess(nlp, p))
     lo, hi = nlp.bounds(p)
-    out = solve_ipopt(None, z0, residual=nlp.residual, eq=nlp.eq, ineq=nlp.ineq, lower=lo, upper=hi, params=p,
-                      options=spec.options(), max_iter=args.max_iter, print_level=args.print_level,
-                      jac=nlp.jacobians(), hessian=args.hessian)
+    out = solve_ipopt(
+        None,
+        z0,
+        residual=nlp.residual,
+        eq=nlp.eq,
+        ineq=nlp.ineq,
+        lower=lo,
+        upper=hi,
+        params=p,
+        options=spec.options(),
+        max_iter=args.max_iter,
+        print_level=args.print_level,
+        jac=nlp.jacobians(),
+        hessian=args.hessian,
+    )
     print(f"compile: {out['compile_time']:.1f} s")
-    print(f"IPOPT status {out['ipopt_status']} ({out['status']}), {out['iterations']} iterations, "
-          f"{out['wall_time']:.1f} s, objective {out['objective']:.6e}")
+    print(
+        f"IPOPT status {out['ipopt_status']} ({out['status']}), {out['iterations']} iterations, "
+        f"{out['wall_time']:.1f} s, objective {out['objective']:.6e}"
+    )
     for name, v in nlp.violations(out["z"], p).items():
         print(f"  {name:26s} {float(np.max(v)):.2e}")
 

@@ -15,7 +15,9 @@ import qdz
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("spec", help="gait spec YAML")
     ap.add_argument("--out", required=True, help="gait directory to write")
     ap.add_argument("--seconds", type=float, default=20.0, help="replay duration")
@@ -27,18 +29,24 @@ def main() -> None:
     spec = qdz.load_spec(args.spec)
     sol = qdz.solve_spec(spec)
     qdz.write_solution(sol, args.out, force=args.force)
-    print(f"solve     {sol.status} in {sol.iterations} iterations, {sol.timings['solve_s']:.2f} s "
-          f"(+ {sol.timings['compile_s']:.0f} s compile), max violation {sol.max_violation:.1e}")
+    print(
+        f"solve     {sol.status} in {sol.iterations} iterations, {sol.timings['solve_s']:.2f} s "
+        f"(+ {sol.timings['compile_s']:.0f} s compile), max violation {sol.max_violation:.1e}"
+    )
 
     gait = qdz.load_gait(args.out)
     robot = qdz.load_robot(spec.robot)
     val = qdz.validate(gait, robot)
     worst = max(val.checks, key=lambda c: c.value / c.tol if c.tol > 0 else 0.0)
-    print(f"validate  {'passed' if val.passed else 'FAILED'}; closest to its bound: {worst.name} {worst.value:.2e}")
+    print(
+        f"validate  {'passed' if val.passed else 'FAILED'}; closest to its bound: {worst.name} {worst.value:.2e}"
+    )
 
     rep = qdz.replay(gait, robot, seconds=args.seconds)
-    print(f"replay    survived {rep.survived:.1f} of {args.seconds:g} s, speed {rep.speed:+.3f} m/s, "
-          f"mean |u| (HR, HP, K) {', '.join(f'{v:.2f}' for v in rep.torque_mean)} N m")
+    print(
+        f"replay    survived {rep.survived:.1f} of {args.seconds:g} s, speed {rep.speed:+.3f} m/s, "
+        f"mean |u| (HR, HP, K) {', '.join(f'{v:.2f}' for v in rep.torque_mean)} N m"
+    )
 
 
 if __name__ == "__main__":

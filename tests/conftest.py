@@ -11,9 +11,9 @@ import pytest
 jax.config.update("jax_enable_x64", True)
 
 import qdz  # noqa: E402
-from qdz import decomposition as dc  # noqa: E402
-from qdz import dynamics as dyn  # noqa: E402
-from qdz.checks import random_states  # noqa: E402
+from qdz.robot import decomposition as dc  # noqa: E402
+from qdz.robot import dynamics as dyn  # noqa: E402
+from qdz.robot.reference import random_states  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 VISION60 = ROOT / "configs" / "robots" / "vision60.yaml"
@@ -50,8 +50,12 @@ def evaluated(robot, states):
     def terms_part(q, dq):
         t = dyn.terms(robot.quad, q, dq)
         bt = dc.biped_terms(robot, q, dq)
-        return {"terms": t, "biped": bt, "recomposed": dc.recompose(robot, bt),
-                "relabeled_toes": dyn.points(robot.quad, jnp.asarray(robot.relabel) @ q)}
+        return {
+            "terms": t,
+            "biped": bt,
+            "recomposed": dc.recompose(robot, bt),
+            "relabeled_toes": dyn.points(robot.quad, jnp.asarray(robot.relabel) @ q),
+        }
 
     @jax.jit
     @jax.vmap

@@ -9,8 +9,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from qdz import bezier
-from qdz.collocation import hermite_simpson_defects, node_times
+from qdz.gait import bezier
+from qdz.gait.collocation import hermite_simpson_defects, node_times
 
 #: Round-off bound for polynomial identities evaluated in float64 (values of order 1, a few dozen
 #: operations each): 1e-12 is ~4500 ulps, far below any real error (1e-6 and up).
@@ -31,8 +31,10 @@ def test_bezier_reproduces_monomials_and_their_derivatives(degree):
     s = np.linspace(0.0, 1.0, 13)
     for k in range(degree + 1):
         b, db, ddb = bezier.evaluate_with_derivatives(monomial_coefficients(k, degree), s)
-        np.testing.assert_allclose(b, s ** k, atol=ROUNDOFF, err_msg=f"s^{k}")
-        np.testing.assert_allclose(db, k * s ** max(k - 1, 0) if k else 0 * s, atol=ROUNDOFF, err_msg=f"d s^{k}")
+        np.testing.assert_allclose(b, s**k, atol=ROUNDOFF, err_msg=f"s^{k}")
+        np.testing.assert_allclose(
+            db, k * s ** max(k - 1, 0) if k else 0 * s, atol=ROUNDOFF, err_msg=f"d s^{k}"
+        )
         want = k * (k - 1) * s ** max(k - 2, 0) if k >= 2 else 0 * s
         np.testing.assert_allclose(ddb, want, atol=ROUNDOFF, err_msg=f"d2 s^{k}")
 
@@ -54,9 +56,13 @@ def test_bezier_derivatives_match_finite_differences_and_autodiff():
     T = 0.37
     t = np.array([0.01, 0.1, 0.2, 0.3, 0.36])
     b, db, ddb = bezier.time_derivatives(alpha, t, T)
-    fd1 = (bezier.evaluate(alpha, (t + FD_STEP) / T) - bezier.evaluate(alpha, (t - FD_STEP) / T)) / (2 * FD_STEP)
-    fd2 = (bezier.time_derivatives(alpha, t + FD_STEP, T)[1] - bezier.time_derivatives(alpha, t - FD_STEP, T)[1]) \
-        / (2 * FD_STEP)
+    fd1 = (
+        bezier.evaluate(alpha, (t + FD_STEP) / T) - bezier.evaluate(alpha, (t - FD_STEP) / T)
+    ) / (2 * FD_STEP)
+    fd2 = (
+        bezier.time_derivatives(alpha, t + FD_STEP, T)[1]
+        - bezier.time_derivatives(alpha, t - FD_STEP, T)[1]
+    ) / (2 * FD_STEP)
     np.testing.assert_allclose(db, fd1, atol=FD_TOL * max(1.0, np.abs(fd1).max()))
     np.testing.assert_allclose(ddb, fd2, atol=FD_TOL * max(1.0, np.abs(fd2).max()) * 10)
     # and against forward-mode AD in s, for all coefficients at once
@@ -82,7 +88,9 @@ def test_bezier_fit_recovers_a_bezier_polynomial():
     rng = np.random.default_rng(2)
     alpha = rng.normal(size=(2, 6))
     s = np.linspace(0, 1, 21)
-    np.testing.assert_allclose(bezier.fit(np.asarray(bezier.evaluate(alpha, s)).T, s, 5), alpha, atol=1e-10)
+    np.testing.assert_allclose(
+        bezier.fit(np.asarray(bezier.evaluate(alpha, s)).T, s, 5), alpha, atol=1e-10
+    )
 
 
 def test_hermite_simpson_defects_vanish_on_a_cubic():
@@ -103,8 +111,9 @@ def test_hermite_simpson_defects_converge_at_their_order():
     errs = []
     for N in (4, 8, 16, 32):
         t = np.asarray(node_times(T, 2 * N + 1))
-        integ, interp = hermite_simpson_defects(jnp.asarray(np.sin(w * t))[:, None],
-                                                jnp.asarray(w * np.cos(w * t))[:, None], T)
+        integ, interp = hermite_simpson_defects(
+            jnp.asarray(np.sin(w * t))[:, None], jnp.asarray(w * np.cos(w * t))[:, None], T
+        )
         errs.append((np.max(np.abs(integ)), np.max(np.abs(interp))))
     errs = np.array(errs)
     orders = np.log2(errs[:-1] / errs[1:])

@@ -7,10 +7,9 @@ import subprocess
 import sys
 
 import pytest
+from conftest import ROOT, VISION60
 
 from qdz.cli import build_parser, main
-
-from conftest import ROOT, VISION60
 
 
 def test_help_lists_subcommands(capsys):
@@ -39,11 +38,14 @@ def test_check_model_passes_on_vision60(capsys):
     assert all(c["error"] <= c["tol"] for c in report["checks"])
 
 
-@pytest.mark.parametrize("yaml_text, expect", [
-    ("name: x\nasset: [1, 2\n", "does not parse"),
-    ("name: x\nasset: nowhere.xml\nlegs: {}\n", "asset file not found"),
-    ("asset: ../x.xml\nlegs: {}\nspeed: 3\n", "key 'speed'"),
-])
+@pytest.mark.parametrize(
+    "yaml_text, expect",
+    [
+        ("name: x\nasset: [1, 2\n", "does not parse"),
+        ("name: x\nasset: nowhere.xml\nlegs: {}\n", "asset file not found"),
+        ("asset: ../x.xml\nlegs: {}\nspeed: 3\n", "key 'speed'"),
+    ],
+)
 def test_bad_input_exits_2_with_one_message(tmp_path, capsys, yaml_text, expect):
     cfg = tmp_path / "bad.yaml"
     cfg.write_text(yaml_text)
@@ -56,8 +58,13 @@ def test_bad_input_exits_2_with_one_message(tmp_path, capsys, yaml_text, expect)
 def test_missing_config_file_from_the_shell(tmp_path):
     """The installed console script: exit status 2, the message, and no traceback."""
     missing = tmp_path / "nope.yaml"
-    out = subprocess.run([sys.executable, "-m", "qdz.cli", "check-model", str(missing), "--no-cache"],
-                         capture_output=True, text=True, timeout=120, cwd=ROOT)
+    out = subprocess.run(
+        [sys.executable, "-m", "qdz.cli", "check-model", str(missing), "--no-cache"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=ROOT,
+    )
     assert out.returncode == 2, out.stderr
     assert f"{missing}: file not found" in out.stderr
     assert "Traceback" not in out.stderr and out.stdout == ""
@@ -67,8 +74,12 @@ def test_mjx_is_imported_only_when_used():
     """Importing qdz and its CLI does not import MuJoCo MJX (~0.85 s: its collision modules pull in
     trimesh and SciPy), so that a process whose solver program is read back from the cache never
     pays for it; the first use imports it, without its "Failed to import warp" line on stdout."""
-    code = ("import sys, qdz, qdz.cli, qdz.pipeline; assert 'mujoco.mjx' not in sys.modules; "
-            "from qdz._mjx import mjx; mjx.put_model; assert 'mujoco.mjx' in sys.modules")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=ROOT)
+    code = (
+        "import sys, qdz, qdz.cli, qdz.workflows.pipeline; assert 'mujoco.mjx' not in sys.modules; "
+        "from qdz.robot._mjx import mjx; mjx.put_model; assert 'mujoco.mjx' in sys.modules"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=ROOT
+    )
     assert out.returncode == 0, out.stderr
     assert out.stdout == ""

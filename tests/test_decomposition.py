@@ -6,14 +6,13 @@ import jax
 import mujoco
 import numpy as np
 import pytest
+from conftest import N_STATES
 
 import qdz
-from qdz import decomposition as dc
-from qdz import dynamics as dyn
-from qdz.checks import MJX_VS_C_RTOL, RECOMPOSE_RTOL, SOLVE_RTOL, c_terms, rel_err
-from qdz.model import masked_submodel
-
-from conftest import N_STATES
+from qdz.robot import decomposition as dc
+from qdz.robot import dynamics as dyn
+from qdz.robot.model import masked_submodel
+from qdz.robot.reference import MJX_VS_C_RTOL, RECOMPOSE_RTOL, SOLVE_RTOL, c_terms, rel_err
 
 
 @pytest.mark.parametrize("key", ["D", "H", "p", "J", "Jdot_dq"])
@@ -31,9 +30,13 @@ def test_biped_masses(robot):
     for which in ("front", "rear"):
         m = robot.biped(which).mj_model
         assert m.nq == 12 and m.nu == 6 and len(robot.biped(which).points) == 2
-        np.testing.assert_allclose(m.body_mass[m.body(robot.config.trunk).id], m_trunk / 2, rtol=1e-15)
+        np.testing.assert_allclose(
+            m.body_mass[m.body(robot.config.trunk).id], m_trunk / 2, rtol=1e-15
+        )
     total = robot.front.mj_model.body_subtreemass[0] + robot.rear.mj_model.body_subtreemass[0]
-    np.testing.assert_allclose(total, robot.mass, rtol=1e-15, err_msg="biped masses sum to the quadruped's")
+    np.testing.assert_allclose(
+        total, robot.mass, rtol=1e-15, err_msg="biped masses sum to the quadruped's"
+    )
     np.testing.assert_allclose(robot.mass, 26.3, rtol=1e-12, err_msg="Vision 60 is 26.3 kg")
 
 
@@ -55,7 +58,9 @@ def test_connection_residual_is_the_quadruped_base_equation(robot, states, evalu
         bti = jax.tree.map(lambda x: x[i], bt)
         af, ar = dc.split(robot, ddq[i])
         uf, ur = dc.split(robot, np.r_[np.zeros(6), u[i]])
-        hc = dc.connection_residual(robot, bti, af, ar, uf[6:], ur[6:], lam[i][1:2], lam[i][0:1], [1], [0])
+        hc = dc.connection_residual(
+            robot, bti, af, ar, uf[6:], ur[6:], lam[i][1:2], lam[i][0:1], [1], [0]
+        )
         scale = np.abs(bti.front.D[:6] @ af).max() + np.abs(bti.front.H[:6]).max()
         assert np.abs(hc).max() <= SOLVE_RTOL * scale, f"h_c at state {i}: {hc}"
 
@@ -83,9 +88,13 @@ def test_symmetric_impact_residual_eq20_at_its_own_solution(robot, states):
     dq_sym[robot.rear_coords] = A @ dqf
     dq_plus, Lam, Lam_c = jax.jit(lambda a, b: dc.decomposed_impact(robot, a, b))(q_sym, dq_sym)
     vf, vr = dc.split(robot, np.asarray(dq_plus))
-    r = jax.jit(lambda *a: dc.symmetric_impact_residual(robot, *a))(qf, dqf, vf, Lam[0], Lam[1], Lam_c)
+    r = jax.jit(lambda *a: dc.symmetric_impact_residual(robot, *a))(
+        qf, dqf, vf, Lam[0], Lam[1], Lam_c
+    )
     # Rows 0-15 (front EOM and toe 0) do not involve the rear velocities: exact there.
-    assert np.abs(r[:15]).max() <= SOLVE_RTOL * max(1.0, np.abs(Lam).max()), "front rows of eq. (20)"
+    assert np.abs(r[:15]).max() <= SOLVE_RTOL * max(1.0, np.abs(Lam).max()), (
+        "front rows of eq. (20)"
+    )
     # The rear rows measure how far (19)'s solution is from q_r'+ = A q_f'+.
     asym = np.abs(vr - A @ vf).max()
     D_r = c_terms(robot.rear, A @ qf, A @ dqf)["D"]
@@ -99,7 +108,9 @@ def test_relabeling_is_an_involution_and_mirrors_the_toes(robot, states, evaluat
     reflect = np.array([1.0, -1.0, 1.0])
     for i in range(N_STATES):
         err = rel_err(evaluated["relabeled_toes"][i][[2, 3, 0, 1]], p[i] * reflect)
-        assert err <= MJX_VS_C_RTOL, f"toes of R q are the mirror images of the toes of q (state {i})"
+        assert err <= MJX_VS_C_RTOL, (
+            f"toes of R q are the mirror images of the toes of q (state {i})"
+        )
 
 
 def test_mirror_map_is_derived_from_the_model(robot, states):
@@ -121,8 +132,12 @@ def test_mirror_map_is_derived_from_the_model(robot, states):
             d.qpos[:] = robot.quad.to_qpos(qq)
             mujoco.mj_kinematics(m, d)
             toes.append(d.site_xpos[robot.quad.point_sites].copy())
-        np.testing.assert_allclose(toes[1][[2, 3, 0, 1]], toes[0] * [1, -1, 1], atol=1e-14,
-                                   err_msg=f"mirrored joints, state {i}")
+        np.testing.assert_allclose(
+            toes[1][[2, 3, 0, 1]],
+            toes[0] * [1, -1, 1],
+            atol=1e-14,
+            err_msg=f"mirrored joints, state {i}",
+        )
 
 
 def test_dynamics_are_symmetric_under_relabeling(robot, states, evaluated):
@@ -166,8 +181,14 @@ CART_XML = f"""
 def carts():
     spec = mujoco.MjSpec.from_string(CART_XML)
     full = spec.compile()
-    mech = lambda name, model, coords: qdz.Mechanism.from_model(name, model, coords, 1, [], coords[1:])
-    halves = {w: mech(w, masked_submodel(spec, full, "cart", [w]), ["x", f"theta_{w[0]}"]) for w in ("front", "rear")}
+
+    def mech(name, model, coords):
+        return qdz.Mechanism.from_model(name, model, coords, 1, [], coords[1:])
+
+    halves = {
+        w: mech(w, masked_submodel(spec, full, "cart", [w]), ["x", f"theta_{w[0]}"])
+        for w in ("front", "rear")
+    }
     return mech("full", full, ["x", "theta_f", "theta_r"]), halves
 
 
@@ -176,12 +197,20 @@ def test_example1_half_dynamics_are_the_paper_cart_pendulum(carts):
     rng = np.random.default_rng(1)
     for _ in range(10):
         th, dth = rng.uniform(-1.2, 1.2), rng.uniform(-3, 3)
-        D, H = jax.jit(lambda a, b: dyn.inertia_and_bias(halves["front"], a, b))(np.array([0.3, th]), np.array([0.5, dth]))
-        D_ref = np.array([[CART_M + PEND_M, -PEND_M * PEND_L * np.cos(th)],
-                          [-PEND_M * PEND_L * np.cos(th), PEND_M * PEND_L ** 2 + PEND_I]])
-        H_ref = np.array([PEND_M * PEND_L * dth ** 2 * np.sin(th), -PEND_M * G * PEND_L * np.sin(th)])
+        D, H = jax.jit(lambda a, b: dyn.inertia_and_bias(halves["front"], a, b))(
+            np.array([0.3, th]), np.array([0.5, dth])
+        )
+        D_ref = np.array(
+            [
+                [CART_M + PEND_M, -PEND_M * PEND_L * np.cos(th)],
+                [-PEND_M * PEND_L * np.cos(th), PEND_M * PEND_L**2 + PEND_I],
+            ]
+        )
+        H_ref = np.array([PEND_M * PEND_L * dth**2 * np.sin(th), -PEND_M * G * PEND_L * np.sin(th)])
         np.testing.assert_allclose(D, D_ref, rtol=1e-13, atol=1e-13, err_msg="half-cart D")
-        np.testing.assert_allclose(H, H_ref, rtol=1e-13, atol=1e-13, err_msg="half-cart H (note theta-dot squared)")
+        np.testing.assert_allclose(
+            H, H_ref, rtol=1e-13, atol=1e-13, err_msg="half-cart H (note theta-dot squared)"
+        )
 
 
 def test_example1_symmetric_pendulums_leave_the_cart_still(carts):
@@ -193,15 +222,30 @@ def test_example1_symmetric_pendulums_leave_the_cart_still(carts):
     r_half = jax.jit(lambda a, b: dyn.inertia_and_bias(halves["rear"], a, b))
     rng = np.random.default_rng(2)
     for _ in range(10):
-        th, dth, ddth, x, dx = rng.uniform(-1.2, 1.2), rng.uniform(-3, 3), rng.uniform(-10, 10), 0.2, 0.7
+        th, dth, ddth, x, dx = (
+            rng.uniform(-1.2, 1.2),
+            rng.uniform(-3, 3),
+            rng.uniform(-10, 10),
+            0.2,
+            0.7,
+        )
         q, dq, ddq = np.array([x, th, -th]), np.array([dx, dth, -dth]), np.array([0.0, ddth, -ddth])
         D, H = f_full(q, dq)
         tau = np.asarray(D @ ddq + H)
-        assert abs(tau[0]) <= 1e-12 * (1 + np.abs(tau).max()), "the cart is not pushed: x'' = 0 is consistent"
+        assert abs(tau[0]) <= 1e-12 * (1 + np.abs(tau).max()), (
+            "the cart is not pushed: x'' = 0 is consistent"
+        )
         Df, Hf = f_half(q[:2], dq[:2])
         Dr, Hr = r_half(q[[0, 2]], dq[[0, 2]])
         lam_c = -(Df[0] @ ddq[:2] + Hf[0])  # front base row: D_f q_f'' + H_f = -lambda_c
-        closed = PEND_M * PEND_L * np.cos(th) * ddth - PEND_M * PEND_L * dth ** 2 * np.sin(th)
-        np.testing.assert_allclose(lam_c, closed, rtol=1e-12, atol=1e-12, err_msg="lambda_c closed form")
-        np.testing.assert_allclose(Dr[0] @ ddq[[0, 2]] + Hr[0], lam_c, rtol=1e-12, atol=1e-12,
-                                   err_msg="rear base row: D_r q_r'' + H_r = +lambda_c")
+        closed = PEND_M * PEND_L * np.cos(th) * ddth - PEND_M * PEND_L * dth**2 * np.sin(th)
+        np.testing.assert_allclose(
+            lam_c, closed, rtol=1e-12, atol=1e-12, err_msg="lambda_c closed form"
+        )
+        np.testing.assert_allclose(
+            Dr[0] @ ddq[[0, 2]] + Hr[0],
+            lam_c,
+            rtol=1e-12,
+            atol=1e-12,
+            err_msg="rear base row: D_r q_r'' + H_r = +lambda_c",
+        )

@@ -6,13 +6,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import N_STATES
 from jax.test_util import check_grads
 
 import qdz
-from qdz import dynamics as dyn
-from qdz.checks import MJX_VS_C_RTOL, SOLVE_RTOL, c_terms, rel_err
-
-from conftest import N_STATES
+from qdz.robot import dynamics as dyn
+from qdz.robot.reference import MJX_VS_C_RTOL, SOLVE_RTOL, c_terms, rel_err
 
 #: check_grads compares AD with central finite differences of step 1e-4 (its default eps in
 #: float64); the truncation error of that scheme is O(eps^2 |f'''|) ~ 1e-8 relative for these
@@ -27,7 +26,9 @@ def test_quadruped_terms_match_mujoco_c(robot, states, evaluated, key):
     for i in range(N_STATES):
         ref = c_terms(robot.quad, q[i], dq[i])[key]
         err = rel_err(mjx_val[i], ref)
-        assert err <= MJX_VS_C_RTOL, f"quadruped {key} at state {i}: MJX vs MuJoCo C rel err {err:.2e}"
+        assert err <= MJX_VS_C_RTOL, (
+            f"quadruped {key} at state {i}: MJX vs MuJoCo C rel err {err:.2e}"
+        )
 
 
 @pytest.mark.parametrize("which", ["front", "rear"])
@@ -39,7 +40,9 @@ def test_biped_terms_match_mujoco_c(robot, states, evaluated, which, key):
     for i in range(N_STATES):
         ref = c_terms(robot.biped(which), q[i][idx], dq[i][idx])[key]
         err = rel_err(mjx_val[i], ref)
-        assert err <= MJX_VS_C_RTOL, f"{which} biped {key} at state {i}: MJX vs MuJoCo C rel err {err:.2e}"
+        assert err <= MJX_VS_C_RTOL, (
+            f"{which} biped {key} at state {i}: MJX vs MuJoCo C rel err {err:.2e}"
+        )
 
 
 #: paired_terms against two terms calls: the same operations, batched over the two bipeds, so
@@ -55,10 +58,12 @@ def test_paired_biped_terms_equal_two_calls(robot, states):
     assert not dyn.pairable(robot.front, robot.quad)
     q, dq, _ = states
     fi, ri = robot.front_coords, robot.rear_coords
-    paired = jax.jit(jax.vmap(lambda a, b, c, d: dyn.paired_terms(robot.front, robot.rear, a, b, c, d)))(
-        q[:, fi], dq[:, fi], q[:, ri], dq[:, ri])
-    alone = jax.jit(jax.vmap(lambda a, b, c, d: (dyn.terms(robot.front, a, b), dyn.terms(robot.rear, c, d))))(
-        q[:, fi], dq[:, fi], q[:, ri], dq[:, ri])
+    paired = jax.jit(
+        jax.vmap(lambda a, b, c, d: dyn.paired_terms(robot.front, robot.rear, a, b, c, d))
+    )(q[:, fi], dq[:, fi], q[:, ri], dq[:, ri])
+    alone = jax.jit(
+        jax.vmap(lambda a, b, c, d: (dyn.terms(robot.front, a, b), dyn.terms(robot.rear, c, d)))
+    )(q[:, fi], dq[:, fi], q[:, ri], dq[:, ri])
     for which, got, ref in zip(("front", "rear"), paired, alone):
         for key in ("D", "H", "p", "J", "Jdot_dq"):
             err = rel_err(getattr(got, key), getattr(ref, key))
@@ -84,7 +89,9 @@ def test_constrained_dynamics_satisfies_eq1_with_c_terms(robot, states, evaluate
         for k, toe in enumerate((1, 2)):
             acc = ref["J"][toe] @ ddq[i] + ref["Jdot_dq"][toe]
             scale = max(1.0, np.abs(ref["J"][toe] @ ddq[i]).max())
-            assert np.abs(acc).max() / scale <= SOLVE_RTOL, f"stance toe {toe} acceleration at state {i}"
+            assert np.abs(acc).max() / scale <= SOLVE_RTOL, (
+                f"stance toe {toe} acceleration at state {i}"
+            )
 
 
 def test_impact_map(robot, states, evaluated):
@@ -95,14 +102,19 @@ def test_impact_map(robot, states, evaluated):
         ref = c_terms(robot.quad, q[i], dq[i])
         for k, toe in enumerate((0, 3)):
             v = ref["J"][toe] @ dq_plus[i]
-            assert np.abs(v).max() <= SOLVE_RTOL * max(1.0, np.abs(dq[i]).max()), \
+            assert np.abs(v).max() <= SOLVE_RTOL * max(1.0, np.abs(dq[i]).max()), (
                 f"toe {toe} post-impact velocity {v} at state {i}"
+            )
         jump = ref["D"] @ (dq_plus[i] - dq[i])
         impulse = ref["J"][0].T @ Lam[i][0] + ref["J"][3].T @ Lam[i][1]
         assert rel_err(jump, impulse) <= SOLVE_RTOL, f"momentum balance of eq. (2) at state {i}"
         # The base's linear momentum changes only through the toe impulses.
-        np.testing.assert_allclose(jump[:3], Lam[i].sum(0), atol=SOLVE_RTOL * max(1.0, np.abs(jump).max()),
-                                   err_msg=f"linear momentum balance at state {i}")
+        np.testing.assert_allclose(
+            jump[:3],
+            Lam[i].sum(0),
+            atol=SOLVE_RTOL * max(1.0, np.abs(jump).max()),
+            err_msg=f"linear momentum balance at state {i}",
+        )
 
 
 def test_scalar_dynamics_gradient_matches_finite_differences(robot, states):
@@ -115,8 +127,14 @@ def test_scalar_dynamics_gradient_matches_finite_differences(robot, states):
         D, H = dyn.inertia_and_bias(robot.quad, q, dq)
         return 0.5 * dq @ D @ dq + w @ H
 
-    check_grads(scalar, (jnp.asarray(q[0]), jnp.asarray(dq[0])), order=1, modes=("fwd", "rev"),
-                atol=GRAD_RTOL, rtol=GRAD_RTOL)
+    check_grads(
+        scalar,
+        (jnp.asarray(q[0]), jnp.asarray(dq[0])),
+        order=1,
+        modes=("fwd", "rev"),
+        atol=GRAD_RTOL,
+        rtol=GRAD_RTOL,
+    )
 
 
 def test_passive_terms_and_armature(tmp_path, robot):
@@ -132,16 +150,24 @@ def test_passive_terms_and_armature(tmp_path, robot):
             j.stiffness = [2.0 + k, 0.0, 0.0]
             j.springref = 0.1 * k
     model = spec.compile()
-    mech = qdz.Mechanism.from_model("passive", model, robot.quad.coords, 6, robot.quad.points, robot.quad.inputs,
-                                    coord_joints=[model.joint(i).name for i in robot.quad.qpos_of])
+    mech = qdz.Mechanism.from_model(
+        "passive",
+        model,
+        robot.quad.coords,
+        6,
+        robot.quad.points,
+        robot.quad.inputs,
+        coord_joints=[model.joint(i).name for i in robot.quad.qpos_of],
+    )
     rng = np.random.default_rng(7)
     q, dq = rng.uniform(-0.5, 0.5, 18), rng.uniform(-1, 1, 18)
     D, H = jax.jit(lambda a, b: dyn.inertia_and_bias(mech, a, b))(q, dq)
     ref = c_terms(mech, q, dq)
     assert rel_err(D, ref["D"]) <= MJX_VS_C_RTOL, "D with armature"
     assert rel_err(H, ref["H"]) <= MJX_VS_C_RTOL, "H with springs and dampers"
-    assert np.abs(np.diag(D)[6:] - np.diag(c_terms(robot.quad, q, dq)["D"])[6:]).max() > 1e-3, \
+    assert np.abs(np.diag(D)[6:] - np.diag(c_terms(robot.quad, q, dq)["D"])[6:]).max() > 1e-3, (
         "armature must show in D"
+    )
 
 
 def test_float64_is_required():
@@ -149,9 +175,10 @@ def test_float64_is_required():
     import subprocess
     import sys
 
-    code = ("import qdz, jax; r = qdz.load_robot(%r)\n"
-            "try:\n    r.quad.mjx\nexcept RuntimeError as e:\n    print('refused:', e)\n") % str(
-        __import__("conftest").VISION60)
+    code = (
+        "import qdz, jax; r = qdz.load_robot({!r})\n"
+        "try:\n    r.quad.mjx\nexcept RuntimeError as e:\n    print('refused:', e)\n"
+    ).format(str(__import__("conftest").VISION60))
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert "refused: qdz computes in float64" in out.stdout, out.stdout + out.stderr
 
@@ -162,5 +189,12 @@ def test_nonlinear_passive_terms_are_refused(robot):
     spec.joint(robot.joint_names[0]).damping = [0.5, 0.2, 0.0]
     model = spec.compile()
     with pytest.raises(qdz.InputError, match="dof_dampingpoly.*not supported"):
-        qdz.Mechanism.from_model("x", model, robot.quad.coords, 6, robot.quad.points, robot.quad.inputs,
-                                 coord_joints=[model.joint(i).name for i in robot.quad.qpos_of])
+        qdz.Mechanism.from_model(
+            "x",
+            model,
+            robot.quad.coords,
+            6,
+            robot.quad.points,
+            robot.quad.inputs,
+            coord_joints=[model.joint(i).name for i in robot.quad.qpos_of],
+        )

@@ -1,4 +1,4 @@
-"""Block elimination (:mod:`qdz.elimination`) against dense solves, and its plan for the gait NLP."""
+"""Block elimination (:mod:`qdz.solver.elimination`) against dense solves, and its plan for the gait NLP."""
 
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from qdz.elimination import Elimination
 from qdz.solver import JacobianStructure, cholesky_factor, cholesky_solve, cholesky_solve_factored
+from qdz.solver.elimination import Elimination
 
 #: Backward error of a Cholesky solve in any order: ||A x - b|| <= c n eps ||A|| ||x|| with c a
 #: small constant; c = 10.  Measured here: 5e-4 to 7e-4 n eps for the elimination, 2e-4 to 4e-4
@@ -29,7 +29,7 @@ def _banded_arrow(blocks: int = 9, size: int = 7, local: int = 4, shared: int = 
         cols = np.concatenate([node[j][local:] for j in (i, i + 1, i + 2)] + [sh[:1]])
         eq.append((off + np.arange(2), cols))
         off += 2
-    res = [(np.arange(k, k + 1), node[k][local:local + 1]) for k in range(blocks)]
+    res = [(np.arange(k, k + 1), node[k][local : local + 1]) for k in range(blocks)]
     return JacobianStructure.create(eq, [], n, res), n
 
 
@@ -45,7 +45,9 @@ def _spd_with_pattern(st, rng, ridge):
 
 
 def _backward_error(A, x, b):
-    return np.linalg.norm(A @ x - b) / (np.linalg.norm(A, 2) * np.linalg.norm(x) * A.shape[0] * np.finfo(float).eps)
+    return np.linalg.norm(A @ x - b) / (
+        np.linalg.norm(A, 2) * np.linalg.norm(x) * A.shape[0] * np.finfo(float).eps
+    )
 
 
 def _plan(st):
@@ -62,9 +64,10 @@ def test_plan_eliminates_the_local_groups_in_pairwise_independent_blocks():
     blocks = [b[m] for b, m in zip(first.blocks, first.bmask)]
     # The node-local variables (adjacent to their node and the shared ones only) go first.
     assert sorted(np.concatenate(blocks).tolist()) == sorted(
-        np.concatenate([np.arange(k * 7, k * 7 + 4) for k in range(9)]).tolist())
+        np.concatenate([np.arange(k * 7, k * 7 + 4) for k in range(9)]).tolist()
+    )
     for i, a in enumerate(blocks):  # block-diagonal A: no two eliminated blocks adjacent
-        for b in blocks[i + 1:]:
+        for b in blocks[i + 1 :]:
             assert not P[np.ix_(a, b)].any()
 
 
@@ -75,7 +78,11 @@ def test_elimination_solves_like_a_dense_cholesky(ridge):
     A = _spd_with_pattern(st, rng, ridge)
     b = rng.standard_normal(n)
     plan = _plan(st)
-    x = np.asarray(jax.jit(lambda A, b: plan.solve(A, b, cholesky_factor, cholesky_solve_factored))(jnp.asarray(A), jnp.asarray(b)))
+    x = np.asarray(
+        jax.jit(lambda A, b: plan.solve(A, b, cholesky_factor, cholesky_solve_factored))(
+            jnp.asarray(A), jnp.asarray(b)
+        )
+    )
     x_dense = np.asarray(jax.jit(cholesky_solve)(jnp.asarray(A), jnp.asarray(b)))
     assert _backward_error(A, x, b) <= BACKWARD_C
     assert _backward_error(A, x_dense, b) <= BACKWARD_C

@@ -11,10 +11,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from qdz import bezier
 from qdz.cli import main
 from qdz.errors import InputError
-from qdz.gait import ARRAYS, JSON, NPZ, Gait, bezier_values, load_gait, save_gait
+from qdz.gait import bezier
+from qdz.gait.files import ARRAYS, JSON, NPZ, Gait, bezier_values, load_gait, save_gait
 
 #: NumPy and JAX evaluate the same Bernstein sums in a different order: equal to round-off.
 BEZIER_TOL = 1e-13
@@ -24,14 +24,32 @@ def _gait(robot, K=5) -> Gait:
     rng = np.random.default_rng(0)
     T = 0.2
     alpha = rng.normal(size=(12, 6))
-    meta = {"qdz_version": "test", "joint_names": list(robot.joint_names), "actuator_names": list(robot.actuator_names),
-            "robot": {"name": robot.name, "config": str(robot.config.file), "asset": str(robot.config.asset),
-                      "asset_sha256": robot.asset_hash}, "spec": {"name": "hand-made", "friction": 0.6}}
-    return Gait(t=np.linspace(0, T, K), q=rng.normal(size=(K, 18)), dq=rng.normal(size=(K, 18)),
-                ddq=rng.normal(size=(K, 18)), u=rng.normal(size=(K, 12)), grf=rng.normal(size=(K, 4, 3)),
-                stance=np.array([False, True, True, False]), dq_post=rng.normal(size=18),
-                impulse=rng.normal(size=(4, 3)), bezier=alpha, joint_relabel=np.asarray(robot.joint_relabel),
-                metadata=meta)
+    meta = {
+        "qdz_version": "test",
+        "joint_names": list(robot.joint_names),
+        "actuator_names": list(robot.actuator_names),
+        "robot": {
+            "name": robot.name,
+            "config": str(robot.config.file),
+            "asset": str(robot.config.asset),
+            "asset_sha256": robot.asset_hash,
+        },
+        "spec": {"name": "hand-made", "friction": 0.6},
+    }
+    return Gait(
+        t=np.linspace(0, T, K),
+        q=rng.normal(size=(K, 18)),
+        dq=rng.normal(size=(K, 18)),
+        ddq=rng.normal(size=(K, 18)),
+        u=rng.normal(size=(K, 12)),
+        grf=rng.normal(size=(K, 4, 3)),
+        stance=np.array([False, True, True, False]),
+        dq_post=rng.normal(size=18),
+        impulse=rng.normal(size=(4, 3)),
+        bezier=alpha,
+        joint_relabel=np.asarray(robot.joint_relabel),
+        metadata=meta,
+    )
 
 
 def test_round_trip(tmp_path, robot):
@@ -101,9 +119,17 @@ BAD = [
     ("wrong shape", lambda d: _corrupt(d, q=np.zeros((5, 17))), "key 'q'"),
     ("inconsistent nodes", lambda d: _corrupt(d, u=np.zeros((4, 12))), "key 'u'"),
     ("non-finite", lambda d: _corrupt(d, dq_post=np.full(18, np.inf)), "non-finite"),
-    ("pickled object", lambda d: _corrupt(d, t=np.array([None, 1, 2, 3, 4], dtype=object)), "without pickle"),
+    (
+        "pickled object",
+        lambda d: _corrupt(d, t=np.array([None, 1, 2, 3, 4], dtype=object)),
+        "without pickle",
+    ),
     ("bad json", lambda d: (d / JSON).write_text("{nope"), "not valid JSON"),
-    ("json key", lambda d: (d / JSON).write_text(json.dumps({"qdz_version": "x"})), "key 'joint_names': missing"),
+    (
+        "json key",
+        lambda d: (d / JSON).write_text(json.dumps({"qdz_version": "x"})),
+        "key 'joint_names': missing",
+    ),
     ("not a directory", lambda d: None, "not found"),
 ]
 
@@ -118,7 +144,9 @@ def test_bad_gait_directory_exits_2(tmp_path, robot, capsys, label, damage, expe
         target = tmp_path / "nowhere"
     else:
         damage(d)
-    args = [command, str(target)] + (["--seconds", "0.1", "--no-plots"] if command == "replay" else [])
+    args = [command, str(target)] + (
+        ["--seconds", "0.1", "--no-plots"] if command == "replay" else []
+    )
     assert main(args) == 2
     err = capsys.readouterr().err
     assert expect in err and len(err.strip().splitlines()) == 1, err

@@ -10,11 +10,9 @@ import os
 import jax.numpy as jnp
 import numpy as np
 import pytest
-
-from qdz import ipopt
-from qdz.solver import solve
-
 from test_solver import KNOWN_OPTS, PROBLEMS, Z_TOL
+
+from qdz.solver import ipopt, solve
 
 if not ipopt.available():
     if os.environ.get("QDZ_REQUIRE_IPOPT"):
@@ -33,10 +31,14 @@ def test_agrees_with_ipopt(name):
     assert ours.status_name() == "SUCCESS"
     # Both stop within their tolerances of the same regular optimum.
     np.testing.assert_allclose(ours.z, theirs["z"], atol=Z_TOL, err_msg=f"{name}: qdz vs IPOPT")
-    np.testing.assert_allclose(theirs["z"], known, atol=Z_TOL, err_msg=f"{name}: IPOPT vs the known optimum")
+    np.testing.assert_allclose(
+        theirs["z"], known, atol=Z_TOL, err_msg=f"{name}: IPOPT vs the known optimum"
+    )
     np.testing.assert_allclose(float(ours.objective), theirs["objective"], rtol=Z_TOL, atol=Z_TOL)
 
 
 def test_ipopt_reports_infeasibility():
-    res = ipopt.solve_ipopt(lambda z, p: z @ z, [0.0], eq=lambda z, p: jnp.array([z[0], z[0] - 1.0]))
+    res = ipopt.solve_ipopt(
+        lambda z, p: z @ z, [0.0], eq=lambda z, p: jnp.array([z[0], z[0] - 1.0])
+    )
     assert not res["converged"] and res["status"] != "SUCCESS"

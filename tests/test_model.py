@@ -9,12 +9,11 @@ from pathlib import Path
 import jax
 import numpy as np
 import pytest
+from conftest import ROOT, VISION60
 
 import qdz
-from qdz import dynamics as dyn
-from qdz.checks import MJX_VS_C_RTOL, c_terms, rel_err
-
-from conftest import ROOT, VISION60
+from qdz.robot import dynamics as dyn
+from qdz.robot.reference import MJX_VS_C_RTOL, c_terms, rel_err
 
 ASSET = ROOT / "assets" / "vision60" / "vision60.xml"
 
@@ -23,15 +22,22 @@ def test_vision60_asset(robot):
     m = robot.quad.mj_model
     assert (m.nq, m.nv, m.nu) == (18, 18, 12)
     np.testing.assert_allclose(robot.mass, 26.3, rtol=1e-12)
-    assert robot.joint_names == tuple(robot.quad.mj_model.joint(i).name for i in range(6, 18)), \
+    assert robot.joint_names == tuple(robot.quad.mj_model.joint(i).name for i in range(6, 18)), (
         "the Vision 60 asset declares its joints in the paper's order, so qpos is q"
-    assert robot.actuator_names == tuple(m.actuator(i).name for i in range(12)), "actuators in paper order"
+    )
+    assert robot.actuator_names == tuple(m.actuator(i).name for i in range(12)), (
+        "actuators in paper order"
+    )
     np.testing.assert_array_equal(robot.quad.qpos_of, np.arange(18))
     np.testing.assert_allclose(robot.torque_limit, 87.5)
     np.testing.assert_allclose(robot.joint_range[0::3], [[-0.43, 0.43]] * 4)
     np.testing.assert_allclose(robot.joint_range[2::3], [[0.0, np.pi]] * 4)
-    np.testing.assert_array_equal(robot.velocity_limit, np.tile([8.6, 30.0, 30.0], 4))  # the config's, per leg
-    for leg, (end, side) in enumerate([("front", "left"), ("rear", "left"), ("front", "right"), ("rear", "right")]):
+    np.testing.assert_array_equal(
+        robot.velocity_limit, np.tile([8.6, 30.0, 30.0], 4)
+    )  # the config's, per leg
+    for leg, (end, side) in enumerate(
+        [("front", "left"), ("rear", "left"), ("front", "right"), ("rear", "right")]
+    ):
         assert (robot.config.legs[leg].end, robot.config.legs[leg].side) == (end, side)
 
 
@@ -42,7 +48,9 @@ def test_scene_loads_with_floor_below_toe_sites():
     floor = m.geom("floor")
     toe = m.geom("fl_toe")
     assert m.nq == 18
-    np.testing.assert_allclose(floor.pos[2], -toe.size[0], err_msg="toe site height 0 = sphere touching the floor")
+    np.testing.assert_allclose(
+        floor.pos[2], -toe.size[0], err_msg="toe site height 0 = sphere touching the floor"
+    )
 
 
 #: The friction force's magnitude and direction on a sliding contact, against Coulomb's law:
@@ -57,7 +65,7 @@ def test_scene_friction_is_isotropic_coulomb(robot):
     friction does not depend on which way they skid (the reason for the elliptic cone: scene.xml)."""
     import mujoco
 
-    from qdz.simulation import scene_model
+    from qdz.sim.replay import scene_model
 
     scene = scene_model(robot)
     mu = float(scene.geom("floor").friction[0])
@@ -96,7 +104,9 @@ def test_no_robot_names_hard_coded_in_the_package(robot):
     for path in pkg.glob("*.py"):
         code = path.read_text()
         for name in names:
-            assert not re.search(rf"['\"]{re.escape(name)}['\"]", code), f"{path.name} hard-codes {name!r}"
+            assert not re.search(rf"['\"]{re.escape(name)}['\"]", code), (
+                f"{path.name} hard-codes {name!r}"
+            )
 
 
 # --------------------------------------------------------------------------------------------
@@ -133,12 +143,18 @@ def _foreign_asset(tmp_path: Path) -> Path:
 
 
 def _foreign_config(tmp_path: Path, asset: Path) -> Path:
-    legs = {"front_left": ("fl", 0, "front", "left"), "hind_left": ("rl", 1, "rear", "left"),
-            "front_right": ("fr", 2, "front", "right"), "hind_right": ("rr", 3, "rear", "right")}
+    legs = {
+        "front_left": ("fl", 0, "front", "left"),
+        "hind_left": ("rl", 1, "rear", "left"),
+        "front_right": ("fr", 2, "front", "right"),
+        "hind_right": ("rr", 3, "rear", "right"),
+    }
     lines = [f"asset: {asset.name}", "legs:"]
     for label, (p, i, end, side) in reversed(list(legs.items())):
-        lines.append(f"  {label}: {{joints: [leg_{p}_hip_roll, leg_{p}_hip_pitch, leg_{p}_knee], "
-                     f"toe: foot_{i}, end: {end}, side: {side}}}")
+        lines.append(
+            f"  {label}: {{joints: [leg_{p}_hip_roll, leg_{p}_hip_pitch, leg_{p}_knee], "
+            f"toe: foot_{i}, end: {end}, side: {side}}}"
+        )
     path = tmp_path / "foreign.yaml"
     path.write_text("\n".join(lines) + "\n")
     return path
@@ -149,21 +165,36 @@ def test_foreign_quadruped_loads_and_matches(tmp_path, robot):
     foreign = qdz.load_robot(_foreign_config(tmp_path, _foreign_asset(tmp_path)))
     m = foreign.quad.mj_model
     assert m.nq == 18 and m.njnt == 18
-    assert not np.array_equal(foreign.quad.qpos_of, np.arange(18)), "the legs are declared in another order"
+    assert not np.array_equal(foreign.quad.qpos_of, np.arange(18)), (
+        "the legs are declared in another order"
+    )
     assert foreign.actuator_names != tuple(m.actuator(i).name for i in range(12))
-    assert foreign.joint_names[0] == "leg_fl_hip_roll" and foreign.actuator_names[0] == "leg_fl_hip_roll"
+    assert (
+        foreign.joint_names[0] == "leg_fl_hip_roll"
+        and foreign.actuator_names[0] == "leg_fl_hip_roll"
+    )
     np.testing.assert_array_equal(foreign.mirror, robot.mirror)
     np.testing.assert_array_equal(foreign.relabel, robot.relabel)
     rng = np.random.default_rng(11)
     q, dq = rng.uniform(-0.5, 0.5, 18), rng.uniform(-1, 1, 18)
-    for mech_a, mech_b in ((foreign.quad, robot.quad), (foreign.front, robot.front), (foreign.rear, robot.rear)):
-        idx = slice(None) if mech_a is foreign.quad else getattr(robot, f"{mech_b.name.split()[0]}_coords")
+    for mech_a, mech_b in (
+        (foreign.quad, robot.quad),
+        (foreign.front, robot.front),
+        (foreign.rear, robot.rear),
+    ):
+        idx = (
+            slice(None)
+            if mech_a is foreign.quad
+            else getattr(robot, f"{mech_b.name.split()[0]}_coords")
+        )
         a, b = c_terms(mech_a, q[idx], dq[idx]), c_terms(mech_b, q[idx], dq[idx])
         for key in a:
             assert rel_err(a[key], b[key]) <= MJX_VS_C_RTOL, f"{mech_a.name} {key} (C engine)"
     D, H = jax.jit(lambda x, v: dyn.inertia_and_bias(foreign.quad, x, v))(q, dq)
     ref = c_terms(robot.quad, q, dq)
-    assert rel_err(D, ref["D"]) <= MJX_VS_C_RTOL and rel_err(H, ref["H"]) <= MJX_VS_C_RTOL, "MJX, permuted"
+    assert rel_err(D, ref["D"]) <= MJX_VS_C_RTOL and rel_err(H, ref["H"]) <= MJX_VS_C_RTOL, (
+        "MJX, permuted"
+    )
     # u in paper order drives the same joints, whatever the actuator order.
     import mujoco
 
@@ -172,7 +203,9 @@ def test_foreign_quadruped_loads_and_matches(tmp_path, robot):
     d.ctrl[foreign.quad.actuator_of] = u / foreign.quad.gear
     d.qpos[:] = foreign.quad.to_qpos(q)
     mujoco.mj_forward(m, d)
-    np.testing.assert_allclose(foreign.quad.from_qpos(d.qfrc_actuator), foreign.quad.B @ u, atol=1e-12)
+    np.testing.assert_allclose(
+        foreign.quad.from_qpos(d.qfrc_actuator), foreign.quad.B @ u, atol=1e-12
+    )
 
 
 # --------------------------------------------------------------------------------------------
@@ -192,22 +225,40 @@ def _vision60_text(**replace) -> str:
     return text
 
 
-@pytest.mark.parametrize("text, key, words", [
-    ("asset: [unclosed\n", None, "does not parse"),
-    (_vision60_text(**{"trunk: body": "trunk: body\ncolour: red"}), "colour", "unknown key"),
-    (_vision60_text(**{"toe: toe2,": "toe: toe9,"}), "legs.FR.toe", "no site"),
-    (_vision60_text(**{"fl_knee]": "fl_kneee]"}), "legs.FL.joints", "no joint"),
-    (_vision60_text(**{"vision60/vision60.xml": "vision60/missing.xml"}), "asset", "not found"),
-    (_vision60_text(**{"end: rear, side: right": "end: back, side: right"}), "legs.RR.end", "front"),
-    (_vision60_text(**{"end: rear, side: right": "end: rear, side: left"}), "legs.RR.end", "two legs"),
-    ("- a\n- b\n", None, "mapping"),
-    (_vision60_text(**{"knee: 30.0}": "knee: -30.0}"}), "velocity_limits.knee", "positive"),
-    (_vision60_text(**{"knee: 30.0}": "knee: .inf}"}), "velocity_limits.knee", "finite"),
-    (_vision60_text(**{"knee: 30.0}": "knee: fast}"}), "velocity_limits.knee", "a number"),
-    (_vision60_text(**{"knee: 30.0}": "ankle: 30.0}"}), "velocity_limits.ankle", "unknown key"),
-    (_vision60_text(**{"velocity_limits: {hip_roll: 8.6, hip_pitch: 30.0, knee: 30.0}": "velocity_limits: 30"}),
-     "velocity_limits", "joint types"),
-])
+@pytest.mark.parametrize(
+    "text, key, words",
+    [
+        ("asset: [unclosed\n", None, "does not parse"),
+        (_vision60_text(**{"trunk: body": "trunk: body\ncolour: red"}), "colour", "unknown key"),
+        (_vision60_text(**{"toe: toe2,": "toe: toe9,"}), "legs.FR.toe", "no site"),
+        (_vision60_text(**{"fl_knee]": "fl_kneee]"}), "legs.FL.joints", "no joint"),
+        (_vision60_text(**{"vision60/vision60.xml": "vision60/missing.xml"}), "asset", "not found"),
+        (
+            _vision60_text(**{"end: rear, side: right": "end: back, side: right"}),
+            "legs.RR.end",
+            "front",
+        ),
+        (
+            _vision60_text(**{"end: rear, side: right": "end: rear, side: left"}),
+            "legs.RR.end",
+            "two legs",
+        ),
+        ("- a\n- b\n", None, "mapping"),
+        (_vision60_text(**{"knee: 30.0}": "knee: -30.0}"}), "velocity_limits.knee", "positive"),
+        (_vision60_text(**{"knee: 30.0}": "knee: .inf}"}), "velocity_limits.knee", "finite"),
+        (_vision60_text(**{"knee: 30.0}": "knee: fast}"}), "velocity_limits.knee", "a number"),
+        (_vision60_text(**{"knee: 30.0}": "ankle: 30.0}"}), "velocity_limits.ankle", "unknown key"),
+        (
+            _vision60_text(
+                **{
+                    "velocity_limits: {hip_roll: 8.6, hip_pitch: 30.0, knee: 30.0}": "velocity_limits: 30"
+                }
+            ),
+            "velocity_limits",
+            "joint types",
+        ),
+    ],
+)
 def test_bad_robot_configs(tmp_path, text, key, words):
     path = _write(tmp_path, text)
     with pytest.raises(qdz.InputError) as info:
@@ -220,24 +271,40 @@ def test_bad_robot_configs(tmp_path, text, key, words):
 def test_velocity_limits_optional(tmp_path):
     """A joint type left out of ``velocity_limits``, or the key itself, has no speed limit."""
     text = _vision60_text(**{"hip_pitch: 30.0, ": ""})
-    np.testing.assert_array_equal(qdz.load_robot(_write(tmp_path, text)).velocity_limit, np.tile([8.6, np.inf, 30.0], 4))
+    np.testing.assert_array_equal(
+        qdz.load_robot(_write(tmp_path, text)).velocity_limit, np.tile([8.6, np.inf, 30.0], 4)
+    )
     lines = [ln for ln in _vision60_text().splitlines() if not ln.startswith("velocity_limits")]
-    assert np.all(np.isinf(qdz.load_robot(_write(tmp_path, "\n".join(lines) + "\n", "free.yaml")).velocity_limit))
+    assert np.all(
+        np.isinf(
+            qdz.load_robot(_write(tmp_path, "\n".join(lines) + "\n", "free.yaml")).velocity_limit
+        )
+    )
 
 
 def test_mjcf_that_is_not_a_quadruped(tmp_path):
     xml = ASSET.read_text()
-    extra = '<body name="tail" pos="-0.5 0 0"><joint name="tail_joint" axis="0 1 0"/>' \
-            '<geom type="sphere" size="0.02" mass="0.1"/></body>\n    </body>\n  </worldbody>'
+    extra = (
+        '<body name="tail" pos="-0.5 0 0"><joint name="tail_joint" axis="0 1 0"/>'
+        '<geom type="sphere" size="0.02" mass="0.1"/></body>\n    </body>\n  </worldbody>'
+    )
     tree_end = xml.rindex("    </body>\n  </worldbody>")
-    asset = _write(tmp_path, xml[:tree_end] + extra + xml[tree_end + len("    </body>\n  </worldbody>"):], "tail.xml")
-    cfg = _write(tmp_path, _vision60_text(**{str(ROOT / "assets") + "/vision60/vision60.xml": str(asset)}))
+    asset = _write(
+        tmp_path,
+        xml[:tree_end] + extra + xml[tree_end + len("    </body>\n  </worldbody>") :],
+        "tail.xml",
+    )
+    cfg = _write(
+        tmp_path, _vision60_text(**{str(ROOT / "assets") + "/vision60/vision60.xml": str(asset)})
+    )
     with pytest.raises(qdz.InputError, match=r"tail\.xml.*tail_joint.*not a 12-joint quadruped"):
         qdz.load_robot(cfg)
 
 
 def test_mjcf_that_does_not_parse(tmp_path):
     asset = _write(tmp_path, "<mujoco><worldbody><body></mujoco>", "broken.xml")
-    cfg = _write(tmp_path, _vision60_text(**{str(ROOT / "assets") + "/vision60/vision60.xml": str(asset)}))
+    cfg = _write(
+        tmp_path, _vision60_text(**{str(ROOT / "assets") + "/vision60/vision60.xml": str(asset)})
+    )
     with pytest.raises(qdz.InputError, match=r"broken\.xml.*MuJoCo cannot parse"):
         qdz.load_robot(cfg)

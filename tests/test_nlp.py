@@ -7,14 +7,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-
-from qdz.checks import c_terms
-from qdz.elimination import Elimination
-from qdz.guess import initial_guess, standing_pose
-from qdz.nlp import EQ_BLOCKS, INEQ_BLOCKS, STANCE, GaitNLP
-from qdz.spec import load_spec
-
 from conftest import ROOT
+
+from qdz.gait.guess import initial_guess, standing_pose
+from qdz.gait.nlp import EQ_BLOCKS, INEQ_BLOCKS, STANCE, GaitNLP
+from qdz.gait.spec import load_spec
+from qdz.robot.reference import c_terms
+from qdz.solver.elimination import Elimination
 
 SPEC = load_spec(ROOT / "configs" / "paper" / "amble.yaml")
 #: Node-wise assembly against jacfwd of the whole vector: the same derivatives summed in another
@@ -50,7 +49,9 @@ def blocks(nlps):
 def _point(nlp, seed, scale=1e-2):
     """A realistic point: the initial guess, perturbed."""
     z = np.asarray(nlp.layout.ravel(initial_guess(nlp, SPEC.params())))
-    return jnp.asarray(z + scale * np.random.default_rng(seed).normal(size=z.size) * np.maximum(1.0, np.abs(z)))
+    return jnp.asarray(
+        z + scale * np.random.default_rng(seed).normal(size=z.size) * np.maximum(1.0, np.abs(z))
+    )
 
 
 def test_numpy_in_numpy_out_as_jax(nlps):
@@ -95,7 +96,10 @@ def test_block_names_and_sizes(nlps):
     assert d.eq_shapes["dynamics"] == (SMALL_K, 24) and f.eq_shapes["dynamics"] == (SMALL_K, 18)
     assert d.eq_shapes["impact"] == (1, 30) and f.eq_shapes["impact"] == (1, 24)
     assert d.eq_shapes["defect_q_integration"] == (d.n_intervals, 12)
-    assert d.ineq_shapes["swing_height"] == (SMALL_K - 2, 2) and d.ineq_shapes["clearance"] == (1, 4)
+    assert d.ineq_shapes["swing_height"] == (SMALL_K - 2, 2) and d.ineq_shapes["clearance"] == (
+        1,
+        4,
+    )
 
 
 def test_block_shapes_without_mjx_equal_the_traced_ones(nlps):
@@ -103,7 +107,7 @@ def test_block_shapes_without_mjx_equal_the_traced_ones(nlps):
     MJX (so that a process reading the solver program back traces nothing); they are the blocks'
     shapes with MJX traced, and split_blocks cuts the flat vectors (eq, ineq: the blocks
     concatenated in order) back into those blocks, exactly."""
-    import qdz.nlp as nlp_module
+    import qdz.gait.nlp as nlp_module
 
     for f, nlp in nlps.items():
         z = jax.ShapeDtypeStruct((nlp.layout.size,), jnp.float64)
@@ -131,7 +135,8 @@ def test_nodewise_jacobians_equal_jacfwd(nlps, formulation):
     p = SPEC.params()
     c, g, Jc, Jg = jax.jit(nlp.constraints_jac)(z, p)
     Jc_ref, Jg_ref, (e_ref, i_ref) = jax.jit(
-        lambda z, p: (jax.jacfwd(nlp.eq)(z, p), jax.jacfwd(nlp.ineq)(z, p), nlp.constraints(z, p)))(z, p)
+        lambda z, p: (jax.jacfwd(nlp.eq)(z, p), jax.jacfwd(nlp.ineq)(z, p), nlp.constraints(z, p))
+    )(z, p)
     for name, a, b in (("eq", Jc, Jc_ref), ("ineq", Jg, Jg_ref)):
         err = float(jnp.max(jnp.abs(a - b)) / jnp.max(jnp.abs(b)))
         assert err < JAC_RTOL, f"{formulation} {name} Jacobian: relative error {err:.2e}"
@@ -145,14 +150,19 @@ def test_nodewise_jacobians_equal_jacfwd(nlps, formulation):
     # The hooks are the keys of compiled-callback caches (IPOPT's, by equality): one structure per NLP.
     assert nlp.jacobians() == nlp.jacobians() and nlp.jacobian_structure() is st
     w = np.random.default_rng(2).random(Jc.shape[0])
-    for J, groups, ww in ((np.asarray(Jc_ref), st.eq, w), (np.asarray(Jg_ref), st.ineq, np.ones(Jg.shape[0]))):
+    for J, groups, ww in (
+        (np.asarray(Jc_ref), st.eq, w),
+        (np.asarray(Jg_ref), st.ineq, np.ones(Jg.shape[0])),
+    ):
         count = np.zeros(J.shape[0], int)
         inside = np.zeros(J.shape, bool)
         for r, cc in groups:
             count[r] += 1
             inside[np.ix_(r, cc)] = True
         np.testing.assert_array_equal(count, 1)
-        assert np.all(J[~inside] == 0.0), f"{formulation}: nonzero Jacobian entries outside the declared structure"
+        assert np.all(J[~inside] == 0.0), (
+            f"{formulation}: nonzero Jacobian entries outside the declared structure"
+        )
         dense = J.T @ (ww[:, None] * J)
         blockwise = np.asarray(st.gram(jnp.asarray(J), jnp.asarray(ww), groups, J.shape[1]))
         assert np.max(np.abs(blockwise - dense)) <= JAC_RTOL * np.max(np.abs(dense))
@@ -168,7 +178,9 @@ def test_nodewise_jacobians_equal_jacfwd(nlps, formulation):
     assert np.all(Jr[~inside] == 0.0) and np.all(inside.sum(axis=0)[Jr.any(axis=0)] > 0)
     P = st.pattern()
     for J in (np.asarray(Jc_ref), np.asarray(Jg_ref), Jr):
-        assert not np.any((J.T @ J != 0.0) & ~P), f"{formulation}: J^T J outside the elimination pattern"
+        assert not np.any((J.T @ J != 0.0) & ~P), (
+            f"{formulation}: J^T J outside the elimination pattern"
+        )
     # Planned down to any saving (these test NLPs are small), the first level eliminates every
     # node's torques and contact forces, each as one block (the plan's pattern gives them one
     # adjacency: their node's state).
@@ -177,20 +189,25 @@ def test_nodewise_jacobians_equal_jacfwd(nlps, formulation):
     idx = nlp.layout.index
     for k in range(nlp.n_nodes):
         forces = np.concatenate([np.ravel(getattr(idx, f)[k]) for f in ("u", "lam", "lam_c")])
-        assert tuple(sorted(forces)) in blocks, f"{formulation}: node {k}'s u, lambda, lambda_c not one block"
+        assert tuple(sorted(forces)) in blocks, (
+            f"{formulation}: node {k}'s u, lambda, lambda_c not one block"
+        )
 
 
 def test_state_jacobian_equals_jacfwd_with_position_tangents_only():
     """nlp._state_jacobian (the node Jacobians' forward mode, q's tangents alone through the
     q-dependent half) gives jax.jacfwd's Jacobians of the composition, with an integer leaf in
     the half's output (MJX's data carries some) passed through."""
-    from qdz.nlp import _state_jacobian
+    from qdz.gait.nlp import _state_jacobian
 
     def position(q):
         return {"s": jnp.sin(q) * q[0], "ids": jnp.arange(3), "m": jnp.outer(q, jnp.cos(q))}
 
     def through(a, q, dq):
-        out = {"r": a["m"] @ dq + a["s"] * dq ** 2 + q[a["ids"][2]], "v": jnp.sum(a["s"] * q) * dq[:2]}
+        out = {
+            "r": a["m"] @ dq + a["s"] * dq**2 + q[a["ids"][2]],
+            "v": jnp.sum(a["s"] * q) * dq[:2],
+        }
         return out, a["s"]
 
     q = jnp.array([0.3, -1.2, 0.7, 2.0])
@@ -200,7 +217,9 @@ def test_state_jacobian_equals_jacfwd_with_position_tangents_only():
     for k in ("r", "v"):
         for got, want in zip(Js[k], ref[k]):
             assert got.shape == want.shape
-            np.testing.assert_array_equal(got, want)  # the same products in the same order: bit for bit
+            np.testing.assert_array_equal(
+                got, want
+            )  # the same products in the same order: bit for bit
     np.testing.assert_array_equal(aux, jnp.sin(q) * q[0])
     np.testing.assert_array_equal(out["r"], through(position(q), q, dq)[0]["r"])
 
@@ -240,8 +259,14 @@ def test_decomposition_is_exact_inside_the_nlp(robot, nlps, blocks):
     _close("virtual_acceleration", ed["virtual_acceleration"] @ Cj.T, ef["virtual_acceleration"])
     iv = ed["initial_virtual"][0]
     _close("initial_virtual", np.concatenate([Cj @ iv[:6], Cj @ iv[6:]]), ef["initial_virtual"][0])
-    for name in ("defect_q_integration", "defect_q_interpolation", "defect_dq_integration",
-                 "defect_dq_interpolation", "periodic_q", "periodic_dq"):
+    for name in (
+        "defect_q_integration",
+        "defect_q_interpolation",
+        "defect_dq_integration",
+        "defect_dq_interpolation",
+        "periodic_q",
+        "periodic_dq",
+    ):
         _close(name, ed[name] @ C.T, ef[name])
     for name in INEQ_BLOCKS:
         _close(name, id_[name], if_[name])
@@ -261,7 +286,9 @@ def _simulate(robot, T, n_out, substeps):
     phase = np.linspace(0.0, 2 * np.pi, 12, endpoint=False)
     c0 = c_terms(mech, q_ref, np.zeros(18))
     G = np.concatenate([B, c0["J"][stance].reshape(-1, 18).T], axis=1)
-    u_static = np.linalg.lstsq(G, c0["H"], rcond=None)[0][:12]  # holds the pose (up to the tipping moment)
+    u_static = np.linalg.lstsq(G, c0["H"], rcond=None)[0][
+        :12
+    ]  # holds the pose (up to the tipping moment)
 
     def torque(t, q, dq):
         return u_static + 0.2 * np.sin(2 * np.pi * t / 0.4 + phase)
@@ -271,7 +298,9 @@ def _simulate(robot, T, n_out, substeps):
         u = torque(t, q, dq)
         Js = c["J"][stance].reshape(-1, 18)
         K = np.block([[c["D"], -Js.T], [Js, np.zeros((6, 6))]])
-        sol = np.linalg.solve(K, np.concatenate([B @ u - c["H"], -c["Jdot_dq"][stance].reshape(-1)]))
+        sol = np.linalg.solve(
+            K, np.concatenate([B @ u - c["H"], -c["Jdot_dq"][stance].reshape(-1)])
+        )
         return sol[:18], sol[18:].reshape(2, 3), u
 
     dt = T / (n_out * substeps)
@@ -285,8 +314,14 @@ def _simulate(robot, T, n_out, substeps):
         for j in range(substeps):
             t = (k * substeps + j) * dt
             k1 = (dq, accel(t, q, dq)[0])
-            k2 = (dq + 0.5 * dt * k1[1], accel(t + 0.5 * dt, q + 0.5 * dt * k1[0], dq + 0.5 * dt * k1[1])[0])
-            k3 = (dq + 0.5 * dt * k2[1], accel(t + 0.5 * dt, q + 0.5 * dt * k2[0], dq + 0.5 * dt * k2[1])[0])
+            k2 = (
+                dq + 0.5 * dt * k1[1],
+                accel(t + 0.5 * dt, q + 0.5 * dt * k1[0], dq + 0.5 * dt * k1[1])[0],
+            )
+            k3 = (
+                dq + 0.5 * dt * k2[1],
+                accel(t + 0.5 * dt, q + 0.5 * dt * k2[0], dq + 0.5 * dt * k2[1])[0],
+            )
             k4 = (dq + dt * k3[1], accel(t + dt, q + dt * k3[0], dq + dt * k3[1])[0])
             q = q + dt / 6 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0])
             dq = dq + dt / 6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])
@@ -305,14 +340,22 @@ def test_dynamically_consistent_trajectory_has_small_shrinking_residuals(robot):
         nlp = GaitNLP.create(robot, "full", K, 5)
         every = n_fine // (K - 1)
         v = nlp.layout.unravel(jnp.zeros(nlp.layout.size)).replace(
-            q=q[::every], dq=dq[::every], ddq=ddq[::every], u=u[::every], lam=lam[::every], T=jnp.asarray(T))
+            q=q[::every],
+            dq=dq[::every],
+            ddq=ddq[::every],
+            u=u[::every],
+            lam=lam[::every],
+            T=jnp.asarray(T),
+        )
         b = jax.device_get(jax.jit(nlp.eq_blocks)(nlp.layout.ravel(v), SPEC.params()))
         for name in ("dynamics", "stance_acceleration"):
             assert np.max(np.abs(b[name])) < CONSISTENT_TOL, (K, name, np.max(np.abs(b[name])))
         diag = jax.device_get(nlp.diagnostics(nlp.layout.ravel(v), SPEC.params()))
         assert np.max(np.abs(diag["initial_stance_velocity"])) < CONSISTENT_TOL
         defects.append(max(np.max(np.abs(b[k])) for k in EQ_BLOCKS if k.startswith("defect")))
-    assert defects[0] / defects[1] > DEFECT_RATIO and defects[1] / defects[2] > DEFECT_RATIO, defects
+    assert defects[0] / defects[1] > DEFECT_RATIO and defects[1] / defects[2] > DEFECT_RATIO, (
+        defects
+    )
     assert defects[0] > 1e-6, f"the trajectory should not be a cubic: defects {defects}"
 
 
@@ -322,7 +365,10 @@ def test_one_compilation_for_every_spec(nlps):
     z = _point(nlp, 3)
     fn = jax.jit(jax.vmap(lambda z, p: (nlp.constraints(z, p), nlp.bounds(p))))
     specs_a = [SPEC, SPEC.replace(clearance_min=0.05, clearance_max=0.2, speed=0.0)]
-    specs_b = [SPEC.replace(period_min=0.3, period_max=0.5, friction=0.9), SPEC.replace(torque_limit=30.0)]
+    specs_b = [
+        SPEC.replace(period_min=0.3, period_max=0.5, friction=0.9),
+        SPEC.replace(torque_limit=30.0),
+    ]
 
     def batch(specs):
         return jax.tree.map(lambda *a: jnp.stack(a), *[s.params() for s in specs])
@@ -331,7 +377,9 @@ def test_one_compilation_for_every_spec(nlps):
     (ea, ia), (la, ua) = fn(zz, batch(specs_a))
     (eb, ib), (lb, ub) = fn(zz, batch(specs_b))
     assert fn._cache_size() == 1, "a second batch of spec values recompiled"
-    assert not np.allclose(ia[0], ia[1]) and not np.allclose(ea[0], ea[1])  # the specs reached the residuals
+    assert not np.allclose(ia[0], ia[1]) and not np.allclose(
+        ea[0], ea[1]
+    )  # the specs reached the residuals
     iu = nlp.layout.index.u.reshape(-1)
     np.testing.assert_allclose(ua[1][iu], 50.0)  # the torque limit reached the bounds
     np.testing.assert_allclose(ub[1][iu], 30.0)
@@ -383,10 +431,18 @@ def test_stance_width_rows_bound_the_stance_toes_lateral_distance(robot, nlps, b
             p = SPEC.replace(stance_width=width).params()
             ineq = blocks[f][1](z, p)
             assert ineq["stance_width"].shape == (1, 2)
-            np.testing.assert_allclose(np.asarray(ineq["stance_width"])[0], [width - y1, width + y2], rtol=0,
-                                       atol=1e-12, err_msg=f)
-        other = {k: v for k, v in blocks[f][1](z, SPEC.replace(stance_width=0.0).params()).items()
-                 if k != "stance_width"}
+            np.testing.assert_allclose(
+                np.asarray(ineq["stance_width"])[0],
+                [width - y1, width + y2],
+                rtol=0,
+                atol=1e-12,
+                err_msg=f,
+            )
+        other = {
+            k: v
+            for k, v in blocks[f][1](z, SPEC.replace(stance_width=0.0).params()).items()
+            if k != "stance_width"
+        }
         for k, v in other.items():
             np.testing.assert_array_equal(v, ineq[k], err_msg=f"{f} {k}")
 
@@ -407,14 +463,20 @@ def test_bounds(robot, nlps):
     # joint rates at every node and after the impact: the robot config's speed limits (hip roll
     # 8.6, hip pitch and knee 30 rad/s; symmetric, so the intersection through A is the limit),
     # the base's rates free
-    np.testing.assert_allclose(d.formulation.joint_rate_bounds()[:, 1], robot.velocity_limit[[0, 1, 2, 6, 7, 8]])
+    np.testing.assert_allclose(
+        d.formulation.joint_rate_bounds()[:, 1], robot.velocity_limit[[0, 1, 2, 6, 7, 8]]
+    )
     for name, nlp in nlps.items():
         ix = nlp.layout.index
         lo_n, hi_n = (np.asarray(b) for b in nlp.bounds(SPEC.params()))
         want = np.tile([8.6, 30.0, 30.0], nlp.formulation.n_out // 3)
         for rates in (ix.dq[:, 6:], ix.dq_plus[6:]):
-            np.testing.assert_array_equal(hi_n[rates], np.broadcast_to(want, rates.shape), err_msg=name)
-            np.testing.assert_array_equal(lo_n[rates], -np.broadcast_to(want, rates.shape), err_msg=name)
+            np.testing.assert_array_equal(
+                hi_n[rates], np.broadcast_to(want, rates.shape), err_msg=name
+            )
+            np.testing.assert_array_equal(
+                lo_n[rates], -np.broadcast_to(want, rates.shape), err_msg=name
+            )
         assert np.all(np.isinf(lo_n[ix.dq[:, :6]])) and np.all(np.isinf(hi_n[ix.dq_plus[:6]])), name
     big = np.asarray(d.bounds(SPEC.replace(torque_limit=200.0).params())[1])
     np.testing.assert_allclose(big[idx.u], 87.5)  # capped by the actuators
@@ -427,7 +489,9 @@ def test_bounds(robot, nlps):
             p = SPEC.replace(base_height_min=lo_h, base_height_max=hi_h).params()
             got = [np.asarray(b) for b in jax.jit(nlp.bounds)(p)]
             for b, want, open_end in ((got[0], lo_h, -np.inf), (got[1], hi_h, np.inf)):
-                np.testing.assert_array_equal(b[ix.q[:, 2]], open_end if want is None else want, err_msg=name)
+                np.testing.assert_array_equal(
+                    b[ix.q[:, 2]], open_end if want is None else want, err_msg=name
+                )
             for b, b0 in zip(got, plain):
                 rest = np.ones(b.shape, bool)
                 rest[ix.q[:, 2]] = False
@@ -436,7 +500,7 @@ def test_bounds(robot, nlps):
 
 def test_standing_pose_and_initial_guess(robot, nlps, blocks):
     q = standing_pose(robot, nlps["decomposed"].reach)
-    from qdz.checks import c_terms as ct
+    from qdz.robot.reference import c_terms as ct
 
     toes = ct(robot.quad, q, np.zeros(18))["p"]
     np.testing.assert_allclose(toes[:, 2], 0.0, atol=1e-9)
@@ -446,7 +510,9 @@ def test_standing_pose_and_initial_guess(robot, nlps, blocks):
         z = nlp.layout.ravel(initial_guess(nlp, p))
         lo, hi = nlp.bounds(p)
         assert np.all(np.isfinite(np.asarray(z)))
-        assert np.all(np.asarray(z) >= np.asarray(lo)) and np.all(np.asarray(z) <= np.asarray(hi)), name
+        assert np.all(np.asarray(z) >= np.asarray(lo)) and np.all(
+            np.asarray(z) <= np.asarray(hi)
+        ), name
         e = jax.device_get(blocks[name][0](z, p))
         # the joint trajectory is the Bezier polynomial itself, and q'+ is chosen periodic
         for block in ("virtual_acceleration", "initial_virtual", "periodic_dq", "origin"):

@@ -14,15 +14,14 @@ import sys
 
 import numpy as np
 import pytest
+from conftest import ROOT
 
 import qdz
 from qdz.cli import main
-from qdz.gait import ARRAYS, load_gait
-from qdz.pipeline import solve_spec
-from qdz.simulation import TOUCHDOWN_FORCE, replay, scene_model
-from qdz.validation import validate
-
-from conftest import ROOT
+from qdz.gait.files import ARRAYS, load_gait
+from qdz.sim.replay import TOUCHDOWN_FORCE, replay, scene_model
+from qdz.sim.validation import validate
+from qdz.workflows.pipeline import solve_spec
 
 GAIT = ROOT / "configs" / "paper" / "gait1.yaml"
 #: Replay length of the CI test (the reproduction itself replays 20 s).
@@ -49,18 +48,28 @@ def test_solve_writes_a_gait_and_reports_its_status(solved, capsys):
     assert code == (0 if meta["solver"]["status"] == "SUCCESS" else 1)
     assert meta["solver"]["converged"] == (code == 0)
     assert meta["joint_names"][:3] == ["fl_hip_roll", "fl_hip_pitch", "fl_knee"]
-    assert meta["robot"]["asset_sha256"] == qdz.load_robot(ROOT / "configs/robots/vision60.yaml").asset_hash
+    assert (
+        meta["robot"]["asset_sha256"]
+        == qdz.load_robot(ROOT / "configs/robots/vision60.yaml").asset_hash
+    )
     assert set(meta["timings"]) == {"compile_s", "solve_s", "total_s", "program"}
-    assert meta["timings"]["program"] == "compiled"  # --no-cache: no program kept for the next process
+    assert (
+        meta["timings"]["program"] == "compiled"
+    )  # --no-cache: no program kept for the next process
     if "QDZ_BLAS_THREADS" not in os.environ:
-        assert meta["machine"]["blas_threads"] == 1, "the solves' BLAS thread count is recorded (default 1)"
+        assert meta["machine"]["blas_threads"] == 1, (
+            "the solves' BLAS thread count is recorded (default 1)"
+        )
     gait = load_gait(out)
     # T is a decision variable pinned by its bounds T_min = T_max = 1 / (2 f), which the solver meets
     # to its tol_violation (absolute, in s here).
     tol = meta["solver"]["options"]["tol_violation"]
     assert gait.period == pytest.approx(1 / (2 * 2.5), abs=tol), "Table I: 2.5 Hz, T = 1 / (2 f)"
     diag = json.loads((out / "diagnostics.json").read_text())
-    assert diag["converged"] == (code == 0) and diag["max_violation"] == meta["solver"]["max_violation"]
+    assert (
+        diag["converged"] == (code == 0)
+        and diag["max_violation"] == meta["solver"]["max_violation"]
+    )
     assert set(diag["blocks"]) >= {"dynamics", "impact", "friction", "clearance", "bounds"}
 
 
@@ -79,13 +88,24 @@ def test_validate_against_the_full_quadruped(solved, capsys):
     checks = {c["name"]: c for c in report["checks"]}
     assert report["passed"]
     assert checks["dynamics"]["value"] <= 1e-4 and checks["torque"]["value"] <= 50.0 + 1e-6
-    assert checks["friction_use"]["value"] <= 1.0 + 1e-6 and checks["stance_height"]["value"] <= 1e-3
-    assert set(report["impact_map"]) >= {"dq_plus", "impulse", "dq_plus_error", "impulse_error", "off_ansatz"}
+    assert (
+        checks["friction_use"]["value"] <= 1.0 + 1e-6 and checks["stance_height"]["value"] <= 1e-3
+    )
+    assert set(report["impact_map"]) >= {
+        "dq_plus",
+        "impulse",
+        "dq_plus_error",
+        "impulse_error",
+        "off_ansatz",
+    }
 
 
 def test_replay_does_not_fall(solved, capsys, tmp_path):
     _, out = solved
-    assert main(["replay", str(out), "--seconds", str(SECONDS), "--json", "--plots", str(tmp_path)]) == 0
+    assert (
+        main(["replay", str(out), "--seconds", str(SECONDS), "--json", "--plots", str(tmp_path)])
+        == 0
+    )
     report = json.loads(capsys.readouterr().out)
     assert not report["fell"] and report["survived"] == SECONDS
     lo, hi = report["height_band"]
@@ -110,11 +130,15 @@ def test_touchdown_timing_matches_the_recorded_contact_forces(solved, robot):
     rep = replay(gait, robot, 1.0)
     model = scene_model(robot)
     dt = model.opt.timestep
-    threshold = TOUCHDOWN_FORCE * float(np.sum(model.body_mass)) * float(np.linalg.norm(model.opt.gravity))
+    threshold = (
+        TOUCHDOWN_FORCE * float(np.sum(model.body_mass)) * float(np.linalg.norm(model.opt.gravity))
+    )
     t, fz = rep.series["t"] - dt, rep.series["grf"][..., 2]
     T = gait.period
     strikers = (np.flatnonzero(~gait.stance), np.flatnonzero(gait.stance))
-    assert rep.touchdown.shape == (int(np.floor(1.0 / T - 0.5)), 2) and np.all(np.isfinite(rep.touchdown))
+    assert rep.touchdown.shape == (int(np.floor(1.0 / T - 0.5)), 2) and np.all(
+        np.isfinite(rep.touchdown)
+    )
     for k in range(1, len(rep.touchdown) + 1):
         window = (t >= (k - 0.5) * T) & (t < (k + 0.5) * T)
         for j, leg in enumerate(strikers[(k - 1) % 2]):
@@ -122,13 +146,27 @@ def test_touchdown_timing_matches_the_recorded_contact_forces(solved, robot):
             assert above.size, (k, leg)
             first = above[0]
             strike = k * T + rep.touchdown[k - 1, j]
-            assert t[first - 1] < strike <= t[first] + 1e-12, (k, leg, t[first - 1], strike, t[first])
+            assert t[first - 1] < strike <= t[first] + 1e-12, (
+                k,
+                leg,
+                t[first - 1],
+                strike,
+                t[first],
+            )
     # The summary counts a strike that found no floor (NaN) as missed and leaves it out of the times.
     partial = dataclasses.replace(rep, touchdown=np.array([[-0.010, np.nan], [0.002, -0.004]]))
     assert partial.touchdown_summary() == pytest.approx(
-        {"strikes": 4, "missed": 1, "mean_ms": -4.0, "earliest_ms": -10.0, "latest_ms": 2.0}, rel=1e-12)
+        {"strikes": 4, "missed": 1, "mean_ms": -4.0, "earliest_ms": -10.0, "latest_ms": 2.0},
+        rel=1e-12,
+    )
     none = dataclasses.replace(rep, touchdown=np.full((1, 2), np.nan)).touchdown_summary()
-    assert none == {"strikes": 2, "missed": 2, "mean_ms": None, "earliest_ms": None, "latest_ms": None}
+    assert none == {
+        "strikes": 2,
+        "missed": 2,
+        "mean_ms": None,
+        "earliest_ms": None,
+        "latest_ms": None,
+    }
 
 
 def test_feedforward_replay_follows_the_plan(solved, robot):
@@ -138,13 +176,15 @@ def test_feedforward_replay_follows_the_plan(solved, robot):
     gait = load_gait(out)
     rep = replay(gait, robot, gait.period, feedforward=True)
     err = rep.series["theta"] - rep.series["ref"]
-    assert float(np.sqrt(np.mean(err ** 2))) <= FEEDFORWARD_RMS
+    assert float(np.sqrt(np.mean(err**2))) <= FEEDFORWARD_RMS
 
 
 def test_replay_cli_feedforward(solved, robot, capsys):
     """``qdz replay --feedforward`` is ``replay(feedforward=True)``, and its report says so."""
     _, out = solved
-    assert main(["replay", str(out), "--seconds", "0.2", "--feedforward", "--json", "--no-plots"]) == 0
+    assert (
+        main(["replay", str(out), "--seconds", "0.2", "--feedforward", "--json", "--no-plots"]) == 0
+    )
     report = json.loads(capsys.readouterr().out)
     rep = replay(load_gait(out), robot, 0.2, feedforward=True)
     assert report["feedforward"] is True and report["speed"] == rep.speed
@@ -167,7 +207,10 @@ def test_replay_contact_timeconst(solved, robot, capsys):
     assert np.mean(stiff.series["base"][:, 2]) > np.mean(default.series["base"][:, 2])
     with pytest.raises(qdz.InputError, match="at least 0.001 s"):
         replay(gait, robot, 0.5, contact_timeconst=0.0009)
-    assert main(["replay", str(out), "--seconds", "0.1", "--contact-timeconst", "0", "--no-plots"]) == 2
+    assert (
+        main(["replay", str(out), "--seconds", "0.1", "--contact-timeconst", "0", "--no-plots"])
+        == 2
+    )
     assert "contact_timeconst" in capsys.readouterr().err
 
 
@@ -192,7 +235,7 @@ def test_violation_report_is_the_solvers_own(solved):
     """The per-block violations of a qdz solve come from the constraint values the solver returns
     (no second program): they are the blocks of eq and ineq at the solution, and their worst is the
     solver's max_violation."""
-    from qdz.pipeline import block_values, nlp_for
+    from qdz.workflows.pipeline import block_values, nlp_for
 
     spec = qdz.load_spec(GAIT)
     sol = solve_spec(spec)
@@ -209,8 +252,11 @@ def test_failed_solve_exits_1_with_diagnostics(tmp_path, capsys):
     """A spec that cannot be met (1 N m cannot hold the robot up) ends unconverged: exit 1, and the
     gait directory still holds the diagnostics."""
     spec = tmp_path / "weak.yaml"
-    spec.write_text(GAIT.read_text().replace("torque_limit: 50.0", "torque_limit: 1.0")
-                    .replace("../robots/vision60.yaml", str(ROOT / "configs/robots/vision60.yaml")))
+    spec.write_text(
+        GAIT.read_text()
+        .replace("torque_limit: 50.0", "torque_limit: 1.0")
+        .replace("../robots/vision60.yaml", str(ROOT / "configs/robots/vision60.yaml"))
+    )
     out = tmp_path / "weak"
     assert main(["solve", str(spec), "--out", str(out), "--no-cache"]) == 1
     diag = json.loads((out / "diagnostics.json").read_text())
@@ -223,7 +269,7 @@ def test_decomposed_gait_is_feasible_for_the_full_body_nlp(solved):
     full-body NLP's constraints.  Each full-body row is one decomposed row or the sum of two (the
     base rows of eq. (1) and of the impact: front plus rear biped), each within tol_violation, so
     the bound is 2 tol_violation."""
-    from qdz.pipeline import full_start, nlp_for
+    from qdz.workflows.pipeline import full_start, nlp_for
 
     _, out = solved
     gait = load_gait(out)
@@ -238,7 +284,20 @@ def test_decomposed_gait_is_feasible_for_the_full_body_nlp(solved):
 def test_init_from_refuses_a_decomposed_spec(solved, tmp_path, capsys):
     """--init-from starts full-body solves only; on a decomposed spec: exit 2, nothing written."""
     _, out = solved
-    assert main(["solve", str(GAIT), "--out", str(tmp_path / "x"), "--init-from", str(out), "--no-cache"]) == 2
+    assert (
+        main(
+            [
+                "solve",
+                str(GAIT),
+                "--out",
+                str(tmp_path / "x"),
+                "--init-from",
+                str(out),
+                "--no-cache",
+            ]
+        )
+        == 2
+    )
     err = capsys.readouterr().err
     assert "--init-from" in err and str(out) in err and "full-body" in err
     assert not (tmp_path / "x").exists()
@@ -264,7 +323,11 @@ def test_validate_checks_the_joint_speed_limits(solved, robot):
     post = gait.dq_post.copy()
     post[6] = -(robot.velocity_limit[0] + 0.25)  # leg 0's hip roll after the impact (row K)
     after = check(gait.replace(dq_post=post))
-    assert not after.passed and after.value == pytest.approx(0.25) and after.where == f"node {gait.t.size}, joint 0"
+    assert (
+        not after.passed
+        and after.value == pytest.approx(0.25)
+        and after.where == f"node {gait.t.size}, joint 0"
+    )
 
 
 def test_validate_holds_solver_bounds_to_the_gait_tolerance(solved, robot):
@@ -312,8 +375,13 @@ def test_impact_map_solves_eq2(solved, robot):
     assert im.dq_plus_error <= IMPACT_MAP_CONVERGED and np.isfinite(im.off_ansatz)
     exact = validate(gait.replace(dq_post=im.dq_plus, impulse=im.impulse), robot)
     value = {c.name: c.value for c in exact.checks}
-    assert value["impact_momentum"] <= IMPACT_ROUNDOFF and value["impact_velocity"] <= IMPACT_ROUNDOFF
-    assert exact.impact.dq_plus_error <= IMPACT_ROUNDOFF and exact.impact.impulse_error <= IMPACT_ROUNDOFF
+    assert (
+        value["impact_momentum"] <= IMPACT_ROUNDOFF and value["impact_velocity"] <= IMPACT_ROUNDOFF
+    )
+    assert (
+        exact.impact.dq_plus_error <= IMPACT_ROUNDOFF
+        and exact.impact.impulse_error <= IMPACT_ROUNDOFF
+    )
 
 
 def test_second_process_reads_the_solver_program_back(tmp_path):
@@ -326,8 +394,22 @@ def test_second_process_reads_the_solver_program_back(tmp_path):
     metas, arrays, diagnostics = [], [], []
     for k in range(2):
         out = tmp_path / f"g{k}"
-        proc = subprocess.run([sys.executable, "-m", "qdz.cli", "solve", str(GAIT), "--out", str(out), "--cache-dir",
-                               str(cache)], capture_output=True, text=True, timeout=1500)
+        proc = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "qdz.cli",
+                "solve",
+                str(GAIT),
+                "--out",
+                str(out),
+                "--cache-dir",
+                str(cache),
+            ],
+            capture_output=True,
+            text=True,
+            timeout=1500,
+        )
         assert proc.returncode == 0, proc.stderr[-3000:]
         metas.append(json.loads((out / "gait.json").read_text()))
         diagnostics.append(json.loads((out / "diagnostics.json").read_text()))
@@ -342,41 +424,112 @@ def test_second_process_reads_the_solver_program_back(tmp_path):
 
 def _report_row(**change):
     """One gait's row of ``qdz reproduce``'s summary.json (gait 4's, session 19), with changes."""
-    row = {"name": "gait4", "label": "gait4", "formulation": "decomposed", "dir": "gait4", "start": "guess",
-           "baseline": False, "frequency": 2.6, "period": 0.1923077, "clearance": 0.13, "speed": 0.0,
-           "status": "SUCCESS", "converged": True, "iterations": 176, "max_violation": 9.99e-07,
-           "stationarity": 7.5e-06, "objective": 1.11e-07, "compile_s": 0.0, "solve_s": 4.58, "total_s": 4.62,
-           "validated": True, "failed_checks": [], "dynamics_residual": 3.2e-08, "impact_map_error": 1.7e-4,
-           "off_ansatz": 7.2e-05, "planned_torque_mean": [2.23, 6.54, 7.84], "planned_torque_peak": 17.6,
-           "survived": 20.0, "fell": False, "fall_reason": "", "replay_speed": -0.1196, "speed_ok": True,
-           "height_band": [0.367, 0.388], "roll_band": [-0.0075, 0.0122], "pitch_band": [-0.0047, 0.0067],
-           "replay_torque_mean": [0.92, 6.58, 7.69], "touchdown_ms": -22.07, "contact_timeconst": 0.02,
-           "figures": {"joints": "gait4/replay/joints.png"}}
+    row = {
+        "name": "gait4",
+        "label": "gait4",
+        "formulation": "decomposed",
+        "dir": "gait4",
+        "start": "guess",
+        "baseline": False,
+        "frequency": 2.6,
+        "period": 0.1923077,
+        "clearance": 0.13,
+        "speed": 0.0,
+        "status": "SUCCESS",
+        "converged": True,
+        "iterations": 176,
+        "max_violation": 9.99e-07,
+        "stationarity": 7.5e-06,
+        "objective": 1.11e-07,
+        "compile_s": 0.0,
+        "solve_s": 4.58,
+        "total_s": 4.62,
+        "validated": True,
+        "failed_checks": [],
+        "dynamics_residual": 3.2e-08,
+        "impact_map_error": 1.7e-4,
+        "off_ansatz": 7.2e-05,
+        "planned_torque_mean": [2.23, 6.54, 7.84],
+        "planned_torque_peak": 17.6,
+        "survived": 20.0,
+        "fell": False,
+        "fall_reason": "",
+        "replay_speed": -0.1196,
+        "speed_ok": True,
+        "height_band": [0.367, 0.388],
+        "roll_band": [-0.0075, 0.0122],
+        "pitch_band": [-0.0047, 0.0067],
+        "replay_torque_mean": [0.92, 6.58, 7.69],
+        "touchdown_ms": -22.07,
+        "contact_timeconst": 0.02,
+        "figures": {"joints": "gait4/replay/joints.png"},
+    }
     return {**row, **change}
 
 
 def test_report_markdown():
     """report.md: Table I beside the paper's numbers, the failed checks named, Table II's torques as
     qdz / paper's MuJoCo / paper's experiment, the replay's contact, and the overall verdict."""
-    from qdz.reproduce import TABLE_I, report_markdown
+    from qdz.workflows.reproduce import TABLE_I, report_markdown
 
-    machine = {"platform": "Linux", "processor": "x86_64", "cpu_count": 2, "python": "3.11", "jax": "0.10.2",
-               "backend": "cpu"}
-    rows = [_report_row(tol_violation=1e-6),
-            _report_row(name="amble", label="amble", speed=0.35, status="MAX_ITERATIONS", converged=False,
-                        validated=False, failed_checks=["impact_momentum"], replay_speed=0.333,
-                        max_violation=1.2e-5, tol_violation=1e-5)]
-    text = report_markdown({"date": "2026-12-17", "machine": machine, "solver": "qdz", "seconds": 20.0,
-                            "passed": False, "gaits": rows})
+    machine = {
+        "platform": "Linux",
+        "processor": "x86_64",
+        "cpu_count": 2,
+        "python": "3.11",
+        "jax": "0.10.2",
+        "backend": "cpu",
+    }
+    rows = [
+        _report_row(tol_violation=1e-6),
+        _report_row(
+            name="amble",
+            label="amble",
+            speed=0.35,
+            status="MAX_ITERATIONS",
+            converged=False,
+            validated=False,
+            failed_checks=["impact_momentum"],
+            replay_speed=0.333,
+            max_violation=1.2e-5,
+            tol_violation=1e-5,
+        ),
+    ]
+    text = report_markdown(
+        {
+            "date": "2026-12-17",
+            "machine": machine,
+            "solver": "qdz",
+            "seconds": 20.0,
+            "passed": False,
+            "gaits": rows,
+        }
+    )
     assert "Overall: **FAILED**" in text
     it, ipopt_s, nlp_s = TABLE_I["gait4"][2:5]
-    assert f"| SUCCESS | 1.0e-06 (1e-06) | 176 | 4.58 | 0.0 | {it} | {ipopt_s:.2f} | {nlp_s:.2f} |" in text
-    assert "| MAX_ITERATIONS | 1.2e-05 (1e-05) | 176 |" in text and "failed: impact_momentum" in text
+    assert (
+        f"| SUCCESS | 1.0e-06 (1e-06) | 176 | 4.58 | 0.0 | {it} | {ipopt_s:.2f} | {nlp_s:.2f} |"
+        in text
+    )
+    assert (
+        "| MAX_ITERATIONS | 1.2e-05 (1e-05) | 176 |" in text and "failed: impact_momentum" in text
+    )
     # a summary written before the tolerance was recorded still renders
-    old = report_markdown({"date": "2026-12-17", "machine": machine, "solver": "qdz", "seconds": 20.0,
-                           "passed": True, "gaits": [_report_row()]})
+    old = report_markdown(
+        {
+            "date": "2026-12-17",
+            "machine": machine,
+            "solver": "qdz",
+            "seconds": 20.0,
+            "passed": True,
+            "gaits": [_report_row()],
+        }
+    )
     assert "| SUCCESS | 1.0e-06 | 176 |" in old
-    assert "| gait4 | decomposed | 20.0 | -0.120 | -22.1 |" in text and "| amble | decomposed | 20.0 | +0.333 |" in text
+    assert (
+        "| gait4 | decomposed | 20.0 | -0.120 | -22.1 |" in text
+        and "| amble | decomposed | 20.0 | +0.333 |" in text
+    )
     assert "Contact: the robot's scene (time constant 0.02 s)." in text
     assert "[joints](gait4/replay/joints.png)" in text
 
@@ -386,7 +539,7 @@ def test_reproduce_overlapped_equals_serial(solved, tmp_path):
     (the default), writes what it writes one stage at a time: the same rows in the specs' order, the
     same numbers but the timings, the same gait arrays and replay reports; an existing output is
     refused unless forced."""
-    from qdz.reproduce import reproduce
+    from qdz.workflows.reproduce import reproduce
 
     specs = tmp_path / "specs"
     specs.mkdir()
@@ -394,7 +547,9 @@ def test_reproduce_overlapped_equals_serial(solved, tmp_path):
     for name in ("gait1", "gait2"):
         text = (ROOT / "configs" / "paper" / f"{name}.yaml").read_text()
         assert "robot: ../robots/vision60.yaml" in text
-        (specs / f"{name}.yaml").write_text(text.replace("robot: ../robots/vision60.yaml", f"robot: {robot}"))
+        (specs / f"{name}.yaml").write_text(
+            text.replace("robot: ../robots/vision60.yaml", f"robot: {robot}")
+        )
     timing = {"compile_s", "solve_s", "total_s"}
     summaries = {}
     for overlap in (True, False):
@@ -403,7 +558,9 @@ def test_reproduce_overlapped_equals_serial(solved, tmp_path):
         summaries[overlap] = json.loads((out / "summary.json").read_text())
         assert [r["label"] for r in summaries[overlap]["gaits"]] == ["gait1", "gait2"]
     for a, b in zip(summaries[True]["gaits"], summaries[False]["gaits"]):
-        assert {k: v for k, v in a.items() if k not in timing} == {k: v for k, v in b.items() if k not in timing}
+        assert {k: v for k, v in a.items() if k not in timing} == {
+            k: v for k, v in b.items() if k not in timing
+        }
         for file in ("gait.npz", "replay.json", "validation.json"):
             x, y = (tmp_path / f"overlap-{o}" / a["dir"] / file for o in (True, False))
             if file.endswith(".npz"):
@@ -411,7 +568,10 @@ def test_reproduce_overlapped_equals_serial(solved, tmp_path):
                     for k in p.files:
                         np.testing.assert_array_equal(p[k], q[k], err_msg=k)
             else:  # the figures' paths name their directories
-                x, y = ({k: v for k, v in json.loads(f.read_text()).items() if k != "figures"} for f in (x, y))
+                x, y = (
+                    {k: v for k, v in json.loads(f.read_text()).items() if k != "figures"}
+                    for f in (x, y)
+                )
                 assert x == y, file
     with pytest.raises(qdz.InputError, match="already exists"):
         reproduce(specs, tmp_path / "overlap-True", seconds=0.3)

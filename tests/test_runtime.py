@@ -1,4 +1,4 @@
-"""Process-wide settings of qdz.runtime: the BLAS thread count of the CPU solves, and the XLA
+"""Process-wide settings of qdz.workflows.runtime: the BLAS thread count of the CPU solves, and the XLA
 compiler options of qdz's programs."""
 
 from __future__ import annotations
@@ -13,7 +13,12 @@ from threadpoolctl import threadpool_info, threadpool_limits
 
 import qdz
 from qdz.cli import main
-from qdz.runtime import BLAS_THREADS_ENV, blas_thread_count, blas_threads, compiler_options
+from qdz.workflows.runtime import (
+    BLAS_THREADS_ENV,
+    blas_thread_count,
+    blas_threads,
+    compiler_options,
+)
 
 VISION60 = Path(__file__).resolve().parent.parent / "configs" / "robots" / "vision60.yaml"
 
@@ -29,15 +34,18 @@ def test_blas_threads_limits_and_restores(monkeypatch):
     monkeypatch.delenv(BLAS_THREADS_ENV, raising=False)
     jax.block_until_ready(jnp.linalg.cholesky(jnp.eye(3)))  # XLA's LAPACK kernels are loaded
     assert _blas_threads(), "no BLAS library loaded: the limit would have nothing to act on"
-    with threadpool_limits(limits=3, user_api="blas"):  # a known count other than 1, whatever the machine
+    with threadpool_limits(
+        limits=3, user_api="blas"
+    ):  # a known count other than 1, whatever the machine
         before = _blas_threads()
         assert set(before.values()) == {3}
         with blas_threads():
             assert set(_blas_threads().values()) == {1}
             # a LAPACK call under the limit gives the right answer
             A = np.array([[4.0, 2.0], [2.0, 3.0]])
-            np.testing.assert_allclose(np.asarray(jnp.linalg.cholesky(jnp.asarray(A))), np.linalg.cholesky(A),
-                                       rtol=1e-15)
+            np.testing.assert_allclose(
+                np.asarray(jnp.linalg.cholesky(jnp.asarray(A))), np.linalg.cholesky(A), rtol=1e-15
+            )
         assert _blas_threads() == before
 
 

@@ -7,8 +7,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from qdz.gait.spec import GAIT_SOLVER_DEFAULTS
 from qdz.solver import Options, Status, solve, solve_with_history, status_name
-from qdz.spec import GAIT_SOLVER_DEFAULTS
 
 #: The solver stops at max violation <= tol_violation = 1e-8 (the default); near a regular
 #: solution the distance to the optimum is of the same order (the KKT matrix is well conditioned
@@ -23,8 +23,11 @@ KNOWN_OPTS = Options(tol_stationarity=1e-7)
 #: The same with the gait specs' LM rule (step halving, fast damping decrease): the optima must not
 #: depend on how the inner solve gets there.
 GAIT_LM = {k: GAIT_SOLVER_DEFAULTS[k] for k in ("backtrack", "delta_shrink", "delta_min")}
-LM_RULES = {"nielsen": KNOWN_OPTS, "backtracking": KNOWN_OPTS.replace(**GAIT_LM),
-            "geodesic": KNOWN_OPTS.replace(**GAIT_LM, geodesic=True)}
+LM_RULES = {
+    "nielsen": KNOWN_OPTS,
+    "backtracking": KNOWN_OPTS.replace(**GAIT_LM),
+    "geodesic": KNOWN_OPTS.replace(**GAIT_LM, geodesic=True),
+}
 #: A lane solved inside a vmapped batch against the same problem alone: the same iterations (checked
 #: exactly), but batched kernels may round differently.  The last steps are limited by the
 #: tolerances (the iterate is accurate to ~Z_TOL, a few 1e-7 off the optimum in the last lane) and a
@@ -39,23 +42,61 @@ def _hs071_f(x, p):
 
 PROBLEMS = {
     # name: (kwargs for solve, z0, known optimum)
-    "equality": (dict(objective=lambda z, p: (z[0] - 1) ** 2 + (z[1] - 2) ** 2,
-                      eq=lambda z, p: jnp.array([z[0] + z[1] - 1])), [0.0, 0.0], [0.0, 1.0]),
-    "active inequality (least squares)": (dict(objective=None, residual=lambda z, p: z - jnp.array([0.0, 0.0]),
-                                               ineq=lambda z, p: jnp.array([1 - z[0] - z[1]])),
-                                          [3.0, -1.0], [0.5, 0.5]),
-    "active bound": (dict(objective=lambda z, p: (z[0] - 2) ** 2 + (z[1] + 1) ** 2, upper=jnp.array([1.0, jnp.inf]),
-                          lower=jnp.array([-jnp.inf, 0.0])), [0.0, 0.5], [1.0, 0.0]),
+    "equality": (
+        dict(
+            objective=lambda z, p: (z[0] - 1) ** 2 + (z[1] - 2) ** 2,
+            eq=lambda z, p: jnp.array([z[0] + z[1] - 1]),
+        ),
+        [0.0, 0.0],
+        [0.0, 1.0],
+    ),
+    "active inequality (least squares)": (
+        dict(
+            objective=None,
+            residual=lambda z, p: z - jnp.array([0.0, 0.0]),
+            ineq=lambda z, p: jnp.array([1 - z[0] - z[1]]),
+        ),
+        [3.0, -1.0],
+        [0.5, 0.5],
+    ),
+    "active bound": (
+        dict(
+            objective=lambda z, p: (z[0] - 2) ** 2 + (z[1] + 1) ** 2,
+            upper=jnp.array([1.0, jnp.inf]),
+            lower=jnp.array([-jnp.inf, 0.0]),
+        ),
+        [0.0, 0.5],
+        [1.0, 0.0],
+    ),
     # Degenerate: two copies of the same active constraint (linearly dependent gradients, LICQ
     # fails), so the multipliers are not unique but the solution is.
-    "degenerate": (dict(objective=lambda z, p: z @ z,
-                        eq=lambda z, p: jnp.array([z[0] + z[1] - 2, 2 * z[0] + 2 * z[1] - 4])), [3.0, -2.0], [1.0, 1.0]),
-    "hs071": (dict(objective=_hs071_f, eq=lambda x, p: jnp.array([x @ x - 40]),
-                   ineq=lambda x, p: jnp.array([25 - x[0] * x[1] * x[2] * x[3]]), lower=1.0, upper=5.0),
-              [1.0, 5.0, 5.0, 1.0], [1.0, 4.74299963, 3.82114998, 1.37940829]),
-    "rosenbrock on a disc": (dict(objective=lambda z, p: (1 - z[0]) ** 2 + 100 * (z[1] - z[0] ** 2) ** 2,
-                                  ineq=lambda z, p: jnp.array([z @ z - 1.0])),
-                             [0.0, 0.0], [0.7864151541684718, 0.6176983125233887]),
+    "degenerate": (
+        dict(
+            objective=lambda z, p: z @ z,
+            eq=lambda z, p: jnp.array([z[0] + z[1] - 2, 2 * z[0] + 2 * z[1] - 4]),
+        ),
+        [3.0, -2.0],
+        [1.0, 1.0],
+    ),
+    "hs071": (
+        dict(
+            objective=_hs071_f,
+            eq=lambda x, p: jnp.array([x @ x - 40]),
+            ineq=lambda x, p: jnp.array([25 - x[0] * x[1] * x[2] * x[3]]),
+            lower=1.0,
+            upper=5.0,
+        ),
+        [1.0, 5.0, 5.0, 1.0],
+        [1.0, 4.74299963, 3.82114998, 1.37940829],
+    ),
+    "rosenbrock on a disc": (
+        dict(
+            objective=lambda z, p: (1 - z[0]) ** 2 + 100 * (z[1] - z[0] ** 2) ** 2,
+            ineq=lambda z, p: jnp.array([z @ z - 1.0]),
+        ),
+        [0.0, 0.0],
+        [0.7864151541684718, 0.6176983125233887],
+    ),
 }
 
 
@@ -63,7 +104,10 @@ def _solve(name, mode, options=KNOWN_OPTS):
     kwargs, z0, _ = PROBLEMS[name]
     kwargs = dict(kwargs)
     objective = kwargs.pop("objective")
-    fn = lambda z: solve(objective, z, options=options, **kwargs)
+
+    def fn(z):
+        return solve(objective, z, options=options, **kwargs)
+
     if mode == "vmap":  # a batch of three copies; every lane must solve
         res = jax.jit(jax.vmap(fn))(jnp.tile(jnp.asarray(z0), (3, 1)))
         assert np.all(np.asarray(res.status) == res.status[0])
@@ -73,9 +117,18 @@ def _solve(name, mode, options=KNOWN_OPTS):
 
 @pytest.mark.parametrize("name", list(PROBLEMS))
 # The backtracking rule under jit and vmap only: eager mode repeats jit's arithmetic, slowly.
-@pytest.mark.parametrize("mode, rule", [("eager", "nielsen"), ("jit", "nielsen"), ("vmap", "nielsen"),
-                                        ("jit", "backtracking"), ("vmap", "backtracking"),
-                                        ("jit", "geodesic"), ("vmap", "geodesic")])
+@pytest.mark.parametrize(
+    "mode, rule",
+    [
+        ("eager", "nielsen"),
+        ("jit", "nielsen"),
+        ("vmap", "nielsen"),
+        ("jit", "backtracking"),
+        ("vmap", "backtracking"),
+        ("jit", "geodesic"),
+        ("vmap", "geodesic"),
+    ],
+)
 def test_known_optima(name, mode, rule):
     res = _solve(name, mode, LM_RULES[rule])
     assert res.status_name() == "SUCCESS", f"{name}: {res.status_name()}"
@@ -86,8 +139,13 @@ def test_known_optima(name, mode, rule):
 
 def test_vmapped_batch_equals_lanes_alone():
     def one(z0, target):
-        return solve(lambda z, p: jnp.sum((z - p) ** 2), z0, params=target,
-                     eq=lambda z, p: jnp.array([z[0] ** 2 + z[1] ** 2 - 1.0]), lower=jnp.array([-jnp.inf, 0.0]))
+        return solve(
+            lambda z, p: jnp.sum((z - p) ** 2),
+            z0,
+            params=target,
+            eq=lambda z, p: jnp.array([z[0] ** 2 + z[1] ** 2 - 1.0]),
+            lower=jnp.array([-jnp.inf, 0.0]),
+        )
 
     targets = jnp.array([[2.0, 1.0], [0.3, 0.1], [-1.0, -0.5], [0.0, 3.0]])
     z0 = jnp.tile(jnp.array([0.5, 0.5]), (4, 1))
@@ -97,19 +155,27 @@ def test_vmapped_batch_equals_lanes_alone():
         lane = single(z0[i], targets[i])
         # Batched and unbatched XLA kernels may sum in another order: equal to round-off.
         np.testing.assert_allclose(batch.z[i], lane.z, rtol=0, atol=BATCH_ATOL, err_msg=f"lane {i}")
-        assert int(batch.iterations[i]) == int(lane.iterations) and int(batch.status[i]) == int(lane.status)
+        assert int(batch.iterations[i]) == int(lane.iterations) and int(batch.status[i]) == int(
+            lane.status
+        )
     assert np.all(np.asarray(batch.status) == Status.SUCCESS)
     # Known optima: the projection of the target onto the upper unit half-circle.
     np.testing.assert_allclose(batch.z[0], np.array([2.0, 1.0]) / np.sqrt(5.0), atol=Z_TOL)
-    np.testing.assert_allclose(batch.z[2], [-1.0, 0.0], atol=Z_TOL, err_msg="the bound y >= 0 is active")
+    np.testing.assert_allclose(
+        batch.z[2], [-1.0, 0.0], atol=Z_TOL, err_msg="the bound y >= 0 is active"
+    )
 
 
 #: Problems whose solves retry dampings (more factorizations than iterations), with an LM rule
 #: and max_tries: rosenbrock's solve has an iteration of 8 tries, the default cap; hs071's has
 #: iterations of 6 and 7, so a cap of 3 ends them unaccepted (the next iteration goes on from the
 #: grown damping).
-RETRYING = [("active bound", "nielsen", 8), ("hs071", "backtracking", 8), ("rosenbrock on a disc", "backtracking", 8),
-            ("hs071", "backtracking", 3)]
+RETRYING = [
+    ("active bound", "nielsen", 8),
+    ("hs071", "backtracking", 8),
+    ("rosenbrock on a disc", "backtracking", 8),
+    ("hs071", "backtracking", 3),
+]
 
 
 @pytest.mark.parametrize("name, rule, max_tries", RETRYING)
@@ -126,7 +192,9 @@ def test_retries_in_the_next_step_equal_the_retry_loop(name, rule, max_tries):
         assert int(loop.factorizations) > int(loop.iterations), f"{name}: no retries to compare"
         np.testing.assert_array_equal(steps.z, loop.z, err_msg=f"{name} ({mode})")
         for field in ("iterations", "factorizations", "outer_iterations", "status"):
-            assert int(getattr(steps, field)) == int(getattr(loop, field)), f"{name} ({mode}): {field}"
+            assert int(getattr(steps, field)) == int(getattr(loop, field)), (
+                f"{name} ({mode}): {field}"
+            )
 
 
 def test_retry_is_checked():
@@ -135,8 +203,11 @@ def test_retry_is_checked():
 
 
 def _pool_kwargs(target):  # the pool tests' problem: the unit circle, y >= 0, nearest to target
-    return dict(eq=lambda z, p: jnp.array([z[0] ** 2 + z[1] ** 2 - 1.0]), lower=jnp.array([-jnp.inf, 0.0]),
-                params=target)
+    return dict(
+        eq=lambda z, p: jnp.array([z[0] ** 2 + z[1] ** 2 - 1.0]),
+        lower=jnp.array([-jnp.inf, 0.0]),
+        params=target,
+    )
 
 
 def _pool_f(z, p):
@@ -146,8 +217,11 @@ def _pool_f(z, p):
 def _pool(z0, targets, **kwargs):
     from qdz.solver import problem, solve_pool
 
-    return jax.jit(lambda z0, t: solve_pool(lambda z, p: problem(_pool_f, z, **_pool_kwargs(p)), z0, t, Options(),
-                                            lanes=2, **kwargs))(z0, targets)
+    return jax.jit(
+        lambda z0, t: solve_pool(
+            lambda z, p: problem(_pool_f, z, **_pool_kwargs(p)), z0, t, Options(), lanes=2, **kwargs
+        )
+    )(z0, targets)
 
 
 def _assert_lanes_are_pairs(pool, starts, z0, targets):
@@ -156,11 +230,15 @@ def _assert_lanes_are_pairs(pool, starts, z0, targets):
     pairs = jax.jit(jax.vmap(lambda z, t: solve(_pool_f, z, **_pool_kwargs(t))))
     for i in range(len(targets)):
         j = (i + 1) % len(targets)
-        ref = jax.tree.map(lambda a: a[0], pairs(jnp.stack([starts[i], z0[j]]), targets[jnp.array([i, j])]))
+        ref = jax.tree.map(
+            lambda a: a[0], pairs(jnp.stack([starts[i], z0[j]]), targets[jnp.array([i, j])])
+        )
         assert int(pool.status[i]) == int(ref.status), f"problem {i}"
         assert int(pool.iterations[i]) == int(ref.iterations), f"problem {i}"
         if int(ref.status) == Status.SUCCESS:
-            np.testing.assert_allclose(pool.z[i], ref.z, rtol=0, atol=BATCH_ATOL, err_msg=f"problem {i}")
+            np.testing.assert_allclose(
+                pool.z[i], ref.z, rtol=0, atol=BATCH_ATOL, err_msg=f"problem {i}"
+            )
     assert status_name(pool.status[5]) == "NONFINITE"
     assert int(np.sum(np.asarray(pool.status) == Status.SUCCESS)) == len(targets) - 1
 
@@ -168,8 +246,17 @@ def _assert_lanes_are_pairs(pool, starts, z0, targets):
 def test_pool_equals_the_vmapped_batch_lane_by_lane():
     """Seven problems on two refilled lanes: each problem's result is the one a two-lane vmapped
     batch gives it (lanes do not interact); a NaN problem ends NONFINITE in its own slot."""
-    targets = jnp.array([[2.0, 1.0], [0.3, 0.1], [-1.0, -0.5], [0.0, 3.0], [50.0, -20.0], [jnp.nan, 0.0],
-                         [0.9, 0.2]])
+    targets = jnp.array(
+        [
+            [2.0, 1.0],
+            [0.3, 0.1],
+            [-1.0, -0.5],
+            [0.0, 3.0],
+            [50.0, -20.0],
+            [jnp.nan, 0.0],
+            [0.9, 0.2],
+        ]
+    )
     z0 = jnp.tile(jnp.array([0.5, 0.5]), (7, 1))
     pool = _pool(z0, targets)
     _assert_lanes_are_pairs(pool, z0, z0, targets)
@@ -181,13 +268,16 @@ def test_pool_continuation_starts_each_problem_from_its_first_converged_parent()
     first of them that converged, or from its own z0 when none did; its result is then the one a
     two-lane vmapped batch gives it from that start.  Problem 2 lists 1 (itself 0's child) before
     0, problem 4's parent comes later in the pool (6), problem 3's parent is the NaN problem 5."""
-    targets = jnp.array([[2.0, 1.0], [1.8, 1.1], [2.2, 0.8], [0.0, 3.0], [0.5, 0.4], [jnp.nan, 0.0],
-                         [0.6, 0.3]])
+    targets = jnp.array(
+        [[2.0, 1.0], [1.8, 1.1], [2.2, 0.8], [0.0, 3.0], [0.5, 0.4], [jnp.nan, 0.0], [0.6, 0.3]]
+    )
     parents = jnp.array([[-1, -1], [0, -1], [1, 0], [5, -1], [6, -1], [-1, -1], [-1, -1]])
     z0 = jnp.tile(jnp.array([0.5, 0.5]), (7, 1))
     pool = _pool(z0, targets, parents=parents)
     start = {1: 0, 2: 1, 4: 6}
-    _assert_lanes_are_pairs(pool, [pool.z[start[i]] if i in start else z0[i] for i in range(7)], z0, targets)
+    _assert_lanes_are_pairs(
+        pool, [pool.z[start[i]] if i in start else z0[i] for i in range(7)], z0, targets
+    )
 
 
 def test_rejected_step_is_halved_and_keeps_the_damping():
@@ -252,18 +342,23 @@ def test_second_directional_derivative_against_finite_differences():
 
     z0 = jnp.array([0.3, -0.7, 1.1])
     v = jnp.array([0.5, 1.0, -2.0])
-    prob = problem(None, z0, residual=lambda z, p: jnp.array([jnp.sin(z[0] * z[1]), z[2] ** 3]),
-                   eq=lambda z, p: jnp.array([jnp.exp(z[0]) * z[2] - 1.0]),
-                   ineq=lambda z, p: jnp.array([z @ z - 4.0, z[0] * z[1] * z[2]]))
+    prob = problem(
+        None,
+        z0,
+        residual=lambda z, p: jnp.array([jnp.sin(z[0] * z[1]), z[2] ** 3]),
+        eq=lambda z, p: jnp.array([jnp.exp(z[0]) * z[2] - 1.0]),
+        ineq=lambda z, p: jnp.array([z @ z - 4.0, z[0] * z[1] * z[2]]),
+    )
     r2, c2, g2 = prob.second_directional(z0, v)
 
     def pieces(t):
         z = z0 + t * v
-        return np.concatenate([np.asarray(prob.residual(z, None)), np.asarray(prob.c(z)),
-                               np.asarray(prob._ineq(z))])
+        return np.concatenate(
+            [np.asarray(prob.residual(z, None)), np.asarray(prob.c(z)), np.asarray(prob._ineq(z))]
+        )
 
     h = 1e-4
-    fd = (pieces(h) - 2 * pieces(0.0) + pieces(-h)) / h ** 2
+    fd = (pieces(h) - 2 * pieces(0.0) + pieces(-h)) / h**2
     np.testing.assert_allclose(np.concatenate([r2, c2, g2]), fd, rtol=0, atol=1e-6)
 
 
@@ -280,9 +375,12 @@ def test_second_difference_is_exact_on_cubics():
     probe k = 0.1 (|P| ~ 10 here: ~2e-12); checked to 1e-10."""
     z0 = jnp.array([0.3, -0.7, 1.1])
     v = jnp.array([0.5, 1.0, -2.0])
-    prob = _smooth_problem(lambda z, p: jnp.array([z[0] ** 2 * z[1], z[2] ** 3 - z[0]]),
-                           lambda z, p: jnp.array([z[0] * z[1] * z[2] - 1.0]),
-                           lambda z, p: jnp.array([z @ z - 4.0, z[1] ** 3]), z0)
+    prob = _smooth_problem(
+        lambda z, p: jnp.array([z[0] ** 2 * z[1], z[2] ** 3 - z[0]]),
+        lambda z, p: jnp.array([z[0] * z[1] * z[2] - 1.0]),
+        lambda z, p: jnp.array([z @ z - 4.0, z[1] ** 3]),
+        z0,
+    )
     exact = prob.second_directional(z0, v)
     diff = prob.second_difference(z0, v, prob._pieces(z0))
     np.testing.assert_allclose(np.concatenate(diff), np.concatenate(exact), rtol=0, atol=1e-10)
@@ -298,9 +396,12 @@ def test_second_difference_truncation_is_the_fourth_derivative():
 
     z0 = jnp.array([0.3, -0.7, 1.1])
     v = jnp.array([0.5, 1.0, -2.0])
-    prob = _smooth_problem(lambda z, p: jnp.array([jnp.sin(z[0] * z[1]), jnp.exp(0.3 * z[2])]),
-                           lambda z, p: jnp.array([jnp.exp(z[0]) * z[2] - 1.0]),
-                           lambda z, p: jnp.array([jnp.cos(z[1] + z[2])]), z0)
+    prob = _smooth_problem(
+        lambda z, p: jnp.array([jnp.sin(z[0] * z[1]), jnp.exp(0.3 * z[2])]),
+        lambda z, p: jnp.array([jnp.exp(z[0]) * z[2] - 1.0]),
+        lambda z, p: jnp.array([jnp.cos(z[1] + z[2])]),
+        z0,
+    )
 
     def pieces(z):
         return jnp.concatenate(prob._pieces(z))
@@ -314,7 +415,9 @@ def test_second_difference_truncation_is_the_fourth_derivative():
     exact, fourth = derivative(2), derivative(4)
     diff = jnp.concatenate(prob.second_difference(z0, v, prob._pieces(z0)))
     k = GEODESIC_PROBE
-    np.testing.assert_allclose(np.asarray(diff - exact), np.asarray(k ** 2 / 12 * fourth), rtol=0.1, atol=1e-12)
+    np.testing.assert_allclose(
+        np.asarray(diff - exact), np.asarray(k**2 / 12 * fourth), rtol=0.1, atol=1e-12
+    )
 
 
 def test_geodesic_derivative_is_checked():
@@ -329,20 +432,30 @@ def test_geodesic_derivative_is_checked():
 
 
 def test_infeasible_problem_ends_infeasible():
-    res = jax.jit(lambda z: solve(lambda z, p: z @ z, z, eq=lambda z, p: jnp.array([z[0], z[0] - 1.0])))(jnp.zeros(1))
+    res = jax.jit(
+        lambda z: solve(lambda z, p: z @ z, z, eq=lambda z, p: jnp.array([z[0], z[0] - 1.0]))
+    )(jnp.zeros(1))
     assert res.status_name() == "INFEASIBLE" and not bool(res.converged)
-    np.testing.assert_allclose(res.max_violation, 0.5, atol=1e-6, err_msg="least violation of x = 0, x = 1")
+    np.testing.assert_allclose(
+        res.max_violation, 0.5, atol=1e-6, err_msg="least violation of x = 0, x = 1"
+    )
 
 
 def test_infeasible_bounds_against_inequality():
-    res = solve(lambda z, p: z[0], jnp.zeros(1), ineq=lambda z, p: jnp.array([2.0 - z[0]]), upper=1.0)
+    res = solve(
+        lambda z, p: z[0], jnp.zeros(1), ineq=lambda z, p: jnp.array([2.0 - z[0]]), upper=1.0
+    )
     assert res.status_name() == "INFEASIBLE"
 
 
 def test_nan_lane_is_nonfinite_and_other_lanes_unchanged():
     def one(z0, p):
-        return solve(lambda z, p: jnp.sum((z - p) ** 2) + jnp.log(p[0] + 10.0), z0, params=p,
-                     eq=lambda z, p: jnp.array([z[0] + z[1] - 1.0]))
+        return solve(
+            lambda z, p: jnp.sum((z - p) ** 2) + jnp.log(p[0] + 10.0),
+            z0,
+            params=p,
+            eq=lambda z, p: jnp.array([z[0] + z[1] - 1.0]),
+        )
 
     good = jnp.array([[0.0, 0.0], [2.0, -1.0], [0.5, 3.0]])
     bad = good.at[1, 0].set(jnp.nan)
@@ -351,7 +464,10 @@ def test_nan_lane_is_nonfinite_and_other_lanes_unchanged():
     assert int(res.status[1]) == Status.NONFINITE
     for i in (0, 2):
         np.testing.assert_array_equal(res.z[i], ref.z[i])
-        assert int(res.iterations[i]) == int(ref.iterations[i]) and int(res.status[i]) == Status.SUCCESS
+        assert (
+            int(res.iterations[i]) == int(ref.iterations[i])
+            and int(res.status[i]) == Status.SUCCESS
+        )
 
 
 def test_nonfinite_jacobian_is_detected():
@@ -361,8 +477,12 @@ def test_nonfinite_jacobian_is_detected():
 
 
 def test_iteration_cap():
-    res = solve(lambda z, p: (1 - z[0]) ** 2 + 100 * (z[1] - z[0] ** 2) ** 2, jnp.array([-1.2, 1.0]),
-                eq=lambda z, p: jnp.array([z[0] - z[1] ** 3 + 0.1]), options=Options(max_iter=3))
+    res = solve(
+        lambda z, p: (1 - z[0]) ** 2 + 100 * (z[1] - z[0] ** 2) ** 2,
+        jnp.array([-1.2, 1.0]),
+        eq=lambda z, p: jnp.array([z[0] - z[1] ** 3 + 0.1]),
+        options=Options(max_iter=3),
+    )
     assert res.status_name() == "MAX_ITERATIONS" and int(res.iterations) == 3
 
 
@@ -370,11 +490,20 @@ def test_result_carries_the_constraint_values_at_its_point():
     """Result.eq_values / ineq_values are c and g (without the bounds) at Result.z, where its
     objective and max_violation were evaluated: the same program's arithmetic, so equal to a few
     ulps; also after an iteration cap (z mid-way) and for a lane that ran one step."""
-    eq = lambda z, p: jnp.array([z[0] - z[1] ** 3 + 0.1, z[0] + z[1] - 0.5])
-    ineq = lambda z, p: jnp.array([z[0] ** 2 - 0.8])
-    f = lambda z, p: (1 - z[0]) ** 2 + 100 * (z[1] - z[0] ** 2) ** 2
+
+    def eq(z, p):
+        return jnp.array([z[0] - z[1] ** 3 + 0.1, z[0] + z[1] - 0.5])
+
+    def ineq(z, p):
+        return jnp.array([z[0] ** 2 - 0.8])
+
+    def f(z, p):
+        return (1 - z[0]) ** 2 + 100 * (z[1] - z[0] ** 2) ** 2
+
     for opts in (OPTS, Options(max_iter=3), Options(max_iter=1)):
-        res = solve(f, jnp.array([-1.2, 1.0]), eq=eq, ineq=ineq, lower=-2.0, upper=2.0, options=opts)
+        res = solve(
+            f, jnp.array([-1.2, 1.0]), eq=eq, ineq=ineq, lower=-2.0, upper=2.0, options=opts
+        )
         np.testing.assert_allclose(res.eq_values, eq(res.z, None), rtol=0, atol=1e-14)
         np.testing.assert_allclose(res.ineq_values, ineq(res.z, None), rtol=0, atol=1e-14)
         worst = max(float(jnp.max(jnp.abs(res.eq_values))), float(jnp.max(res.ineq_values)), 0.0)
@@ -385,18 +514,26 @@ def test_result_carries_the_constraint_values_at_its_point():
 def test_history_outside_jit(capsys):
     kwargs, z0, opt = PROBLEMS["hs071"]
     kwargs = dict(kwargs)
-    res, history = solve_with_history(kwargs.pop("objective"), jnp.asarray(z0), verbose=True, **kwargs)
+    res, history = solve_with_history(
+        kwargs.pop("objective"), jnp.asarray(z0), verbose=True, **kwargs
+    )
     assert res.status_name() == "SUCCESS" and len(history) >= int(res.iterations)
     assert {"violation", "objective", "penalty", "damping"} <= set(history[0])
     assert history[-1]["violation"] <= OPTS.tol_violation and history[-1]["status"] == "SUCCESS"
     penalties = [h["penalty"] for h in history]
     assert all(b >= a for a, b in zip(penalties, penalties[1:])), "the penalty never decreases"
-    assert len(capsys.readouterr().out.strip().splitlines()) == len(history), "verbose: one line per iteration"
+    assert len(capsys.readouterr().out.strip().splitlines()) == len(history), (
+        "verbose: one line per iteration"
+    )
 
 
 def test_tolerances_are_traced_and_caps_static():
     """A sweep over tolerances compiles once; the caps are part of the compiled program."""
-    fn = jax.jit(lambda z, o: solve(lambda z, p: (z[0] - 3.0) ** 2, z, eq=lambda z, p: z[1:] - 1.0, options=o))
+    fn = jax.jit(
+        lambda z, o: solve(
+            lambda z, p: (z[0] - 3.0) ** 2, z, eq=lambda z, p: z[1:] - 1.0, options=o
+        )
+    )
     fn(jnp.zeros(2), Options(tol_violation=1e-6))
     n = fn._cache_size()
     res = fn(jnp.zeros(2), Options(tol_violation=1e-10, mu0=100.0))
@@ -416,7 +553,9 @@ def test_kkt_certificate_on_dependent_rows_pairs_and_bounds():
     rng = np.random.default_rng(0)
     n = 7
     Jc = rng.normal(size=(3, n))
-    Jc = jnp.asarray(np.vstack([Jc, Jc[:1] + Jc[1:2]]))  # a dependent fourth row, as in the gait NLP
+    Jc = jnp.asarray(
+        np.vstack([Jc, Jc[:1] + Jc[1:2]])
+    )  # a dependent fourth row, as in the gait NLP
     a = jnp.asarray(rng.normal(size=n))
     Jg = jnp.stack([a, -a, jnp.asarray(rng.normal(size=n))])  # a pair (an equality) and a lone row
     z, inf = jnp.zeros(n), jnp.full(n, jnp.inf)
@@ -446,9 +585,14 @@ def test_kkt_certificate_on_dependent_rows_pairs_and_bounds():
     lower = jnp.full(n, -jnp.inf).at[0].set(0.0)
     empty = jnp.zeros((0, n))
     assert float(kkt_certificate(e0, empty, Jg, inactive, z, lower, inf, tol)) <= scale
-    assert float(kkt_certificate(-e0, empty, Jg, inactive, z, lower, inf, tol)) == pytest.approx(1.0)
+    assert float(kkt_certificate(-e0, empty, Jg, inactive, z, lower, inf, tol)) == pytest.approx(
+        1.0
+    )
     # lower == upper fixes the variable: either sign.
-    assert float(kkt_certificate(-e0, empty, Jg, inactive, z, lower, lower.at[1:].set(jnp.inf), tol)) <= scale
+    assert (
+        float(kkt_certificate(-e0, empty, Jg, inactive, z, lower, lower.at[1:].set(jnp.inf), tol))
+        <= scale
+    )
 
 
 def test_kkt_certificate_resolves_nearly_dependent_rows():
@@ -478,17 +622,21 @@ def test_stuck_near_feasibility_is_stalled_not_infeasible():
     """x = 0 and x = 1e-6 cannot both hold, but the least violation, 5e-7, is below tol_infeasible:
     a verdict of infeasibility there would mislead (it is what ill-conditioning near a feasible point
     looks like too), so the lane ends STALLED; with tol_infeasible below it, INFEASIBLE."""
-    fn = jax.jit(lambda z, o: solve(lambda z, p: z @ z, z, eq=lambda z, p: jnp.array([z[0], z[0] - 1e-6]), options=o))
+    fn = jax.jit(
+        lambda z, o: solve(
+            lambda z, p: z @ z, z, eq=lambda z, p: jnp.array([z[0], z[0] - 1e-6]), options=o
+        )
+    )
     assert status_name(fn(jnp.zeros(1), Options()).status) == "STALLED"
     assert status_name(fn(jnp.zeros(1), Options(tol_infeasible=1e-8)).status) == "INFEASIBLE"
 
 
 def test_lane_cond_and_lane_while_equal_cond_and_while_lane_by_lane():
-    """qdz.lanes under vmap: each lane's result is lax.cond's or lax.while_loop's to the last bit
+    """qdz.solver.lanes under vmap: each lane's result is lax.cond's or lax.while_loop's to the last bit
     (the same arithmetic on the same lane), for batches smaller than, equal to and not divisible by
     a chunk, with no, some and all lanes taking the expensive branch, and with closures over batched
     values (hoisted into operands); the expensive branch is traced at the chunk's lane count."""
-    from qdz.lanes import CHUNK, lane_cond, lane_while
+    from qdz.solver.lanes import CHUNK, lane_cond, lane_while
 
     rng = np.random.default_rng(0)
     y = rng.standard_normal(3)
@@ -504,12 +652,16 @@ def test_lane_cond_and_lane_while_equal_cond_and_while_lane_by_lane():
     def lanes(p, x, a):  # a: closed over by the loop, an operand of the cond
         def body(c):
             return c[0] * 1.5 + a, c[1] + 1
+
         loop = lane_while(lambda c: (jnp.sum(c[0]) < 20.0) & (c[1] < 40), body, (x, 0))
         return lane_cond(p, true_fn, false_fn, (x, a)), loop
 
     def reference(p, x, a):
-        loop = jax.lax.while_loop(lambda c: (jnp.sum(c[0]) < 20.0) & (c[1] < 40),
-                                  lambda c: (c[0] * 1.5 + a, c[1] + 1), (x, 0))
+        loop = jax.lax.while_loop(
+            lambda c: (jnp.sum(c[0]) < 20.0) & (c[1] < 40),
+            lambda c: (c[0] * 1.5 + a, c[1] + 1),
+            (x, 0),
+        )
         return jax.lax.cond(p, true_fn, false_fn, (x, a)), loop
 
     for B in (1, 5, 16, 17):
@@ -532,16 +684,33 @@ def test_nonfinite_jacobian_is_detected_with_a_structure(where):
     non-finite entry of any of them (value finite, derivative not: sqrt at 0) still ends NONFINITE."""
     from qdz.solver import JacobianStructure
 
-    kink = {w: (lambda z: jnp.sqrt(jnp.abs(z[1]))) if w == where else (lambda z: z[1]) for w in ("eq", "ineq", "residual")}
+    kink = {
+        w: (lambda z: jnp.sqrt(jnp.abs(z[1]))) if w == where else (lambda z: z[1])
+        for w in ("eq", "ineq", "residual")
+    }
     n = 3
-    st = JacobianStructure.create([(np.arange(1), np.array([0, 1]))], [(np.arange(1), np.array([1, 2]))], n,
-                                  [(np.arange(2), np.array([1, 2]))])
-    res = solve(None, jnp.zeros(n), residual=lambda z, p: jnp.array([kink["residual"](z) - 1.0, z[2]]),
-                eq=lambda z, p: jnp.array([z[0] + kink["eq"](z) - 1.0]),
-                ineq=lambda z, p: jnp.array([kink["ineq"](z) + z[2] - 5.0]), jac={"structure": st})
+    st = JacobianStructure.create(
+        [(np.arange(1), np.array([0, 1]))],
+        [(np.arange(1), np.array([1, 2]))],
+        n,
+        [(np.arange(2), np.array([1, 2]))],
+    )
+    res = solve(
+        None,
+        jnp.zeros(n),
+        residual=lambda z, p: jnp.array([kink["residual"](z) - 1.0, z[2]]),
+        eq=lambda z, p: jnp.array([z[0] + kink["eq"](z) - 1.0]),
+        ineq=lambda z, p: jnp.array([kink["ineq"](z) + z[2] - 5.0]),
+        jac={"structure": st},
+    )
     assert res.status_name() == "NONFINITE"
     # The same problem without the kink solves.
-    ok = solve(None, jnp.zeros(n), residual=lambda z, p: jnp.array([z[1] - 1.0, z[2]]),
-               eq=lambda z, p: jnp.array([z[0] + z[1] - 1.0]), ineq=lambda z, p: jnp.array([z[1] + z[2] - 5.0]),
-               jac={"structure": st})
+    ok = solve(
+        None,
+        jnp.zeros(n),
+        residual=lambda z, p: jnp.array([z[1] - 1.0, z[2]]),
+        eq=lambda z, p: jnp.array([z[0] + z[1] - 1.0]),
+        ineq=lambda z, p: jnp.array([z[1] + z[2] - 5.0]),
+        jac={"structure": st},
+    )
     assert ok.status_name() == "SUCCESS"

@@ -3,16 +3,20 @@
 from __future__ import annotations
 
 import pytest
+from conftest import ROOT
 
 import qdz
-from qdz.spec import load_spec
-
-from conftest import ROOT
+from qdz.gait.spec import load_spec
 
 PAPER = ROOT / "configs" / "paper"
 #: Table I of the paper: gait-cycle frequency (Hz), swing clearance (m), speed (m/s).
-TABLE_I = {"gait1": (2.5, 0.11, 0.0), "gait2": (2.3, 0.12, 0.0), "gait3": (2.2, 0.15, 0.0),
-           "gait4": (2.6, 0.13, 0.0), "amble": (2.83, 0.13, 0.35)}
+TABLE_I = {
+    "gait1": (2.5, 0.11, 0.0),
+    "gait2": (2.3, 0.12, 0.0),
+    "gait3": (2.2, 0.15, 0.0),
+    "gait4": (2.6, 0.13, 0.0),
+    "amble": (2.83, 0.13, 0.35),
+}
 
 
 @pytest.mark.parametrize("name", sorted(TABLE_I))
@@ -20,13 +24,20 @@ def test_paper_specs_hold_table_one(name):
     spec = load_spec(PAPER / f"{name}.yaml")
     f, c, v = TABLE_I[name]
     assert spec.frequency == pytest.approx((f, f), rel=1e-15)
-    # A cycle is two steps (qdz.spec): the step duration is T = 1 / (2 f).
-    assert (spec.period_min, spec.period_max) == pytest.approx((1 / (2 * f), 1 / (2 * f)), rel=1e-15)
+    # A cycle is two steps (qdz.gait.spec): the step duration is T = 1 / (2 f).
+    assert (spec.period_min, spec.period_max) == pytest.approx(
+        (1 / (2 * f), 1 / (2 * f)), rel=1e-15
+    )
     assert (spec.clearance_min, spec.clearance_max, spec.speed) == (c, c, v)
-    assert (spec.nodes, spec.torque_limit, spec.friction, spec.bezier_degree, spec.formulation) == \
-        (11, 50.0, 0.6, 5, "decomposed")
+    assert (spec.nodes, spec.torque_limit, spec.friction, spec.bezier_degree, spec.formulation) == (
+        11,
+        50.0,
+        0.6,
+        5,
+        "decomposed",
+    )
     assert spec.robot == (ROOT / "configs" / "robots" / "vision60.yaml").resolve()
-    # not in Table I: the amble's lateral foot placement (qdz.spec, "stance_width")
+    # not in Table I: the amble's lateral foot placement (qdz.gait.spec, "stance_width")
     assert spec.stance_width == (0.14 if name == "amble" else 0.0)
 
 
@@ -41,65 +52,113 @@ def _spec(tmp_path, extra="", base=BASE):
 
 def test_defaults_and_ranges(tmp_path):
     spec = load_spec(_spec(tmp_path))
-    assert (spec.nodes, spec.speed, spec.torque_limit, spec.friction, spec.bezier_degree) == (11, 0.0, 50.0, 0.6, 5)
-    assert spec.stance_width == 0.0 and float(load_spec(_spec(tmp_path, "stance_width: 0.12\n")).params().stance_width) == 0.12
-    spec = load_spec(_spec(tmp_path, "nodes: 21\nspeed: 0.2\nsolver: {max_iter: 50, tol_violation: 1.0e-9}\n",
-                           base="robot: {robot}\nperiod: {{min: 0.3, max: 0.5}}\nclearance: {{min: 0.05, max: 0.2}}\n"))
-    assert (spec.period_min, spec.period_max, spec.clearance_min, spec.clearance_max) == (0.3, 0.5, 0.05, 0.2)
+    assert (spec.nodes, spec.speed, spec.torque_limit, spec.friction, spec.bezier_degree) == (
+        11,
+        0.0,
+        50.0,
+        0.6,
+        5,
+    )
+    assert (
+        spec.stance_width == 0.0
+        and float(load_spec(_spec(tmp_path, "stance_width: 0.12\n")).params().stance_width) == 0.12
+    )
+    spec = load_spec(
+        _spec(
+            tmp_path,
+            "nodes: 21\nspeed: 0.2\nsolver: {max_iter: 50, tol_violation: 1.0e-9}\n",
+            base="robot: {robot}\nperiod: {{min: 0.3, max: 0.5}}\nclearance: {{min: 0.05, max: 0.2}}\n",
+        )
+    )
+    assert (spec.period_min, spec.period_max, spec.clearance_min, spec.clearance_max) == (
+        0.3,
+        0.5,
+        0.05,
+        0.2,
+    )
     assert spec.options().max_iter == 50 and spec.options().tol_violation == 1e-9
     assert spec.options().tol_stationarity == 1e-4  # the gait default under the file's overrides
     assert not spec.options().geodesic
     assert load_spec(_spec(tmp_path, "solver: {geodesic: true}\n")).options().geodesic
     assert load_spec(_spec(tmp_path, "solver: {retry: next-step}\n")).options().retry == "next-step"
-    assert spec.standing_height is None and load_spec(_spec(tmp_path, "standing_height: 0.6\n")).standing_height == 0.6
+    assert (
+        spec.standing_height is None
+        and load_spec(_spec(tmp_path, "standing_height: 0.6\n")).standing_height == 0.6
+    )
     p = spec.params()
     assert float(p.period_max) == 0.5 and float(p.speed) == 0.2
     # base_height: absent = no bound; a number fixes it; a mapping may leave either end open
     assert (spec.base_height_min, spec.base_height_max) == (None, None)
     assert (float(p.base_height_min), float(p.base_height_max)) == (-float("inf"), float("inf"))
-    for text, want in (("base_height: 0.3\n", (0.3, 0.3)), ("base_height: {max: 0.25}\n", (None, 0.25)),
-                       ("base_height: {min: 0.2, max: 0.25}\n", (0.2, 0.25))):
+    for text, want in (
+        ("base_height: 0.3\n", (0.3, 0.3)),
+        ("base_height: {max: 0.25}\n", (None, 0.25)),
+        ("base_height: {min: 0.2, max: 0.25}\n", (0.2, 0.25)),
+    ):
         s = load_spec(_spec(tmp_path, text))
         assert (s.base_height_min, s.base_height_max) == want, text
         assert float(s.params().base_height_max) == want[1]
 
 
-@pytest.mark.parametrize("extra, base, key, words", [
-    ("colour: red\n", BASE, "colour", "unknown key"),
-    ("nodes: 10\n", BASE, "nodes", "odd"),
-    ("nodes: 11.0\n", BASE, "nodes", "integer"),
-    ("friction: 0\n", BASE, "friction", "positive"),
-    ("friction: -0.5\n", BASE, "friction", "positive"),
-    ("torque_limit: '50'\n", BASE, "torque_limit", "number"),
-    ("formulation: hybrid\n", BASE, "formulation", "one of"),
-    ("bezier_degree: 2\n", BASE, "bezier_degree", "at least 3"),
-    ("standing_height: 1.2\n", BASE, "standing_height", "below 1"),
-    ("standing_height: 0\n", BASE, "standing_height", "positive"),
-    ("solver: {max_iters: 5}\n", BASE, "solver.max_iters", "unknown key"),
-    ("solver: {max_iter: 0}\n", BASE, "solver.max_iter", "at least 1"),
-    ("solver: {geodesic: 1}\n", BASE, "solver.geodesic", "true or false"),
-    ("solver: {retry: later}\n", BASE, "solver.retry", "must be one of in-step, next-step"),
-    ("solver: {curvature: 1.0}\n", BASE, "solver.curvature", "must be one of gauss-newton, exact"),
-    ("speed: .nan\n", BASE, "speed", "finite"),
-    ("stance_width: -0.1\n", BASE, "stance_width", "negative"),
-    ("stance_width: .inf\n", BASE, "stance_width", "finite"),
-    ("base_height: -0.2\n", BASE, "base_height", "positive"),
-    ("base_height: {max: 0}\n", BASE, "base_height.max", "positive"),
-    ("base_height: {min: 0.3, max: 0.2}\n", BASE, "base_height.min", "greater"),
-    ("base_height: {top: 0.2}\n", BASE, "base_height.top", "unknown key"),
-    ("base_height: {}\n", BASE, "base_height", "give min, max"),
-    ("base_height: {min: null}\n", BASE, "base_height", "give min, max"),
-    ("base_height: high\n", BASE, "base_height", "number"),
-    ("", "robot: {robot}\nclearance: -0.1\nfrequency: 2\n", "clearance", "negative"),
-    ("", "robot: {robot}\nclearance: {{min: 0.2, max: 0.1}}\nfrequency: 2\n", "clearance.min", "greater"),
-    ("", "robot: {robot}\nclearance: 0.1\nperiod: {{min: 0.5, max: 0.3}}\n", "period.min", "greater"),
-    ("", "robot: {robot}\nclearance: 0.1\nperiod: {{min: 0.3}}\n", "period.max", "missing"),
-    ("", "robot: {robot}\nclearance: 0.1\nfrequency: 2\nperiod: 0.5\n", "frequency", "exactly one"),
-    ("", "robot: {robot}\nclearance: 0.1\n", "frequency", "exactly one"),
-    ("", "robot: {robot}\nfrequency: 2\n", "clearance", "missing"),
-    ("", "robot: {robot}.missing\nfrequency: 2\nclearance: 0.1\n", "robot", "not found"),
-    ("", "frequency: 2\nclearance: 0.1\n", "robot", "missing"),
-])
+@pytest.mark.parametrize(
+    "extra, base, key, words",
+    [
+        ("colour: red\n", BASE, "colour", "unknown key"),
+        ("nodes: 10\n", BASE, "nodes", "odd"),
+        ("nodes: 11.0\n", BASE, "nodes", "integer"),
+        ("friction: 0\n", BASE, "friction", "positive"),
+        ("friction: -0.5\n", BASE, "friction", "positive"),
+        ("torque_limit: '50'\n", BASE, "torque_limit", "number"),
+        ("formulation: hybrid\n", BASE, "formulation", "one of"),
+        ("bezier_degree: 2\n", BASE, "bezier_degree", "at least 3"),
+        ("standing_height: 1.2\n", BASE, "standing_height", "below 1"),
+        ("standing_height: 0\n", BASE, "standing_height", "positive"),
+        ("solver: {max_iters: 5}\n", BASE, "solver.max_iters", "unknown key"),
+        ("solver: {max_iter: 0}\n", BASE, "solver.max_iter", "at least 1"),
+        ("solver: {geodesic: 1}\n", BASE, "solver.geodesic", "true or false"),
+        ("solver: {retry: later}\n", BASE, "solver.retry", "must be one of in-step, next-step"),
+        (
+            "solver: {curvature: 1.0}\n",
+            BASE,
+            "solver.curvature",
+            "must be one of gauss-newton, exact",
+        ),
+        ("speed: .nan\n", BASE, "speed", "finite"),
+        ("stance_width: -0.1\n", BASE, "stance_width", "negative"),
+        ("stance_width: .inf\n", BASE, "stance_width", "finite"),
+        ("base_height: -0.2\n", BASE, "base_height", "positive"),
+        ("base_height: {max: 0}\n", BASE, "base_height.max", "positive"),
+        ("base_height: {min: 0.3, max: 0.2}\n", BASE, "base_height.min", "greater"),
+        ("base_height: {top: 0.2}\n", BASE, "base_height.top", "unknown key"),
+        ("base_height: {}\n", BASE, "base_height", "give min, max"),
+        ("base_height: {min: null}\n", BASE, "base_height", "give min, max"),
+        ("base_height: high\n", BASE, "base_height", "number"),
+        ("", "robot: {robot}\nclearance: -0.1\nfrequency: 2\n", "clearance", "negative"),
+        (
+            "",
+            "robot: {robot}\nclearance: {{min: 0.2, max: 0.1}}\nfrequency: 2\n",
+            "clearance.min",
+            "greater",
+        ),
+        (
+            "",
+            "robot: {robot}\nclearance: 0.1\nperiod: {{min: 0.5, max: 0.3}}\n",
+            "period.min",
+            "greater",
+        ),
+        ("", "robot: {robot}\nclearance: 0.1\nperiod: {{min: 0.3}}\n", "period.max", "missing"),
+        (
+            "",
+            "robot: {robot}\nclearance: 0.1\nfrequency: 2\nperiod: 0.5\n",
+            "frequency",
+            "exactly one",
+        ),
+        ("", "robot: {robot}\nclearance: 0.1\n", "frequency", "exactly one"),
+        ("", "robot: {robot}\nfrequency: 2\n", "clearance", "missing"),
+        ("", "robot: {robot}.missing\nfrequency: 2\nclearance: 0.1\n", "robot", "not found"),
+        ("", "frequency: 2\nclearance: 0.1\n", "robot", "missing"),
+    ],
+)
 def test_bad_specs_are_refused_naming_file_key_value(tmp_path, extra, base, key, words):
     path = _spec(tmp_path, extra, base)
     with pytest.raises(qdz.InputError) as info:

@@ -14,7 +14,15 @@ import pytest
 
 import qdz
 from qdz.cli import main
-from qdz.sweep import MANIFEST, PENDING, Z_FILE, load_sweep, open_library, read_manifest, run_sweep
+from qdz.workflows.sweep import (
+    MANIFEST,
+    PENDING,
+    Z_FILE,
+    load_sweep,
+    open_library,
+    read_manifest,
+    run_sweep,
+)
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -31,22 +39,33 @@ def _config(tmp_path: Path, grid: str, extra: str = "", name: str = "sweep.yaml"
 # ---------------------------------------------------------------------------------------------
 # Config checks (no compute)
 # ---------------------------------------------------------------------------------------------
-@pytest.mark.parametrize("grid, key, problem", [
-    ("  frequency: []", "grid.frequency", "empty"),
-    ("  clearance: {start: 0.1, stop: 0.2, num: 0}", "grid.clearance.num", "empty"),
-    ("  stride: [1.0, 2.0]", "grid.stride", "unknown axis"),
-    ("  frequency: [0.0, 2.5]", "grid.frequency", "physical range"),
-    ("  frequency: [2.5, 12.0]", "grid.frequency", "physical range"),
-    ("  clearance: [-0.01, 0.1]", "grid.clearance", "physical range"),
-    ("  clearance: [0.1, 0.9]", "grid.clearance", "physical range"),   # above the hip: reach 0.52 m
-    ("  speed: [0.0, 5.0]", "grid.speed", "physical range"),           # Froude limit sqrt(g l) = 2.3 m/s
-    ("  friction: [0.0]", "grid.friction", "physical range"),
-    ("  stance_width: [-0.01, 0.1]", "grid.stance_width", "physical range"),
-    ("  stance_width: [0.1, 1.0]", "grid.stance_width", "physical range"),  # lateral reach 0.785 m (Vision 60)
-    ("  clearance: [0.1, 0.1]", "grid.clearance", "repeats"),
-    ("  clearance: [0.1, fast]", "grid.clearance[1]", "a number"),
-    ("  clearance: [.nan]", "grid.clearance[0]", "finite"),
-])
+@pytest.mark.parametrize(
+    "grid, key, problem",
+    [
+        ("  frequency: []", "grid.frequency", "empty"),
+        ("  clearance: {start: 0.1, stop: 0.2, num: 0}", "grid.clearance.num", "empty"),
+        ("  stride: [1.0, 2.0]", "grid.stride", "unknown axis"),
+        ("  frequency: [0.0, 2.5]", "grid.frequency", "physical range"),
+        ("  frequency: [2.5, 12.0]", "grid.frequency", "physical range"),
+        ("  clearance: [-0.01, 0.1]", "grid.clearance", "physical range"),
+        (
+            "  clearance: [0.1, 0.9]",
+            "grid.clearance",
+            "physical range",
+        ),  # above the hip: reach 0.52 m
+        ("  speed: [0.0, 5.0]", "grid.speed", "physical range"),  # Froude limit sqrt(g l) = 2.3 m/s
+        ("  friction: [0.0]", "grid.friction", "physical range"),
+        ("  stance_width: [-0.01, 0.1]", "grid.stance_width", "physical range"),
+        (
+            "  stance_width: [0.1, 1.0]",
+            "grid.stance_width",
+            "physical range",
+        ),  # lateral reach 0.785 m (Vision 60)
+        ("  clearance: [0.1, 0.1]", "grid.clearance", "repeats"),
+        ("  clearance: [0.1, fast]", "grid.clearance[1]", "a number"),
+        ("  clearance: [.nan]", "grid.clearance[0]", "finite"),
+    ],
+)
 def test_malformed_grids_are_refused(tmp_path, grid, key, problem):
     f = _config(tmp_path, grid)
     with pytest.raises(qdz.InputError, match=problem) as exc:
@@ -65,7 +84,9 @@ def test_other_config_errors(tmp_path):
         load_sweep(_config(tmp_path, "  clearance: [0.1]", "seed_stride: 4\n"))
     assert exc.value.key == "seed_stride"
     with pytest.raises(qdz.InputError, match="at least 1"):
-        load_sweep(_config(tmp_path, "  clearance: [0.1]", "warm_start: continuation\nseed_stride: 0\n"))
+        load_sweep(
+            _config(tmp_path, "  clearance: [0.1]", "warm_start: continuation\nseed_stride: 0\n")
+        )
     with pytest.raises(qdz.InputError, match="must be one of in-step, next-step") as exc:
         load_sweep(_config(tmp_path, "  clearance: [0.1]", "solver: {retry: sometimes}\n"))
     assert exc.value.key == "solver.retry"
@@ -89,12 +110,14 @@ def test_continuation_parents_are_one_step_nearer_a_seed():
     """The schedule of a 32 x 32 grid with seeds every 8 points: 16 seeds in the middles of the
     blocks, depth = Chebyshev distance to the nearest seed, every parent a grid neighbour with
     depth one less (so the graph is acyclic), axis neighbours listed first."""
-    from qdz.sweep import continuation_parents
+    from qdz.workflows.sweep import continuation_parents
 
     depth, parents = continuation_parents((32, 32), 8)
     grid = np.stack(np.unravel_index(np.arange(1024), (32, 32)), axis=1)
     seeds = np.flatnonzero(depth == 0)
-    assert sorted(map(tuple, grid[seeds])) == [(i, j) for i in (3, 11, 19, 27) for j in (3, 11, 19, 27)]
+    assert sorted(map(tuple, grid[seeds])) == [
+        (i, j) for i in (3, 11, 19, 27) for j in (3, 11, 19, 27)
+    ]
     cheb = np.min(np.max(np.abs(grid[:, None, :] - grid[None, seeds, :]), axis=2), axis=1)
     np.testing.assert_array_equal(depth, cheb)
     for i in range(1024):
@@ -124,14 +147,17 @@ def test_continuation_sweep_starts_each_point_from_its_parents_solution(tmp_path
     import jax
     import jax.numpy as jnp
 
-    from qdz.guess import initial_guess
-    from qdz.pipeline import batch_program, nlp_for
-    from qdz.runtime import blas_threads
+    from qdz.gait.guess import initial_guess
     from qdz.solver import status_name
+    from qdz.workflows.pipeline import batch_program, nlp_for
+    from qdz.workflows.runtime import blas_threads
 
     f = tmp_path / "smoke.yaml"
-    f.write_text(SMOKE.read_text().replace(f"base: ../paper/gait4.yaml", f"base: {GAIT4}")
-                 .replace("warm_start: none", "warm_start: continuation"))
+    f.write_text(
+        SMOKE.read_text()
+        .replace("base: ../paper/gait4.yaml", f"base: {GAIT4}")
+        .replace("warm_start: none", "warm_start: continuation")
+    )
     cfg = load_sweep(f)
     lib = tmp_path / "lib"
     report = run_sweep(cfg, lib, progress=False)
@@ -141,7 +167,10 @@ def test_continuation_sweep_starts_each_point_from_its_parents_solution(tmp_path
     zs = [np.load(lib / p["path"] / Z_FILE, allow_pickle=False) for p in man["points"]]
     specs = [cfg.spec_at(p["params"]) for p in man["points"]]
     nlp = nlp_for(specs[0])
-    guess = [np.asarray(nlp.layout.ravel(initial_guess(nlp, s.params(), s.standing_height))) for s in specs]
+    guess = [
+        np.asarray(nlp.layout.ravel(initial_guess(nlp, s.params(), s.standing_height)))
+        for s in specs
+    ]
     params = jax.tree.map(lambda *a: jnp.stack(a), *[s.params() for s in specs])
     options = cfg.base.options()
     z0 = jnp.asarray(np.stack([guess[0]] + [zs[0]] * 3))
@@ -151,20 +180,41 @@ def test_continuation_sweep_starts_each_point_from_its_parents_solution(tmp_path
         warm = jax.device_get(program(z0, params, options))
         cold = jax.device_get(program(jnp.asarray(np.stack(guess)), params, options))
     for i, p in enumerate(man["points"]):
-        assert p["status"] == status_name(warm.status[i]) and p["iterations"] == int(warm.iterations[i]), i
+        assert p["status"] == status_name(warm.status[i]) and p["iterations"] == int(
+            warm.iterations[i]
+        ), i
         np.testing.assert_array_equal(zs[i], warm.z[i])
-    assert all(int(cold.iterations[i]) != p["iterations"] for i, p in enumerate(man["points"]) if i > 0)
+    assert all(
+        int(cold.iterations[i]) != p["iterations"] for i, p in enumerate(man["points"]) if i > 0
+    )
 
 
 def test_cli_refuses_a_bad_pool_lane_count(tmp_path, capsys):
     lib = tmp_path / "lib"
-    assert main(["sweep", str(SMOKE), "--out", str(lib), "--lanes", "pool", "--pool-lanes", "0", "--no-cache"]) == 2
+    assert (
+        main(
+            [
+                "sweep",
+                str(SMOKE),
+                "--out",
+                str(lib),
+                "--lanes",
+                "pool",
+                "--pool-lanes",
+                "0",
+                "--no-cache",
+            ]
+        )
+        == 2
+    )
     err = capsys.readouterr().err
     assert "--pool-lanes" in err and "Traceback" not in err
     assert not lib.exists()
 
 
-@pytest.mark.parametrize("config", sorted((ROOT / "configs" / "sweeps").glob("*.yaml")), ids=lambda f: f.stem)
+@pytest.mark.parametrize(
+    "config", sorted((ROOT / "configs" / "sweeps").glob("*.yaml")), ids=lambda f: f.stem
+)
 def test_shipped_sweep_configs_load(config):
     cfg = load_sweep(config)
     assert cfg.size == int(np.prod(cfg.shape)) >= 1
@@ -173,7 +223,12 @@ def test_shipped_sweep_configs_load(config):
 def test_grid_points_and_specs(tmp_path):
     cfg = load_sweep(SMOKE)
     pts = cfg.points()
-    assert cfg.shape == (2, 2) and [p["grid_index"] for p in pts] == [[0, 0], [0, 1], [1, 0], [1, 1]]
+    assert cfg.shape == (2, 2) and [p["grid_index"] for p in pts] == [
+        [0, 0],
+        [0, 1],
+        [1, 0],
+        [1, 1],
+    ]
     spec = cfg.spec_at(pts[1]["params"])
     assert spec.period_min == spec.period_max == pytest.approx(1.0 / (2 * 2.5))
     assert spec.clearance_min == spec.clearance_max == 0.14
@@ -182,14 +237,27 @@ def test_grid_points_and_specs(tmp_path):
     np.testing.assert_allclose(lin.axes[0][1], [0.08, 0.10, 0.12, 0.14, 0.16], rtol=0, atol=1e-15)
     # A solver section goes over the base spec's options (gait 4's come from the gait defaults)
     # and into the library's identity, except what changes only the cost (retry).
-    retry = load_sweep(_config(tmp_path, "  clearance: [0.1]", "solver: {retry: next-step, max_iter: 500}\n",
-                               name="retry.yaml"))
+    retry = load_sweep(
+        _config(
+            tmp_path,
+            "  clearance: [0.1]",
+            "solver: {retry: next-step, max_iter: 500}\n",
+            name="retry.yaml",
+        )
+    )
     opts = retry.spec_at(retry.points()[0]["params"]).options()
-    assert (opts.retry, opts.max_iter, opts.backtrack) == ("next-step", 500, cfg.base.options().backtrack)
+    assert (opts.retry, opts.max_iter, opts.backtrack) == (
+        "next-step",
+        500,
+        cfg.base.options().backtrack,
+    )
     ident = retry.identity()["solver"]
     assert ident["max_iter"] == 500 and "retry" not in ident
     wide = load_sweep(_config(tmp_path, "  stance_width: [0.0, 0.14]", name="wide.yaml"))
-    assert [float(wide.spec_at(p["params"]).params().stance_width) for p in wide.points()] == [0.0, 0.14]
+    assert [float(wide.spec_at(p["params"]).params().stance_width) for p in wide.points()] == [
+        0.0,
+        0.14,
+    ]
 
 
 def test_changed_config_is_refused(tmp_path):
@@ -228,13 +296,19 @@ def resumed(tmp_path_factory):
     cfg = load_sweep(SMOKE)
     first = run_sweep(cfg, lib, batch_size=2, progress=False, max_batches=1)
     man1 = read_manifest(lib)
-    done = {p["index"]: os.stat(lib / p["path"] / "gait.npz") for p in man1["points"] if p["status"] != PENDING}
+    done = {
+        p["index"]: os.stat(lib / p["path"] / "gait.npz")
+        for p in man1["points"]
+        if p["status"] != PENDING
+    }
     # A kill during batch 2: one point's directory complete but not committed, one half-written.
     (lib / "gaits" / "p0002").mkdir()
     (lib / "gaits" / "p0002" / "gait.npz").write_bytes(b"not a gait")
     (lib / "gaits" / ".p0003.x1y2").mkdir()
     second = run_sweep(cfg, lib, batch_size=2, progress=False)
-    return dict(lib=lib, cfg=cfg, first=first, second=second, man1=man1, done=done, man=read_manifest(lib))
+    return dict(
+        lib=lib, cfg=cfg, first=first, second=second, man1=man1, done=done, man=read_manifest(lib)
+    )
 
 
 def test_killed_sweep_resumes_without_recomputing(resumed):
@@ -248,7 +322,9 @@ def test_killed_sweep_resumes_without_recomputing(resumed):
         now = os.stat(r["lib"] / man["points"][i]["path"] / "gait.npz")
         assert (now.st_ino, now.st_mtime_ns) == (st.st_ino, st.st_mtime_ns)
     assert not any(d.name.startswith(".") for d in (r["lib"] / "gaits").iterdir())
-    qdz.load_gait(r["lib"] / man["points"][2]["path"])  # the stray directory was replaced by the gait
+    qdz.load_gait(
+        r["lib"] / man["points"][2]["path"]
+    )  # the stray directory was replaced by the gait
     assert [b["points"] for b in man["batches"]] == [[0, 1], [2, 3]]
     # A rerun finds nothing to do.
     again = run_sweep(r["cfg"], r["lib"], batch_size=2, progress=False)
@@ -259,7 +335,7 @@ def test_sweep_points_equal_single_solves(resumed):
     """On the CPU a batch's lanes are mapped one by one inside the compiled program, with the
     arithmetic of a single solve: each grid point is its spec's ``qdz solve``, bit for bit (status,
     iterations, the solution and the written gait arrays)."""
-    from qdz.pipeline import solve_spec
+    from qdz.workflows.pipeline import solve_spec
 
     r = resumed
     assert {b["lane_mode"] for b in r["man"]["batches"]} == {"map"}
@@ -302,21 +378,50 @@ def test_sharded_over_4_host_devices_equals_unsharded(resumed, tmp_path):
     point's status, and that each solution solves its own point's NLP (period and clearance of
     that point, every constraint within the solver's tol_violation), so no lane was mixed up,
     dropped or padded into the library."""
-    from qdz.pipeline import nlp_for
+    from qdz.workflows.pipeline import nlp_for
 
     cfg_file = _config(tmp_path, "  frequency: [2.5, 2.7]\n  clearance: [0.12]")
-    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=4", "JAX_PLATFORMS": "cpu"}
+    env = {
+        **os.environ,
+        "XLA_FLAGS": "--xla_force_host_platform_device_count=4",
+        "JAX_PLATFORMS": "cpu",
+    }
     lib4 = tmp_path / "sharded"
-    proc = subprocess.run([sys.executable, "-m", "qdz.cli", "sweep", str(cfg_file), "--out", str(lib4), "--batch-size",
-                           "4", "--no-progress", "--no-cache"], env=env, capture_output=True, text=True, timeout=1500)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "qdz.cli",
+            "sweep",
+            str(cfg_file),
+            "--out",
+            str(lib4),
+            "--batch-size",
+            "4",
+            "--no-progress",
+            "--no-cache",
+        ],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=1500,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "solved     2 now" in proc.stdout
     cfg = load_sweep(cfg_file)
     lib1 = tmp_path / "unsharded"
     run_sweep(cfg, lib1, batch_size=2, progress=False)
     man4, man1 = read_manifest(lib4), read_manifest(lib1)
-    assert (man4["batches"][0]["devices"], man4["batches"][0]["lanes"], man4["batches"][0]["points"]) == (4, 4, [0, 1])
-    assert [p["status"] for p in man4["points"]] == [p["status"] for p in man1["points"]] == ["SUCCESS"] * 2
+    assert (
+        man4["batches"][0]["devices"],
+        man4["batches"][0]["lanes"],
+        man4["batches"][0]["points"],
+    ) == (4, 4, [0, 1])
+    assert (
+        [p["status"] for p in man4["points"]]
+        == [p["status"] for p in man1["points"]]
+        == ["SUCCESS"] * 2
+    )
     tol = cfg.base.options().tol_violation
     nlp = nlp_for(cfg.base)
     for p in man4["points"]:
@@ -325,7 +430,9 @@ def test_sharded_over_4_host_devices_equals_unsharded(resumed, tmp_path):
         worst = max(float(np.max(v)) for v in nlp.violations(z, spec.params()).values())
         assert worst <= tol, (p["params"], worst)
         gait = qdz.load_gait(lib4 / p["path"])
-        assert gait.period == pytest.approx(1.0 / (2.0 * p["params"]["frequency"]), abs=tol)  # T is bounded to it
+        assert gait.period == pytest.approx(
+            1.0 / (2.0 * p["params"]["frequency"]), abs=tol
+        )  # T is bounded to it
         assert gait.metadata["spec"]["clearance_min"] == p["params"]["clearance"]
 
 
@@ -338,7 +445,9 @@ def test_library_summary_heatmaps_and_replay(resumed, tmp_path, capsys):
     assert ok and f"SUCCESS {len(ok)}" in out and "frequency" in out
     for metric in ("converged", "objective", "peak_torque", "iterations"):
         assert (lib / "heatmaps" / f"{metric}.png").stat().st_size > 0
-    assert main(["replay-library", str(lib), "--seconds", "1", "--workers", "2", "--no-progress"]) == 0
+    assert (
+        main(["replay-library", str(lib), "--seconds", "1", "--workers", "2", "--no-progress"]) == 0
+    )
     man = read_manifest(lib)
     assert all(("replay" in p) == (p["status"] == "SUCCESS") for p in man["points"])
     for p in [p for p in man["points"] if "replay" in p]:
@@ -372,8 +481,8 @@ def test_vmapped_lanes_follow_the_mapped_ones():
     import jax
     import jax.numpy as jnp
 
-    from qdz.guess import initial_guess
-    from qdz.pipeline import batch_program, nlp_for
+    from qdz.gait.guess import initial_guess
+    from qdz.workflows.pipeline import batch_program, nlp_for
 
     ITERATIONS = 12
     Z_TOL = 1e-8

@@ -36,7 +36,9 @@ def basis(degree: int, s):
     xp = array_namespace(s)
     s = xp.asarray(s, dtype=float)[..., None]
     k = np.arange(degree + 1)
-    return xp.asarray([math.comb(degree, int(i)) for i in k], float) * s ** k * (1.0 - s) ** (degree - k)
+    return (
+        xp.asarray([math.comb(degree, int(i)) for i in k], float) * s**k * (1.0 - s) ** (degree - k)
+    )
 
 
 def evaluate(alpha, s):
@@ -44,7 +46,9 @@ def evaluate(alpha, s):
     xp = array_namespace(alpha, s)
     alpha = xp.asarray(alpha, dtype=float)
     b = basis(alpha.shape[-1] - 1, s)
-    return xp.einsum("...k,pk->...p", alpha, xp.atleast_2d(b)).reshape(alpha.shape[:-1] + np.shape(s))
+    return xp.einsum("...k,pk->...p", alpha, xp.atleast_2d(b)).reshape(
+        alpha.shape[:-1] + np.shape(s)
+    )
 
 
 def derivative_coefficients(alpha):
@@ -64,7 +68,7 @@ def evaluate_with_derivatives(alpha, s):
 def time_derivatives(alpha, t, T):
     """Reference B(t / T) and its first and second time derivatives at times t."""
     b, db, ddb = evaluate_with_derivatives(alpha, array_namespace(t, T).asarray(t) / T)
-    return b, db / T, ddb / T ** 2
+    return b, db / T, ddb / T**2
 
 
 def fit(values, s, degree: int) -> np.ndarray:

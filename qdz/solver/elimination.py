@@ -11,7 +11,7 @@ dense Cholesky (125 MFLOP) was the largest single part of a CPU iteration (BENCH
   another) and its Schur update B_b^T A_b^-1 B_b is added into the remaining variables' matrix;
 * what remains after the last level is solved densely.
 
-For the decomposed gait at 11 nodes (planned on the pattern :meth:`qdz.nlp.GaitNLP.jacobian_structure`
+For the decomposed gait at 11 nodes (planned on the pattern :meth:`qdz.gait.nlp.GaitNLP.jacobian_structure`
 declares): level 1 removes the 11 nodes' 24 (u, lambda, lambda_c) and the impulses (Lambda,
 Lambda_c), level 2 the (q, q', q'') of the five midpoint nodes and q'+, and the dense remainder
 is 253 of the 721 variables: the six end nodes' states, alpha and T.  The arithmetic is block Gaussian elimination in another order: the same
@@ -26,7 +26,7 @@ x columns), and a test checks it against dense matrices at random points.
 
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
@@ -74,10 +74,10 @@ class Level:
         self.nmask = np.zeros((nb, m), bool)
         self.next_neighbours = np.full((nb, m), len(self.keep), np.int64)
         for i, (b, ngh) in enumerate(zip(blocks, neighbours)):
-            self.blocks[i, :len(b)], self.bmask[i, :len(b)] = b, True
-            self.neighbours[i, :len(ngh)], self.nmask[i, :len(ngh)] = ngh, True
+            self.blocks[i, : len(b)], self.bmask[i, : len(b)] = b, True
+            self.neighbours[i, : len(ngh)], self.nmask[i, : len(ngh)] = ngh, True
             assert np.all(where[ngh] >= 0), "a neighbour of an eliminated group was eliminated"
-            self.next_neighbours[i, :len(ngh)] = where[ngh]
+            self.next_neighbours[i, : len(ngh)] = where[ngh]
         # Padded block entries scatter to an extra last slot, cut off after the scatter.
         self.block_targets = np.where(self.bmask, self.blocks, size)
 
@@ -95,7 +95,7 @@ class Elimination:
         self.levels, self.remainder, self.n = levels, remainder, n
 
     @classmethod
-    def plan(cls, pattern: np.ndarray, min_saving: float = MIN_LEVEL_SAVING_FLOP) -> "Elimination":
+    def plan(cls, pattern: np.ndarray, min_saving: float = MIN_LEVEL_SAVING_FLOP) -> Elimination:
         """The plan for matrices whose nonzeros lie in ``pattern`` (n, n) bool (symmetric; the
         diagonal is added).  Greedy, level by level: supervariables (identical adjacency) sorted
         by their number of neighbours, each taken unless adjacent to one already taken or
@@ -130,7 +130,7 @@ class Elimination:
             keep = np.flatnonzero(~gone)
             if keep.size == 0:  # nothing would remain: that is the dense solve itself
                 break
-            if (r ** 3 - keep.size ** 3) / 3 < min_saving:
+            if (r**3 - keep.size**3) / 3 < min_saving:
                 break
             level = Level(blocks, neighbours, keep, r)
             Q = P[np.ix_(keep, keep)].copy()
@@ -189,14 +189,20 @@ class Elimination:
         for lv, (Lb, Bb, _) in zip(self.levels, factors[:-1]):
             vb = jnp.where(lv.bmask, v[lv.blocks], 0.0)
             yb = jax.lax.map(lambda lb: dense_solve(*lb), (Lb, vb))  # (nb, e): A_b^-1 v_b
-            v = _barrier(v[lv.keep].at[lv.next_neighbours].add(-jnp.einsum("bem,be->bm", Bb, yb), mode="drop"))
+            v = _barrier(
+                v[lv.keep]
+                .at[lv.next_neighbours]
+                .add(-jnp.einsum("bem,be->bm", Bb, yb), mode="drop")
+            )
             ys.append(yb)
         x = dense_solve(factors[-1], v)
         for lv, (_, _, X), yb in zip(reversed(self.levels), reversed(factors[:-1]), reversed(ys)):
             nn, nm = lv.next_neighbours, lv.nmask
             xn = jnp.where(nm, jnp.concatenate([x, jnp.zeros(1, x.dtype)])[nn], 0.0)
             xe = yb - jnp.einsum("bem,bm->be", X, xn)
-            x = _barrier(jnp.zeros(lv.size + 1, x.dtype).at[lv.keep].set(x).at[lv.block_targets].set(xe)[:-1])
+            x = _barrier(
+                jnp.zeros(lv.size + 1, x.dtype).at[lv.keep].set(x).at[lv.block_targets].set(xe)[:-1]
+            )
         return x
 
 

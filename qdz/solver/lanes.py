@@ -19,7 +19,8 @@ operands first (``custom_vmap`` refuses closures over batched values).
 
 from __future__ import annotations
 
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -88,7 +89,9 @@ def _on_lanes(active, fn, args, in_batched, axis_size, out):
 
 
 def _select(active, new, old):
-    return jax.tree.map(lambda n, o: jnp.where(active.reshape((-1,) + (1,) * (o.ndim - 1)), n, o), new, old)
+    return jax.tree.map(
+        lambda n, o: jnp.where(active.reshape((-1,) + (1,) * (o.ndim - 1)), n, o), new, old
+    )
 
 
 def lane_cond(pred, true_fn: Callable, false_fn: Callable, operands: Any):
@@ -110,9 +113,13 @@ def lane_cond(pred, true_fn: Callable, false_fn: Callable, operands: Any):
         t_fn = _batched(lambda a: t_run(a[0], a[1]), (ops_b, tc_b))
         f_fn = _batched(lambda a: f_run(a[0], a[1]), (ops_b, fc_b))
         if not pred_b:
-            out = jax.lax.cond(pred, lambda: t_fn((ops, tc), axis_size), lambda: f_fn((ops, fc), axis_size))
+            out = jax.lax.cond(
+                pred, lambda: t_fn((ops, tc), axis_size), lambda: f_fn((ops, fc), axis_size)
+            )
         else:
-            out = _on_lanes(pred, t_fn, (ops, tc), (ops_b, tc_b), axis_size, f_fn((ops, fc), axis_size))
+            out = _on_lanes(
+                pred, t_fn, (ops, tc), (ops_b, tc_b), axis_size, f_fn((ops, fc), axis_size)
+            )
         return out, jax.tree.map(lambda _: True, out)
 
     return cond(pred, (operands, t_consts, f_consts))
@@ -148,9 +155,10 @@ def lane_while(cond_fun: Callable, body_fun: Callable, init_val: Any):
         # The first step on the whole batch (every lane usually takes it), the rest in chunks of
         # the lanes still looping: two copies of the body in the program, not one per case.
         first = active(val)
-        val = jax.lax.cond(jnp.any(first), lambda v: _select(first, b_fn((v, bc), axis_size), v), lambda v: v, val)
+        val = jax.lax.cond(
+            jnp.any(first), lambda v: _select(first, b_fn((v, bc), axis_size), v), lambda v: v, val
+        )
         out = jax.lax.while_loop(lambda v: jnp.any(active(v)), step, val)
         return out, jax.tree.map(lambda _: True, out)
 
     return loop((init_val, c_consts, b_consts))
-

@@ -34,9 +34,9 @@ import math
 import mujoco
 import numpy as np
 
-from .gait import Gait
-from .model import Robot
-from .spec import GAIT_SOLVER_DEFAULTS
+from qdz.gait.files import Gait
+from qdz.gait.spec import GAIT_SOLVER_DEFAULTS
+from qdz.robot.model import Robot
 
 GRAVITY = 9.81
 
@@ -44,8 +44,16 @@ GRAVITY = 9.81
 TOLERANCES = {
     # The issue's acceptance bound.  The NLP imposes the dynamics to tol_violation (1e-6 of m g) on
     # the same scale, and the decomposition is exact (Proposition 1), so a correct gait is far below.
-    "dynamics": (1e-4, "relative to m g", "eq. (1) at the nodes; acceptance criterion of the reproduction"),
-    "impact_momentum": (1e-4, "relative to m sqrt(g l)", "eq. (2), momentum rows; same bound as eq. (1)"),
+    "dynamics": (
+        1e-4,
+        "relative to m g",
+        "eq. (1) at the nodes; acceptance criterion of the reproduction",
+    ),
+    "impact_momentum": (
+        1e-4,
+        "relative to m sqrt(g l)",
+        "eq. (2), momentum rows; same bound as eq. (1)",
+    ),
     # The checks named in SOLVER_BOUND (below) are rows or bounds the NLP imposes unscaled, in these
     # units, to the solver's tol_violation: their 1e-6 (the gait default) becomes the gait's own
     # tol_violation where that is larger (check_tolerance).
@@ -60,21 +68,42 @@ TOLERANCES = {
     "landing_height": (1e-6, "m", "swing toes on the floor at t = T"),
     # The NLP imposes the pyramid on forces (N) and impulses (N s) in those units; a ratio
     # |f_t| / (mu f_z) is no test where f_z is itself ~0 (a toe that barely strikes).
-    "friction": (1e-6, "N or N s", "max(|f_x|, |f_y|) - mu f_z over stance forces and impact impulses"),
-    "friction_use": (1.0 + 1e-6, "fraction of the pyramid", "max(|f_x|, |f_y|) / (mu f_z) where f_z > 1 N"),
+    "friction": (
+        1e-6,
+        "N or N s",
+        "max(|f_x|, |f_y|) - mu f_z over stance forces and impact impulses",
+    ),
+    "friction_use": (
+        1.0 + 1e-6,
+        "fraction of the pyramid",
+        "max(|f_x|, |f_y|) / (mu f_z) where f_z > 1 N",
+    ),
     "normal_force": (1e-6, "N", "-min f_z over the stance forces (a pull on the floor)"),
     "torque": (None, "N m", "largest |u| (bound: the spec's torque limit)"),
     "joint_limits": (1e-9, "rad", "largest excursion beyond a joint limit"),
     # Bounds on the nodes' rates and q'+; no limit where the robot config gives none.
-    "joint_velocity": (1e-6, "rad/s", "largest |theta'| beyond the robot's speed limit (nodes 0..K-1, and q'+ as node K)"),
+    "joint_velocity": (
+        1e-6,
+        "rad/s",
+        "largest |theta'| beyond the robot's speed limit (nodes 0..K-1, and q'+ as node K)",
+    ),
     "periodic_q": (1e-6, "m or rad", "R q(T) - v T e_x - q(0)"),
     "periodic_dq": (1e-6, "m/s or rad/s", "R q'+ - q'(0)"),
 }
 
 #: The checks of rows the NLP imposes unscaled to the solver's ``tol_violation`` (see
 #: :func:`check_tolerance`); the others are physical bounds that do not move with the solver.
-SOLVER_BOUND = ("impact_velocity", "swing_height", "landing_height", "friction", "friction_use", "normal_force",
-                "joint_velocity", "periodic_q", "periodic_dq")
+SOLVER_BOUND = (
+    "impact_velocity",
+    "swing_height",
+    "landing_height",
+    "friction",
+    "friction_use",
+    "normal_force",
+    "joint_velocity",
+    "periodic_q",
+    "periodic_dq",
+)
 
 #: The gait default tol_violation, the slack in the SOLVER_BOUND entries of :data:`TOLERANCES`.
 _GAIT_TOL_VIOLATION = GAIT_SOLVER_DEFAULTS["tol_violation"]
@@ -112,8 +141,14 @@ class Check:
         return bool(np.isfinite(self.value) and self.value <= self.tol)
 
     def to_dict(self) -> dict:
-        return {"name": self.name, "value": self.value, "tol": self.tol, "unit": self.unit, "where": self.where,
-                "passed": self.passed}
+        return {
+            "name": self.name,
+            "value": self.value,
+            "tol": self.tol,
+            "unit": self.unit,
+            "where": self.where,
+            "passed": self.passed,
+        }
 
 
 @dataclasses.dataclass(frozen=True)
@@ -140,16 +175,22 @@ class ImpactMap:
     off_ansatz: float
 
     def to_dict(self) -> dict:
-        return {"dq_plus": self.dq_plus.tolist(), "impulse": self.impulse.tolist(),
-                "dq_plus_error": self.dq_plus_error, "coordinate": self.coordinate,
-                "impulse_error": self.impulse_error,
-                "off_ansatz": None if math.isnan(self.off_ansatz) else self.off_ansatz}
+        return {
+            "dq_plus": self.dq_plus.tolist(),
+            "impulse": self.impulse.tolist(),
+            "dq_plus_error": self.dq_plus_error,
+            "coordinate": self.coordinate,
+            "impulse_error": self.impulse_error,
+            "off_ansatz": None if math.isnan(self.off_ansatz) else self.off_ansatz,
+        }
 
 
-def _impact_map(M: np.ndarray, J: np.ndarray, dq_minus: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _impact_map(
+    M: np.ndarray, J: np.ndarray, dq_minus: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Eq. (2) solved: M (q'+ - q'-) = J^T Lambda, J q'+ = 0, for (q'+, Lambda).
 
-    The same KKT solve as :func:`qdz.dynamics.impact_map`, which works on MJX's terms; this one
+    The same KKT solve as :func:`qdz.robot.dynamics.impact_map`, which works on MJX's terms; this one
     takes MuJoCo C's M and J (numpy), so that validation shares nothing with the path it checks.
 
     Args:
@@ -187,14 +228,18 @@ class Validation:
         return all(c.passed for c in self.checks)
 
     def to_dict(self) -> dict:
-        return {"passed": self.passed, "checks": [c.to_dict() for c in self.checks],
-                "torque_peak": self.torque_peak.tolist(), "torque_mean": self.torque_mean.tolist(),
-                "impact_map": self.impact.to_dict()}
+        return {
+            "passed": self.passed,
+            "checks": [c.to_dict() for c in self.checks],
+            "torque_peak": self.torque_peak.tolist(),
+            "torque_mean": self.torque_mean.tolist(),
+            "impact_map": self.impact.to_dict(),
+        }
 
 
 def validate(gait: Gait, robot: Robot) -> Validation:
     """Check ``gait`` in the full quadruped's equations with MuJoCo C (see the module docstring)."""
-    from .nlp import leg_reach
+    from qdz.gait.nlp import leg_reach
 
     model = robot.quad.mj_model
     data = mujoco.MjData(model)
@@ -253,18 +298,28 @@ def validate(gait: Gait, robot: Robot) -> Validation:
     d = np.abs(dq_map - gait.dq_post)
     off = math.nan
     if spec.get("formulation", "decomposed") == "decomposed":
-        off = float(np.max(np.abs(dq_map[robot.rear_coords] - robot.ansatz @ dq_map[robot.front_coords])))
-    impact = ImpactMap(dq_plus=dq_map, impulse=impulse_map, dq_plus_error=float(np.max(d)),
-                       coordinate=quad.coords[int(np.argmax(d))],
-                       impulse_error=float(np.max(np.abs(impulse_map[swing] - gait.impulse[swing]))),
-                       off_ansatz=off)
+        off = float(
+            np.max(np.abs(dq_map[robot.rear_coords] - robot.ansatz @ dq_map[robot.front_coords]))
+        )
+    impact = ImpactMap(
+        dq_plus=dq_map,
+        impulse=impulse_map,
+        dq_plus_error=float(np.max(d)),
+        coordinate=quad.coords[int(np.argmax(d))],
+        impulse_error=float(np.max(np.abs(impulse_map[swing] - gait.impulse[swing]))),
+        off_ansatz=off,
+    )
 
     f = gait.grf[:, stance]
     fz = f[..., 2]
     tangential = np.maximum(np.abs(f[..., 0]), np.abs(f[..., 1]))
     lam_imp = gait.impulse[swing]
-    excess = max(float(np.max(tangential - mu * fz)),
-                 float(np.max(np.maximum(np.abs(lam_imp[:, 0]), np.abs(lam_imp[:, 1])) - mu * lam_imp[:, 2])))
+    excess = max(
+        float(np.max(tangential - mu * fz)),
+        float(
+            np.max(np.maximum(np.abs(lam_imp[:, 0]), np.abs(lam_imp[:, 1])) - mu * lam_imp[:, 2])
+        ),
+    )
     loaded = fz > 1.0
     use = float(np.max(tangential[loaded] / (mu * fz[loaded]), initial=0.0))
     R = np.asarray(robot.relabel)
@@ -275,7 +330,9 @@ def validate(gait: Gait, robot: Robot) -> Validation:
     theta = gait.q[:, 6:]
     excursion = np.max(np.maximum(np.maximum(jr[:, 0] - theta, theta - jr[:, 1]), 0.0))
     # |theta'| less the speed limit at the nodes, then after the impact (row K)
-    overspeed = np.abs(np.concatenate([gait.dq[:, 6:], gait.dq_post[None, 6:]])) - robot.velocity_limit
+    overspeed = (
+        np.abs(np.concatenate([gait.dq[:, 6:], gait.dq_post[None, 6:]])) - robot.velocity_limit
+    )
     u_abs = np.abs(gait.u)
 
     def worst(a, axis_names=("node",)):
@@ -310,5 +367,10 @@ def validate(gait: Gait, robot: Robot) -> Validation:
         unit = TOLERANCES[name][1]
         tol = torque_limit + 1e-6 if name == "torque" else check_tolerance(name, tol_violation)
         out.append(Check(name, float(value), float(tol), unit, where))
-    return Validation(checks=tuple(out), dynamics_residual=dyn, torque_peak=np.max(u_abs, axis=0),
-                      torque_mean=np.mean(u_abs.reshape(K, 4, 3), axis=(0, 1)), impact=impact)
+    return Validation(
+        checks=tuple(out),
+        dynamics_residual=dyn,
+        torque_peak=np.max(u_abs, axis=0),
+        torque_mean=np.mean(u_abs.reshape(K, 4, 3), axis=(0, 1)),
+        impact=impact,
+    )

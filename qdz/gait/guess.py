@@ -24,16 +24,16 @@ from __future__ import annotations
 import functools
 
 import jax
+import jax.numpy as jnp
 import mujoco
 import numpy as np
-import jax.numpy as jnp
 
-from . import bezier
-from .checks import c_terms
-from .dynamics import Terms
-from .model import Robot
-from .nlp import Decomposed, GaitNLP, Variables
-from .spec import GaitParams
+from qdz.gait import bezier
+from qdz.gait.nlp import Decomposed, GaitNLP, Variables
+from qdz.gait.spec import GaitParams
+from qdz.robot.dynamics import Terms
+from qdz.robot.model import Robot
+from qdz.robot.reference import c_terms
 
 #: Standing toe depth below the hip-pitch joint, as a fraction of the leg's reach (a spec's
 #: ``standing_height`` overrides it).  The cost of eq. (21) does not fix the posture, so the guess
@@ -62,8 +62,10 @@ class _Kinematics:
         self.d = mujoco.MjData(self.m)
         self.mech = robot.quad
         names = robot.joint_names
-        self.pitch_anchor = [mujoco.mj_name2id(self.m, mujoco.mjtObj.mjOBJ_JOINT, names[3 * leg + 1])
-                             for leg in range(4)]
+        self.pitch_anchor = [
+            mujoco.mj_name2id(self.m, mujoco.mjtObj.mjOBJ_JOINT, names[3 * leg + 1])
+            for leg in range(4)
+        ]
 
     def forward(self, q):
         self.d.qpos[:] = self.mech.to_qpos(q)
@@ -84,7 +86,9 @@ class _Kinematics:
         cols = [self.mech.qpos_of[sl.start + 1], self.mech.qpos_of[sl.start + 2]]
         for _ in range(IK_ITERATIONS):
             self.forward(q)
-            err = (self.d.site_xpos[site] - self.d.xanchor[self.pitch_anchor[leg]])[[0, 2]] - target_rel
+            err = (self.d.site_xpos[site] - self.d.xanchor[self.pitch_anchor[leg]])[
+                [0, 2]
+            ] - target_rel
             if np.max(np.abs(err)) < IK_TOL:
                 break
             jp = np.zeros((3, self.m.nv))
@@ -94,9 +98,13 @@ class _Kinematics:
             dx = np.linalg.lstsq(Jx, err, rcond=None)[0]
             # A full Gauss-Newton step can overshoot far from the solution (deep crouches start
             # with a knee far from its final bend): steps are clipped to IK_MAX_STEP.
-            q[[sl.start + 1, sl.start + 2]] -= dx * min(1.0, IK_MAX_STEP / max(np.max(np.abs(dx)), 1e-300))
+            q[[sl.start + 1, sl.start + 2]] -= dx * min(
+                1.0, IK_MAX_STEP / max(np.max(np.abs(dx)), 1e-300)
+            )
         else:
-            raise RuntimeError(f"inverse kinematics of leg {leg} did not converge (target {target_rel})")
+            raise RuntimeError(
+                f"inverse kinematics of leg {leg} did not converge (target {target_rel})"
+            )
         return q[sl].copy()
 
 
@@ -142,7 +150,7 @@ def initial_guess(nlp: GaitNLP, p: GaitParams, standing_height: float | None = N
     front_joints = robot.front_coords[6:]
     theta = np.zeros((SAMPLES, 6))
     for j, sj in enumerate(s):
-        swing = np.array([v * T * (sj - 0.5), -depth + c * 16.0 * sj ** 2 * (1.0 - sj) ** 2])
+        swing = np.array([v * T * (sj - 0.5), -depth + c * 16.0 * sj**2 * (1.0 - sj) ** 2])
         stance = np.array([v * T * (0.5 - sj), -depth])
         qj = q_stand.copy()
         qj[robot.leg_slice(0)] = kin.ik(q_stand, 0, swing, knee0)
@@ -159,7 +167,7 @@ def initial_guess(nlp: GaitNLP, p: GaitParams, standing_height: float | None = N
     qf[:, 0] = v * T * sk
     qf[:, 2] = q_stand[2]
     dqf[:, 0] = v
-    qf[:, 6:], dqf[:, 6:], ddqf[:, 6:] = b, db / T, ddb / T ** 2
+    qf[:, 6:], dqf[:, 6:], ddqf[:, 6:] = b, db / T, ddb / T**2
     C = front.compose_matrix if f.name == "full" else np.eye(12)
     q, dq, ddq = qf @ C.T, dqf @ C.T, ddqf @ C.T
     alpha = np.asarray(front.compose_alpha(alpha_f)) if f.name == "full" else alpha_f
@@ -175,11 +183,22 @@ def initial_guess(nlp: GaitNLP, p: GaitParams, standing_height: float | None = N
     r0, G = (np.asarray(a) for a in imp(terms[-1], q[-1], dq[-1], dq_plus))
     x = np.linalg.lstsq(G, -r0, rcond=None)[0]
     Lambda, Lambda_c = x[:6].reshape(2, 3), x[6:]
-    return Variables(q=q, dq=dq, ddq=ddq, u=u, lam=lam, lam_c=lam_c, alpha=alpha, T=np.asarray(T), dq_plus=dq_plus,
-                     Lambda=Lambda, Lambda_c=Lambda_c)
+    return Variables(
+        q=q,
+        dq=dq,
+        ddq=ddq,
+        u=u,
+        lam=lam,
+        lam_c=lam_c,
+        alpha=alpha,
+        T=np.asarray(T),
+        dq_plus=dq_plus,
+        Lambda=Lambda,
+        Lambda_c=Lambda_c,
+    )
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _affine_parts(f):
     """Jitted (r0, G) of the formulation's dynamics and impact residuals, both affine in their
     unknowns x: residual(x) = r0 + G x.  Dynamics: x = (u (12), lam (2, 3), lam_c), per node
@@ -191,15 +210,28 @@ def _affine_parts(f):
 
     def dyn(t, q, dq, ddq):
         def r(x):
-            return f.algebra(t, q, dq, ddq, x[:12], x[12:18].reshape(2, 3), x[18:], zeros(n), zeros(2, 3),
-                             zeros(nc))["dynamics"]
+            return f.algebra(
+                t,
+                q,
+                dq,
+                ddq,
+                x[:12],
+                x[12:18].reshape(2, 3),
+                x[18:],
+                zeros(n),
+                zeros(2, 3),
+                zeros(nc),
+            )["dynamics"]
+
         x0 = jnp.zeros(18 + nc)
         return r(x0), jax.jacfwd(r)(x0)
 
     def imp(t, q, dq, dq_plus):
         def r(x):
-            return f.algebra(t, q, dq, dq, zeros(12), zeros(2, 3), zeros(nc), dq_plus, x[:6].reshape(2, 3),
-                             x[6:])["impact"]
+            return f.algebra(
+                t, q, dq, dq, zeros(12), zeros(2, 3), zeros(nc), dq_plus, x[:6].reshape(2, 3), x[6:]
+            )["impact"]
+
         x0 = jnp.zeros(6 + nc)
         return r(x0), jax.jacfwd(r)(x0)
 
@@ -207,7 +239,7 @@ def _affine_parts(f):
 
 
 def _c_terms(f, q, dq):
-    """The formulation's terms from MuJoCo C (numpy), as :class:`~qdz.dynamics.Terms`."""
+    """The formulation's terms from MuJoCo C (numpy), as :class:`~qdz.robot.dynamics.Terms`."""
     if f.name == "full":
         return Terms(**c_terms(f.robot.quad, q, dq))
     A = f.A

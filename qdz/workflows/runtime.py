@@ -33,7 +33,7 @@ def blas_thread_count(n: int | str | None = None) -> int | None:
     text = str(raw).strip()
     if not isinstance(raw, bool) and text.isdigit() and int(text) >= 1:
         return int(text)
-    from .errors import InputError
+    from qdz.errors import InputError
 
     where = f"environment variable {BLAS_THREADS_ENV}" if n is None else "blas_threads"
     raise InputError(None, None, raw, f"{where} must be a positive integer or 'default'")
@@ -84,7 +84,9 @@ def default_cache_dir() -> Path | None:
     """``$QDZ_CACHE_DIR`` if set (None if empty or 'off'), else ``~/.cache/qdz/jax``."""
     value = os.environ.get(CACHE_ENV)
     if value is not None:
-        return None if value.strip().lower() in ("", "off", "none", "0") else Path(value).expanduser()
+        return (
+            None if value.strip().lower() in ("", "off", "none", "0") else Path(value).expanduser()
+        )
     base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
     return Path(base) / "qdz" / "jax"
 
@@ -112,7 +114,7 @@ def enable_compilation_cache(path: str | os.PathLike | None = None) -> Path | No
 
 
 #: Subdirectory of the compilation cache holding qdz's exported solver programs (see
-#: :mod:`qdz.pipeline`): JAX's cache skips XLA's compile but not tracing and lowering, which take
+#: :mod:`qdz.workflows.pipeline`): JAX's cache skips XLA's compile but not tracing and lowering, which take
 #: 20 to 30 s for the gait solver; an exported program skips those too.
 PROGRAMS = "qdz-programs"
 #: Where exported programs are kept; None (the default, and with the cache off) keeps none.

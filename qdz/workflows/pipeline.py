@@ -30,14 +30,14 @@ from typing import Any
 
 import numpy as np
 
-from . import __version__
-from .errors import InputError
-from .gait import Gait, compose, save_gait
-from .model import Robot, load_robot
-from .nlp import GaitNLP
-from .runtime import blas_threads
-from .solver import Options, status_name
-from .spec import GaitSpec
+from qdz import __version__
+from qdz.errors import InputError
+from qdz.gait.files import Gait, compose, save_gait
+from qdz.gait.nlp import GaitNLP
+from qdz.gait.spec import GaitSpec
+from qdz.robot.model import Robot, load_robot
+from qdz.solver import Options, status_name
+from qdz.workflows.runtime import blas_threads
 
 SOLVERS = ("qdz", "ipopt")
 DIAGNOSTICS = "diagnostics.json"
@@ -99,10 +99,16 @@ class Solution:
                     lines.append(f"  {name:26s} {v['max']:.2e} at {v['where']}")
                 if bad[0][0] == "impact" and s.formulation == "decomposed":
                     strike = float(np.sum(self.gait.impulse[~self.gait.stance, 2]))
-                    lines.append(f"  (touchdown impulse {strike:.3g} N s: under the ansatz eq. (20) closes exactly only for a soft")
-                    lines.append("   landing or at a pose where G(q) Lambda = 0, qdz.validation; `qdz validate` shows the impact map)")
+                    lines.append(
+                        f"  (touchdown impulse {strike:.3g} N s: under the ansatz eq. (20) closes exactly only for a soft"
+                    )
+                    lines.append(
+                        "   landing or at a pose where G(q) Lambda = 0, qdz.sim.validation; `qdz validate` shows the impact map)"
+                    )
             else:
-                lines.append(f"no block violated above tol_violation {tol:g}: not converged in stationarity")
+                lines.append(
+                    f"no block violated above tol_violation {tol_v:g}: not converged in stationarity"
+                )
         return "\n".join(lines)
 
 
@@ -116,8 +122,16 @@ def worst_blocks(violations: dict, tol: float = 0.0) -> list[tuple[str, dict]]:
     for name, v in violations.items():
         v = np.asarray(v)
         if v.size and float(np.max(v)) > tol:
-            out.append((name, {"max": float(np.max(v)), "where": f"entry {int(np.argmax(v))} of {v.size}",
-                               "entries": v.tolist()}))
+            out.append(
+                (
+                    name,
+                    {
+                        "max": float(np.max(v)),
+                        "where": f"entry {int(np.argmax(v))} of {v.size}",
+                        "entries": v.tolist(),
+                    },
+                )
+            )
     return sorted(out, key=lambda kv: -kv[1]["max"])
 
 
@@ -169,8 +183,16 @@ def lane_mode(mode: str = "auto", platform: str | None = None) -> str:
     return mode
 
 
-def batch_program(nlp: GaitNLP, z0, params, options: Options, mesh=None, lanes: str = "auto",
-                  pool_lanes: int | None = None, parent_slots: int = 1):
+def batch_program(
+    nlp: GaitNLP,
+    z0,
+    params,
+    options: Options,
+    mesh=None,
+    lanes: str = "auto",
+    pool_lanes: int | None = None,
+    parent_slots: int = 1,
+):
     """The compiled solve of a batch of problems of this NLP, (z0 (B, size), params with a leading
     batch axis B) -> a Result with a leading axis B, and the compile time it took.  ``lanes``:
     see :func:`lane_mode` (the lanes vmapped, or mapped one by one).
@@ -184,8 +206,17 @@ def batch_program(nlp: GaitNLP, z0, params, options: Options, mesh=None, lanes: 
     default a quarter of the batch); ``parent_slots``: the width of a pool program's ``parents``
     argument (continuation, :func:`qdz.solver.solve_pool`; with a mesh, each device's parents
     index its own lanes)."""
-    return _program(nlp, z0, params, options, batched=True, mesh=mesh, lanes=lanes, pool_lanes=pool_lanes,
-                    parent_slots=parent_slots)
+    return _program(
+        nlp,
+        z0,
+        params,
+        options,
+        batched=True,
+        mesh=mesh,
+        lanes=lanes,
+        pool_lanes=pool_lanes,
+        parent_slots=parent_slots,
+    )
 
 
 def pool_lane_count(requested: int | None, batch: int, n_dev: int, key: str = "pool_lanes") -> int:
@@ -200,11 +231,21 @@ def pool_lane_count(requested: int | None, batch: int, n_dev: int, key: str = "p
 def gait_problem(nlp: GaitNLP, z0, p):
     """The solver's problem (:func:`qdz.solver.problem`) for this NLP at ``p``, started at ``z0``:
     bounds, node-wise Jacobians and the typical scale from the NLP."""
-    from .solver import problem
+    from qdz.solver import problem
 
     lo, hi = nlp.bounds(p)
-    return problem(None, z0, residual=nlp.residual, eq=nlp.eq, ineq=nlp.ineq, lower=lo, upper=hi, params=p,
-                   jac=nlp.jacobians(), typical=nlp.typical_scale(z0))
+    return problem(
+        None,
+        z0,
+        residual=nlp.residual,
+        eq=nlp.eq,
+        ineq=nlp.ineq,
+        lower=lo,
+        upper=hi,
+        params=p,
+        jac=nlp.jacobians(),
+        typical=nlp.typical_scale(z0),
+    )
 
 
 def batch_shardings(mesh):
@@ -225,7 +266,7 @@ class _Program:
 
         import jax
 
-        from .solver import Result
+        from qdz.solver import Result
 
         #: 'read back' (from the program cache), 'stored' (compiled and kept there) or 'compiled'.
         self.compiled, self.in_tree, self.source = compiled, in_tree, source
@@ -259,7 +300,7 @@ def _source_hash() -> str:
         import hashlib
 
         h = hashlib.sha256()
-        for f in sorted(Path(__file__).resolve().parent.glob("*.py")):
+        for f in sorted(Path(__file__).resolve().parents[1].rglob("*.py")):
             h.update(f.name.encode() + b"\0" + f.read_bytes())
         _SOURCE_HASH = h.hexdigest()
     return _SOURCE_HASH
@@ -272,24 +313,47 @@ def _program_file(nlp: GaitNLP, leaves, in_tree, batched, mode, pool_lanes=None)
     import jax
     import jaxlib
 
-    from . import runtime
+    from qdz.workflows import runtime
 
     if runtime.PROGRAM_DIR is None:
         return None
     cfg = nlp.robot.config
-    ident = json.dumps({
-        "qdz": __version__, "source": _source_hash(), "jax": jax.__version__, "jaxlib": jaxlib.__version__,
-        "backend": jax.default_backend(), "device": jax.devices()[0].device_kind, "x64": bool(jax.config.jax_enable_x64),
-        "robot_asset": nlp.robot.asset_hash,
-        "robot_config": hashlib.sha256(Path(cfg.file).read_bytes()).hexdigest() if cfg.file else None,
-        "nlp": [nlp.formulation.name, nlp.n_nodes, nlp.degree], "batched": batched, "lanes": mode, "pool_lanes": pool_lanes,
-        "in_tree": str(in_tree), "args": [[list(np.shape(x)), str(np.asarray(x).dtype)] for x in leaves]},
-        sort_keys=True)
+    ident = json.dumps(
+        {
+            "qdz": __version__,
+            "source": _source_hash(),
+            "jax": jax.__version__,
+            "jaxlib": jaxlib.__version__,
+            "backend": jax.default_backend(),
+            "device": jax.devices()[0].device_kind,
+            "x64": bool(jax.config.jax_enable_x64),
+            "robot_asset": nlp.robot.asset_hash,
+            "robot_config": hashlib.sha256(Path(cfg.file).read_bytes()).hexdigest()
+            if cfg.file
+            else None,
+            "nlp": [nlp.formulation.name, nlp.n_nodes, nlp.degree],
+            "batched": batched,
+            "lanes": mode,
+            "pool_lanes": pool_lanes,
+            "in_tree": str(in_tree),
+            "args": [[list(np.shape(x)), str(np.asarray(x).dtype)] for x in leaves],
+        },
+        sort_keys=True,
+    )
     return runtime.PROGRAM_DIR / (hashlib.sha256(ident.encode()).hexdigest()[:32] + ".jaxexport")
 
 
-def _program(nlp: GaitNLP, z0, p, options: Options, batched: bool, mesh=None, lanes: str = "auto",
-             pool_lanes: int | None = None, parent_slots: int = 1):
+def _program(
+    nlp: GaitNLP,
+    z0,
+    p,
+    options: Options,
+    batched: bool,
+    mesh=None,
+    lanes: str = "auto",
+    pool_lanes: int | None = None,
+    parent_slots: int = 1,
+):
     """The compiled solve (single or batched) and the seconds it took to get it.
 
     Without a mesh, the program is a function of the arguments' leaves, exported with
@@ -301,16 +365,30 @@ def _program(nlp: GaitNLP, z0, p, options: Options, batched: bool, mesh=None, la
     import jax
     from jax.sharding import PartitionSpec as P
 
-    from .solver import solve_pool, solve_problem
+    from qdz.solver import solve_pool, solve_problem
 
-    mode = lane_mode(lanes, mesh.devices.flat[0].platform if mesh is not None else None) if batched else None
+    mode = (
+        lane_mode(lanes, mesh.devices.flat[0].platform if mesh is not None else None)
+        if batched
+        else None
+    )
     n_dev = 1 if mesh is None else mesh.devices.size
     pool_lanes = pool_lane_count(pool_lanes, z0.shape[0], n_dev) if mode == "pool" else None
     parents_shape = (z0.shape[0], int(parent_slots)) if mode == "pool" else None
     # The static options (iteration caps, curvature, phases) are the options' tree structure.
-    key = (batched, mode, id(nlp.robot), nlp.formulation.name, nlp.n_nodes, nlp.degree, jax.tree.structure(options),
-           tuple(z0.shape) if batched else None, pool_lanes, parents_shape,
-           None if mesh is None else tuple(d.id for d in mesh.devices.flat))
+    key = (
+        batched,
+        mode,
+        id(nlp.robot),
+        nlp.formulation.name,
+        nlp.n_nodes,
+        nlp.degree,
+        jax.tree.structure(options),
+        tuple(z0.shape) if batched else None,
+        pool_lanes,
+        parents_shape,
+        None if mesh is None else tuple(d.id for d in mesh.devices.flat),
+    )
     if key in _COMPILED:
         return _COMPILED[key], 0.0
     t0 = time.perf_counter()
@@ -327,20 +405,32 @@ def _program(nlp: GaitNLP, z0, p, options: Options, batched: bool, mesh=None, la
         if not batched:
             fn = one
         elif mode == "pool":
+
             def fn(z0, p, options, parents):
                 return solve_pool(build, z0, p, options, pool_lanes // n_dev, parents)
         elif mode == "vmap":
             fn = jax.vmap(one, in_axes=(0, 0, None))
         else:
+
             def fn(z0, p, options):
                 return jax.lax.map(lambda zp: one(zp[0], zp[1], options), (z0, p))
+
         if mesh is not None:
             lanes_sh, replicated = batch_shardings(mesh)
             in_specs = (P("batch"), P("batch"), P()) + ((P("batch"),) if parents_shape else ())
-            fn = jax.shard_map(fn, mesh=mesh, in_specs=in_specs, out_specs=P("batch"), check_vma=False)
-            in_sh = tuple(jax.tree.leaves((jax.tree.map(lambda _: lanes_sh, z0), jax.tree.map(lambda _: lanes_sh, p),
-                                           jax.tree.map(lambda _: replicated, options))
-                                          + ((lanes_sh,) if parents_shape else ())))
+            fn = jax.shard_map(
+                fn, mesh=mesh, in_specs=in_specs, out_specs=P("batch"), check_vma=False
+            )
+            in_sh = tuple(
+                jax.tree.leaves(
+                    (
+                        jax.tree.map(lambda _: lanes_sh, z0),
+                        jax.tree.map(lambda _: lanes_sh, p),
+                        jax.tree.map(lambda _: replicated, options),
+                    )
+                    + ((lanes_sh,) if parents_shape else ())
+                )
+            )
         else:
             in_sh = lanes_sh = None
 
@@ -361,7 +451,7 @@ def _compile_through_cache(file: Path | None, make, leaves, what: str):
     only compiled when there is no cache ('compiled').  A damaged entry is rebuilt."""
     import jax
 
-    from .runtime import compiler_options
+    from qdz.workflows.runtime import compiler_options
 
     xla_options = compiler_options(jax.default_backend())  # XLA passes chosen for the platform
 
@@ -402,12 +492,19 @@ def block_values(nlp: GaitNLP, z, p) -> tuple[dict[str, np.ndarray], dict[str, n
     constraints (~5 s on the 2-core CPU; BENCHMARKS.md, session 13)."""
     import jax
 
-    from .nlp import EQ_BLOCKS, INEQ_BLOCKS
+    from qdz.gait.nlp import EQ_BLOCKS, INEQ_BLOCKS
 
     z = np.asarray(z, float)
     leaves, in_tree = jax.tree.flatten((z, p))
-    key = ("blocks", id(nlp.robot), nlp.formulation.name, nlp.n_nodes, nlp.degree, in_tree,
-           tuple((np.shape(x), str(np.asarray(x).dtype)) for x in leaves))
+    key = (
+        "blocks",
+        id(nlp.robot),
+        nlp.formulation.name,
+        nlp.n_nodes,
+        nlp.degree,
+        in_tree,
+        tuple((np.shape(x), str(np.asarray(x).dtype)) for x in leaves),
+    )
     if key not in _COMPILED:
         file = _program_file(nlp, leaves, in_tree, "blocks", None)
 
@@ -417,9 +514,13 @@ def block_values(nlp: GaitNLP, z, p) -> tuple[dict[str, np.ndarray], dict[str, n
 
             return jax.jit(flat)
 
-        _COMPILED[key] = _compile_through_cache(file, make, leaves, "the constraint-block program")[0]
+        _COMPILED[key] = _compile_through_cache(file, make, leaves, "the constraint-block program")[
+            0
+        ]
     out_tree = jax.tree.structure(({k: 0 for k in EQ_BLOCKS}, {k: 0 for k in INEQ_BLOCKS}))
-    return jax.tree.unflatten(out_tree, [np.asarray(x) for x in jax.device_get(_COMPILED[key](*leaves))])
+    return jax.tree.unflatten(
+        out_tree, [np.asarray(x) for x in jax.device_get(_COMPILED[key](*leaves))]
+    )
 
 
 def nlp_for(spec: GaitSpec, robot: Robot | None = None) -> GaitNLP:
@@ -438,23 +539,45 @@ def full_start(nlp: GaitNLP, gait: Gait, source: Any = None) -> np.ndarray:
     tolerance (the decomposition is exact; tests/test_reproduce.py checks it), so the full-body
     solve starts feasible, near the symmetric gait, instead of from qdz's guess.  ``source``
     (the gait's directory) names the gait in errors."""
-    from .nlp import STANCE, SWING, Variables
+    from qdz.gait.nlp import STANCE, SWING, Variables
 
     if nlp.formulation.name != "full":
-        raise InputError(None, "--init-from", source, "starts a full-body solve only (formulation: full)")
+        raise InputError(
+            None, "--init-from", source, "starts a full-body solve only (formulation: full)"
+        )
     K = nlp.n_nodes
     if gait.q.shape != (K, 18) or gait.bezier.shape != (12, nlp.degree + 1):
-        raise InputError(None, "--init-from", source,
-                         f"gait has {gait.q.shape[0]} nodes and Bezier degree {gait.bezier.shape[1] - 1}, "
-                         f"the spec {K} and {nlp.degree}")
-    v = Variables(q=gait.q, dq=gait.dq, ddq=gait.ddq, u=gait.u, lam=gait.grf[:, list(STANCE)],
-                  lam_c=np.zeros((K, 0)), alpha=gait.bezier, T=np.asarray(gait.period), dq_plus=gait.dq_post,
-                  Lambda=gait.impulse[list(SWING)], Lambda_c=np.zeros(0))
+        raise InputError(
+            None,
+            "--init-from",
+            source,
+            f"gait has {gait.q.shape[0]} nodes and Bezier degree {gait.bezier.shape[1] - 1}, "
+            f"the spec {K} and {nlp.degree}",
+        )
+    v = Variables(
+        q=gait.q,
+        dq=gait.dq,
+        ddq=gait.ddq,
+        u=gait.u,
+        lam=gait.grf[:, list(STANCE)],
+        lam_c=np.zeros((K, 0)),
+        alpha=gait.bezier,
+        T=np.asarray(gait.period),
+        dq_plus=gait.dq_post,
+        Lambda=gait.impulse[list(SWING)],
+        Lambda_c=np.zeros(0),
+    )
     return np.asarray(nlp.layout.ravel(v), float)
 
 
-def solve_spec(spec: GaitSpec, *, solver: str = "qdz", options: Options | None = None,
-               robot: Robot | None = None, z0=None) -> Solution:
+def solve_spec(
+    spec: GaitSpec,
+    *,
+    solver: str = "qdz",
+    options: Options | None = None,
+    robot: Robot | None = None,
+    z0=None,
+) -> Solution:
     """Solve the gait NLP of ``spec`` from qdz's initial guess (or ``z0``) and compose the gait.
 
     ``options`` defaults to ``spec.options()`` (the spec's ``solver:`` section over the defaults);
@@ -463,7 +586,7 @@ def solve_spec(spec: GaitSpec, *, solver: str = "qdz", options: Options | None =
     import jax
     import jax.numpy as jnp
 
-    from .guess import initial_guess
+    from qdz.gait.guess import initial_guess
 
     if solver not in SOLVERS:
         raise InputError(None, "solver", solver, f"must be one of {', '.join(SOLVERS)}")
@@ -482,31 +605,65 @@ def solve_spec(spec: GaitSpec, *, solver: str = "qdz", options: Options | None =
             res = jax.block_until_ready(program(z0, p, options))
             solve_s = time.perf_counter() - t0
         z = np.asarray(res.z)
-        stats = dict(status=status_name(res.status), converged=bool(res.converged), iterations=int(res.iterations),
-                     max_violation=float(res.max_violation), objective=float(res.objective),
-                     stationarity=float(res.stationarity))
+        stats = dict(
+            status=status_name(res.status),
+            converged=bool(res.converged),
+            iterations=int(res.iterations),
+            max_violation=float(res.max_violation),
+            objective=float(res.objective),
+            stationarity=float(res.stationarity),
+        )
         source = program.source
         values = (np.asarray(res.eq_values), np.asarray(res.ineq_values))
     else:
-        from .ipopt import solve_ipopt
+        from qdz.solver.ipopt import solve_ipopt
 
         lo, hi = nlp.bounds(p)
-        out = solve_ipopt(None, z0, residual=nlp.residual, eq=nlp.eq, ineq=nlp.ineq, lower=lo, upper=hi, params=p,
-                          options=options, max_iter=options.max_iter, jac=nlp.jacobians())
+        out = solve_ipopt(
+            None,
+            z0,
+            residual=nlp.residual,
+            eq=nlp.eq,
+            ineq=nlp.ineq,
+            lower=lo,
+            upper=hi,
+            params=p,
+            options=options,
+            max_iter=options.max_iter,
+            jac=nlp.jacobians(),
+        )
         z = np.asarray(out["z"])
         compile_s, solve_s = out["compile_time"], out["wall_time"]
         source = "ipopt callbacks"
         values = None
-        stats = dict(status=out["status"], converged=bool(out["converged"]), iterations=int(out["iterations"]),
-                     max_violation=float(out["max_violation"]), objective=float(out["objective"]),
-                     stationarity=float("nan"))
-    timings = {"compile_s": compile_s, "solve_s": solve_s, "total_s": time.perf_counter() - t_start,
-               "program": source}
+        stats = dict(
+            status=out["status"],
+            converged=bool(out["converged"]),
+            iterations=int(out["iterations"]),
+            max_violation=float(out["max_violation"]),
+            objective=float(out["objective"]),
+            stationarity=float("nan"),
+        )
+    timings = {
+        "compile_s": compile_s,
+        "solve_s": solve_s,
+        "total_s": time.perf_counter() - t_start,
+        "program": source,
+    }
     return solution_of(spec, robot, nlp, z, solver, stats, options, timings, values)
 
 
-def solution_of(spec: GaitSpec, robot: Robot, nlp: GaitNLP, z, solver: str, stats: dict, options: Options,
-                timings: dict, values=None) -> Solution:
+def solution_of(
+    spec: GaitSpec,
+    robot: Robot,
+    nlp: GaitNLP,
+    z,
+    solver: str,
+    stats: dict,
+    options: Options,
+    timings: dict,
+    values=None,
+) -> Solution:
     """The :class:`Solution` of ``spec`` at the solver's point ``z``: the composed gait, its
     metadata and the per-block violations.  ``stats``: status, converged, iterations,
     max_violation, objective, stationarity.  ``values``: (c, g), the equalities and inequalities
@@ -519,28 +676,52 @@ def solution_of(spec: GaitSpec, robot: Robot, nlp: GaitNLP, z, solver: str, stat
     rows = tuple(sum(int(np.prod(np.shape(b))) for b in part.values()) for part in blocks)
     meta = gait_metadata(spec, robot, nlp, solver, stats, options, timings, rows)
     gait = compose(nlp, z, p, meta)
-    return Solution(spec=spec, gait=gait, z=z, solver=solver, violations=violations, timings=timings, **stats)
+    return Solution(
+        spec=spec, gait=gait, z=z, solver=solver, violations=violations, timings=timings, **stats
+    )
 
 
-def gait_metadata(spec: GaitSpec, robot: Robot, nlp: GaitNLP, solver: str, stats: dict, options: Options,
-                  timings: dict, rows: tuple[int, int]) -> dict:
+def gait_metadata(
+    spec: GaitSpec,
+    robot: Robot,
+    nlp: GaitNLP,
+    solver: str,
+    stats: dict,
+    options: Options,
+    timings: dict,
+    rows: tuple[int, int],
+) -> dict:
     """The contents of gait.json (DESIGN.md section 6).  ``rows``: the NLP's (equality, inequality)
     row counts."""
     c_shape, g_shape = rows
     cfg = robot.config
     return {
         "qdz_version": __version__,
-        "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "created": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         "joint_names": list(robot.joint_names),
         "actuator_names": list(robot.actuator_names),
-        "robot": {"name": robot.name, "config": os.fspath(cfg.file), "asset": os.fspath(cfg.asset),
-                  "asset_sha256": robot.asset_hash, "scene": None if cfg.scene is None else os.fspath(cfg.scene),
-                  "mass": robot.mass},
+        "robot": {
+            "name": robot.name,
+            "config": os.fspath(cfg.file),
+            "asset": os.fspath(cfg.asset),
+            "asset_sha256": robot.asset_hash,
+            "scene": None if cfg.scene is None else os.fspath(cfg.scene),
+            "mass": robot.mass,
+        },
         "spec": {**spec.to_dict(), "period": [spec.period_min, spec.period_max]},
-        "nlp": {"formulation": nlp.formulation.name, "nodes": nlp.n_nodes, "bezier_degree": nlp.degree,
-                "variables": nlp.layout.size, "equalities": c_shape, "inequalities": g_shape},
-        "solver": {"name": solver, **stats,
-                   "options": {f.name: getattr(options, f.name) for f in dataclasses.fields(options)}},
+        "nlp": {
+            "formulation": nlp.formulation.name,
+            "nodes": nlp.n_nodes,
+            "bezier_degree": nlp.degree,
+            "variables": nlp.layout.size,
+            "equalities": c_shape,
+            "inequalities": g_shape,
+        },
+        "solver": {
+            "name": solver,
+            **stats,
+            "options": {f.name: getattr(options, f.name) for f in dataclasses.fields(options)},
+        },
         "timings": timings,
         "machine": machine_info(),
     }
@@ -548,34 +729,58 @@ def gait_metadata(spec: GaitSpec, robot: Robot, nlp: GaitNLP, solver: str, stats
 
 def machine_info() -> dict:
     """Where a result was computed: platform, processor, CPU count, Python, jax and its back end,
-    and the BLAS thread count of the solves (:func:`qdz.runtime.blas_thread_count`; None: the
+    and the BLAS thread count of the solves (:func:`qdz.workflows.runtime.blas_thread_count`; None: the
     library's default), on which the CPU kernels' rounding, and so the iterations, depend."""
     import jax
 
-    from .runtime import blas_thread_count
+    from qdz.workflows.runtime import blas_thread_count
 
-    return {"platform": platform.platform(), "processor": platform.processor() or platform.machine(),
-            "cpu_count": os.cpu_count(), "python": platform.python_version(), "jax": jax.__version__,
-            "backend": jax.default_backend(), "blas_threads": blas_thread_count()}
+    return {
+        "platform": platform.platform(),
+        "processor": platform.processor() or platform.machine(),
+        "cpu_count": os.cpu_count(),
+        "python": platform.python_version(),
+        "jax": jax.__version__,
+        "backend": jax.default_backend(),
+        "blas_threads": blas_thread_count(),
+    }
 
 
-def write_solution(solution: Solution, directory: str | os.PathLike, *, force: bool = False,
-                   extra_files: dict[str, bytes] | None = None) -> Path:
+def write_solution(
+    solution: Solution,
+    directory: str | os.PathLike,
+    *,
+    force: bool = False,
+    extra_files: dict[str, bytes] | None = None,
+) -> Path:
     """Write the gait directory (atomically; refuses an existing one unless ``force``), with
     ``diagnostics.json``: the worst violation of every constraint block at every node, and any
     ``extra_files`` (name -> bytes)."""
-    diag = {"status": solution.status, "converged": solution.converged, "max_violation": solution.max_violation,
-            "violated_blocks": [name for name, _ in worst_blocks(solution.violations,
-                                                                   solution.spec.options().tol_violation)],
-            "blocks": {k: np.asarray(v).tolist() for k, v in solution.violations.items()}}
-    return save_gait(directory, solution.gait, force=force,
-                     extra_files={DIAGNOSTICS: (json.dumps(diag, indent=2) + "\n").encode(), **(extra_files or {})})
+    diag = {
+        "status": solution.status,
+        "converged": solution.converged,
+        "max_violation": solution.max_violation,
+        "violated_blocks": [
+            name
+            for name, _ in worst_blocks(solution.violations, solution.spec.options().tol_violation)
+        ],
+        "blocks": {k: np.asarray(v).tolist() for k, v in solution.violations.items()},
+    }
+    return save_gait(
+        directory,
+        solution.gait,
+        force=force,
+        extra_files={
+            DIAGNOSTICS: (json.dumps(diag, indent=2) + "\n").encode(),
+            **(extra_files or {}),
+        },
+    )
 
 
 def robot_of_gait(gait: Gait, gait_dir: str | os.PathLike | None = None) -> Robot:
     """The robot a gait was made for, from gait.json's ``robot.config``; its asset must still have
     the recorded hash (else the gait's dynamics would not be the model's)."""
-    from .gait import JSON
+    from qdz.gait.files import JSON
 
     file = Path(gait_dir) / JSON if gait_dir is not None else None
     info = gait.metadata["robot"]
@@ -584,7 +789,11 @@ def robot_of_gait(gait: Gait, gait_dir: str | os.PathLike | None = None) -> Robo
         raise InputError(file, "robot.config", info["config"], "robot config not found")
     robot = load_robot(config)
     if robot.asset_hash != info["asset_sha256"]:
-        raise InputError(file, "robot.asset_sha256", info["asset_sha256"][:16],
-                         f"the asset {robot.config.asset} has changed since the gait was made "
-                         f"(now {robot.asset_hash[:16]})")
+        raise InputError(
+            file,
+            "robot.asset_sha256",
+            info["asset_sha256"][:16],
+            f"the asset {robot.config.asset} has changed since the gait was made "
+            f"(now {robot.asset_hash[:16]})",
+        )
     return robot

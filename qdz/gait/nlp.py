@@ -1,8 +1,8 @@
 """The HZD gait NLP of eq. (21): decomposed front biped or full-body quadruped (DESIGN.md section 3).
 
 One step of duration T (toes 1 and 2 in stance, toes 0 and 3 swinging and striking at t = T) is
-transcribed by Hermite–Simpson collocation on K = 2N + 1 nodes (:mod:`qdz.collocation`), with
-Bezier virtual constraints (:mod:`qdz.bezier`).  Two formulations share everything but the model:
+transcribed by Hermite–Simpson collocation on K = 2N + 1 nodes (:mod:`qdz.gait.collocation`), with
+Bezier virtual constraints (:mod:`qdz.gait.bezier`).  Two formulations share everything but the model:
 
 * ``decomposed`` (the paper's method): the decision trajectory is the front biped's q_f (12,);
   the rear biped follows the symmetric-gait ansatz q_r = A q_f (eqs. 12-13).  Both bipeds'
@@ -81,20 +81,27 @@ import contextlib
 import dataclasses
 import functools
 import threading
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from . import bezier
-from .collocation import hermite_simpson_defects
-from .decomposition import biped_eom_residual, symmetric_impact_residual_from_terms
-from .dynamics import (paired_position_terms, paired_velocity_terms, position_terms, terms_shape,
-                       velocity_terms)
-from .model import FRONT_LEGS, REAR_LEGS, Robot
-from .spec import GaitParams, GaitSpec
+from qdz.gait import bezier
+from qdz.gait.collocation import hermite_simpson_defects
+from qdz.gait.spec import GaitParams, GaitSpec
+from qdz.robot.decomposition import biped_eom_residual, symmetric_impact_residual_from_terms
+from qdz.robot.dynamics import (
+    paired_position_terms,
+    paired_velocity_terms,
+    position_terms,
+    terms_shape,
+    velocity_terms,
+)
+from qdz.robot.model import FRONT_LEGS, REAR_LEGS, Robot
+from qdz.solver import JacobianStructure
 
 #: Toes in stance during the step, and the toes that swing and strike at t = T (DESIGN.md 1).
 STANCE = (1, 2)
@@ -106,9 +113,13 @@ BASE_HEIGHT = 2
 GRAVITY = 9.81
 #: Constraint blocks in the order of the rows of :meth:`GaitNLP.eq` and :meth:`GaitNLP.ineq`.
 NODE_EQ = ("dynamics", "stance_acceleration", "virtual_acceleration")
-DEFECTS = ("defect_q_integration", "defect_q_interpolation", "defect_dq_integration", "defect_dq_interpolation")
-BOUNDARY_EQ = ("initial_virtual", "impact_height", "impact",
-               "periodic_q", "periodic_dq", "origin")
+DEFECTS = (
+    "defect_q_integration",
+    "defect_q_interpolation",
+    "defect_dq_integration",
+    "defect_dq_interpolation",
+)
+BOUNDARY_EQ = ("initial_virtual", "impact_height", "impact", "periodic_q", "periodic_dq", "origin")
 EQ_BLOCKS = NODE_EQ + DEFECTS + BOUNDARY_EQ
 BOUNDARY_INEQ = ("impact_friction", "liftoff_velocity", "stance_width")
 INEQ_BLOCKS = ("friction", "swing_height", "clearance") + BOUNDARY_INEQ
@@ -200,15 +211,28 @@ class Layout:
     index: Variables
 
     @classmethod
-    def create(cls, n_nodes: int, n: int, n_out: int, degree: int, n_connection: int) -> "Layout":
+    def create(cls, n_nodes: int, n: int, n_out: int, degree: int, n_connection: int) -> Layout:
         K, c = n_nodes, n_connection
-        shapes = Variables(q=(K, n), dq=(K, n), ddq=(K, n), u=(K, 12), lam=(K, 2, 3), lam_c=(K, c),
-                           alpha=(n_out, degree + 1), T=(), dq_plus=(n,), Lambda=(2, 3), Lambda_c=(c,))
+        shapes = Variables(
+            q=(K, n),
+            dq=(K, n),
+            ddq=(K, n),
+            u=(K, 12),
+            lam=(K, 2, 3),
+            lam_c=(K, c),
+            alpha=(n_out, degree + 1),
+            T=(),
+            dq_plus=(n,),
+            Lambda=(2, 3),
+            Lambda_c=(c,),
+        )
         leaves, treedef = jax.tree.flatten(shapes, is_leaf=lambda x: isinstance(x, tuple))
         sizes = [int(np.prod(s)) for s in leaves]
         offsets = np.concatenate([[0], np.cumsum(sizes)])
-        index = jax.tree.unflatten(treedef, [np.arange(o, o + m).reshape(s)
-                                             for o, m, s in zip(offsets[:-1], sizes, leaves)])
+        index = jax.tree.unflatten(
+            treedef,
+            [np.arange(o, o + m).reshape(s) for o, m, s in zip(offsets[:-1], sizes, leaves)],
+        )
         return cls(shapes=shapes, size=int(offsets[-1]), index=index)
 
     def unravel(self, z) -> Variables:
@@ -216,7 +240,9 @@ class Layout:
         dispatch of ~25 small device programs when a solution is composed: ~1 s on a fresh CPU)."""
         z = z if isinstance(z, np.ndarray) else jnp.asarray(z)
         batch = z.shape[:-1]
-        return jax.tree.map(lambda idx: z[..., idx.reshape(-1)].reshape(batch + idx.shape), self.index)
+        return jax.tree.map(
+            lambda idx: z[..., idx.reshape(-1)].reshape(batch + idx.shape), self.index
+        )
 
     def ravel(self, v: Variables):
         """Variables -> z (..., size); the inverse of :meth:`unravel`."""
@@ -228,9 +254,14 @@ class Layout:
 
     def full(self, value: float, **fields) -> Variables:
         """A Variables filled with ``value`` except the given fields (broadcast to shape)."""
-        return jax.tree.map(lambda s: np.full(s, value, float), self.shapes,
-                            is_leaf=lambda x: isinstance(x, tuple)).replace(
-            **{k: np.broadcast_to(np.asarray(v, float), getattr(self.shapes, k)).copy() for k, v in fields.items()})
+        return jax.tree.map(
+            lambda s: np.full(s, value, float), self.shapes, is_leaf=lambda x: isinstance(x, tuple)
+        ).replace(
+            **{
+                k: np.broadcast_to(np.asarray(v, float), getattr(self.shapes, k)).copy()
+                for k, v in fields.items()
+            }
+        )
 
 
 # --------------------------------------------------------------------------------------------
@@ -284,7 +315,7 @@ class Formulation:
         return jax.jit(lambda q, dq: self.velocity(self.position(q), dq))
 
     def position(self, q):
-        """The terms' q-dependent half at q (:func:`qdz.dynamics.position_terms`; a pytree that
+        """The terms' q-dependent half at q (:func:`qdz.robot.dynamics.position_terms`; a pytree that
         :meth:`velocity` takes), through one ``jax.jit``."""
         return self._position_jit(q)
 
@@ -322,7 +353,9 @@ class Formulation:
     def _terms_shape(self):
         raise NotImplementedError
 
-    def algebra(self, t, q, dq, ddq, u, lam, lam_c, dq_plus, Lambda, Lambda_c) -> dict[str, jax.Array]:
+    def algebra(
+        self, t, q, dq, ddq, u, lam, lam_c, dq_plus, Lambda, Lambda_c
+    ) -> dict[str, jax.Array]:
         """At one node, from the terms t at (q, dq), unscaled:
 
         dynamics (dynamics_rows,): EOM residual (N, N m); toe_p, toe_vel (J dq), toe_acc
@@ -381,8 +414,14 @@ class Full(Formulation):
         for k, toe in enumerate(SWING):
             imp = imp - t.J[toe].T @ Lambda[k]
         imp = jnp.concatenate([imp] + [t.J[toe] @ dq_plus for toe in SWING])
-        return {"dynamics": r, "toe_p": t.p, "toe_vel": t.J @ dq, "toe_acc": t.J @ ddq + t.Jdot_dq,
-                "post_vel": t.J @ dq_plus, "impact": imp}
+        return {
+            "dynamics": r,
+            "toe_p": t.p,
+            "toe_vel": t.J @ dq,
+            "toe_acc": t.J @ ddq + t.Jdot_dq,
+            "post_vel": t.J @ dq_plus,
+            "impact": imp,
+        }
 
 
 class Decomposed(Formulation):
@@ -391,7 +430,7 @@ class Decomposed(Formulation):
     Per node, 24 dynamics rows: the front biped's eq. (14), D_f q_f'' + H_f - B_f u_f - J_f2^T
     lambda_2 + J_c^T lambda_c, and the rear biped's eq. (5) at (A q_f, A q_f', A q_f''),
     D_r q_r'' + H_r - B_r u_r - J_r1^T lambda_1 - J_c^T lambda_c (as in
-    :func:`qdz.decomposition.biped_eom_residual`).  Their base rows summed are h_c of eq. (8).
+    :func:`qdz.robot.decomposition.biped_eom_residual`).  Their base rows summed are h_c of eq. (8).
     The impact is eq. (20), 30 rows.
     """
 
@@ -411,7 +450,9 @@ class Decomposed(Formulation):
         self.relabel = np.asarray(robot.relabel, float)[robot.front_coords] @ C
         self.dynamics_rows = 24
         self.impact_rows = 30
-        self.impact_momentum = np.concatenate([np.ones(12), np.zeros(3), np.ones(12), np.zeros(3)]).astype(bool)
+        self.impact_momentum = np.concatenate(
+            [np.ones(12), np.zeros(3), np.ones(12), np.zeros(3)]
+        ).astype(bool)
         self._uf = np.concatenate([np.arange(3 * leg, 3 * leg + 3) for leg in FRONT_LEGS])
         self._ur = np.concatenate([np.arange(3 * leg, 3 * leg + 3) for leg in REAR_LEGS])
 
@@ -423,21 +464,34 @@ class Decomposed(Formulation):
         return paired_position_terms(self.robot.front, self.robot.rear, q, jnp.asarray(self.A) @ q)
 
     def _velocity(self, a, dq):
-        return paired_velocity_terms(self.robot.front, self.robot.rear, a, dq, jnp.asarray(self.A) @ dq)
+        return paired_velocity_terms(
+            self.robot.front, self.robot.rear, a, dq, jnp.asarray(self.A) @ dq
+        )
 
     def algebra(self, t, q, dq, ddq, u, lam, lam_c, dq_plus, Lambda, Lambda_c):
         A = jnp.asarray(self.A)
         r = self.robot
         tf, tr = t
         i2, i1 = FRONT_LEGS.index(2), REAR_LEGS.index(1)
-        front = biped_eom_residual(tf, jnp.asarray(r.front.B), ddq, u[self._uf], lam[1:2], lam_c, (i2,), -1.0)
-        rear = biped_eom_residual(tr, jnp.asarray(r.rear.B), A @ ddq, u[self._ur], lam[0:1], lam_c, (i1,), +1.0)
+        front = biped_eom_residual(
+            tf, jnp.asarray(r.front.B), ddq, u[self._uf], lam[1:2], lam_c, (i2,), -1.0
+        )
+        rear = biped_eom_residual(
+            tr, jnp.asarray(r.rear.B), A @ ddq, u[self._ur], lam[0:1], lam_c, (i1,), +1.0
+        )
         order = lambda f, b: jnp.stack([f[0], b[0], f[1], b[1]])  # noqa: E731  (toes 0, 1, 2, 3)
         Jr = tr.J @ A
-        imp = symmetric_impact_residual_from_terms(tf, tr, A, dq, dq_plus, Lambda[0], Lambda[1], Lambda_c)
-        return {"dynamics": jnp.concatenate([front, rear]), "toe_p": order(tf.p, tr.p),
-                "toe_vel": order(tf.J @ dq, Jr @ dq), "toe_acc": order(tf.J @ ddq + tf.Jdot_dq, Jr @ ddq + tr.Jdot_dq),
-                "post_vel": order(tf.J @ dq_plus, Jr @ dq_plus), "impact": imp}
+        imp = symmetric_impact_residual_from_terms(
+            tf, tr, A, dq, dq_plus, Lambda[0], Lambda[1], Lambda_c
+        )
+        return {
+            "dynamics": jnp.concatenate([front, rear]),
+            "toe_p": order(tf.p, tr.p),
+            "toe_vel": order(tf.J @ dq, Jr @ dq),
+            "toe_acc": order(tf.J @ ddq + tf.Jdot_dq, Jr @ ddq + tr.Jdot_dq),
+            "post_vel": order(tf.J @ dq_plus, Jr @ dq_plus),
+            "impact": imp,
+        }
 
     def _output_bounds(self, rng):
         """The front joints' bounds intersected with the rear joints' bounds pulled back through A."""
@@ -474,7 +528,7 @@ def shared_vars(v: Variables) -> Shared:
 @dataclasses.dataclass(frozen=True, eq=False)
 class GaitNLP:
     """The gait NLP for one robot, formulation, node count and Bezier degree (the static choices of
-    a :class:`~qdz.spec.GaitSpec`); the traced :class:`~qdz.spec.GaitParams` are arguments.
+    a :class:`~qdz.gait.spec.GaitSpec`); the traced :class:`~qdz.gait.spec.GaitParams` are arguments.
 
     Functions follow :func:`qdz.solver.solve`'s conventions: ``f(z, params)``.  Everything jits
     and vmaps over (z, params); one compilation serves every spec with these static choices.
@@ -499,20 +553,32 @@ class GaitNLP:
     ineq_names = INEQ_BLOCKS
 
     @classmethod
-    def create(cls, robot: Robot, formulation: str = "decomposed", n_nodes: int = 11, degree: int = 5) -> "GaitNLP":
+    def create(
+        cls, robot: Robot, formulation: str = "decomposed", n_nodes: int = 11, degree: int = 5
+    ) -> GaitNLP:
         if n_nodes < 3 or n_nodes % 2 == 0:
             raise ValueError(f"n_nodes must be odd and >= 3, got {n_nodes}")
         if formulation not in FORMULATIONS:
-            raise ValueError(f"formulation must be one of {sorted(FORMULATIONS)}, got {formulation!r}")
+            raise ValueError(
+                f"formulation must be one of {sorted(FORMULATIONS)}, got {formulation!r}"
+            )
         form = FORMULATIONS[formulation](robot)
         layout = Layout.create(n_nodes, form.n, form.n_out, degree, form.n_connection)
         reach = leg_reach(robot)
         weight = robot.mass * GRAVITY
-        return cls(robot=robot, formulation=form, n_nodes=n_nodes, degree=degree, layout=layout,
-                   force_scale=weight, momentum_scale=robot.mass * float(np.sqrt(GRAVITY * reach)), reach=reach)
+        return cls(
+            robot=robot,
+            formulation=form,
+            n_nodes=n_nodes,
+            degree=degree,
+            layout=layout,
+            force_scale=weight,
+            momentum_scale=robot.mass * float(np.sqrt(GRAVITY * reach)),
+            reach=reach,
+        )
 
     @classmethod
-    def from_spec(cls, robot: Robot, spec: GaitSpec) -> "GaitNLP":
+    def from_spec(cls, robot: Robot, spec: GaitSpec) -> GaitNLP:
         return cls.create(robot, spec.formulation, spec.nodes, spec.bezier_degree)
 
     # ---- sizes and names ------------------------------------------------------------------
@@ -531,8 +597,9 @@ class GaitNLP:
         shapes in place of MJX (which would take seconds to trace; a process that reads the solver
         program back traces nothing)."""
         with self.formulation.shapes_only():
-            eq, ineq = jax.eval_shape(self.blocks, jax.ShapeDtypeStruct((self.layout.size,), float),
-                                      _params_template())
+            eq, ineq = jax.eval_shape(
+                self.blocks, jax.ShapeDtypeStruct((self.layout.size,), float), _params_template()
+            )
         return {k: eq[k].shape for k in EQ_BLOCKS}, {k: ineq[k].shape for k in INEQ_BLOCKS}
 
     @property
@@ -548,7 +615,9 @@ class GaitNLP:
     def _node(self, t, nv: NodeVars, sh: Shared, s, mu) -> dict[str, jax.Array]:
         """Every per-node quantity the constraints select from, scaled, from the terms t."""
         f = self.formulation
-        a = f.algebra(t, nv.q, nv.dq, nv.ddq, nv.u, nv.lam, nv.lam_c, sh.dq_plus, sh.Lambda, sh.Lambda_c)
+        a = f.algebra(
+            t, nv.q, nv.dq, nv.ddq, nv.u, nv.lam, nv.lam_c, sh.dq_plus, sh.Lambda, sh.Lambda_c
+        )
         b, db, ddb = bezier.evaluate_with_derivatives(sh.alpha, s)
         stance, swing = np.array(STANCE), np.array(SWING)
         lam = nv.lam
@@ -557,7 +626,7 @@ class GaitNLP:
         return {
             "dynamics": a["dynamics"] / self.force_scale,
             "stance_acceleration": a["toe_acc"][stance].reshape(-1),
-            "virtual_acceleration": nv.ddq[f.joints] - ddb / sh.T ** 2,
+            "virtual_acceleration": nv.ddq[f.joints] - ddb / sh.T**2,
             "virtual": jnp.concatenate([nv.q[f.joints] - b, nv.dq[f.joints] - db / sh.T]),
             "stance_height": a["toe_p"][stance, 2],
             "stance_velocity": a["toe_vel"][stance].reshape(-1),
@@ -574,7 +643,9 @@ class GaitNLP:
         s = jnp.asarray(self.phases)
 
         def one(nv, sk):
-            return self._node(self.formulation.terms(nv.q, nv.dq), nv, shared_vars(v), sk, p.friction)
+            return self._node(
+                self.formulation.terms(nv.q, nv.dq), nv, shared_vars(v), sk, p.friction
+            )
 
         return jax.vmap(one)(node_vars(v), s)
 
@@ -598,7 +669,9 @@ class GaitNLP:
             Js, out, t = _state_jacobian(f.position, through_state, nv.q, nv.dq)
 
             def rest(ddq, u, lam, lam_c, shared):
-                return self._node(t, nv.replace(ddq=ddq, u=u, lam=lam, lam_c=lam_c), shared, sk, p.friction)
+                return self._node(
+                    t, nv.replace(ddq=ddq, u=u, lam=lam, lam_c=lam_c), shared, sk, p.friction
+                )
 
             Jr = jax.jacfwd(rest, argnums=(0, 1, 2, 3, 4))(nv.ddq, nv.u, nv.lam, nv.lam_c, sh)
             return out, {k: tuple(Js[k]) + tuple(Jr[k]) for k in out}
@@ -616,8 +689,12 @@ class GaitNLP:
     def _weights(self, z, p, w_eq, w_ineq):
         """Cotangents of the per-node quantities and of the global blocks whose weighted sum is
         w_eq . eq + w_ineq . ineq (up to constants): the transpose of the row selection."""
-        node0 = jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), jax.eval_shape(self._node_values, z, p))
-        glob0 = jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), jax.eval_shape(self._global_eq, z, p))
+        node0 = jax.tree.map(
+            lambda a: jnp.zeros(a.shape, a.dtype), jax.eval_shape(self._node_values, z, p)
+        )
+        glob0 = jax.tree.map(
+            lambda a: jnp.zeros(a.shape, a.dtype), jax.eval_shape(self._global_eq, z, p)
+        )
 
         def select(node, glob):
             e = _flat(self._select_eq(node, glob), EQ_BLOCKS)
@@ -632,8 +709,12 @@ class GaitNLP:
         idx = self.layout.index
         K = self.n_nodes
         shared = np.concatenate([np.ravel(a) for a in jax.tree.leaves(shared_vars(idx))])
-        per = [np.concatenate([np.ravel(getattr(idx, f)[k]) for f in ("q", "dq", "ddq", "u", "lam", "lam_c")])
-               for k in range(K)]
+        per = [
+            np.concatenate(
+                [np.ravel(getattr(idx, f)[k]) for f in ("q", "dq", "ddq", "u", "lam", "lam_c")]
+            )
+            for k in range(K)
+        ]
         return np.stack([np.concatenate([a, shared]) for a in per])
 
     def lagrangian_hessian(self, z, p: GaitParams, w_eq, w_ineq):
@@ -654,8 +735,13 @@ class GaitNLP:
         local = self._node_local_index()
         x_all = jnp.asarray(z)[local]  # (K, n_local)
         sh0 = shared_vars(v)
-        nv_shapes = NodeVars(q=(n,), dq=(n,), ddq=(n,), u=(12,), lam=(2, 3), lam_c=(self.formulation.n_connection,))
-        sizes = [int(np.prod(s)) for s in jax.tree.leaves(nv_shapes, is_leaf=lambda x: isinstance(x, tuple))]
+        nv_shapes = NodeVars(
+            q=(n,), dq=(n,), ddq=(n,), u=(12,), lam=(2, 3), lam_c=(self.formulation.n_connection,)
+        )
+        sizes = [
+            int(np.prod(s))
+            for s in jax.tree.leaves(nv_shapes, is_leaf=lambda x: isinstance(x, tuple))
+        ]
         sh_leaves, sh_def = jax.tree.flatten(sh0)
         sh_sizes = [int(np.size(a)) for a in sh_leaves]
         sh_shapes = [np.shape(a) for a in sh_leaves]
@@ -664,11 +750,13 @@ class GaitNLP:
             parts = np.cumsum([0] + sizes[2:] + sh_sizes)
             chunks = [xr[a:b] for a, b in zip(parts[:-1], parts[1:])]
             ddq, u, lam, lam_c = chunks[0], chunks[1], chunks[2].reshape(2, 3), chunks[3]
-            shared = jax.tree.unflatten(sh_def, [c.reshape(s) for c, s in zip(chunks[4:], sh_shapes)])
+            shared = jax.tree.unflatten(
+                sh_def, [c.reshape(s) for c, s in zip(chunks[4:], sh_shapes)]
+            )
             return ddq, u, lam, lam_c, shared
 
         def one(x, sk, Wk):
-            xs, xr = x[:2 * n], x[2 * n:]
+            xs, xr = x[: 2 * n], x[2 * n :]
 
             def ell_t(t, xs, xr):
                 ddq, u, lam, lam_c, shared = split(xr)
@@ -701,35 +789,50 @@ class GaitNLP:
         idq, pdq = hermite_simpson_defects(v.dq, v.ddq, v.T)
         R = jnp.asarray(f.relabel)
         shift = jnp.zeros(f.n).at[0].set(p.speed * v.T)
-        return {"defect_q_integration": iq, "defect_q_interpolation": pq, "defect_dq_integration": idq,
-                "defect_dq_interpolation": pdq,
-                "periodic_q": (R @ v.q[-1] - shift - v.q[0])[None],
-                "periodic_dq": (R @ v.dq_plus - v.dq[0])[None],
-                "origin": v.q[:1, :1]}
+        return {
+            "defect_q_integration": iq,
+            "defect_q_interpolation": pq,
+            "defect_dq_integration": idq,
+            "defect_dq_interpolation": pdq,
+            "periodic_q": (R @ v.q[-1] - shift - v.q[0])[None],
+            "periodic_dq": (R @ v.dq_plus - v.dq[0])[None],
+            "origin": v.q[:1, :1],
+        }
 
     # ---- selections: which node rows make which block --------------------------------------
     def _select_eq(self, node, glob):
         K = self.n_nodes
-        out = {"dynamics": node["dynamics"], "stance_acceleration": node["stance_acceleration"],
-               "virtual_acceleration": node["virtual_acceleration"]}
+        out = {
+            "dynamics": node["dynamics"],
+            "stance_acceleration": node["stance_acceleration"],
+            "virtual_acceleration": node["virtual_acceleration"],
+        }
         out.update({k: glob[k] for k in DEFECTS})
-        out.update({"initial_virtual": node["virtual"][:1],
-                    "impact_height": node["swing_height"][K - 1:],
-                    "impact": node["impact"][K - 1:]})
+        out.update(
+            {
+                "initial_virtual": node["virtual"][:1],
+                "impact_height": node["swing_height"][K - 1 :],
+                "impact": node["impact"][K - 1 :],
+            }
+        )
         out.update({k: glob[k] for k in ("periodic_q", "periodic_dq", "origin")})
         return {k: out[k] for k in EQ_BLOCKS}
 
     def _select_ineq(self, node, p, jacobian=False):
         K, mid = self.n_nodes, self.n_intervals
-        h_mid = node["swing_height"][mid:mid + 1]
+        h_mid = node["swing_height"][mid : mid + 1]
         if jacobian:
             clearance = jnp.concatenate([-h_mid, h_mid], axis=1)
         else:
             clearance = jnp.concatenate([p.clearance_min - h_mid, h_mid - p.clearance_max], axis=1)
-        out = {"friction": node["friction"], "swing_height": -node["swing_height"][1:K - 1],
-               "clearance": clearance, "impact_friction": node["impact_friction"][K - 1:],
-               "liftoff_velocity": node["liftoff_velocity"][K - 1:],
-               "stance_width": (0.0 if jacobian else p.stance_width) - node["stance_width"][:1]}
+        out = {
+            "friction": node["friction"],
+            "swing_height": -node["swing_height"][1 : K - 1],
+            "clearance": clearance,
+            "impact_friction": node["impact_friction"][K - 1 :],
+            "liftoff_velocity": node["liftoff_velocity"][K - 1 :],
+            "stance_width": (0.0 if jacobian else p.stance_width) - node["stance_width"][:1],
+        }
         return {k: out[k] for k in INEQ_BLOCKS}
 
     # ---- residuals -----------------------------------------------------------------------------
@@ -797,18 +900,27 @@ class GaitNLP:
         size = self.layout.size
         Je = self._select_eq(dense, glob_jac)
         Ji = self._select_ineq(dense, p, jacobian=True)
-        return (_flat(self._select_eq(node, glob), EQ_BLOCKS), _flat(self._select_ineq(node, p), INEQ_BLOCKS),
-                jnp.concatenate([Je[k].reshape(-1, size) for k in EQ_BLOCKS]),
-                jnp.concatenate([Ji[k].reshape(-1, size) for k in INEQ_BLOCKS]))
+        return (
+            _flat(self._select_eq(node, glob), EQ_BLOCKS),
+            _flat(self._select_ineq(node, p), INEQ_BLOCKS),
+            jnp.concatenate([Je[k].reshape(-1, size) for k in EQ_BLOCKS]),
+            jnp.concatenate([Ji[k].reshape(-1, size) for k in INEQ_BLOCKS]),
+        )
 
     def jacobians(self) -> dict[str, Callable]:
         """The ``jac=`` argument of :func:`qdz.solver.solve`: node-wise Jacobians and Lagrangian
         Hessian, and the combined evaluations so that each iterate computes the MJX terms once."""
-        return {"eq": self.eq_jac, "ineq": self.ineq_jac, "residual": self.residual_jac,
-                "constraints": self.constraints, "constraints_jac": self.constraints_jac,
-                "lagrangian_hessian": self.lagrangian_hessian, "structure": self.jacobian_structure()}
+        return {
+            "eq": self.eq_jac,
+            "ineq": self.ineq_jac,
+            "residual": self.residual_jac,
+            "constraints": self.constraints,
+            "constraints_jac": self.constraints_jac,
+            "lagrangian_hessian": self.lagrangian_hessian,
+            "structure": self.jacobian_structure(),
+        }
 
-    def jacobian_structure(self) -> "solver.JacobianStructure":
+    def jacobian_structure(self) -> JacobianStructure:
         """:meth:`_jacobian_structure`, built once per NLP: the solver's and IPOPT's compiled
         callbacks are cached by the ``jac`` hooks, the structure among them by identity (a new
         one per call recompiled IPOPT's derivatives on every solve, until the process ran out of
@@ -819,7 +931,7 @@ class GaitNLP:
             object.__setattr__(self, "_structure", st)
         return st
 
-    def _jacobian_structure(self) -> "solver.JacobianStructure":
+    def _jacobian_structure(self) -> JacobianStructure:
         """Which rows of the equality and inequality Jacobians touch which columns, as groups
         of (rows, columns): every row is in one group and is zero outside the group's columns.
         The solver assembles J^T W J group by group (:class:`qdz.solver.JacobianStructure`)
@@ -836,7 +948,7 @@ class GaitNLP:
         * the periodicity and origin rows; columns: q and q' at node 0, q at node K-1, q'+, T;
         * the cost residual's rows at node k (:meth:`residual`); columns: q_b' at node k.
 
-        The block elimination (:mod:`qdz.elimination`) is planned on a coarser pattern
+        The block elimination (:mod:`qdz.solver.elimination`) is planned on a coarser pattern
         (``pattern_groups``): each node group over the whole state (q, q', q'') of its node
         instead of some of it, an interval's defects over its three nodes' states and T, the
         periodicity over the states of nodes 0 and K-1.  There the state variables of a node
@@ -845,7 +957,6 @@ class GaitNLP:
         component-wise pattern the states' adjacencies differ and the plan fragments).
 
         A test checks the claim against the dense Jacobian at random points."""
-        from .solver import JacobianStructure
 
         K, N = self.n_nodes, self.n_intervals
         idx = self.layout.index
@@ -860,8 +971,12 @@ class GaitNLP:
             return out
 
         def columns(fields, k):
-            return np.concatenate([np.ravel(getattr(idx, f)[k] if f in NODE_FIELDS else getattr(idx, f))
-                                   for f in fields])
+            return np.concatenate(
+                [
+                    np.ravel(getattr(idx, f)[k] if f in NODE_FIELDS else getattr(idx, f))
+                    for f in fields
+                ]
+            )
 
         er = offsets(self.eq_shapes, EQ_BLOCKS)
         ir = offsets(self.ineq_shapes, INEQ_BLOCKS)
@@ -908,23 +1023,35 @@ class GaitNLP:
         eq_groups = [(r, columns(f, k)) for r, f, k in eq_nodes]
         ineq_groups = [(r, columns(f, k)) for r, f, k in ineq_nodes]
         # The elimination's pattern: the same blocks over the whole state of their node.
-        pattern_groups = [columns(tuple(f) + state * bool(set(f) & set(state)), k) for _, f, k in eq_nodes + ineq_nodes]
+        pattern_groups = [
+            columns(tuple(f) + state * bool(set(f) & set(state)), k)
+            for _, f, k in eq_nodes + ineq_nodes
+        ]
         for i in range(N):
             nodes = [2 * i, 2 * i + 1, 2 * i + 2]
             for x, xdot, blocks in (("q", "dq", DEFECTS[:2]), ("dq", "ddq", DEFECTS[2:])):
                 for j in range(n):
                     rows = np.concatenate([er[b][i].reshape(-1, n)[:, j] for b in blocks])
-                    cols = np.concatenate([getattr(idx, x)[nodes, j], getattr(idx, xdot)[nodes, j], [int(idx.T)]])
+                    cols = np.concatenate(
+                        [getattr(idx, x)[nodes, j], getattr(idx, xdot)[nodes, j], [int(idx.T)]]
+                    )
                     eq_groups.append((rows, cols))
-            pattern_groups.append(np.concatenate([np.ravel(getattr(idx, f)[nodes]) for f in ("q", "dq", "ddq")]
-                                                 + [[int(idx.T)]]))
+            pattern_groups.append(
+                np.concatenate(
+                    [np.ravel(getattr(idx, f)[nodes]) for f in ("q", "dq", "ddq")] + [[int(idx.T)]]
+                )
+            )
         rows = np.concatenate([er["periodic_q"][0], er["periodic_dq"][0], er["origin"][0]])
         cols = np.concatenate([idx.q[0], idx.dq[0], idx.q[K - 1], idx.dq_plus, [int(idx.T)]])
         eq_groups.append((rows, cols))
-        pattern_groups.append(np.concatenate([cols] + [np.ravel(getattr(idx, f)[[0, K - 1]]) for f in state]))
+        pattern_groups.append(
+            np.concatenate([cols] + [np.ravel(getattr(idx, f)[[0, K - 1]]) for f in state])
+        )
         # The cost residual sqrt(2) q_b' (6 rows per node, :meth:`residual`).
         residual_groups = [(6 * k + np.arange(6), idx.dq[k, :6]) for k in range(K)]
-        return JacobianStructure.create(eq_groups, ineq_groups, self.layout.size, residual_groups, pattern_groups)
+        return JacobianStructure.create(
+            eq_groups, ineq_groups, self.layout.size, residual_groups, pattern_groups
+        )
 
     def typical_scale(self, z0):
         """(size,) a typical magnitude of each variable: per field of :class:`Variables`, the
@@ -932,8 +1059,12 @@ class GaitNLP:
         change of this size in every variable alike (torques of 10 N m and forces of 100 N are
         not damped as if they were angles)."""
         v = self.layout.unravel(jnp.asarray(z0))
-        mags = jax.tree.map(lambda a, s: jnp.full(s, jnp.maximum(1.0, jnp.max(jnp.abs(a), initial=0.0))), v,
-                            self.layout.shapes, is_leaf=lambda x: isinstance(x, tuple))
+        mags = jax.tree.map(
+            lambda a, s: jnp.full(s, jnp.maximum(1.0, jnp.max(jnp.abs(a), initial=0.0))),
+            v,
+            self.layout.shapes,
+            is_leaf=lambda x: isinstance(x, tuple),
+        )
         return self.layout.ravel(mags)
 
     def bounds(self, p: GaitParams):
@@ -956,11 +1087,16 @@ class GaitNLP:
         xp = bezier.array_namespace(*jax.tree.leaves(p))  # NumPy params: NumPy bounds, no eager jnp
         tau = xp.minimum(p.torque_limit, xp.asarray(self.robot.torque_limit))
         height = np.arange(lay.shapes.q[1]) == BASE_HEIGHT
-        qlo, qhi = xp.where(height, p.base_height_min, qlo), xp.where(height, p.base_height_max, qhi)
+        qlo, qhi = (
+            xp.where(height, p.base_height_min, qlo),
+            xp.where(height, p.base_height_max, qhi),
+        )
         lower = lay.full(-inf, lam=lam_lo, Lambda=Lam_lo, dq=dqlo, dq_plus=dqlo[0]).replace(
-            q=qlo, u=xp.broadcast_to(-tau, lay.shapes.u), T=p.period_min)
+            q=qlo, u=xp.broadcast_to(-tau, lay.shapes.u), T=p.period_min
+        )
         upper = lay.full(inf, dq=dqhi, dq_plus=dqhi[0]).replace(
-            q=qhi, u=xp.broadcast_to(tau, lay.shapes.u), T=p.period_max)
+            q=qhi, u=xp.broadcast_to(tau, lay.shapes.u), T=p.period_max
+        )
         return lay.ravel(lower), lay.ravel(upper)
 
     # ---- reports -------------------------------------------------------------------------------
@@ -968,7 +1104,10 @@ class GaitNLP:
         """Quantities implied by the constraints but not imposed as rows (see the module
         docstring): the stance toes' height (2,) and velocity (6,) at node 0."""
         node = self._node_values(z, p)
-        return {"initial_stance_height": node["stance_height"][0], "initial_stance_velocity": node["stance_velocity"][0]}
+        return {
+            "initial_stance_height": node["stance_height"][0],
+            "initial_stance_velocity": node["stance_velocity"][0],
+        }
 
     @functools.cached_property
     def _blocks(self):
@@ -979,7 +1118,10 @@ class GaitNLP:
         """:meth:`blocks` from the flat vectors :meth:`eq` (m_e,) and :meth:`ineq` (m_i,) (numpy):
         each block is its slice, in EQ_BLOCKS / INEQ_BLOCKS order, reshaped."""
         out = []
-        for flat, shapes, names in ((c, self.eq_shapes, EQ_BLOCKS), (g, self.ineq_shapes, INEQ_BLOCKS)):
+        for flat, shapes, names in (
+            (c, self.eq_shapes, EQ_BLOCKS),
+            (g, self.ineq_shapes, INEQ_BLOCKS),
+        ):
             flat = np.asarray(flat, float)
             sizes = [int(np.prod(shapes[k])) for k in names]
             if flat.shape != (sum(sizes),):
@@ -999,7 +1141,9 @@ class GaitNLP:
         out.update({k: np.max(np.maximum(np.asarray(b), 0.0), axis=-1) for k, b in ineq.items()})
         lo, hi = self.bounds(jax.tree.map(np.asarray, p))
         zz = np.asarray(z)
-        out["bounds"] = np.array([max(np.max(np.maximum(lo - zz, 0.0)), np.max(np.maximum(zz - hi, 0.0)))])
+        out["bounds"] = np.array(
+            [max(np.max(np.maximum(lo - zz, 0.0)), np.max(np.maximum(zz - hi, 0.0)))]
+        )
         return out
 
     # ---- composition --------------------------------------------------------------------------
@@ -1011,9 +1155,19 @@ class GaitNLP:
         xp = bezier.array_namespace(v.q)  # numpy in, numpy out
         C = xp.asarray(f.compose_matrix)
         K = v.q.shape[-2]
-        return Variables(q=v.q @ C.T, dq=v.dq @ C.T, ddq=v.ddq @ C.T, u=v.u, lam=v.lam, lam_c=xp.zeros((K, 0)),
-                         alpha=f.compose_alpha(v.alpha), T=v.T, dq_plus=C @ v.dq_plus, Lambda=v.Lambda,
-                         Lambda_c=xp.zeros(0))
+        return Variables(
+            q=v.q @ C.T,
+            dq=v.dq @ C.T,
+            ddq=v.ddq @ C.T,
+            u=v.u,
+            lam=v.lam,
+            lam_c=xp.zeros((K, 0)),
+            alpha=f.compose_alpha(v.alpha),
+            T=v.T,
+            dq_plus=C @ v.dq_plus,
+            Lambda=v.Lambda,
+            Lambda_c=xp.zeros(0),
+        )
 
 
 def _flat(blocks: dict, names) -> jax.Array:
@@ -1022,14 +1176,30 @@ def _flat(blocks: dict, names) -> jax.Array:
 
 def _pyramid(f, mu):
     """The friction pyramid |f_x|, |f_y| <= mu f_z of forces f (k, 3) as g <= 0 rows (4 k,)."""
-    return jnp.concatenate([f[:, 0] - mu * f[:, 2], -f[:, 0] - mu * f[:, 2],
-                            f[:, 1] - mu * f[:, 2], -f[:, 1] - mu * f[:, 2]])
+    return jnp.concatenate(
+        [
+            f[:, 0] - mu * f[:, 2],
+            -f[:, 0] - mu * f[:, 2],
+            f[:, 1] - mu * f[:, 2],
+            -f[:, 1] - mu * f[:, 2],
+        ]
+    )
 
 
 def _params_template() -> GaitParams:
     z = jax.ShapeDtypeStruct((), jnp.result_type(float))
-    return GaitParams(period_min=z, period_max=z, clearance_min=z, clearance_max=z, speed=z, torque_limit=z,
-                      friction=z, stance_width=z, base_height_min=z, base_height_max=z)
+    return GaitParams(
+        period_min=z,
+        period_max=z,
+        clearance_min=z,
+        clearance_max=z,
+        speed=z,
+        torque_limit=z,
+        friction=z,
+        stance_width=z,
+        base_height_min=z,
+        base_height_max=z,
+    )
 
 
 def leg_reach(robot: Robot) -> float:
@@ -1053,8 +1223,14 @@ def lateral_reach(robot: Robot) -> float:
     m = robot.quad.mj_model
     d = mujoco.MjData(m)
     mujoco.mj_kinematics(m, d)
-    roll, pitch = (mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, robot.joint_names[i]) for i in (0, 1))
-    return float(abs(d.xanchor[roll][1]) + np.linalg.norm(d.xanchor[pitch] - d.xanchor[roll]) + leg_reach(robot))
+    roll, pitch = (
+        mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, robot.joint_names[i]) for i in (0, 1)
+    )
+    return float(
+        abs(d.xanchor[roll][1])
+        + np.linalg.norm(d.xanchor[pitch] - d.xanchor[roll])
+        + leg_reach(robot)
+    )
 
 
 def _dense_node_rows(J, idx, axes, size):
@@ -1075,16 +1251,20 @@ def _dense_node_rows(J, idx, axes, size):
     for jt, it, ax in zip(J, idx, axes):
         for j, i in zip(jax.tree.leaves(jt), jax.tree.leaves(it)):
             i = np.asarray(i)
-            K, r = j.shape[0], int(np.prod(j.shape[1: j.ndim - (i.ndim - (1 if ax == 0 else 0))]))
+            K, r = j.shape[0], int(np.prod(j.shape[1 : j.ndim - (i.ndim - (1 if ax == 0 else 0))]))
             if i.size == 0:
                 continue
             start = int(i.reshape(-1)[0])
             if not np.array_equal(i.reshape(-1), start + np.arange(i.size)):
-                raise ValueError("_dense_node_rows needs each input leaf contiguous in z, node after node")
+                raise ValueError(
+                    "_dense_node_rows needs each input leaf contiguous in z, node after node"
+                )
             j = j.reshape(K, r, -1)
             if ax == 0:
                 S = j.shape[-1]
-                j = jnp.where(np.eye(K, dtype=bool)[:, None, :, None], j[:, :, None, :], 0.0).reshape(K, r, K * S)
+                j = jnp.where(
+                    np.eye(K, dtype=bool)[:, None, :, None], j[:, :, None, :], 0.0
+                ).reshape(K, r, K * S)
             pieces.append((start, j))
     pieces.sort(key=lambda sp: sp[0])
     out, at = [], 0
@@ -1117,7 +1297,10 @@ def _state_jacobian(position, through, q, dq):
     a_dot = jax.tree.map(lanes, a, a_dot)
     zero = jnp.zeros_like(eye)
     q_dot, dq_dot = jnp.concatenate([eye, zero]), jnp.concatenate([zero, eye])
-    (out, aux), (out_dot, _) = jax.vmap(lambda ad, qd, dqd: jax.jvp(through, (a, q, dq), (ad, qd, dqd)),
-                                        in_axes=(0, 0, 0), out_axes=(None, 0))(a_dot, q_dot, dq_dot)
+    (out, aux), (out_dot, _) = jax.vmap(
+        lambda ad, qd, dqd: jax.jvp(through, (a, q, dq), (ad, qd, dqd)),
+        in_axes=(0, 0, 0),
+        out_axes=(None, 0),
+    )(a_dot, q_dot, dq_dot)
     Js = jax.tree.map(lambda x: (jnp.moveaxis(x[:n], 0, -1), jnp.moveaxis(x[n:], 0, -1)), out_dot)
     return Js, out, aux

@@ -12,7 +12,7 @@ import dataclasses
 import mujoco
 import numpy as np
 
-from .model import Mechanism, Robot
+from qdz.robot.model import Mechanism, Robot
 
 #: MJX against MuJoCo C, relative to the largest entry of the C value.  Both run the same
 #: recursive algorithms in float64 with a different order of operations; the measured difference
@@ -32,11 +32,13 @@ SOLVE_RTOL = 1e-8
 def rel_err(a, b) -> float:
     """max |a - b| relative to the largest |b| (absolute where all |b| < 1)."""
     a, b = np.asarray(a, float), np.asarray(b, float)
-    return float(np.max(np.abs(a - b)) / max(np.max(np.abs(b), initial=0.0), 1.0)) if b.size else 0.0
+    return (
+        float(np.max(np.abs(a - b)) / max(np.max(np.abs(b), initial=0.0), 1.0)) if b.size else 0.0
+    )
 
 
 def c_terms(mech: Mechanism, q: np.ndarray, dq: np.ndarray) -> dict[str, np.ndarray]:
-    """The terms of :class:`qdz.dynamics.Terms` from MuJoCo's C engine, in the mechanism's
+    """The terms of :class:`qdz.robot.dynamics.Terms` from MuJoCo's C engine, in the mechanism's
     coordinates: D (n, n), H (n,), p (k, 3), J (k, 3, n), Jdot_dq (k, 3)."""
     m = mech.mj_model
     d = mujoco.MjData(m)
@@ -55,8 +57,13 @@ def c_terms(mech: Mechanism, q: np.ndarray, dq: np.ndarray) -> dict[str, np.ndar
         J.append(jp[:, idx])
         Jd.append(jdp @ d.qvel)
         p.append(d.site_xpos[s].copy())
-    return {"D": D[np.ix_(idx, idx)], "H": (d.qfrc_bias - d.qfrc_passive)[idx], "p": np.array(p),
-            "J": np.array(J).reshape(len(p), 3, len(idx)), "Jdot_dq": np.array(Jd).reshape(len(p), 3)}
+    return {
+        "D": D[np.ix_(idx, idx)],
+        "H": (d.qfrc_bias - d.qfrc_passive)[idx],
+        "p": np.array(p),
+        "J": np.array(J).reshape(len(p), 3, len(idx)),
+        "Jdot_dq": np.array(Jd).reshape(len(p), 3),
+    }
 
 
 def random_states(robot: Robot, count: int, seed: int = 0):
@@ -66,7 +73,9 @@ def random_states(robot: Robot, count: int, seed: int = 0):
     rng = np.random.default_rng(seed)
     lo = np.clip(robot.joint_range[:, 0], -np.pi / 2, None)
     hi = np.clip(robot.joint_range[:, 1], None, np.pi / 2)
-    base = np.concatenate([rng.uniform(-0.5, 0.5, (count, 3)), rng.uniform(-0.5, 0.5, (count, 3))], 1)
+    base = np.concatenate(
+        [rng.uniform(-0.5, 0.5, (count, 3)), rng.uniform(-0.5, 0.5, (count, 3))], 1
+    )
     joints = rng.uniform(lo, hi, (count, 12))
     q = np.concatenate([base, joints], 1)
     dq = rng.uniform(-1.5, 1.5, (count, 18))
@@ -94,8 +103,8 @@ def run_checks(robot: Robot, count: int = 5, seed: int = 0) -> list[Check]:
     import jax
     import jax.numpy as jnp
 
-    from . import decomposition as dc
-    from . import dynamics as dyn
+    from qdz.robot import decomposition as dc
+    from qdz.robot import dynamics as dyn
 
     @jax.jit
     @jax.vmap
@@ -132,12 +141,22 @@ def run_checks(robot: Robot, count: int = 5, seed: int = 0) -> list[Check]:
         worst("impact (19) = impact (2): velocities", dimp[0][i], imp[0][i])
         worst("impact (19) = impact (2): impulses", dimp[1][i], imp[1][i])
         # Relabeling R is the world reflection y -> -y with legs 0<->2, 1<->3 swapped.
-        worst("relabeling R: toes of R q mirror the toes of q", mirrored[i][[2, 3, 0, 1]],
-              t.p[i] * np.array([1.0, -1.0, 1.0]))
+        worst(
+            "relabeling R: toes of R q mirror the toes of q",
+            mirrored[i][[2, 3, 0, 1]],
+            t.p[i] * np.array([1.0, -1.0, 1.0]),
+        )
     checks = []
     for name, err in errs.items():
-        tol = (MJX_VS_C_RTOL if "MuJoCo C" in name or "relabeling" in name
-               else RECOMPOSE_RTOL if "Proposition" in name else SOLVE_RTOL)
+        tol = (
+            MJX_VS_C_RTOL
+            if "MuJoCo C" in name or "relabeling" in name
+            else RECOMPOSE_RTOL
+            if "Proposition" in name
+            else SOLVE_RTOL
+        )
         checks.append(Check(name, err, tol))
-    checks.append(Check("relabeling: R R = I", rel_err(robot.relabel @ robot.relabel, np.eye(18)), 0.0))
+    checks.append(
+        Check("relabeling: R R = I", rel_err(robot.relabel @ robot.relabel, np.eye(18)), 0.0)
+    )
     return checks

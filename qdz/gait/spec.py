@@ -59,20 +59,42 @@ from typing import Any
 import jax.numpy as jnp
 from flax import struct
 
-from .config import check_keys, expect, load_yaml
-from .errors import InputError
-from .solver import CHOICES, Options
+from qdz.config import check_keys, expect, load_yaml
+from qdz.errors import InputError
+from qdz.solver import CHOICES, Options
 
 FORMULATIONS = ("decomposed", "full")
 #: Steps in one cycle of the gait: the NLP's step and its relabeled mirror (frequency = 1 / (2 T)).
 STEPS_PER_CYCLE = 2
-DEFAULTS = {"nodes": 11, "speed": 0.0, "torque_limit": 50.0, "friction": 0.6, "bezier_degree": 5,
-            "formulation": "decomposed", "standing_height": None, "stance_width": 0.0}
+DEFAULTS = {
+    "nodes": 11,
+    "speed": 0.0,
+    "torque_limit": 50.0,
+    "friction": 0.6,
+    "bezier_degree": 5,
+    "formulation": "decomposed",
+    "standing_height": None,
+    "stance_width": 0.0,
+}
 #: No bound on the base height (``base_height`` absent).
 _NO_HEIGHT = (-math.inf, math.inf)
 _REQUIRED = {"robot", "clearance"}
-_OPTIONAL = {"name", "description", "formulation", "nodes", "frequency", "period", "speed", "torque_limit",
-             "friction", "stance_width", "base_height", "bezier_degree", "standing_height", "solver"}
+_OPTIONAL = {
+    "name",
+    "description",
+    "formulation",
+    "nodes",
+    "frequency",
+    "period",
+    "speed",
+    "torque_limit",
+    "friction",
+    "stance_width",
+    "base_height",
+    "bezier_degree",
+    "standing_height",
+    "solver",
+}
 #: Solver options for gait specs where they differ from :class:`qdz.solver.Options` (a spec's own
 #: ``solver:`` section overrides these).  tol_stationarity 1e-4: the cost of eq. (21), the base
 #: velocity, is flat along most of the feasible set, so the last decades of stationarity buy
@@ -116,8 +138,14 @@ _OPTIONAL = {"name", "description", "formulation", "nodes", "frequency", "period
 #: 1e-10: 484.5 with 5 of 16 failing.  Gaits 1-4: 169/103/175/169 -> 133/93/106/148 iterations, all
 #: validated and standing 20 s.  ``configs/paper/gait4_full.yaml`` keeps 1e-12: its optimum at 1e-14
 #: rolls over in the replay (BENCHMARKS.md, session 21).
-GAIT_SOLVER_DEFAULTS = {"tol_stationarity": 1e-4, "tol_violation": 1e-6, "max_feasibility": 10,
-                        "backtrack": 3, "delta_shrink": 0.01, "delta_min": 1e-14}
+GAIT_SOLVER_DEFAULTS = {
+    "tol_stationarity": 1e-4,
+    "tol_violation": 1e-6,
+    "max_feasibility": 10,
+    "backtrack": 3,
+    "delta_shrink": 0.01,
+    "delta_min": 1e-14,
+}
 #: Options fields a spec may set, with their types.
 _SOLVER_FIELDS = {f.name: f.type for f in dataclasses.fields(Options)}
 
@@ -179,12 +207,22 @@ class GaitSpec:
 
     def params(self) -> GaitParams:
         f = lambda v: jnp.asarray(v, dtype=jnp.result_type(float))  # noqa: E731
-        return GaitParams(period_min=f(self.period_min), period_max=f(self.period_max),
-                          clearance_min=f(self.clearance_min), clearance_max=f(self.clearance_max),
-                          speed=f(self.speed), torque_limit=f(self.torque_limit), friction=f(self.friction),
-                          stance_width=f(self.stance_width),
-                          base_height_min=f(_NO_HEIGHT[0] if self.base_height_min is None else self.base_height_min),
-                          base_height_max=f(_NO_HEIGHT[1] if self.base_height_max is None else self.base_height_max))
+        return GaitParams(
+            period_min=f(self.period_min),
+            period_max=f(self.period_max),
+            clearance_min=f(self.clearance_min),
+            clearance_max=f(self.clearance_max),
+            speed=f(self.speed),
+            torque_limit=f(self.torque_limit),
+            friction=f(self.friction),
+            stance_width=f(self.stance_width),
+            base_height_min=f(
+                _NO_HEIGHT[0] if self.base_height_min is None else self.base_height_min
+            ),
+            base_height_max=f(
+                _NO_HEIGHT[1] if self.base_height_max is None else self.base_height_max
+            ),
+        )
 
     def options(self, **overrides) -> Options:
         """The solver options: :data:`GAIT_SOLVER_DEFAULTS` over :class:`Options`' defaults, then the
@@ -205,7 +243,7 @@ class GaitSpec:
         d["frequency_min"], d["frequency_max"] = self.frequency
         return d
 
-    def replace(self, **changes) -> "GaitSpec":
+    def replace(self, **changes) -> GaitSpec:
         """A copy with fields changed, validated again."""
         new = dataclasses.replace(self, **changes)
         _check_consistency(new)
@@ -230,8 +268,12 @@ def _range(file, key, value, *, open_ends=False, **kw) -> tuple:
     if isinstance(value, dict):
         ends = {"min", "max"}
         check_keys(file, value, key, set() if open_ends else ends, ends if open_ends else set())
-        lo, hi = (None if open_ends and value.get(end) is None else _number(file, f"{key}.{end}", value[end], **kw)
-                  for end in ("min", "max"))
+        lo, hi = (
+            None
+            if open_ends and value.get(end) is None
+            else _number(file, f"{key}.{end}", value[end], **kw)
+            for end in ("min", "max")
+        )
         if lo is None and hi is None:
             raise InputError(file, key, value, "give min, max or both")
         if lo is not None and hi is not None and lo > hi:
@@ -255,24 +297,36 @@ def load_spec(path: str | os.PathLike) -> GaitSpec:
     description = expect(path, "description", data.get("description", ""), str, "a string")
 
     robot_value = expect(path, "robot", data["robot"], str, "a path to a robot config")
-    robot = (path.parent / robot_value).resolve() if not os.path.isabs(robot_value) else Path(robot_value)
+    robot = (
+        (path.parent / robot_value).resolve()
+        if not os.path.isabs(robot_value)
+        else Path(robot_value)
+    )
     if not robot.is_file():
         raise InputError(path, "robot", robot_value, f"robot config not found ({robot})")
 
     formulation = data.get("formulation", DEFAULTS["formulation"])
     if formulation not in FORMULATIONS:
-        raise InputError(path, "formulation", formulation, f"must be one of {', '.join(FORMULATIONS)}")
+        raise InputError(
+            path, "formulation", formulation, f"must be one of {', '.join(FORMULATIONS)}"
+        )
 
     nodes = _integer(path, "nodes", data.get("nodes", DEFAULTS["nodes"]))
     if nodes < 3 or nodes % 2 == 0:
-        raise InputError(path, "nodes", nodes, "must be odd and at least 3 (K = 2N + 1 collocation nodes)")
+        raise InputError(
+            path, "nodes", nodes, "must be odd and at least 3 (K = 2N + 1 collocation nodes)"
+        )
     degree = _integer(path, "bezier_degree", data.get("bezier_degree", DEFAULTS["bezier_degree"]))
     if degree < 3:
         raise InputError(path, "bezier_degree", degree, "must be at least 3")
 
     if ("frequency" in data) == ("period" in data):
-        raise InputError(path, "frequency", data.get("frequency"),
-                         "give exactly one of 'frequency' (Hz) and 'period' (s)")
+        raise InputError(
+            path,
+            "frequency",
+            data.get("frequency"),
+            "give exactly one of 'frequency' (Hz) and 'period' (s)",
+        )
     if "frequency" in data:
         f_lo, f_hi = _range(path, "frequency", data["frequency"], positive=True)
         period = (1.0 / (STEPS_PER_CYCLE * f_hi), 1.0 / (STEPS_PER_CYCLE * f_lo))
@@ -280,10 +334,17 @@ def load_spec(path: str | os.PathLike) -> GaitSpec:
         period = _range(path, "period", data["period"], positive=True)
     clearance = _range(path, "clearance", data["clearance"], nonnegative=True)
     speed = _number(path, "speed", data.get("speed", DEFAULTS["speed"]))
-    torque = _number(path, "torque_limit", data.get("torque_limit", DEFAULTS["torque_limit"]), positive=True)
+    torque = _number(
+        path, "torque_limit", data.get("torque_limit", DEFAULTS["torque_limit"]), positive=True
+    )
     friction = _number(path, "friction", data.get("friction", DEFAULTS["friction"]), positive=True)
-    width = _number(path, "stance_width", data.get("stance_width", DEFAULTS["stance_width"]), nonnegative=True)
-    height = (None, None)  # base_height: absent = no bound; a number, or {min, max} with either end open
+    width = _number(
+        path, "stance_width", data.get("stance_width", DEFAULTS["stance_width"]), nonnegative=True
+    )
+    height = (
+        None,
+        None,
+    )  # base_height: absent = no bound; a number, or {min, max} with either end open
     if data.get("base_height") is not None:
         height = _range(path, "base_height", data["base_height"], open_ends=True, positive=True)
     solver = solver_options(path, data.get("solver", {}))
@@ -291,13 +352,31 @@ def load_spec(path: str | os.PathLike) -> GaitSpec:
     if standing is not None:
         standing = _number(path, "standing_height", standing, positive=True)
         if not standing < 1.0:
-            raise InputError(path, "standing_height", standing, "must be below 1 (a fraction of the leg's reach)")
+            raise InputError(
+                path, "standing_height", standing, "must be below 1 (a fraction of the leg's reach)"
+            )
 
-    spec = GaitSpec(file=path, name=name, robot=robot, formulation=formulation, nodes=nodes,
-                    period_min=period[0], period_max=period[1], clearance_min=clearance[0],
-                    clearance_max=clearance[1], speed=speed, torque_limit=torque, friction=friction,
-                    stance_width=width, base_height_min=height[0], base_height_max=height[1], bezier_degree=degree,
-                    standing_height=standing, description=description, solver=solver)
+    spec = GaitSpec(
+        file=path,
+        name=name,
+        robot=robot,
+        formulation=formulation,
+        nodes=nodes,
+        period_min=period[0],
+        period_max=period[1],
+        clearance_min=clearance[0],
+        clearance_max=clearance[1],
+        speed=speed,
+        torque_limit=torque,
+        friction=friction,
+        stance_width=width,
+        base_height_min=height[0],
+        base_height_max=height[1],
+        bezier_degree=degree,
+        standing_height=standing,
+        description=description,
+        solver=solver,
+    )
     _check_consistency(spec)
     return spec
 
@@ -315,7 +394,9 @@ def solver_options(path, section) -> tuple[tuple[str, Any], ...]:
             expect(path, f"solver.{key}", value, bool, "true or false")
         elif isinstance(default, str):
             if value not in CHOICES[key]:
-                raise InputError(path, f"solver.{key}", value, f"must be one of {', '.join(CHOICES[key])}")
+                raise InputError(
+                    path, f"solver.{key}", value, f"must be one of {', '.join(CHOICES[key])}"
+                )
         elif isinstance(default, int):
             value = _integer(path, f"solver.{key}", value)
             if value < 1:
@@ -330,13 +411,21 @@ def _check_consistency(spec: GaitSpec) -> None:
     """Checks that hold for specs built in code too (``GaitSpec(...)``, :meth:`GaitSpec.replace`)."""
     f = spec.file
     if spec.formulation not in FORMULATIONS:
-        raise InputError(f, "formulation", spec.formulation, f"must be one of {', '.join(FORMULATIONS)}")
+        raise InputError(
+            f, "formulation", spec.formulation, f"must be one of {', '.join(FORMULATIONS)}"
+        )
     if spec.nodes < 3 or spec.nodes % 2 == 0:
-        raise InputError(f, "nodes", spec.nodes, "must be odd and at least 3 (K = 2N + 1 collocation nodes)")
+        raise InputError(
+            f, "nodes", spec.nodes, "must be odd and at least 3 (K = 2N + 1 collocation nodes)"
+        )
     if not 0 < spec.period_min <= spec.period_max:
-        raise InputError(f, "period", (spec.period_min, spec.period_max), "needs 0 < T_min <= T_max")
+        raise InputError(
+            f, "period", (spec.period_min, spec.period_max), "needs 0 < T_min <= T_max"
+        )
     if not 0 <= spec.clearance_min <= spec.clearance_max:
-        raise InputError(f, "clearance", (spec.clearance_min, spec.clearance_max), "needs 0 <= min <= max")
+        raise InputError(
+            f, "clearance", (spec.clearance_min, spec.clearance_max), "needs 0 <= min <= max"
+        )
     if spec.friction <= 0:
         raise InputError(f, "friction", spec.friction, "must be positive")
     if spec.torque_limit <= 0:
@@ -347,6 +436,11 @@ def _check_consistency(spec: GaitSpec) -> None:
         h = getattr(spec, f"base_height_{end}")
         if h is not None and not (math.isfinite(h) and h > 0):
             raise InputError(f, f"base_height.{end}", h, "must be a finite height > 0 (m)")
-    if (spec.base_height_min is not None and spec.base_height_max is not None
-            and spec.base_height_min > spec.base_height_max):
-        raise InputError(f, "base_height", (spec.base_height_min, spec.base_height_max), "needs min <= max")
+    if (
+        spec.base_height_min is not None
+        and spec.base_height_max is not None
+        and spec.base_height_min > spec.base_height_max
+    ):
+        raise InputError(
+            f, "base_height", (spec.base_height_min, spec.base_height_max), "needs min <= max"
+        )

@@ -1,7 +1,7 @@
 """Rigid-body terms and constrained dynamics in pure JAX on MJX (paper Sec. II-A).
 
 Everything here is a pure function of arrays, jit- and vmap-able, in float64; the MuJoCo model is
-data (the :class:`~qdz.model.Mechanism`), not code.  Terms are in the mechanism's coordinate order
+data (the :class:`~qdz.robot.model.Mechanism`), not code.  Terms are in the mechanism's coordinate order
 (for the quadruped: the paper's q of DESIGN.md section 1), whatever the MJCF's joint order.
 
 The equations, with D the mass matrix, H the bias, B the actuation matrix and J the toe
@@ -14,15 +14,15 @@ Jacobians:
 from __future__ import annotations
 
 import dataclasses
-from typing import Sequence
+from collections.abc import Sequence
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import struct
-from ._mjx import mjx
 
-from .model import Mechanism
+from qdz.robot._mjx import mjx
+from qdz.robot.model import Mechanism
 
 
 @struct.dataclass
@@ -70,7 +70,9 @@ def point_jacobians(mech: Mechanism, q: jax.Array) -> jax.Array:
 
 def _jacobians(mech, m, d):
     sites = mech.point_sites
-    jacp = jax.vmap(lambda pt, body: mjx.jac(m, d, pt, body)[0])(d.site_xpos[sites], m.site_bodyid[sites])
+    jacp = jax.vmap(lambda pt, body: mjx.jac(m, d, pt, body)[0])(
+        d.site_xpos[sites], m.site_bodyid[sites]
+    )
     return jnp.swapaxes(jacp, 1, 2)[..., mech.qpos_of]
 
 
@@ -96,7 +98,7 @@ def position_terms(mech: Mechanism, q: jax.Array, model=None) -> PositionTerms:
     """The q-dependent half of :func:`terms` (see there for ``model``): kinematics, the mass matrix
     and the contact points.  Split from the velocity half so that a forward-mode Jacobian over
     (q, q') can push only q's tangents through it (q' does not reach it): the gait NLP's node
-    Jacobians (:meth:`qdz.nlp.GaitNLP._node_jacobians`; BENCHMARKS.md, session 26)."""
+    Jacobians (:meth:`qdz.gait.nlp.GaitNLP._node_jacobians`; BENCHMARKS.md, session 26)."""
     m, d = _kinematics(mech, q, None, model)
     D, d = _inertia(mech, m, d)
     sites = mech.point_sites
@@ -112,8 +114,8 @@ def velocity_terms(mech: Mechanism, pt: PositionTerms, dq: jax.Array, model=None
     p = pt.p
     body = m.site_bodyid[sites]
     qvel = d.qvel
-    support = jnp.asarray(_dof_support(mech))[body]                   # (k, nv)
-    acc = support @ (d.cdof_dot * qvel[:, None])                      # (k, 6): angular, linear
+    support = jnp.asarray(_dof_support(mech))[body]  # (k, nv)
+    acc = support @ (d.cdof_dot * qvel[:, None])  # (k, 6): angular, linear
     vel = d.cvel[body]
     r = p - d.subtree_com[m.body_rootid[body]]
     w = vel[:, :3]
@@ -142,15 +144,27 @@ def terms_shape(mech: Mechanism) -> Terms:
     the mechanism alone: no tracing of MJX."""
     n, k = len(mech.qpos_of), len(mech.point_sites)
     f = jnp.result_type(float)
-    return Terms(D=jax.ShapeDtypeStruct((n, n), f), H=jax.ShapeDtypeStruct((n,), f),
-                 p=jax.ShapeDtypeStruct((k, 3), f), J=jax.ShapeDtypeStruct((k, 3, n), f),
-                 Jdot_dq=jax.ShapeDtypeStruct((k, 3), f))
+    return Terms(
+        D=jax.ShapeDtypeStruct((n, n), f),
+        H=jax.ShapeDtypeStruct((n,), f),
+        p=jax.ShapeDtypeStruct((k, 3), f),
+        J=jax.ShapeDtypeStruct((k, 3, n), f),
+        Jdot_dq=jax.ShapeDtypeStruct((k, 3), f),
+    )
 
 
 #: MJX model fields that may differ between two mechanisms :func:`paired_terms` evaluates
 #: together: ``body_pos`` (batched), and fields the rigid-body terms do not read (compile-time
 #: statistics, the constraint solver's and actuators' reference inertias, names).
-_PAIRED_FREE = ("body_pos", "stat", "body_invweight0", "dof_invweight0", "dof_M0", "actuator_acc0", "names")
+_PAIRED_FREE = (
+    "body_pos",
+    "stat",
+    "body_invweight0",
+    "dof_invweight0",
+    "dof_M0",
+    "actuator_acc0",
+    "names",
+)
 
 
 def pairable(a: Mechanism, b: Mechanism) -> bool:
@@ -159,16 +173,22 @@ def pairable(a: Mechanism, b: Mechanism) -> bool:
     evaluate both in one batched MJX pass."""
     key = (id(a), id(b))
     if key not in _PAIRABLE:
-        ok = (a.qpos_of.tolist() == b.qpos_of.tolist() and a.point_sites.tolist() == b.point_sites.tolist()
-              and a.n_base == b.n_base and np.array_equal(_dof_support(a), _dof_support(b)))
+        ok = (
+            a.qpos_of.tolist() == b.qpos_of.tolist()
+            and a.point_sites.tolist() == b.point_sites.tolist()
+            and a.n_base == b.n_base
+            and np.array_equal(_dof_support(a), _dof_support(b))
+        )
         for f in dataclasses.fields(a.mjx):
             if not ok or f.name in _PAIRED_FREE:
                 continue
             x, y = getattr(a.mjx, f.name), getattr(b.mjx, f.name)
             lx, tx = jax.tree.flatten(x)
             ly, ty = jax.tree.flatten(y)
-            ok = tx == ty and all(np.shape(u) == np.shape(v) and np.array_equal(np.asarray(u), np.asarray(v))
-                                  for u, v in zip(lx, ly))
+            ok = tx == ty and all(
+                np.shape(u) == np.shape(v) and np.array_equal(np.asarray(u), np.asarray(v))
+                for u, v in zip(lx, ly)
+            )
         _PAIRABLE[key] = (ok, a, b)  # the mechanisms kept alive so that their ids stay theirs
     return _PAIRABLE[key][0]
 
@@ -191,8 +211,9 @@ def paired_position_terms(a: Mechanism, b: Mechanism, qa, qb):
     if not pairable(a, b):
         return position_terms(a, qa), position_terms(b, qb)
     m = a.mjx
-    return jax.vmap(lambda p, q: position_terms(a, q, m.replace(body_pos=p)))(_paired_body_pos(a, b),
-                                                                            jnp.stack([qa, qb]))
+    return jax.vmap(lambda p, q: position_terms(a, q, m.replace(body_pos=p)))(
+        _paired_body_pos(a, b), jnp.stack([qa, qb])
+    )
 
 
 def paired_velocity_terms(a: Mechanism, b: Mechanism, pts, dqa, dqb) -> tuple[Terms, Terms]:
@@ -200,8 +221,9 @@ def paired_velocity_terms(a: Mechanism, b: Mechanism, pts, dqa, dqb) -> tuple[Te
     if not pairable(a, b):
         return velocity_terms(a, pts[0], dqa), velocity_terms(b, pts[1], dqb)
     m = a.mjx
-    t = jax.vmap(lambda p, pt, dq: velocity_terms(a, pt, dq, m.replace(body_pos=p)))(_paired_body_pos(a, b), pts,
-                                                                                   jnp.stack([dqa, dqb]))
+    t = jax.vmap(lambda p, pt, dq: velocity_terms(a, pt, dq, m.replace(body_pos=p)))(
+        _paired_body_pos(a, b), pts, jnp.stack([dqa, dqb])
+    )
     return jax.tree.map(lambda x: x[0], t), jax.tree.map(lambda x: x[1], t)
 
 

@@ -23,14 +23,14 @@ import dataclasses
 import functools
 import hashlib
 import os
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 import mujoco
 import numpy as np
 
-from .config import JOINT_TYPES, RobotConfig, load_robot_config
-from .errors import InputError
+from qdz.config import JOINT_TYPES, RobotConfig, load_robot_config
+from qdz.errors import InputError
 
 #: Base coordinate names, in the order of q (DESIGN.md section 1).
 BASE_COORDS = ("x", "y", "z", "yaw", "pitch", "roll")
@@ -43,8 +43,14 @@ FRONT_LEGS = (0, 2)
 REAR_LEGS = (1, 3)
 
 _SLIDE, _HINGE = mujoco.mjtJoint.mjJNT_SLIDE, mujoco.mjtJoint.mjJNT_HINGE
-_BASE_SPEC = ((_SLIDE, (1, 0, 0)), (_SLIDE, (0, 1, 0)), (_SLIDE, (0, 0, 1)),
-              (_HINGE, (0, 0, 1)), (_HINGE, (0, 1, 0)), (_HINGE, (1, 0, 0)))
+_BASE_SPEC = (
+    (_SLIDE, (1, 0, 0)),
+    (_SLIDE, (0, 1, 0)),
+    (_SLIDE, (0, 0, 1)),
+    (_HINGE, (0, 0, 1)),
+    (_HINGE, (0, 1, 0)),
+    (_HINGE, (1, 0, 0)),
+)
 #: Tolerance for comparing joint axes and anchors of the model when deriving the mirror map: they
 #: come from an MJCF written with a few significant digits, so 1e-6 m (or 1e-6 for unit vectors)
 #: separates "the same up to the file's rounding" from a real asymmetry.
@@ -94,12 +100,14 @@ class Mechanism:
     def mjx(self):
         """The MJX model (``mjx.put_model``), built on first use; needs float64 enabled."""
         import jax
-        from ._mjx import mjx
+
+        from qdz.robot._mjx import mjx
 
         if not jax.config.jax_enable_x64:
             raise RuntimeError(
                 "qdz computes in float64: call qdz.enable_float64() (or "
-                "jax.config.update('jax_enable_x64', True)) before building dynamics")
+                "jax.config.update('jax_enable_x64', True)) before building dynamics"
+            )
         with jax.ensure_compile_time_eval():  # concrete arrays, even when first used under a trace
             return mjx.put_model(self.mj_model)
 
@@ -114,42 +122,85 @@ class Mechanism:
         return np.asarray(qpos)[self.qpos_of]
 
     @classmethod
-    def from_model(cls, name: str, mj_model: mujoco.MjModel, coords: Sequence[str], n_base: int,
-                   points: Sequence[str], inputs: Sequence[str], *, coord_joints: Sequence[str] | None = None,
-                   file=None) -> "Mechanism":
+    def from_model(
+        cls,
+        name: str,
+        mj_model: mujoco.MjModel,
+        coords: Sequence[str],
+        n_base: int,
+        points: Sequence[str],
+        inputs: Sequence[str],
+        *,
+        coord_joints: Sequence[str] | None = None,
+        file=None,
+    ) -> Mechanism:
         """Index a compiled model.  ``coord_joints`` are the MJCF joint names of the coordinates
         (defaults to ``coords``)."""
         m = mj_model
         if m.nq != m.nv:
-            raise InputError(file, "joints", None, "only slide and hinge joints are supported (nq != nv)")
+            raise InputError(
+                file, "joints", None, "only slide and hinge joints are supported (nq != nv)"
+            )
         for field in ("dof_dampingpoly", "jnt_stiffnesspoly"):
             poly = getattr(m, field, None)
             if poly is not None and np.any(poly != 0):
-                raise InputError(file, field, np.flatnonzero(np.any(poly != 0, axis=-1)).tolist(),
-                                 "nonlinear joint damping/stiffness (polynomial terms) is not supported by "
-                                 "MJX 3.17, so qdz's dynamics would not match MuJoCo's: use linear terms")
+                raise InputError(
+                    file,
+                    field,
+                    np.flatnonzero(np.any(poly != 0, axis=-1)).tolist(),
+                    "nonlinear joint damping/stiffness (polynomial terms) is not supported by "
+                    "MJX 3.17, so qdz's dynamics would not match MuJoCo's: use linear terms",
+                )
         coord_joints = list(coords if coord_joints is None else coord_joints)
         if len(coord_joints) != m.njnt:
-            raise InputError(file, "joints", m.njnt, f"the model has {m.njnt} joints, expected {len(coord_joints)}")
-        qpos_of = np.array([m.jnt_qposadr[_id(m, mujoco.mjtObj.mjOBJ_JOINT, j, file)] for j in coord_joints])
+            raise InputError(
+                file,
+                "joints",
+                m.njnt,
+                f"the model has {m.njnt} joints, expected {len(coord_joints)}",
+            )
+        qpos_of = np.array(
+            [m.jnt_qposadr[_id(m, mujoco.mjtObj.mjOBJ_JOINT, j, file)] for j in coord_joints]
+        )
         if not np.array_equal(qpos_of, [m.jnt_dofadr[m.joint(j).id] for j in coord_joints]):
             raise InputError(file, "joints", None, "qpos and dof addresses differ")
-        point_sites = np.array([_id(m, mujoco.mjtObj.mjOBJ_SITE, s, file) for s in points], dtype=int)
+        point_sites = np.array(
+            [_id(m, mujoco.mjtObj.mjOBJ_SITE, s, file) for s in points], dtype=int
+        )
         B = np.zeros((len(coords), len(inputs)))
         actuator_of = np.zeros(len(inputs), dtype=int)
         gear = np.ones(len(inputs))
         for k, joint in enumerate(inputs):
             jid = _id(m, mujoco.mjtObj.mjOBJ_JOINT, joint, file)
-            acts = [a for a in range(m.nu)
-                    if m.actuator_trntype[a] == mujoco.mjtTrn.mjTRN_JOINT and m.actuator_trnid[a, 0] == jid]
+            acts = [
+                a
+                for a in range(m.nu)
+                if m.actuator_trntype[a] == mujoco.mjtTrn.mjTRN_JOINT
+                and m.actuator_trnid[a, 0] == jid
+            ]
             if len(acts) != 1:
-                raise InputError(file, f"actuators of joint {joint}", len(acts),
-                                 "each leg joint needs exactly one actuator with a joint transmission")
+                raise InputError(
+                    file,
+                    f"actuators of joint {joint}",
+                    len(acts),
+                    "each leg joint needs exactly one actuator with a joint transmission",
+                )
             actuator_of[k] = acts[0]
             gear[k] = m.actuator_gear[acts[0], 0]
             B[coord_joints.index(joint), k] = 1.0
-        return cls(name, m, tuple(coords), qpos_of, n_base, tuple(points), point_sites, tuple(inputs),
-                   B, actuator_of, gear)
+        return cls(
+            name,
+            m,
+            tuple(coords),
+            qpos_of,
+            n_base,
+            tuple(points),
+            point_sites,
+            tuple(inputs),
+            B,
+            actuator_of,
+            gear,
+        )
 
 
 def _id(m: mujoco.MjModel, kind, name: str, file) -> int:
@@ -168,14 +219,18 @@ def load_spec(asset: str | os.PathLike, config_file=None) -> mujoco.MjSpec:
     try:
         return mujoco.MjSpec.from_file(os.fspath(asset))
     except Exception as exc:  # MuJoCo raises ValueError with its own multi-line text
-        raise InputError(asset, None, None, "MuJoCo cannot parse this MJCF: " + _one_line(exc)) from None
+        raise InputError(
+            asset, None, None, "MuJoCo cannot parse this MJCF: " + _one_line(exc)
+        ) from None
 
 
 def compile_spec(spec: mujoco.MjSpec, file=None) -> mujoco.MjModel:
     try:
         return spec.compile()
     except Exception as exc:
-        raise InputError(file, None, None, "MuJoCo cannot compile this model: " + _one_line(exc)) from None
+        raise InputError(
+            file, None, None, "MuJoCo cannot compile this model: " + _one_line(exc)
+        ) from None
 
 
 def _one_line(exc: Exception) -> str:
@@ -191,7 +246,9 @@ def _find_trunk(spec: mujoco.MjSpec, name: str | None, file) -> mujoco.MjsBody:
     roots = spec.worldbody.bodies
     if len(roots) != 1:
         names = [b.name for b in roots]
-        raise InputError(file, "trunk", names, "the world has several child bodies: name the trunk with 'trunk:'")
+        raise InputError(
+            file, "trunk", names, "the world has several child bodies: name the trunk with 'trunk:'"
+        )
     return roots[0]
 
 
@@ -204,8 +261,12 @@ def normalize_base(spec: mujoco.MjSpec, trunk: mujoco.MjsBody, file=None) -> lis
     trunk frame's world position.
     """
     if not np.allclose(_quat(trunk.quat), [1, 0, 0, 0], atol=GEOMETRY_TOL):
-        raise InputError(file, f"body {trunk.name}.quat", list(trunk.quat),
-                         "the trunk frame must not be rotated in the MJCF (rotate its children instead)")
+        raise InputError(
+            file,
+            f"body {trunk.name}.quat",
+            list(trunk.quat),
+            "the trunk frame must not be rotated in the MJCF (rotate its children instead)",
+        )
     joints = list(trunk.joints)
     if len(joints) == 1 and joints[0].type == mujoco.mjtJoint.mjJNT_FREE:
         stem = joints[0].name or trunk.name or "base"
@@ -216,14 +277,25 @@ def normalize_base(spec: mujoco.MjSpec, trunk: mujoco.MjsBody, file=None) -> lis
             trunk.add_joint(name=f"{stem}_{coord}", type=jtype, axis=list(axis))
         joints = list(trunk.joints)
     if len(joints) != 6:
-        raise InputError(file, f"body {trunk.name} joints", [j.name for j in joints],
-                         "the trunk needs a free joint or six base joints (slide x, y, z; hinge z, y, x)")
+        raise InputError(
+            file,
+            f"body {trunk.name} joints",
+            [j.name for j in joints],
+            "the trunk needs a free joint or six base joints (slide x, y, z; hinge z, y, x)",
+        )
     for coord, joint, (jtype, axis) in zip(BASE_COORDS, joints, _BASE_SPEC):
         a = np.asarray(joint.axis, float)
-        if joint.type != jtype or not np.allclose(a / np.linalg.norm(a), axis, atol=GEOMETRY_TOL) \
-                or not np.allclose(joint.pos, 0, atol=GEOMETRY_TOL):
-            raise InputError(file, f"joint {joint.name}", coord,
-                             "base joints must be slide x, y, z then hinge z, y, x, at the trunk origin")
+        if (
+            joint.type != jtype
+            or not np.allclose(a / np.linalg.norm(a), axis, atol=GEOMETRY_TOL)
+            or not np.allclose(joint.pos, 0, atol=GEOMETRY_TOL)
+        ):
+            raise InputError(
+                file,
+                f"joint {joint.name}",
+                coord,
+                "base joints must be slide x, y, z then hinge z, y, x, at the trunk origin",
+            )
     trunk.pos = [0.0, 0.0, 0.0]
     return [j.name for j in joints]
 
@@ -246,8 +318,14 @@ def _subtree_names(body: mujoco.MjsBody) -> tuple[set[str], set[str], set[str]]:
     return bodies, joints, sites
 
 
-def masked_submodel(spec: mujoco.MjSpec, model: mujoco.MjModel, trunk: str, keep: Sequence[str],
-                    fraction: float = 0.5, file=None) -> mujoco.MjModel:
+def masked_submodel(
+    spec: mujoco.MjSpec,
+    model: mujoco.MjModel,
+    trunk: str,
+    keep: Sequence[str],
+    fraction: float = 0.5,
+    file=None,
+) -> mujoco.MjModel:
     """A sub-model of ``model``: the trunk with ``fraction`` of its inertia plus the trunk's child
     subtrees named in ``keep`` (paper Sec. II-B, DESIGN.md section 2).
 
@@ -377,55 +455,105 @@ def load_robot(config: str | os.PathLike | RobotConfig) -> Robot:
         for kind, jname in zip(LEG_JOINTS, leg.joints):
             joint = spec.joint(jname)
             if joint is None:
-                raise InputError(file, f"{key}.joints", jname, f"no joint of this name in {cfg.asset.name}")
+                raise InputError(
+                    file, f"{key}.joints", jname, f"no joint of this name in {cfg.asset.name}"
+                )
             if joint.type != _HINGE:
                 raise InputError(file, f"{key}.joints", jname, f"the {kind} joint must be a hinge")
             chain.append(joint.parent)
         site = spec.site(leg.toe)
         if site is None:
-            raise InputError(file, f"{key}.toe", leg.toe, f"no site of this name in {cfg.asset.name}")
+            raise InputError(
+                file, f"{key}.toe", leg.toe, f"no site of this name in {cfg.asset.name}"
+            )
         root = next((c for c in trunk_children if chain[0].name in _subtree_names(c)[0]), None)
         if root is None:
-            raise InputError(file, f"{key}.joints", leg.joints[0], f"not on a body under the trunk '{trunk.name}'")
+            raise InputError(
+                file,
+                f"{key}.joints",
+                leg.joints[0],
+                f"not on a body under the trunk '{trunk.name}'",
+            )
         for upper, lower, jname in zip(chain, chain[1:], leg.joints[1:]):
             if lower.name not in _subtree_names(upper)[0]:
-                raise InputError(file, f"{key}.joints", jname, "leg joints must be listed from the trunk outwards")
+                raise InputError(
+                    file,
+                    f"{key}.joints",
+                    jname,
+                    "leg joints must be listed from the trunk outwards",
+                )
         if leg.toe not in _subtree_names(chain[-1])[2]:
-            raise InputError(file, f"{key}.toe", leg.toe, "the toe site must be on the knee's body or below it")
+            raise InputError(
+                file, f"{key}.toe", leg.toe, "the toe site must be on the knee's body or below it"
+            )
         if root.name in [r.name for r in leg_roots]:
-            raise InputError(file, f"{key}.joints", leg.joints[0], "two legs share one body under the trunk")
+            raise InputError(
+                file, f"{key}.joints", leg.joints[0], "two legs share one body under the trunk"
+            )
         leg_roots.append(root)
 
     model = compile_spec(spec, cfg.asset)
     leg_joint_names = [j for leg in cfg.legs for j in leg.joints]
-    others = [model.joint(i).name for i in range(model.njnt)
-              if model.joint(i).name not in set(base_joints) | set(leg_joint_names)]
+    others = [
+        model.joint(i).name
+        for i in range(model.njnt)
+        if model.joint(i).name not in set(base_joints) | set(leg_joint_names)
+    ]
     if others:
-        raise InputError(cfg.asset, "joints", others,
-                         "not a 12-joint quadruped: these joints are in no leg of the leg map")
+        raise InputError(
+            cfg.asset,
+            "joints",
+            others,
+            "not a 12-joint quadruped: these joints are in no leg of the leg map",
+        )
     if model.nu != 12:
-        raise InputError(cfg.asset, "actuators", model.nu, "a 12-joint quadruped needs 12 actuators, one per leg joint")
+        raise InputError(
+            cfg.asset,
+            "actuators",
+            model.nu,
+            "a 12-joint quadruped needs 12 actuators, one per leg joint",
+        )
 
-    coords = list(BASE_COORDS) + [f"{LEG_NAMES[leg.index]}_{kind}" for leg in cfg.legs for kind in LEG_JOINTS]
+    coords = list(BASE_COORDS) + [
+        f"{LEG_NAMES[leg.index]}_{kind}" for leg in cfg.legs for kind in LEG_JOINTS
+    ]
     toes = [leg.toe for leg in cfg.legs]
-    quad = Mechanism.from_model("quadruped", model, coords, 6, toes, leg_joint_names,
-                                coord_joints=base_joints + leg_joint_names, file=cfg.asset)
+    quad = Mechanism.from_model(
+        "quadruped",
+        model,
+        coords,
+        6,
+        toes,
+        leg_joint_names,
+        coord_joints=base_joints + leg_joint_names,
+        file=cfg.asset,
+    )
 
     bipeds, idx = {}, {}
     for which, legs in (("front", FRONT_LEGS), ("rear", REAR_LEGS)):
-        sub = masked_submodel(spec, model, trunk.name, [leg_roots[i].name for i in legs], 0.5, cfg.asset)
+        sub = masked_submodel(
+            spec, model, trunk.name, [leg_roots[i].name for i in legs], 0.5, cfg.asset
+        )
         joints = [j for i in legs for j in cfg.legs[i].joints]
         idx[which] = np.r_[np.arange(6), [6 + 3 * i + k for i in legs for k in range(3)]]
         bipeds[which] = Mechanism.from_model(
-            f"{which} biped", sub, [coords[i] for i in idx[which]], 6, [toes[i] for i in legs], joints,
-            coord_joints=base_joints + joints, file=cfg.asset)
+            f"{which} biped",
+            sub,
+            [coords[i] for i in idx[which]],
+            6,
+            [toes[i] for i in legs],
+            joints,
+            coord_joints=base_joints + joints,
+            file=cfg.asset,
+        )
 
     mirror = derive_mirror(model, quad, cfg)
     relabel = relabel_matrix(mirror)
     S = np.diag(mirror)
     Z = np.zeros((3, 3))
-    ansatz = np.block([[np.eye(6), np.zeros((6, 6))],
-                       [np.zeros((6, 6)), np.block([[Z, S], [S, Z]])]])  # (theta_1, theta_3) = (S theta_2, S theta_0)
+    ansatz = np.block(
+        [[np.eye(6), np.zeros((6, 6))], [np.zeros((6, 6)), np.block([[Z, S], [S, Z]])]]
+    )  # (theta_1, theta_3) = (S theta_2, S theta_0)
 
     act_names = tuple(model.actuator(a).name for a in quad.actuator_of)
     limits = []
@@ -436,11 +564,33 @@ def load_robot(config: str | os.PathLike | RobotConfig) -> Robot:
         if model.actuator_forcelimited[a]:
             lim = min(lim, np.max(np.abs(model.actuator_forcerange[a])) * abs(quad.gear[k]))
         limits.append(lim)
-    jrange = np.array([model.jnt_range[model.joint(j).id] if model.jnt_limited[model.joint(j).id]
-                       else (-np.inf, np.inf) for j in leg_joint_names])
-    return Robot(cfg, spec, quad, bipeds["front"], bipeds["rear"], idx["front"], idx["rear"], mirror,
-                 relabel, relabel[6:, 6:].copy(), ansatz, tuple(leg_joint_names), act_names,
-                 np.array(limits), jrange, np.tile(np.asarray(cfg.velocity_limits, float), 4), file_hash(cfg.asset))
+    jrange = np.array(
+        [
+            model.jnt_range[model.joint(j).id]
+            if model.jnt_limited[model.joint(j).id]
+            else (-np.inf, np.inf)
+            for j in leg_joint_names
+        ]
+    )
+    return Robot(
+        cfg,
+        spec,
+        quad,
+        bipeds["front"],
+        bipeds["rear"],
+        idx["front"],
+        idx["rear"],
+        mirror,
+        relabel,
+        relabel[6:, 6:].copy(),
+        ansatz,
+        tuple(leg_joint_names),
+        act_names,
+        np.array(limits),
+        jrange,
+        np.tile(np.asarray(cfg.velocity_limits, float), 4),
+        file_hash(cfg.asset),
+    )
 
 
 def derive_mirror(model: mujoco.MjModel, quad: Mechanism, cfg: RobotConfig) -> np.ndarray:
@@ -463,15 +613,23 @@ def derive_mirror(model: mujoco.MjModel, quad: Mechanism, cfg: RobotConfig) -> n
             jr = model.joint(cfg.legs[right].joints[k]).id
             nl, nr = data.xaxis[jl], data.xaxis[jr]
             if not np.allclose(data.xanchor[jr], M @ data.xanchor[jl], atol=GEOMETRY_TOL):
-                raise InputError(cfg.asset, f"joint {cfg.legs[right].joints[k]}", data.xanchor[jr].round(6).tolist(),
-                                 f"not the mirror image of {cfg.legs[left].joints[k]}: the legs must be left/right symmetric")
+                raise InputError(
+                    cfg.asset,
+                    f"joint {cfg.legs[right].joints[k]}",
+                    data.xanchor[jr].round(6).tolist(),
+                    f"not the mirror image of {cfg.legs[left].joints[k]}: the legs must be left/right symmetric",
+                )
             if np.allclose(nr, -M @ nl, atol=GEOMETRY_TOL):
                 pair.append(1.0)
             elif np.allclose(nr, M @ nl, atol=GEOMETRY_TOL):
                 pair.append(-1.0)
             else:
-                raise InputError(cfg.asset, f"joint {cfg.legs[right].joints[k]}", nr.round(6).tolist(),
-                                 f"axis is not the mirror image of {cfg.legs[left].joints[k]}'s")
+                raise InputError(
+                    cfg.asset,
+                    f"joint {cfg.legs[right].joints[k]}",
+                    nr.round(6).tolist(),
+                    f"axis is not the mirror image of {cfg.legs[left].joints[k]}'s",
+                )
         signs.append(pair)
     if signs[0] != signs[1]:
         raise InputError(cfg.asset, "joints", signs, "front and rear legs mirror differently")
@@ -485,5 +643,5 @@ def relabel_matrix(mirror: np.ndarray) -> np.ndarray:
     R[:6, :6] = np.diag([1.0, -1.0, 1.0, -1.0, 1.0, -1.0])
     S = np.diag(mirror)
     for a, b in ((0, 2), (2, 0), (1, 3), (3, 1)):
-        R[6 + 3 * a: 9 + 3 * a, 6 + 3 * b: 9 + 3 * b] = S
+        R[6 + 3 * a : 9 + 3 * a, 6 + 3 * b : 9 + 3 * b] = S
     return R

@@ -14,8 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .gait import Gait
-from .simulation import JOINT_TYPES, Replay
+from qdz.gait.files import Gait
+from qdz.sim.replay import JOINT_TYPES, Replay
 
 LEGS = ("FL (0)", "RL (1)", "FR (2)", "RR (3)")
 
@@ -63,7 +63,9 @@ def plot_joints(gait: Gait, rep: Replay, path, steps: int = 4) -> Path:
             if k == 2:
                 ax.set_xlabel("t (s)")
     axes[0, 0].legend(fontsize=8)
-    fig.suptitle(f"{gait.metadata.get('spec', {}).get('name', 'gait')}: joint references and replay (PD law 22)")
+    fig.suptitle(
+        f"{gait.metadata.get('spec', {}).get('name', 'gait')}: joint references and replay (PD law 22)"
+    )
     return _save(fig, path)
 
 
@@ -79,7 +81,13 @@ def plot_grf(gait: Gait, rep: Replay, path, steps: int = 4) -> Path:
         ax = axes[leg]
         for k in range(steps):
             src = leg if k % 2 == 0 else perm[leg]
-            ax.plot(k * T + gait.t, gait.grf[:, src, 2], "r.-", lw=1.5, label="planned" if k == 0 else None)
+            ax.plot(
+                k * T + gait.t,
+                gait.grf[:, src, 2],
+                "r.-",
+                lw=1.5,
+                label="planned" if k == 0 else None,
+            )
         ax.plot(s["t"][m], s["grf"][m, leg, 2], "g-", lw=0.8, label="MuJoCo")
         ax.set_ylabel(f"{LEGS[leg]}\nf_z (N)")
     axes[0].legend(fontsize=8)
@@ -112,6 +120,8 @@ def plot_phase(gait: Gait, rep: Replay, path, leg: int = 0) -> Path:
 def plot_all(gait: Gait, rep: Replay, directory) -> dict[str, str]:
     """All three figures into ``directory``; returns name -> path."""
     directory = Path(directory)
-    return {"joints": os.fspath(plot_joints(gait, rep, directory / "joints.png")),
-            "grf": os.fspath(plot_grf(gait, rep, directory / "grf.png")),
-            "phase": os.fspath(plot_phase(gait, rep, directory / "phase.png"))}
+    return {
+        "joints": os.fspath(plot_joints(gait, rep, directory / "joints.png")),
+        "grf": os.fspath(plot_grf(gait, rep, directory / "grf.png")),
+        "phase": os.fspath(plot_phase(gait, rep, directory / "phase.png")),
+    }

@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .solver import Options
+from qdz.solver import Options
 
 #: IPOPT's return codes that count as success (Solve_Succeeded, Solved_To_Acceptable_Level).
 IPOPT_SUCCESS = (0, 1)
@@ -34,9 +34,22 @@ def available() -> bool:
     return True
 
 
-def solve_ipopt(objective, z0, *, residual=None, eq=None, ineq=None, lower=None, upper=None, params=None,
-                options: Options | None = None, max_iter: int = 3000, print_level: int = 0,
-                jac: dict | None = None, hessian: str = "exact") -> dict:
+def solve_ipopt(
+    objective,
+    z0,
+    *,
+    residual=None,
+    eq=None,
+    ineq=None,
+    lower=None,
+    upper=None,
+    params=None,
+    options: Options | None = None,
+    max_iter: int = 3000,
+    print_level: int = 0,
+    jac: dict | None = None,
+    hessian: str = "exact",
+) -> dict:
     """Solve with IPOPT.  Arguments as :func:`qdz.solver.solve`, including the structured
     derivative hooks ``jac`` (``constraints``, ``constraints_jac``, ``lagrangian_hessian``,
     ``residual``), so that IPOPT sees exactly the derivatives qdz's solver sees.
@@ -54,8 +67,10 @@ def solve_ipopt(objective, z0, *, residual=None, eq=None, ineq=None, lower=None,
     try:
         import cyipopt
     except ImportError:
-        raise RuntimeError("IPOPT is not installed: apt-get install coinor-libipopt-dev liblapack-dev "
-                           "libblas-dev pkg-config, then pip install -e '.[ipopt]'") from None
+        raise RuntimeError(
+            "IPOPT is not installed: apt-get install coinor-libipopt-dev liblapack-dev "
+            "libblas-dev pkg-config, then pip install -e '.[ipopt]'"
+        ) from None
     options = options or Options()
     jac = jac or {}
     if (objective is None) == (residual is None):
@@ -114,14 +129,28 @@ def solve_ipopt(objective, z0, *, residual=None, eq=None, ineq=None, lower=None,
         def hessianstructure(self):
             return hr, hc
 
-    lb = np.full(n, -np.inf) if lower is None else np.broadcast_to(np.asarray(lower, float), (n,)).copy()
-    ub = np.full(n, np.inf) if upper is None else np.broadcast_to(np.asarray(upper, float), (n,)).copy()
+    lb = (
+        np.full(n, -np.inf)
+        if lower is None
+        else np.broadcast_to(np.asarray(lower, float), (n,)).copy()
+    )
+    ub = (
+        np.full(n, np.inf)
+        if upper is None
+        else np.broadcast_to(np.asarray(upper, float), (n,)).copy()
+    )
     cl = np.r_[np.zeros(m_e), np.full(m_i, -np.inf)]
     cu = np.zeros(m)
     problem = _NLP()
-    nlp = cyipopt.Problem(n=n, m=m, problem_obj=problem, lb=np.nan_to_num(lb, neginf=-1e20, posinf=1e20),
-                          ub=np.nan_to_num(ub, neginf=-1e20, posinf=1e20),
-                          cl=np.nan_to_num(cl, neginf=-1e20), cu=cu)
+    nlp = cyipopt.Problem(
+        n=n,
+        m=m,
+        problem_obj=problem,
+        lb=np.nan_to_num(lb, neginf=-1e20, posinf=1e20),
+        ub=np.nan_to_num(ub, neginf=-1e20, posinf=1e20),
+        cl=np.nan_to_num(cl, neginf=-1e20),
+        cu=cu,
+    )
     nlp.add_option("tol", float(options.tol_stationarity))
     nlp.add_option("constr_viol_tol", float(options.tol_violation))
     nlp.add_option("max_iter", int(max_iter))
@@ -133,13 +162,24 @@ def solve_ipopt(objective, z0, *, residual=None, eq=None, ineq=None, lower=None,
     z, info = nlp.solve(z0)
     wall = time.perf_counter() - t1
     c = np.asarray(cons_j(z))
-    viol = max(np.max(np.abs(c[:m_e]), initial=0.0), np.max(c[m_e:], initial=0.0),
-               np.max(lb - z, initial=0.0), np.max(z - ub, initial=0.0))
+    viol = max(
+        np.max(np.abs(c[:m_e]), initial=0.0),
+        np.max(c[m_e:], initial=0.0),
+        np.max(lb - z, initial=0.0),
+        np.max(z - ub, initial=0.0),
+    )
     ok = info["status"] in IPOPT_SUCCESS
-    return {"z": z, "objective": float(info["obj_val"]), "max_violation": float(viol),
-            "iterations": problem.iterations,
-            "status": "SUCCESS" if ok else _text(info["status_msg"]), "ipopt_status": int(info["status"]), "converged": ok,
-            "wall_time": wall, "compile_time": compile_time}
+    return {
+        "z": z,
+        "objective": float(info["obj_val"]),
+        "max_violation": float(viol),
+        "iterations": problem.iterations,
+        "status": "SUCCESS" if ok else _text(info["status_msg"]),
+        "ipopt_status": int(info["status"]),
+        "converged": ok,
+        "wall_time": wall,
+        "compile_time": compile_time,
+    }
 
 
 #: Jitted callbacks per problem (its functions and hooks), so that repeated solves of one NLP, or of
@@ -159,12 +199,18 @@ def _callbacks(objective, residual, eq, ineq, jac, z0, params):
         return _CALLBACKS[key]
 
     def f(z, params):
-        return 0.5 * jnp.sum(residual(z, params) ** 2) if residual is not None else objective(z, params)
+        return (
+            0.5 * jnp.sum(residual(z, params) ** 2)
+            if residual is not None
+            else objective(z, params)
+        )
 
     if "constraints" in jac:
+
         def cons(z, params):
             c, g = jac["constraints"](z, params)
             return jnp.concatenate([c, g])
+
         c0, g0 = jax.eval_shape(lambda z: jac["constraints"](z, params), z0)
         m_e, m_i = c0.shape[0], g0.shape[0]
     else:
@@ -172,11 +218,15 @@ def _callbacks(objective, residual, eq, ineq, jac, z0, params):
         m_i = int(np.size(ineq(z0, params))) if ineq is not None else 0
 
         def cons(z, params):
-            parts = ([eq(z, params)] if eq is not None else []) + ([ineq(z, params)] if ineq is not None else [])
+            parts = ([eq(z, params)] if eq is not None else []) + (
+                [ineq(z, params)] if ineq is not None else []
+            )
             return jnp.concatenate(parts) if parts else jnp.zeros(0)
+
     m = m_e + m_i
 
     if "constraints_jac" in jac:
+
         def cons_jac(z, params):
             _, _, Jc, Jg = jac["constraints_jac"](z, params)
             return jnp.concatenate([Jc, Jg])
@@ -197,7 +247,16 @@ def _callbacks(objective, residual, eq, ineq, jac, z0, params):
             return H + jac["lagrangian_hessian"](z, params, lam[:m_e], lam[m_e:])
         return H + jax.hessian(lambda x: lam @ cons(x, params))(z)
 
-    out = ((jax.jit(f), jax.jit(jax.grad(f)), jax.jit(cons), jax.jit(cons_jac), jax.jit(hess_lagrangian)), (m_e, m_i))
+    out = (
+        (
+            jax.jit(f),
+            jax.jit(jax.grad(f)),
+            jax.jit(cons),
+            jax.jit(cons_jac),
+            jax.jit(hess_lagrangian),
+        ),
+        (m_e, m_i),
+    )
     _CALLBACKS[key] = out
     return out
 

@@ -10,7 +10,7 @@ Every simulation step applies
 
 with the paper's gains k_p = 230, 230, 300 and k_d = 5 for hip roll, hip pitch and knee (all legs),
 clipped by the actuators' limits.  The references switch to the next step's at t = T, relabeled:
-step k uses ``joint_relabel^k @ B(s)`` (:meth:`qdz.gait.Gait.reference`).  No other feedback, no
+step k uses ``joint_relabel^k @ B(s)`` (:meth:`qdz.gait.files.Gait.reference`).  No other feedback, no
 heuristics: as in the paper, the gait must be stable under this open-loop-timed law.
 
 The *touchdown timing* of every step: the time the striking toes first carry a normal force of
@@ -26,7 +26,7 @@ gaits land 22-27 ms early (11-13 % of T) and drift backwards at ~0.12 m/s; of th
 A run *falls* at the first time the base height leaves +-25 % of its planned mean, |roll| or |pitch|
 exceeds 0.3 rad, or the trunk touches the floor; the run stops there.  Reported: survival time,
 base height and attitude bands, average forward speed, tracking RMS per joint and mean |u| per joint
-type (the rows of Table II), and time series for the plots (:mod:`qdz.plots`).
+type (the rows of Table II), and time series for the plots (:mod:`qdz.sim.plots`).
 """
 
 from __future__ import annotations
@@ -39,9 +39,9 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from .errors import InputError
-from .gait import Gait
-from .model import Robot
+from qdz.errors import InputError
+from qdz.gait.files import Gait
+from qdz.robot.model import Robot
 
 #: The paper's gains (Sec. IV) per joint type: hip roll, hip pitch, knee.
 KP = (230.0, 230.0, 300.0)
@@ -104,14 +104,24 @@ class Replay:
     series: dict
 
     def to_dict(self) -> dict:
-        return {"seconds": self.seconds, "survived": self.survived, "fell": self.fell, "reason": self.reason,
-                "nominal_height": self.nominal_height, "height_band": list(self.height_band),
-                "roll_band": list(self.roll_band), "pitch_band": list(self.pitch_band), "speed": self.speed,
-                "tracking_rms": self.tracking_rms.tolist(),
-                "torque_mean": dict(zip(JOINT_TYPES, self.torque_mean.tolist())), "torque_peak": self.torque_peak,
-                "touchdown": self.touchdown_summary(), "contact_timeconst": self.contact_timeconst,
-                "feedforward": self.feedforward,
-                "gains": {"kp": list(KP), "kd": list(KD)}}
+        return {
+            "seconds": self.seconds,
+            "survived": self.survived,
+            "fell": self.fell,
+            "reason": self.reason,
+            "nominal_height": self.nominal_height,
+            "height_band": list(self.height_band),
+            "roll_band": list(self.roll_band),
+            "pitch_band": list(self.pitch_band),
+            "speed": self.speed,
+            "tracking_rms": self.tracking_rms.tolist(),
+            "torque_mean": dict(zip(JOINT_TYPES, self.torque_mean.tolist())),
+            "torque_peak": self.torque_peak,
+            "touchdown": self.touchdown_summary(),
+            "contact_timeconst": self.contact_timeconst,
+            "feedforward": self.feedforward,
+            "gains": {"kp": list(KP), "kd": list(KD)},
+        }
 
     def touchdown_summary(self) -> dict:
         """The touchdown timing in ms (see the module docstring): mean, earliest and latest over
@@ -119,23 +129,45 @@ class Replay:
         td = self.touchdown.reshape(-1)
         hit = td[np.isfinite(td)] * 1e3
         if hit.size == 0:
-            return {"strikes": int(td.size), "missed": int(td.size), "mean_ms": None, "earliest_ms": None,
-                    "latest_ms": None}
-        return {"strikes": int(td.size), "missed": int(td.size - hit.size), "mean_ms": float(np.mean(hit)),
-                "earliest_ms": float(np.min(hit)), "latest_ms": float(np.max(hit))}
+            return {
+                "strikes": int(td.size),
+                "missed": int(td.size),
+                "mean_ms": None,
+                "earliest_ms": None,
+                "latest_ms": None,
+            }
+        return {
+            "strikes": int(td.size),
+            "missed": int(td.size - hit.size),
+            "mean_ms": float(np.mean(hit)),
+            "earliest_ms": float(np.min(hit)),
+            "latest_ms": float(np.max(hit)),
+        }
 
 
 def scene_model(robot: Robot) -> mujoco.MjModel:
     """The robot's simulation scene (robot plus floor) from its config's ``scene``."""
     scene = robot.config.scene
     if scene is None:
-        raise InputError(robot.config.file, "scene", None, "replay needs a scene (the robot on a floor)")
+        raise InputError(
+            robot.config.file, "scene", None, "replay needs a scene (the robot on a floor)"
+        )
     return mujoco.MjModel.from_xml_path(os.fspath(scene))
 
 
-def replay(gait: Gait, robot: Robot, seconds: float = 20.0, *, kp=KP, kd=KD, feedforward: bool = False,
-           contact_timeconst: float | None = None, video: str | os.PathLike | None = None,
-           video_fps: int = 30, video_size: tuple[int, int] = (480, 640)) -> Replay:
+def replay(
+    gait: Gait,
+    robot: Robot,
+    seconds: float = 20.0,
+    *,
+    kp=KP,
+    kd=KD,
+    feedforward: bool = False,
+    contact_timeconst: float | None = None,
+    video: str | os.PathLike | None = None,
+    video_fps: int = 30,
+    video_size: tuple[int, int] = (480, 640),
+) -> Replay:
     """Simulate ``gait`` for ``seconds`` under the PD law (22) (see the module docstring).
 
     ``feedforward`` adds the planned torques u(t) (linear between nodes, relabeled like the
@@ -153,9 +185,13 @@ def replay(gait: Gait, robot: Robot, seconds: float = 20.0, *, kp=KP, kd=KD, fee
     if contact_timeconst is not None:
         least = MIN_TIMECONST_STEPS * model.opt.timestep
         if not (np.isfinite(contact_timeconst) and contact_timeconst >= least):
-            raise InputError(None, "contact_timeconst", contact_timeconst,
-                             f"must be at least {least:g} s ({MIN_TIMECONST_STEPS} simulation steps of "
-                             f"{model.opt.timestep:g} s; a stiffer contact is not resolved)")
+            raise InputError(
+                None,
+                "contact_timeconst",
+                contact_timeconst,
+                f"must be at least {least:g} s ({MIN_TIMECONST_STEPS} simulation steps of "
+                f"{model.opt.timestep:g} s; a stiffer contact is not resolved)",
+            )
         model.geom_solref[:, 0] = contact_timeconst
     data = mujoco.MjData(model)
     names = list(robot.joint_names)
@@ -180,7 +216,12 @@ def replay(gait: Gait, robot: Robot, seconds: float = 20.0, *, kp=KP, kd=KD, fee
     is_trunk = model.geom_bodyid == trunk  # (ngeom,) masks of the trunk's and the floor's geoms
     is_floor = model.geom_bodyid == 0
     toe_body = [model.site_bodyid[model.site(leg.toe).id] for leg in robot.config.legs]
-    geom_leg = {g: i for i, b in enumerate(toe_body) for g in range(model.ngeom) if model.geom_bodyid[g] == b}
+    geom_leg = {
+        g: i
+        for i, b in enumerate(toe_body)
+        for g in range(model.ngeom)
+        if model.geom_bodyid[g] == b
+    }
 
     nominal = float(np.mean(gait.q[:, 2]))
     dt = model.opt.timestep
@@ -249,8 +290,16 @@ def replay(gait: Gait, robot: Robot, seconds: float = 20.0, *, kp=KP, kd=KD, fee
             if i % every == 0:
                 grf = _toe_forces(model, data, geom_leg, f6)
                 base = data.qpos[bq].copy()
-                for k, v in (("t", t), ("theta", theta.copy()), ("dtheta", dtheta.copy()), ("ref", ref), ("dref", dref),
-                             ("u", u), ("base", base), ("grf", grf)):
+                for k, v in (
+                    ("t", t),
+                    ("theta", theta.copy()),
+                    ("dtheta", dtheta.copy()),
+                    ("ref", ref),
+                    ("dref", dref),
+                    ("u", u),
+                    ("base", base),
+                    ("grf", grf),
+                ):
                     rec[k].append(v)
             if renderer is not None and t >= next_frame:
                 camera.lookat[:] = data.xpos[trunk]
@@ -269,10 +318,18 @@ def replay(gait: Gait, robot: Robot, seconds: float = 20.0, *, kp=KP, kd=KD, fee
             qpos = data.qpos
             z, pitch, roll = float(qpos[bq[2]]), float(qpos[bq[4]]), float(qpos[bq[5]])
             if abs(z - nominal) > HEIGHT_BAND * abs(nominal):
-                fell, reason = True, f"base height {z:.3f} m outside {nominal:.3f} m +- {100 * HEIGHT_BAND:.0f} %"
+                fell, reason = (
+                    True,
+                    f"base height {z:.3f} m outside {nominal:.3f} m +- {100 * HEIGHT_BAND:.0f} %",
+                )
             elif max(abs(pitch), abs(roll)) > ATTITUDE_LIMIT:
-                fell, reason = True, (f"attitude |pitch| {abs(pitch):.2f}, |roll| {abs(roll):.2f} "
-                                      f"rad beyond {ATTITUDE_LIMIT}")
+                fell, reason = (
+                    True,
+                    (
+                        f"attitude |pitch| {abs(pitch):.2f}, |roll| {abs(roll):.2f} "
+                        f"rad beyond {ATTITUDE_LIMIT}"
+                    ),
+                )
             elif data.ncon:
                 g1, g2 = data.contact.geom1, data.contact.geom2
                 if ((is_trunk[g1] & is_floor[g2]) | (is_trunk[g2] & is_floor[g1])).any():
@@ -284,20 +341,31 @@ def replay(gait: Gait, robot: Robot, seconds: float = 20.0, *, kp=KP, kd=KD, fee
         if renderer is not None:
             renderer.close()
     survived = float(data.time) if fell else float(seconds)
-    touchdown = touchdown[:int(np.floor(survived / T - 0.5 + 1e-9))]  # strikes whose window was simulated to its end
+    touchdown = touchdown[
+        : int(np.floor(survived / T - 0.5 + 1e-9))
+    ]  # strikes whose window was simulated to its end
     series = {k: np.asarray(v) for k, v in rec.items()}
     base = series["base"]
     if video is not None:
         _write_video(video, frames, video_fps)
-    return Replay(seconds=float(seconds), survived=survived, fell=fell, reason=reason, nominal_height=nominal,
-                  height_band=(float(base[:, 2].min()), float(base[:, 2].max())),
-                  pitch_band=(float(base[:, 4].min()), float(base[:, 4].max())),
-                  roll_band=(float(base[:, 5].min()), float(base[:, 5].max())),
-                  speed=float((data.qpos[bq[0]] - x0) / max(data.time, dt)),
-                  tracking_rms=np.sqrt(err2 / max(n_err, 1)),
-                  torque_mean=(u_abs / max(n_err, 1)).reshape(4, 3).mean(axis=0), torque_peak=u_peak,
-                  touchdown=touchdown, contact_timeconst=float(np.max(model.geom_solref[:, 0])), feedforward=bool(feedforward),
-                  series=series)
+    return Replay(
+        seconds=float(seconds),
+        survived=survived,
+        fell=fell,
+        reason=reason,
+        nominal_height=nominal,
+        height_band=(float(base[:, 2].min()), float(base[:, 2].max())),
+        pitch_band=(float(base[:, 4].min()), float(base[:, 4].max())),
+        roll_band=(float(base[:, 5].min()), float(base[:, 5].max())),
+        speed=float((data.qpos[bq[0]] - x0) / max(data.time, dt)),
+        tracking_rms=np.sqrt(err2 / max(n_err, 1)),
+        torque_mean=(u_abs / max(n_err, 1)).reshape(4, 3).mean(axis=0),
+        torque_peak=u_peak,
+        touchdown=touchdown,
+        contact_timeconst=float(np.max(model.geom_solref[:, 0])),
+        feedforward=bool(feedforward),
+        series=series,
+    )
 
 
 def _toe_forces(model, data, geom_leg: dict, f6: np.ndarray) -> np.ndarray:
@@ -327,9 +395,13 @@ def _renderer(model, size):
     try:
         renderer = mujoco.Renderer(model, height=size[0], width=size[1])
     except Exception as exc:  # noqa: BLE001  (GL back ends raise various types)
-        raise InputError(None, "--video", None,
-                         f"MuJoCo's offscreen renderer is not available ({exc}); on a headless machine set "
-                         "MUJOCO_GL=osmesa (Debian: libosmesa6) or MUJOCO_GL=egl") from None
+        raise InputError(
+            None,
+            "--video",
+            None,
+            f"MuJoCo's offscreen renderer is not available ({exc}); on a headless machine set "
+            "MUJOCO_GL=osmesa (Debian: libosmesa6) or MUJOCO_GL=egl",
+        ) from None
     camera = mujoco.MjvCamera()
     camera.type = mujoco.mjtCamera.mjCAMERA_FREE
     camera.distance = 2.2
@@ -342,8 +414,12 @@ def _write_video(path, frames, fps) -> None:
     try:
         import imageio.v2 as imageio
     except ImportError:
-        raise InputError(None, "--video", os.fspath(path), "writing MP4 needs imageio and imageio-ffmpeg "
-                         "(pip install 'qdz[video]')") from None
+        raise InputError(
+            None,
+            "--video",
+            os.fspath(path),
+            "writing MP4 needs imageio and imageio-ffmpeg (pip install 'qdz[video]')",
+        ) from None
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp.mp4")
@@ -351,4 +427,3 @@ def _write_video(path, frames, fps) -> None:
         for f in frames:
             w.append_data(f)
     os.replace(tmp, path)
-

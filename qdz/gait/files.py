@@ -42,14 +42,23 @@ from typing import Any
 
 import numpy as np
 
-from .errors import InputError
+from qdz.errors import InputError
 
 NPZ = "gait.npz"
 JSON = "gait.json"
 #: Keys of gait.npz and their shapes; strings name sizes that must agree across keys.
 ARRAYS = {
-    "t": ("K",), "q": ("K", 18), "dq": ("K", 18), "ddq": ("K", 18), "u": ("K", 12), "grf": ("K", 4, 3),
-    "stance": (4,), "dq_post": (18,), "impulse": (4, 3), "bezier": (12, "M1"), "joint_relabel": (12, 12),
+    "t": ("K",),
+    "q": ("K", 18),
+    "dq": ("K", 18),
+    "ddq": ("K", 18),
+    "u": ("K", 12),
+    "grf": ("K", 4, 3),
+    "stance": (4,),
+    "dq_post": (18,),
+    "impulse": (4, 3),
+    "bezier": (12, "M1"),
+    "joint_relabel": (12, 12),
 }
 #: Keys gait.json must have (what replay and validate read).
 METADATA = ("qdz_version", "joint_names", "actuator_names", "robot", "spec")
@@ -87,8 +96,8 @@ class Gait:
 
     @property
     def frequency(self) -> float:
-        """Gait-cycle frequency 1 / (2 T) in Hz (a cycle is two steps; :mod:`qdz.spec`)."""
-        from .spec import STEPS_PER_CYCLE
+        """Gait-cycle frequency 1 / (2 T) in Hz (a cycle is two steps; :mod:`qdz.gait.spec`)."""
+        from qdz.gait.spec import STEPS_PER_CYCLE
 
         return 1.0 / (STEPS_PER_CYCLE * self.period)
 
@@ -110,7 +119,9 @@ class Gait:
         """(time within its step (...), odd-step mask (..., 1)) for times of the periodic gait."""
         time = np.asarray(time, float)
         k = np.floor(time / self.period + 1e-12)
-        return np.clip(time - k * self.period, 0.0, self.period), (k.astype(int) % 2 == 1)[..., None]
+        return np.clip(time - k * self.period, 0.0, self.period), (k.astype(int) % 2 == 1)[
+            ..., None
+        ]
 
     def reference(self, time) -> tuple[np.ndarray, np.ndarray]:
         """Joint references (theta_d, theta_d') at times ``time`` (scalar or (n,)) of the periodic
@@ -129,22 +140,22 @@ class Gait:
         u = np.stack([np.interp(tau, self.t, self.u[:, j]) for j in range(12)], axis=-1)
         return np.where(odd, u @ self.joint_relabel.T, u)
 
-    def replace(self, **changes) -> "Gait":
+    def replace(self, **changes) -> Gait:
         return dataclasses.replace(self, **changes)
 
 
 def bezier_values(coeffs: np.ndarray, s) -> tuple[np.ndarray, np.ndarray]:
     """B(s) and dB/ds, each (..., n_out), of Bezier coefficients (n_out, M + 1) at phases s (...).
 
-    NumPy twin of :func:`qdz.bezier.evaluate_with_derivatives` for the replay loop (one call per
+    NumPy twin of :func:`qdz.gait.bezier.evaluate_with_derivatives` for the replay loop (one call per
     simulation step, where dispatching to JAX would dominate); tested against it."""
     coeffs = np.asarray(coeffs, float)
     M = coeffs.shape[-1] - 1
     s = np.asarray(s, float)[..., None]
     k = np.arange(M + 1)
-    b = np.array([math.comb(M, i) for i in k]) * s ** k * (1.0 - s) ** (M - k)
+    b = np.array([math.comb(M, i) for i in k]) * s**k * (1.0 - s) ** (M - k)
     k1 = np.arange(M)
-    b1 = np.array([math.comb(M - 1, i) for i in k1]) * s ** k1 * (1.0 - s) ** (M - 1 - k1)
+    b1 = np.array([math.comb(M - 1, i) for i in k1]) * s**k1 * (1.0 - s) ** (M - 1 - k1)
     return b @ coeffs.T, b1 @ (M * np.diff(coeffs, axis=-1)).T
 
 
@@ -153,7 +164,7 @@ def bezier_values(coeffs: np.ndarray, s) -> tuple[np.ndarray, np.ndarray]:
 # --------------------------------------------------------------------------------------------
 def compose(nlp, z, params, metadata: dict | None = None) -> Gait:
     """The quadruped gait of an NLP solution z (either formulation); see the module docstring."""
-    from .nlp import STANCE, SWING
+    from qdz.gait.nlp import STANCE, SWING
 
     v = nlp.layout.unravel(z)
     fv = nlp.to_full(v)
@@ -167,17 +178,32 @@ def compose(nlp, z, params, metadata: dict | None = None) -> Gait:
         impulse[toe] = np.asarray(v.Lambda[k])
     stance = np.zeros(4, bool)
     stance[list(STANCE)] = True
-    return Gait(t=np.asarray(nlp.phases) * T, q=np.asarray(fv.q, float), dq=np.asarray(fv.dq, float),
-                ddq=np.asarray(fv.ddq, float), u=np.asarray(fv.u, float), grf=grf, stance=stance,
-                dq_post=np.asarray(fv.dq_plus, float), impulse=impulse, bezier=np.asarray(fv.alpha, float),
-                joint_relabel=np.asarray(nlp.robot.joint_relabel, float), metadata=dict(metadata or {}))
+    return Gait(
+        t=np.asarray(nlp.phases) * T,
+        q=np.asarray(fv.q, float),
+        dq=np.asarray(fv.dq, float),
+        ddq=np.asarray(fv.ddq, float),
+        u=np.asarray(fv.u, float),
+        grf=grf,
+        stance=stance,
+        dq_post=np.asarray(fv.dq_plus, float),
+        impulse=impulse,
+        bezier=np.asarray(fv.alpha, float),
+        joint_relabel=np.asarray(nlp.robot.joint_relabel, float),
+        metadata=dict(metadata or {}),
+    )
 
 
 # --------------------------------------------------------------------------------------------
 # Files
 # --------------------------------------------------------------------------------------------
-def save_gait(directory: str | os.PathLike, gait: Gait, *, force: bool = False,
-              extra_files: dict[str, bytes] | None = None) -> Path:
+def save_gait(
+    directory: str | os.PathLike,
+    gait: Gait,
+    *,
+    force: bool = False,
+    extra_files: dict[str, bytes] | None = None,
+) -> Path:
     """Write ``gait`` to ``directory`` atomically (see the module docstring).
 
     ``extra_files`` maps further file names (e.g. ``diagnostics.json``) to their bytes.  An
@@ -185,7 +211,9 @@ def save_gait(directory: str | os.PathLike, gait: Gait, *, force: bool = False,
     only once the new gait is complete."""
     directory = Path(directory)
     if directory.exists() and not force:
-        raise InputError(directory, None, None, "already exists; pass --force (force=True) to replace it")
+        raise InputError(
+            directory, None, None, "already exists; pass --force (force=True) to replace it"
+        )
     directory.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{directory.name}.", dir=directory.parent))
     try:
@@ -194,7 +222,9 @@ def save_gait(directory: str | os.PathLike, gait: Gait, *, force: bool = False,
             np.savez(fh, **gait.arrays())
             fh.flush()
             os.fsync(fh.fileno())
-        files = {JSON: (json.dumps(_jsonable(gait.metadata), indent=2, allow_nan=True) + "\n").encode()}
+        files = {
+            JSON: (json.dumps(_jsonable(gait.metadata), indent=2, allow_nan=True) + "\n").encode()
+        }
         files.update(extra_files or {})
         for name, data in files.items():
             with open(tmp / name, "wb") as fh:
@@ -219,18 +249,24 @@ def load_gait(directory: str | os.PathLike) -> Gait:
     metadata's required keys; any problem is one :class:`InputError` naming the file and key."""
     directory = Path(directory)
     if not directory.is_dir():
-        raise InputError(directory, None, None, "not a gait directory" if directory.exists() else "not found")
+        raise InputError(
+            directory, None, None, "not a gait directory" if directory.exists() else "not found"
+        )
     npz, js = directory / NPZ, directory / JSON
     for f in (npz, js):
         if not f.is_file():
-            raise InputError(f, None, None, "missing: a gait directory holds gait.npz and gait.json")
+            raise InputError(
+                f, None, None, "missing: a gait directory holds gait.npz and gait.json"
+            )
     try:
         with np.load(npz, allow_pickle=False) as data:
             arrays = {k: data[k] for k in data.files}
     except ValueError as exc:  # object arrays (pickles) are refused here
         raise InputError(npz, None, None, f"cannot be read without pickle: {exc}") from None
     except Exception as exc:  # noqa: BLE001  (zip and format errors have many types)
-        raise InputError(npz, None, None, f"not a readable .npz file ({type(exc).__name__}: {exc})") from None
+        raise InputError(
+            npz, None, None, f"not a readable .npz file ({type(exc).__name__}: {exc})"
+        ) from None
     _check_arrays(npz, arrays)
     try:
         meta = json.loads(js.read_text())
@@ -243,7 +279,9 @@ def load_gait(directory: str | os.PathLike) -> Gait:
             raise InputError(js, key, None, "missing")
     for key in ("joint_names", "actuator_names"):
         names = meta[key]
-        if not (isinstance(names, list) and len(names) == 12 and all(isinstance(n, str) for n in names)):
+        if not (
+            isinstance(names, list) and len(names) == 12 and all(isinstance(n, str) for n in names)
+        ):
             raise InputError(js, key, names, "must be a list of 12 names (paper order)")
     robot = meta["robot"]
     if not isinstance(robot, dict):
@@ -263,12 +301,16 @@ def _check_arrays(file: Path, arrays: dict[str, np.ndarray]) -> None:
             raise InputError(file, key, None, "missing array")
         a = np.asarray(arrays[key])
         if len(a.shape) != len(shape):
-            raise InputError(file, key, list(a.shape), f"wrong shape: expected {_shape_text(shape)}")
+            raise InputError(
+                file, key, list(a.shape), f"wrong shape: expected {_shape_text(shape)}"
+            )
         for dim, want in zip(a.shape, shape):
             if isinstance(want, str):
                 want = sizes.setdefault(want, dim)
             if dim != want:
-                raise InputError(file, key, list(a.shape), f"wrong shape: expected {_shape_text(shape, sizes)}")
+                raise InputError(
+                    file, key, list(a.shape), f"wrong shape: expected {_shape_text(shape, sizes)}"
+                )
         if key == "stance":
             if a.dtype != bool:
                 raise InputError(file, key, str(a.dtype), "must be a boolean array")
@@ -286,7 +328,12 @@ def _check_arrays(file: Path, arrays: dict[str, np.ndarray]) -> None:
 
 def _shape_text(shape, sizes=None) -> str:
     sizes = sizes or {}
-    return "(" + ", ".join(str(sizes.get(d, d)) for d in shape) + ("," if len(shape) == 1 else "") + ")"
+    return (
+        "("
+        + ", ".join(str(sizes.get(d, d)) for d in shape)
+        + ("," if len(shape) == 1 else "")
+        + ")"
+    )
 
 
 def _jsonable(x: Any):
