@@ -37,8 +37,9 @@ def test_paper_specs_hold_table_one(name):
         "decomposed",
     )
     assert spec.robot == (ROOT / "configs" / "robots" / "vision60.yaml").resolve()
-    # not in Table I: the amble's lateral foot placement (qdz.gait.spec, "stance_width")
-    assert spec.stance_width == (0.14 if name == "amble" else 0.0)
+    # not in Table I: the amble's lateral foot placement (qdz.gait.spec, "stance_width"); the
+    # stepping gaits leave it to the robot
+    assert spec.stance_width == (0.14 if name == "amble" else None)
 
 
 BASE = "robot: {robot}\nfrequency: 2.5\nclearance: 0.1\n"
@@ -59,15 +60,16 @@ def test_defaults_and_ranges(tmp_path):
         0.6,
         5,
     )
-    assert (
-        spec.stance_width == 0.0
-        and float(load_spec(_spec(tmp_path, "stance_width: 0.12\n")).params().stance_width) == 0.12
-    )
+    assert spec.stance_width is None  # the robot's: test_default_stance_width_is_the_robots
+    for text, want in (("stance_width: 0.12\n", 0.12), ("stance_width: 0\n", 0.0)):
+        explicit = load_spec(_spec(tmp_path, text))
+        assert explicit.stance_width == want and float(explicit.params().stance_width) == want
     spec = load_spec(
         _spec(
             tmp_path,
             "nodes: 21\nspeed: 0.2\nsolver: {max_iter: 50, tol_violation: 1.0e-9}\n",
-            base="robot: {robot}\nperiod: {{min: 0.3, max: 0.5}}\nclearance: {{min: 0.05, max: 0.2}}\n",
+            base="robot: {robot}\nperiod: {{min: 0.3, max: 0.5}}\n"
+            "clearance: {{min: 0.05, max: 0.2}}\n",
         )
     )
     assert (spec.period_min, spec.period_max, spec.clearance_min, spec.clearance_max) == (
@@ -98,6 +100,41 @@ def test_defaults_and_ranges(tmp_path):
         s = load_spec(_spec(tmp_path, text))
         assert (s.base_height_min, s.base_height_max) == want, text
         assert float(s.params().base_height_max) == want[1]
+
+
+#: The Vision 60's hip-roll anchors stand 0.1575 m either side of the trunk's centreline (its
+#: MJCF's hip bodies, ``pos="+-0.325 +-0.1575 0"``), and its legs have no lateral offset below them.
+VISION60_HIP_Y = 0.1575
+
+
+def test_default_stance_width_is_the_robots(tmp_path, robot):
+    """A spec without ``stance_width`` gets STANCE_WIDTH_FRACTION of the toes' lateral distance
+    at hip roll 0, which on the Vision 60 is its hip-roll anchors' |y|, in every pose of the hip
+    pitches and knees; the resolved number is what gait.json records (``to_dict``)."""
+    import mujoco
+    import numpy as np
+
+    from qdz.gait.spec import STANCE_WIDTH_FRACTION, default_stance_width, toe_width
+
+    model, data = robot.quad.mj_model, mujoco.MjData(robot.quad.mj_model)
+    mujoco.mj_kinematics(model, data)
+    anchors = [data.xanchor[model.joint(robot.joint_names[3 * leg]).id] for leg in range(4)]
+    assert np.abs(np.array(anchors)[:, 1]) == pytest.approx([VISION60_HIP_Y] * 4, abs=1e-12)
+    assert toe_width(robot) == pytest.approx(VISION60_HIP_Y, abs=1e-12)
+    # hip pitch and knee turn about lateral axes: a bent pose leaves the toes' |y| unchanged
+    q = np.zeros(18)
+    q[[7, 8, 10, 11, 13, 14, 16, 17]] = [-0.7, 1.4, 0.3, 0.9, -0.2, 2.0, 0.5, 0.4]
+    data.qpos[:] = robot.quad.to_qpos(q)
+    mujoco.mj_kinematics(model, data)
+    toes_y = np.abs(data.site_xpos[robot.quad.point_sites, 1])
+    assert toes_y == pytest.approx([VISION60_HIP_Y] * 4, abs=1e-12)
+    want = STANCE_WIDTH_FRACTION * VISION60_HIP_Y
+    assert default_stance_width(robot) == pytest.approx(want, abs=1e-12)
+    spec = load_spec(_spec(tmp_path))
+    assert float(spec.params().stance_width) == pytest.approx(want, abs=1e-12)
+    assert float(spec.params(robot).stance_width) == pytest.approx(want, abs=1e-12)
+    assert spec.to_dict()["stance_width"] == pytest.approx(want, abs=1e-12)
+    assert spec.replace(stance_width=0.05).to_dict()["stance_width"] == 0.05
 
 
 @pytest.mark.parametrize(

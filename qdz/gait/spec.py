@@ -1,4 +1,4 @@
-"""Gait specifications: YAML files that say which gait to generate (DESIGN.md section 3).
+"""Gait specifications: YAML files that say which gait to generate.
 
 A spec (``configs/paper/*.yaml``)::
 
@@ -8,15 +8,17 @@ A spec (``configs/paper/*.yaml``)::
     formulation: decomposed         # 'decomposed' (the paper's method) or 'full' (its baseline)
     nodes: 11                       # collocation nodes K = 2N + 1 (odd, >= 3); default 11
     frequency: 2.5                  # gait-cycle frequency f in Hz: T = 1 / (2 f) ...
-    # period: {min: 0.3, max: 0.5}  # ... or bounds on the step duration T in s (exactly one of the two)
-    clearance: 0.11                 # swing-toe height at mid-step, m: a number or {min: .., max: ..}
+    # period: {min: 0.3, max: 0.5}  # ... or bounds on the step duration T in s (one of the two)
+    clearance: 0.11                 # swing-toe height at mid-step, m: a number or {min, max}
     speed: 0.0                      # average forward speed, m/s; default 0 (stepping in place)
     torque_limit: 50.0              # |u| bound for every joint, N m; default 50 (the paper's)
     friction: 0.6                   # friction coefficient of the pyramid; default 0.6
-    stance_width: 0.0               # stance toes at least this far (m) from the gait's centreline
+    stance_width: 0.14              # stance toes this far (m) from the centreline or more;
+                                    # default: the robot's (below)
     # base_height: {min: 0.2, max: 0.25}  # optional bounds on the base's height at every node, m
     bezier_degree: 5                # degree M of the virtual-constraint polynomials; default 5
-    standing_height: 0.65           # initial guess: toe depth below the hip, fraction of the leg's reach
+    standing_height: 0.65           # initial guess: toe depth below the hip, fraction of the
+                                    # leg's reach
     solver: {max_iter: 2000}        # optional overrides of qdz.solver.Options
 
 ``frequency`` is the gait-cycle (stride) frequency: one cycle of the periodic gait is two steps, the
@@ -25,19 +27,23 @@ the paper gives "frequency (Hz)" without defining it.  Read as steps per second,
 its gaits survives its own PD law (22) in MuJoCo for more than a few seconds, while with
 T = 1 / (2 f) they do; see the reproduction report.)
 
-``stance_width`` (m, default 0: no stance toe crosses under the body) bounds each stance toe's
-distance from the gait's centreline, the world line y = 0 about which the relabeling mirrors one
-step onto the next.  The paper's cost (21) prices only torso motion; for the amble it is cheapest to
-stand both diagonal toes on the centreline (hip roll at its limit), where nothing resists a roll,
-and that gait rolls over under the PD law (22).  The stepping gaits settle with their toes
-0.124-0.128 m out without being asked (BENCHMARKS.md, session 15).
+``stance_width`` (m) bounds each stance toe's distance from the gait's centreline, the world line
+y = 0 about which the relabeling mirrors one step onto the next.  The paper's cost (21) prices only
+torso motion; for the amble it is cheapest to stand both diagonal toes on the centreline (hip roll
+at its limit), where nothing resists a roll, and that gait rolls over under the PD law (22).  Left
+out, the bound is the robot's own, :func:`default_stance_width`: :data:`STANCE_WIDTH_FRACTION`
+(0.75) of the toes' lateral distance with every hip roll at 0, the legs hanging under the hips
+(0.1575 m on the Vision 60, so 0.118 m).  The paper's stepping gaits settle with their toes
+0.124-0.128 m out (0.79-0.81 of it) when nothing bounds them, so the default keeps them where they
+stand and keeps every gait, on every robot, off the centreline.  A spec's own number (0 included)
+is kept; ``GaitSpec.stance_width`` is None for "the robot's", resolved by :meth:`GaitSpec.params`.
 
 ``base_height`` (m; a number, or ``{min: .., max: ..}`` with either end optional; default none)
 bounds the base's height above the floor at every node.  Eq. (21)'s cost does not fix the posture,
 and the stance height decides much of how a gait behaves under the PD law (22): IPOPT's exact
 amble stands 0.47 m tall, strikes with 0.09 N s a toe and drifts backwards at 0.26 m/s, while the
 exact ambles held at or below 0.25 m crouch at 0.21-0.22 m, strike with 0.64-0.81 N s a toe and
-walk forwards at 0.41-0.42 m/s (BENCHMARKS.md, session 18).
+walk forwards at 0.41-0.42 m/s.
 
 ``frequency`` and ``clearance`` may each be a single number (the bound is then an equality) or a
 mapping ``{min: .., max: ..}``.  Everything is checked before any compute; each failure is one
@@ -51,21 +57,28 @@ NLP serves every spec with the same static choices.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import os
 from pathlib import Path
 from typing import Any
 
 import jax.numpy as jnp
+import mujoco
+import numpy as np
 from flax import struct
 
 from qdz.config import check_keys, expect, load_yaml
 from qdz.errors import InputError
+from qdz.robot.model import Robot, load_robot
 from qdz.solver import CHOICES, Options
 
 FORMULATIONS = ("decomposed", "full")
 #: Steps in one cycle of the gait: the NLP's step and its relabeled mirror (frequency = 1 / (2 T)).
 STEPS_PER_CYCLE = 2
+#: Defaults of the optional keys.  ``stance_width`` None: the robot's own,
+#: :func:`default_stance_width` (the module docstring says why); ``standing_height`` None: the
+#: guess's own depth (:data:`qdz.gait.guess.STANDING_HEIGHT`).
 DEFAULTS = {
     "nodes": 11,
     "speed": 0.0,
@@ -74,8 +87,15 @@ DEFAULTS = {
     "bezier_degree": 5,
     "formulation": "decomposed",
     "standing_height": None,
-    "stance_width": 0.0,
+    "stance_width": None,
 }
+#: The default ``stance_width`` as a fraction of the toes' lateral distance at hip roll 0
+#: (:func:`toe_width`).  The paper's stepping gaits stand at 0.79-0.81 of it unbounded (0.124-0.128
+#: m of 0.1575 m on the Vision 60) and the walking amble at 0.89 (its spec's 0.14 m); at 1.0 (the
+#: toes exactly under the hips) the amble's solve fails the validation's swing-height check.  0.75
+#: leaves the stepping gaits' optimum inside the bound and keeps every toe 3/4 of the hips' width
+#: off the centreline, where a plan that stands on it rolls over under the PD law (22).
+STANCE_WIDTH_FRACTION = 0.75
 #: No bound on the base height (``base_height`` absent).
 _NO_HEIGHT = (-math.inf, math.inf)
 _REQUIRED = {"robot", "clearance"}
@@ -98,46 +118,46 @@ _OPTIONAL = {
 #: Solver options for gait specs where they differ from :class:`qdz.solver.Options` (a spec's own
 #: ``solver:`` section overrides these).  tol_stationarity 1e-4: the cost of eq. (21), the base
 #: velocity, is flat along most of the feasible set, so the last decades of stationarity buy
-#: little: on gait 1, tightening 1e-4 to 1e-5 took 100 more iterations and lowered the cost by 1.5 %
-#: (BENCHMARKS.md).  The paper set IPOPT's tol to 1e-8 (Sec. IV), an optimality error that IPOPT divides by
-#: a multiplier-size scale s_d >= 1; FROST's own default is 1e-3.  tol_violation 1e-6: every row is scaled (dynamics by m g, impact momentum by
-#: m sqrt(g l), lengths in m), so 1e-6 is 0.26 mN of force (m g = 258 N), 1 um of toe height, 100 times inside the
-#: full-order residual that ``qdz validate`` demands (1e-4 of m g), and ten times tighter than the
-#: paper's own setting (Sec. IV: "objective tolerance and equality constraint tolerance configured
-#: as 10^-8 and 10^-5").  Below it the decomposed impact (20) is nearly degenerate: the
-#: lifting legs' momentum rows of the two bipeds differ only through the trunk's lever arms, the
-#: constraint Jacobian's smallest singular values there are ~1e-8, and the solver crawled or
-#: stalled between 1e-8 and 1e-6 on 40 % of a frequency x clearance grid (BENCHMARKS.md,
-#: session 6).
+#: little: on gait 1, tightening 1e-4 to 1e-5 takes 100 more iterations and lowers the cost by
+#: 1.5 %.  The paper sets IPOPT's tol to 1e-8 (Sec. IV), an optimality error that IPOPT divides
+#: by a multiplier-size scale s_d >= 1; FROST's own default is 1e-3.  tol_violation 1e-6: every
+#: row is scaled (dynamics by m g, impact momentum by m sqrt(g l), lengths in m), so 1e-6 is
+#: 0.26 mN of force (m g = 258 N), 1 um of toe height, 100 times inside the full-order residual
+#: that ``qdz validate`` demands (1e-4 of m g), and ten times tighter than the paper's own
+#: setting (Sec. IV: "objective tolerance and equality constraint tolerance configured as 10^-8
+#: and 10^-5").  Below it the decomposed impact (20) is nearly degenerate: the lifting legs'
+#: momentum rows of the two bipeds differ only through the trunk's lever arms, the constraint
+#: Jacobian's smallest singular values there are ~1e-8, and the solver crawls or stalls between
+#: 1e-8 and 1e-6 on 40 % of a frequency x clearance grid.
 #: ``max_feasibility`` 10: from qdz's guess the feasibility phase (constraints alone) reaches
 #: violations of ~2.5e-3 within 10 LM iterations (gait 1: 2.9e-3 at iteration 9, 2.5e-3 at 25) and
 #: then crawls (the same near-dependent impact rows) to its cap; handing over to the augmented
-#: Lagrangian there instead of after 100 iterations cut the paper's gaits 1-4 from
-#: 374/316/322/387 to 286/239/250/255 iterations at a cap of 25 (BENCHMARKS.md, session 7), and
-#: 25 -> 10 cut the 4 x 4 grid's median from 190 to 171 iterations, 16 of 16 converged (session
-#: 9).  Skipping the phase (``feasibility_first`` False) gave 180 and 3x costlier optima.
+#: Lagrangian there instead of after 100 iterations cuts the paper's gaits 1-4 from
+#: 374/316/322/387 to 286/239/250/255 iterations at a cap of 25, and 25 -> 10 cuts the 4 x 4
+#: grid's median from 190 to 171 iterations, 16 of 16 converged.  Skipping the phase
+#: (``feasibility_first`` False) gives 180 and 3x costlier optima.
 #: ``backtrack`` 3 and ``delta_shrink`` 0.01: halve a rejected LM step (up to 3 times) before
 #: raising the damping, and let the damping fall 100x (not 3x) after a step its model predicted
-#: well.  Over a 4 x 4 frequency x clearance grid and the paper's gaits 1-4 (20 solves, one process):
-#: median 296 -> 182 iterations, 444 -> 252 factorizations, all converged (BENCHMARKS.md, session 8).
+#: well.  Over a 4 x 4 frequency x clearance grid and the paper's gaits 1-4 (20 solves, one
+#: process): median 296 -> 182 iterations, 444 -> 252 factorizations, all converged.
 #: ``geodesic``: LM steps with geodesic acceleration (:mod:`qdz.solver`), off.  The same 21 solves
 #: (gaits 1-4, the amble, the 4 x 4 grid), interleaved in one process, R''(v, v) by forward over
 #: forward mode: median 170 -> 111 iterations, 23.3 -> 30.4 ms an iteration, the median solve
-#: 1.11x faster, compile 102 -> 186 s, and the vmapped batch program's XLA CPU compile crashed
-#: (segfault) in CI (session 12); by the second difference (the default since session 13): 170 ->
-#: 121 iterations, 21.9 -> 26.3 ms, 1.07x, compile 106 -> 153 s.  20 of 21 converge either way
-#: (the amble neither).  A 7-11 % faster solve does not pay for ~50 s more compile on issue 6's
-#: cold start; a spec may set ``solver: {geodesic: true}`` (BENCHMARKS.md, sessions 12 and 13).
-#: ``delta_min`` 1e-14 (Options: 1e-12): the floor under the LM damping, relative to the curvature's
-#: diagonal.  Traced in a gait-4 solve, most iterations after the feasibility phase are full steps that
-#: the model predicts exactly (rho 0.99) yet cut the violation and the cost only ~6 % each, with the
-#: damping sitting on the floor: the directions left to move in have curvature below 1e-12 of the
-#: diagonal (the nearly dependent impact rows), and there the damping, not the curvature, sets the
-#: step.  Over the 4 x 4 grid (one process, interleaved): median 179.5 -> 129.5 iterations, median
-#: solve 3.07 -> 2.46 s, 16 of 16 converged, median cost 5.8e-7 -> 3.9e-7; 1e-13: 136.5, 1e-16: 129.5,
-#: 1e-10: 484.5 with 5 of 16 failing.  Gaits 1-4: 169/103/175/169 -> 133/93/106/148 iterations, all
-#: validated and standing 20 s.  ``configs/paper/gait4_full.yaml`` keeps 1e-12: its optimum at 1e-14
-#: rolls over in the replay (BENCHMARKS.md, session 21).
+#: 1.11x faster, compile 102 -> 186 s, and the vmapped batch program's XLA CPU compile crashes
+#: (segfault); by the second difference (what ``geodesic`` computes): 170 -> 121 iterations,
+#: 21.9 -> 26.3 ms, 1.07x, compile 106 -> 153 s.  20 of 21 converge either way (the amble
+#: neither).  A 7-11 % faster solve does not pay for ~50 s more compile on a cold start; a spec
+#: may set ``solver: {geodesic: true}``.
+#: ``delta_min`` 1e-14 (Options: 1e-12): the floor under the LM damping, relative to the
+#: curvature's diagonal.  Traced in a gait-4 solve, most iterations after the feasibility phase
+#: are full steps that the model predicts exactly (rho 0.99) yet cut the violation and the cost
+#: only ~6 % each, with the damping sitting on the floor: the directions left to move in have
+#: curvature below 1e-12 of the diagonal (the nearly dependent impact rows), and there the
+#: damping, not the curvature, sets the step.  Over the 4 x 4 grid (one process, interleaved):
+#: median 179.5 -> 129.5 iterations, median solve 3.07 -> 2.46 s, 16 of 16 converged, median cost
+#: 5.8e-7 -> 3.9e-7; 1e-13: 136.5, 1e-16: 129.5, 1e-10: 484.5 with 5 of 16 failing.  Gaits 1-4:
+#: 169/103/175/169 -> 133/93/106/148 iterations, all validated and standing 20 s.
+#: ``configs/paper/gait4_full.yaml`` keeps 1e-12: its optimum at 1e-14 rolls over in the replay.
 GAIT_SOLVER_DEFAULTS = {
     "tol_stationarity": 1e-4,
     "tol_violation": 1e-6,
@@ -197,7 +217,7 @@ class GaitSpec:
     speed: float = DEFAULTS["speed"]
     torque_limit: float = DEFAULTS["torque_limit"]
     friction: float = DEFAULTS["friction"]
-    stance_width: float = DEFAULTS["stance_width"]
+    stance_width: float | None = DEFAULTS["stance_width"]
     base_height_min: float | None = None
     base_height_max: float | None = None
     bezier_degree: int = DEFAULTS["bezier_degree"]
@@ -205,7 +225,9 @@ class GaitSpec:
     description: str = ""
     solver: tuple[tuple[str, Any], ...] = ()
 
-    def params(self) -> GaitParams:
+    def params(self, robot: Robot | None = None) -> GaitParams:
+        """The traced numbers; a ``stance_width`` left to the robot is resolved for ``robot``
+        (default: the spec's own robot config, loaded once per process)."""
         f = lambda v: jnp.asarray(v, dtype=jnp.result_type(float))  # noqa: E731
         return GaitParams(
             period_min=f(self.period_min),
@@ -215,7 +237,7 @@ class GaitSpec:
             speed=f(self.speed),
             torque_limit=f(self.torque_limit),
             friction=f(self.friction),
-            stance_width=f(self.stance_width),
+            stance_width=f(self.resolved_stance_width(robot)),
             base_height_min=f(
                 _NO_HEIGHT[0] if self.base_height_min is None else self.base_height_min
             ),
@@ -224,9 +246,16 @@ class GaitSpec:
             ),
         )
 
+    def resolved_stance_width(self, robot: Robot | None = None) -> float:
+        """The spec's ``stance_width``, or where it has none :func:`default_stance_width` of
+        ``robot`` (default: the robot of the spec's robot config)."""
+        if self.stance_width is not None:
+            return float(self.stance_width)
+        return default_stance_width(robot) if robot is not None else _robot_width(self.robot)
+
     def options(self, **overrides) -> Options:
-        """The solver options: :data:`GAIT_SOLVER_DEFAULTS` over :class:`Options`' defaults, then the
-        spec's ``solver`` section, then ``overrides``."""
+        """The solver options: :data:`GAIT_SOLVER_DEFAULTS` over :class:`Options`' defaults, then
+        the spec's ``solver`` section, then ``overrides``."""
         return Options(**{**GAIT_SOLVER_DEFAULTS, **dict(self.solver), **overrides})
 
     @property
@@ -239,6 +268,7 @@ class GaitSpec:
         d = dataclasses.asdict(self)
         d["file"] = None if self.file is None else os.fspath(self.file)
         d["robot"] = os.fspath(self.robot)
+        d["stance_width"] = self.resolved_stance_width()
         d["solver"] = dict(self.solver)
         d["frequency_min"], d["frequency_max"] = self.frequency
         return d
@@ -286,6 +316,35 @@ def _range(file, key, value, *, open_ends=False, **kw) -> tuple:
 def _integer(file, key, value) -> int:
     expect(file, key, value, int, "an integer")
     return int(value)
+
+
+def toe_width(robot: Robot) -> float:
+    """The least lateral distance |y| (m) of a toe from the trunk's centreline with the trunk level
+    and every joint at 0: the legs hang under the hips.  Hip pitch and knee turn about lateral
+    axes, so with the hip rolls at 0 it is the same in every pose of those joints."""
+    model = robot.quad.mj_model
+    data = mujoco.MjData(model)
+    data.qpos[:] = robot.quad.to_qpos(np.zeros(robot.quad.n))
+    mujoco.mj_kinematics(model, data)
+    return float(np.min(np.abs(data.site_xpos[robot.quad.point_sites, 1])))
+
+
+def default_stance_width(robot: Robot) -> float:
+    """The ``stance_width`` of a spec that sets none: :data:`STANCE_WIDTH_FRACTION` of
+    :func:`toe_width` (0.118 m on the Vision 60)."""
+    return STANCE_WIDTH_FRACTION * toe_width(robot)
+
+
+def _robot_width(config: Path) -> float:
+    """:func:`default_stance_width` of the robot config at ``config``, loaded once per process
+    and file version (its path and modification time)."""
+    path = Path(config)
+    return _cached_width(os.fspath(path), path.stat().st_mtime_ns if path.exists() else None)
+
+
+@functools.lru_cache(maxsize=16)
+def _cached_width(config: str, mtime_ns: int | None) -> float:
+    return default_stance_width(load_robot(config))
 
 
 def load_spec(path: str | os.PathLike) -> GaitSpec:
@@ -338,9 +397,9 @@ def load_spec(path: str | os.PathLike) -> GaitSpec:
         path, "torque_limit", data.get("torque_limit", DEFAULTS["torque_limit"]), positive=True
     )
     friction = _number(path, "friction", data.get("friction", DEFAULTS["friction"]), positive=True)
-    width = _number(
-        path, "stance_width", data.get("stance_width", DEFAULTS["stance_width"]), nonnegative=True
-    )
+    width = data.get("stance_width", DEFAULTS["stance_width"])
+    if width is not None:
+        width = _number(path, "stance_width", width, nonnegative=True)
     height = (
         None,
         None,
@@ -408,7 +467,8 @@ def solver_options(path, section) -> tuple[tuple[str, Any], ...]:
 
 
 def _check_consistency(spec: GaitSpec) -> None:
-    """Checks that hold for specs built in code too (``GaitSpec(...)``, :meth:`GaitSpec.replace`)."""
+    """Checks that hold for specs built in code too (``GaitSpec(...)``,
+    :meth:`GaitSpec.replace`)."""
     f = spec.file
     if spec.formulation not in FORMULATIONS:
         raise InputError(
@@ -430,7 +490,8 @@ def _check_consistency(spec: GaitSpec) -> None:
         raise InputError(f, "friction", spec.friction, "must be positive")
     if spec.torque_limit <= 0:
         raise InputError(f, "torque_limit", spec.torque_limit, "must be positive")
-    if not (math.isfinite(spec.stance_width) and spec.stance_width >= 0):
+    w = spec.stance_width
+    if w is not None and not (isinstance(w, (int, float)) and math.isfinite(w) and w >= 0):
         raise InputError(f, "stance_width", spec.stance_width, "must be a finite distance >= 0 (m)")
     for end in ("min", "max"):
         h = getattr(spec, f"base_height_{end}")
