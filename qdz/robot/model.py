@@ -600,10 +600,12 @@ def dynamics_spec(
             spec.delete(item)
     for item in list(spec.meshes) + list(spec.hfields) + list(spec.skins):
         spec.delete(item)
-    what = ", ".join(f"{len(v)} {k}" for k, v in removed.items() if v)
+    counts = [f"{len(v)} {k}" for k, v in removed.items() if v]
+    if n_world and counts:
+        counts[0] += f" ({n_world} of them the world's: a floor, ignored)"
     notes.append(
-        f"removed from qdz's dynamics model (inertials frozen first; MJX gets no collision): {what}"
-        + (f", the world's {n_world} geom(s) (a floor) among them" if n_world else "")
+        "removed from qdz's dynamics model (inertials frozen first; MJX gets no collision): "
+        + ", ".join(counts)
     )
     for c in contacts:
         old = spec.site(c.point)
