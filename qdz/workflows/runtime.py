@@ -47,8 +47,8 @@ def blas_threads(n: int | str | None = None):
     its own threads, in the OpenBLAS that SciPy ships, which by default starts one thread per
     core.  The gait NLP's systems are small (a 253 x 253 dense remainder for the 11-node
     decomposed gait), so OpenBLAS's threads mostly spin against XLA's: on 2 cores one thread cut
-    gait 1's solve by a third and gait 4's by a fifth (BENCHMARKS.md, session 23).  A fixed count
-    also fixes the kernels' rounding, which otherwise depends on the machine's core count.
+    gait 1's solve by a third and gait 4's by a fifth (docs/decisions.md#blas-threads).  A fixed
+    count also fixes the kernels' rounding, which otherwise depends on the machine's core count.
     ``"default"`` (or ``QDZ_BLAS_THREADS=default``) changes nothing.  The limit is applied by
     threadpoolctl to every BLAS library loaded in the process (while the context is open); it does
     not touch XLA's own thread pool, the GPU, or IPOPT's linear solver.
@@ -66,7 +66,7 @@ def blas_threads(n: int | str | None = None):
 #: carries it in the loop's state.  On the solver's program (one ``while_loop`` of 40,000 HLO
 #: instructions) it cost 10.9 of 72 s of XLA's compile and made no iteration faster: without it
 #: the compile took 58 s instead of 72, gaits 1-4 solved 0.95-0.99x as long (in-process A/B, 8
-#: rounds) and every iterate was bit for bit the same (BENCHMARKS.md, session 28).  Code motion
+#: rounds) and every iterate was bit for bit the same (docs/decisions.md#cpu-licm-off).  Code motion
 #: moves operations without changing them, so the arithmetic cannot differ.
 CPU_DISABLED_PASSES = ("while-loop-invariant-code-motion",)
 
@@ -105,7 +105,7 @@ def enable_compilation_cache(path: str | os.PathLike | None = None) -> Path | No
     cache.mkdir(parents=True, exist_ok=True)
     jax.config.update("jax_compilation_cache_dir", str(cache))
     # Kept: programs that take 0.1 s or more to compile (the solver, the guess's two affine maps at
-    # 0.23-0.25 s each, BENCHMARKS.md session 26), not single eager operations (~0.01 s each).
+    # 0.23-0.25 s each; docs/decisions.md#compilation-cache), not single eager operations (~0.01 s).
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.1)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
     global PROGRAM_DIR
@@ -114,8 +114,9 @@ def enable_compilation_cache(path: str | os.PathLike | None = None) -> Path | No
 
 
 #: Subdirectory of the compilation cache holding qdz's exported solver programs (see
-#: :mod:`qdz.workflows.pipeline`): JAX's cache skips XLA's compile but not tracing and lowering, which take
-#: 20 to 30 s for the gait solver; an exported program skips those too.
+#: :mod:`qdz.workflows.pipeline`): JAX's cache skips XLA's compile but not tracing and lowering,
+#: which take 10 to 30 s for the gait solver; an exported program skips those too
+#: (docs/decisions.md#program-cache).
 PROGRAMS = "qdz-programs"
 #: Where exported programs are kept; None (the default, and with the cache off) keeps none.
 PROGRAM_DIR: Path | None = None
