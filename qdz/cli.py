@@ -65,6 +65,10 @@ def cmd_check_model(args) -> int:
             for kind, v in zip(LEG_JOINTS, robot.velocity_limit[:3])
         )
         print(f"speeds     |theta'| <= {speeds} rad/s (velocity_limits)")
+        radius = ", ".join(f"{1e3 * r:g}" for r in robot.contact_radius)
+        print(f"contact    foot-sphere centres, radius {radius} mm (the floor one radius below)")
+        for note in robot.notes:
+            print(f"note       {note}")
         print(
             f"checking dynamics at {args.states} random states (first run compiles, ~1 min) ...",
             flush=True,
@@ -80,6 +84,8 @@ def cmd_check_model(args) -> int:
                     "robot": robot.name,
                     "config": str(robot.config.file),
                     "mass": robot.mass,
+                    "contact_radius": robot.contact_radius.tolist(),
+                    "notes": list(robot.notes),
                     "passed": ok,
                     "seconds": elapsed,
                     "checks": [
