@@ -19,7 +19,9 @@ from qdz.solver.certificate import (
     cholesky_factor,
     cholesky_solve_factored,
 )
+from qdz.solver.elimination import Elimination
 from qdz.solver.lanes import lane_cond
+from qdz.solver.types import Linearization
 
 
 def _violation(c, g, mask):
@@ -41,8 +43,8 @@ class RowGroups:
     """The row groups of one Jacobian: each group is (rows, columns) with the group's rows zero
     outside its columns, and every row in at most one group.  Groups of the same shape are
     stacked into one bucket, so that a bucket's sum_g J_g^T W_g J_g is one batched product and
-    no group pays for another's padding (BENCHMARKS.md, session 20: padded to one common shape,
-    the gait NLP's 17 equality groups cost 34 MFLOP and a 411,000-entry scatter an iteration).
+    no group pays for another's padding (padded to one common shape, the gait NLP's 17 equality
+    groups cost 34 MFLOP and a 411,000-entry scatter an iteration).
 
     Attributes:
       groups: tuple of (rows (r,), cols (c,)) int arrays, in the order given.
@@ -70,8 +72,8 @@ class JacobianStructure:
     of which its rows are zero (every row in exactly one group; :class:`RowGroups`).  With it the
     Gauss–Newton matrix J^T W J is assembled group by group, sum_g J_g^T W_g J_g over each group's
     columns, instead of as one dense product: for the gait NLP's 705 x 721 equality Jacobian about
-    3 MFLOP instead of 370 (session 20; 34 MFLOP with its earlier groups, a node's rows over all
-    of its node's and the shared variables' columns).  Groups of one shape form a bucket: one
+    3 MFLOP instead of 370 (34 MFLOP with coarser groups, a node's rows over all of its node's and
+    the shared variables' columns).  Groups of one shape form a bucket: one
     batched product and, over all buckets, one scatter-add.
 
     With ``residual`` groups too (the least-squares objective's Jacobian J_r), every matrix the
@@ -91,8 +93,6 @@ class JacobianStructure:
         self.pattern_groups = tuple(np.asarray(c, np.int64).reshape(-1) for c in pattern_groups)
         self.elimination = None
         if residual is not None:
-            from qdz.solver.elimination import Elimination
-
             self.elimination = Elimination.plan(self.pattern())
 
     @classmethod
@@ -303,7 +303,8 @@ class _Problem:
         The probe k v reaches GEODESIC_PROBE times the step's largest move in typical units, but
         at least GEODESIC_PROBE_MIN typical units.  The truncation error is k^2 / 12 times the
         fourth directional derivative along v (plus O(k^4)), the rounding ~4 eps |P| / k^2.  Only
-        values: no second-order program through the dynamics (BENCHMARKS.md, session 13)."""
+        values: no second-order program through the dynamics
+        (docs/decisions.md#solver-geodesic-difference)."""
         sigma = jnp.max(jnp.abs(v) / self.typical, initial=0.0)
         reach = jnp.maximum(GEODESIC_PROBE * sigma, GEODESIC_PROBE_MIN)
         k = reach / jnp.where(sigma > 0, sigma, 1.0)
@@ -316,7 +317,9 @@ class _Problem:
             return self.lagrangian_hessian(z, self.params, w_eq, w_ineq)
         return jax.hessian(lambda x: w_eq @ self.c(x) + w_ineq @ self._ineq(x))(z)
 
-    def linearize(self, z, lam, nu, mu, mask, curvature="gauss-newton", tol_violation=0.0, wf=1.0):
+    def linearize(
+        self, z, lam, nu, mu, mask, curvature="gauss-newton", tol_violation=0.0, wf=1.0
+    ) -> Linearization:
         """Merit, its gradient and curvature, and the pieces for termination at z.
 
         The bounds' rows of J_g are -I (lower) and +I (upper): their contributions to the gradient
@@ -329,22 +332,9 @@ class _Problem:
         mi = gi.shape[0]
         active = mask & (g + nu / mu > 0)
         lam_new = lam + mu * c
-        nu_new = jnp.where(active, nu + mu * g, 0.0)
+        nu_active = jnp.where(active, nu + mu * g, 0.0)
         bound_diag = active[mi : mi + n].astype(z.dtype) + active[mi + n :].astype(z.dtype)
-
-        if self.residual is not None:
-            r = self.residual(z, self.params)
-            Jr = self.jac(self.residual_jac, lambda x: self.residual(x, self.params), z)
-            f = 0.5 * r @ r
-            grad_f = Jr.T @ r
-            st = self.structure
-            # With the residual's groups J_r^T J_r joins the constraints' blockwise Gram below.
-            H = None if st is not None and st.residual is not None else Jr.T @ Jr
-            finite = jnp.all(jnp.isfinite(r))
-        else:
-            f, grad_f = jax.value_and_grad(self.f)(z)
-            H = jax.hessian(self.f)(z)
-            finite = jnp.isfinite(f) & jnp.all(jnp.isfinite(grad_f))
+        f, r, Jr, grad_f, H, finite = self._objective_terms(z)
         if curvature == "exact":
             # Weighted by the current multiplier estimates, not by lambda + mu c: the penalty's own
             # curvature mu c . grad^2 c vanishes at a feasible point and, kept far from one, makes
@@ -354,8 +344,78 @@ class _Problem:
         elif curvature != "gauss-newton":
             raise ValueError(f"curvature must be 'exact' or 'gauss-newton', got {curvature!r}")
         act_i = active[:mi].astype(z.dtype)
-        if self.structure is not None:
+        H, eq_gram, ineq_gram = self._curvature(H, Jc, Jgi, Jr, c, act_i, bound_diag, mu, wf)
+        constraint_grad = self._constraint_gradient(Jc, Jgi, lam_new, nu_active)
+        grad = wf * grad_f + constraint_grad
+        viol = _violation(c, g, mask)
+        finite = self._finite(finite, c, g, grad, H, Jc, Jgi, Jr, curvature)
+        gscale = jnp.maximum(1.0, jnp.max(jnp.abs(grad_f), initial=0.0))
+        stationarity = jnp.max(jnp.abs(grad_f + constraint_grad), initial=0.0) / gscale
+        ls_lam, ls_nu = jnp.zeros_like(c), jnp.zeros_like(g)
+        if Jc.shape[0] + mi > 0:
+            cert, ls_lam, ls_nu = self._certificate(
+                z,
+                grad_f,
+                gscale,
+                Jc,
+                Jgi,
+                gi,
+                viol,
+                tol_violation,
+                eq_gram,
+                ineq_gram,
+                ls_lam,
+                ls_nu,
+            )
+            stationarity = jnp.minimum(stationarity, cert)
+        merit = _merit(wf * f, c, g, lam, nu, mu, mask)
+        return Linearization(
+            f=f,
+            r=r,
+            c=c,
+            g=g,
+            grad=grad,
+            H=H,
+            viol=viol,
+            finite=finite,
+            merit=merit,
+            Jc=Jc,
+            Jgi=Jgi,
+            Jr=Jr,
+            act_i=act_i,
+            stationarity=stationarity,
+            merit_gradient=jnp.max(jnp.abs(grad), initial=0.0),
+            lam_new=lam_new,
+            nu_new=jnp.maximum(0.0, nu + mu * g) * mask,
+            ls_lam=ls_lam,
+            ls_nu=ls_nu,
+        )
+
+    def _objective_terms(self, z):
+        """(f, r, J_r, grad f, H_f, finite) at z: for a residual r, f = 0.5 ||r||^2 with the
+        Gauss–Newton H_f = J_r^T J_r (None when the structure assembles it blockwise with the
+        constraints' Gram); for a scalar objective r and J_r are None and H_f is its Hessian."""
+        if self.residual is not None:
+            r = self.residual(z, self.params)
+            Jr = self.jac(self.residual_jac, lambda x: self.residual(x, self.params), z)
+            f = 0.5 * r @ r
+            grad_f = Jr.T @ r
             st = self.structure
+            # With the residual's groups J_r^T J_r joins the constraints' blockwise Gram.
+            H = None if st is not None and st.residual is not None else Jr.T @ Jr
+            return f, r, Jr, grad_f, H, jnp.all(jnp.isfinite(r))
+        f, grad_f = jax.value_and_grad(self.f)(z)
+        H = jax.hessian(self.f)(z)
+        return f, None, None, grad_f, H, jnp.isfinite(f) & jnp.all(jnp.isfinite(grad_f))
+
+    def _curvature(self, H, Jc, Jgi, Jr, c, act_i, bound_diag, mu, wf):
+        """(H, eq_gram, ineq_gram): the merit's curvature wf H + mu (J_c^T J_c + J_g^T A J_g +
+        the active bounds' diagonal), and the Gram functions the certificate reuses, eq_gram() =
+        J_c^T J_c and ineq_gram(w) = J_g^T diag(w) J_g.  With a structure every Gram is
+        assembled by its row groups in one scatter (:meth:`JacobianStructure.gram_sum`)."""
+        n = bound_diag.shape[0]
+        st = self.structure
+        if st is not None:
 
             def ineq_gram(w):
                 return st.gram(Jgi, w, st.ineq, n)
@@ -366,33 +426,35 @@ class _Problem:
             # One scatter for every term: wf J_r^T J_r + mu (J_c^T J_c + J_g^T A J_g + bounds).
             terms = [(Jc, jnp.full_like(c, mu), st.eq), (Jgi, mu * act_i, st.ineq)]
             if self.residual is not None and st.residual is not None:
-                terms.append((Jr, jnp.full((Jr.shape[0],), wf, z.dtype), st.residual))
+                terms.append((Jr, jnp.full((Jr.shape[0],), wf, bound_diag.dtype), st.residual))
             gram = st.gram_sum(terms, n, mu * bound_diag)
-            H = gram if H is None else gram + wf * H
-        else:
+            return (gram if H is None else gram + wf * H), eq_gram, ineq_gram
 
-            def ineq_gram(w):
-                return (Jgi * w[:, None]).T @ Jgi
+        def ineq_gram(w):
+            return (Jgi * w[:, None]).T @ Jgi
 
-            def eq_gram():
-                return Jc.T @ Jc
+        def eq_gram():
+            return Jc.T @ Jc
 
-            H = wf * H + mu * (eq_gram() + ineq_gram(act_i) + jnp.diag(bound_diag))
+        H = wf * H + mu * (eq_gram() + ineq_gram(act_i) + jnp.diag(bound_diag))
+        return H, eq_gram, ineq_gram
+
+    def _constraint_gradient(self, Jc, Jgi, lam, nu):
+        """J_c^T lam + J_g^T nu (n,), nu (m_i + 2 n,) with the bounds' rows -I and +I last."""
+        mi, n = Jgi.shape
         if self.structure is not None:
             # J^T v by the row groups: ~3,000 products instead of a pass over the dense 4 MB J_c.
             tdot = self.structure.transpose_dot
-            constraint_grad = (
-                tdot(Jc, lam_new, self.structure.eq)
-                + tdot(Jgi, nu_new[:mi], self.structure.ineq)
-                - nu_new[mi : mi + n]
-                + nu_new[mi + n :]
+            return (
+                tdot(Jc, lam, self.structure.eq)
+                + tdot(Jgi, nu[:mi], self.structure.ineq)
+                - nu[mi : mi + n]
+                + nu[mi + n :]
             )
-        else:
-            constraint_grad = Jc.T @ lam_new + (
-                Jgi.T @ nu_new[:mi] - nu_new[mi : mi + n] + nu_new[mi + n :]
-            )
-        grad = wf * grad_f + constraint_grad
-        viol = _violation(c, g, mask)
+        return Jc.T @ lam + (Jgi.T @ nu[:mi] - nu[mi : mi + n] + nu[mi + n :])
+
+    def _finite(self, finite, c, g, grad, H, Jc, Jgi, Jr, curvature):
+        """``finite`` and whether c, g, grad and the Jacobians are finite."""
         finite = (
             finite
             & jnp.all(jnp.isfinite(c))
@@ -402,66 +464,45 @@ class _Problem:
         if self.structure is not None and curvature == "gauss-newton":
             # H is then a Gram matrix of every row of J_c, J_g and J_r, each weighted >= 0, and each
             # entry J_rc of a row's group enters H_cc as w J_rc^2 (0 inf and 0 NaN are NaN too): the
-            # diagonal stands for the 4 MB of Jacobians and for H (their scans cost ~1 ms an iteration).
-            finite = finite & jnp.all(jnp.isfinite(jnp.diagonal(H)))
-        else:
-            finite = (
-                finite
-                & jnp.all(jnp.isfinite(H))
-                & jnp.all(jnp.isfinite(Jc))
-                & jnp.all(jnp.isfinite(Jgi))
-            )
-            if self.residual is not None:
-                finite = finite & jnp.all(jnp.isfinite(Jr))
-        gscale = jnp.maximum(1.0, jnp.max(jnp.abs(grad_f), initial=0.0))
-        stationarity = jnp.max(jnp.abs(grad_f + constraint_grad), initial=0.0) / gscale
-        ls_lam, ls_nu = jnp.zeros_like(c), jnp.zeros_like(g)
-        if Jc.shape[0] + mi > 0:
-
-            def certify():
-                cert, lam_ls, nu_ls = _ls_multipliers(
-                    grad_f,
-                    Jc,
-                    Jgi,
-                    gi,
-                    z,
-                    self.lower,
-                    self.upper,
-                    ACTIVE_FACTOR * tol_violation,
-                    eq_gram(),
-                    ineq_gram,
-                    self.factor,
-                    self.solve_factored,
-                )
-                return cert / gscale, lam_ls, nu_ls
-
-            def skip():
-                return jnp.asarray(jnp.inf, z.dtype), ls_lam, ls_nu
-
-            # Under vmap only the feasible lanes are certified (qdz.lanes), not every lane.
-            cert, ls_lam, ls_nu = lane_cond(
-                viol <= tol_violation, lambda _: certify(), lambda _: skip(), None
-            )
-            stationarity = jnp.minimum(stationarity, cert)
-        merit = _merit(wf * f, c, g, lam, nu, mu, mask)
-        return dict(
-            f=f,
-            r=r if self.residual is not None else None,
-            c=c,
-            g=g,
-            grad=grad,
-            H=H,
-            viol=viol,
-            finite=finite,
-            merit=merit,
-            Jc=Jc,
-            Jgi=Jgi,
-            Jr=Jr if self.residual is not None else None,
-            act_i=act_i,
-            stationarity=stationarity,
-            merit_gradient=jnp.max(jnp.abs(grad), initial=0.0),
-            lam_new=lam_new,
-            nu_new=jnp.maximum(0.0, nu + mu * g) * mask,
-            ls_lam=ls_lam,
-            ls_nu=ls_nu,
+            # diagonal stands for the 4 MB of Jacobians and for H (their scans cost ~1 ms an
+            # iteration).
+            return finite & jnp.all(jnp.isfinite(jnp.diagonal(H)))
+        finite = (
+            finite
+            & jnp.all(jnp.isfinite(H))
+            & jnp.all(jnp.isfinite(Jc))
+            & jnp.all(jnp.isfinite(Jgi))
         )
+        if Jr is not None:
+            finite = finite & jnp.all(jnp.isfinite(Jr))
+        return finite
+
+    def _certificate(
+        self, z, grad_f, gscale, Jc, Jgi, gi, viol, tol_violation, eq_gram, ineq_gram, *zeros
+    ):
+        """(certificate / gscale, lambda, nu) of :func:`_ls_multipliers` where z is feasible
+        (viol <= tol_violation), else (inf, ``zeros``), ``zeros`` the multipliers' (m_e,) and
+        (m_i + 2 n,) zeros."""
+
+        def certify():
+            cert, lam_ls, nu_ls = _ls_multipliers(
+                grad_f,
+                Jc,
+                Jgi,
+                gi,
+                z,
+                self.lower,
+                self.upper,
+                ACTIVE_FACTOR * tol_violation,
+                eq_gram(),
+                ineq_gram,
+                self.factor,
+                self.solve_factored,
+            )
+            return cert / gscale, lam_ls, nu_ls
+
+        def skip():
+            return (jnp.asarray(jnp.inf, z.dtype), *zeros)
+
+        # Under vmap only the feasible lanes are certified (qdz.solver.lanes), not every lane.
+        return lane_cond(viol <= tol_violation, lambda _: certify(), lambda _: skip(), None)

@@ -1,8 +1,10 @@
-"""The solver's types: the status enum, the options, the loop state and the result."""
+"""The solver's types: the status enum, the options, the linearization, the loop state and the
+result."""
 
 from __future__ import annotations
 
 import enum
+import warnings
 
 import jax
 from flax import struct
@@ -59,8 +61,8 @@ class Options:
         +25 %).  Under vmap a retry loop runs until the batch's last lane is done retrying, and
         in a GPU sweep of hundreds of lanes some lane needs 5-7 dampings at nearly every
         iteration; 'next-step' makes one attempt per lane per call instead.  On one H200's pool
-        of 512 lanes it solved the 32 x 32 sweep 1.12x faster, with a longer compile
-        (BENCHMARKS.md, session 31), so the loop stays the default.
+        of 512 lanes it solves the 32 x 32 sweep only 1.12x faster, with a longer compile, so the
+        loop stays the default (docs/decisions.md#solver-retry-default).
       backtrack: halvings of a rejected step tried before the damping grows (static; 0: none).
       geodesic_alpha: the largest 2 ||a|| / ||v|| (in the damping's norm) at which a geodesic
         acceleration a is used (Transtrum & Sethna's 0.75; see the module docstring).
@@ -95,6 +97,69 @@ class Options:
     feasibility_first: bool = struct.field(pytree_node=False, default=True)
     geodesic: bool = struct.field(pytree_node=False, default=False)
     geodesic_derivative: str = struct.field(pytree_node=False, default="difference")
+
+
+@struct.dataclass
+class Linearization:
+    """What :meth:`_Problem.linearize` hands the iteration: the merit Phi at z, its gradient and
+    curvature, the pieces of the LM step, and those of the termination tests.
+
+    Shapes for n variables, m_r residual rows, m_e equalities and m_i inequalities (g then has
+    m_i + 2 n rows: the inequalities, then the lower and the upper bounds).  ``r`` and ``Jr`` are
+    None for a scalar objective.
+
+    Attributes:
+      f: () the objective f(z) (not weighted by the phase's objective weight).
+      r: (m_r,) the residual r(z), or None.
+      c: (m_e,) the equalities c(z).
+      g: (m_i + 2 n,) the inequalities g(z), then the bounds as g <= 0 (-1 where infinite).
+      grad: (n,) grad Phi: the weighted objective's gradient plus J^T of the multiplier estimates.
+      H: (n, n) the merit's curvature (Gauss–Newton, or with the constraints' curvature).
+      viol: () the max violation at z.
+      finite: () bool, f, c, g, grad and the Jacobians (or H's diagonal) are finite.
+      merit: () Phi(z).
+      Jc: (m_e, n) the equalities' Jacobian.
+      Jgi: (m_i, n) the inequalities' Jacobian (without the bounds' rows, which are -I and +I).
+      Jr: (m_r, n) the residual's Jacobian, or None.
+      act_i: (m_i,) 1.0 on the inequality rows active in the merit (g + nu / mu > 0), else 0.0.
+      stationarity: () the scaled ||grad_z L||_inf, the smaller of the AL's multipliers' and the
+        least-squares certificate's (:func:`qdz.solver.certificate.kkt_certificate`).
+      merit_gradient: () ||grad Phi||_inf.
+      lam_new: (m_e,) the outer update's lambda + mu c.
+      nu_new: (m_i + 2 n,) the outer update's max(0, nu + mu g) (zero on the masked rows).
+      ls_lam: (m_e,) the certificate's least-squares lambda (zero where not certified).
+      ls_nu: (m_i + 2 n,) the certificate's admissible nu, likewise.
+
+    ``lin["key"]`` (the dict the linearization was) still reads a field, with a
+    DeprecationWarning: use ``lin.key``."""
+
+    f: jax.Array
+    r: jax.Array | None
+    c: jax.Array
+    g: jax.Array
+    grad: jax.Array
+    H: jax.Array
+    viol: jax.Array
+    finite: jax.Array
+    merit: jax.Array
+    Jc: jax.Array
+    Jgi: jax.Array
+    Jr: jax.Array | None
+    act_i: jax.Array
+    stationarity: jax.Array
+    merit_gradient: jax.Array
+    lam_new: jax.Array
+    nu_new: jax.Array
+    ls_lam: jax.Array
+    ls_nu: jax.Array
+
+    def __getitem__(self, key: str):
+        warnings.warn(
+            f"lin[{key!r}] is deprecated: the linearization is a dataclass, read lin.{key}",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        return getattr(self, key)
 
 
 @struct.dataclass
