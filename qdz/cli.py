@@ -160,9 +160,11 @@ def cmd_validate(args) -> int:
         print(f"validating {args.gait} against the full quadruped (MuJoCo C)")
         width = max(len(c.name) for c in val.checks)
         for c in val.checks:
+            bound = f"; {c.bound}" if c.bound else ""
+            at = f"  at {c.where}" if c.where and not c.passed else ""
             print(
-                f"  {'ok  ' if c.passed else 'FAIL'}  {c.name:<{width}}  {c.value:10.3e}  (<= {c.tol:.3g} "
-                f"{c.unit}){'  at ' + c.where if c.where and not c.passed else ''}"
+                f"  {'ok  ' if c.passed else 'FAIL'}  {c.name:<{width}}  {c.value:10.3e}  "
+                f"(<= {c.tol:.3g} {c.unit}{bound}){at}"
             )
         tm = val.torque_mean
         print(
@@ -176,7 +178,8 @@ def cmd_validate(args) -> int:
         )
         print(
             f"  the quadruped's impact map (2) from the plan's pre-impact state: q'+ within "
-            f"{im.dq_plus_error:.2e} of the plan's (at {im.coordinate}), impulses within {im.impulse_error:.2e} N s{off}"
+            f"{im.dq_plus_error:.2e} of the plan's (at {im.coordinate}), impulses within "
+            f"{im.impulse_error:.2e} N s{off}"
         )
         print("all checks passed" if val.passed else "SOME CHECKS FAILED")
     return 0 if val.passed else 1
@@ -186,17 +189,21 @@ def cmd_replay(args) -> int:
     """Simulate a gait in MuJoCo under the paper's PD law (22) and report, plot, or film it."""
     from qdz.gait.files import load_gait
     from qdz.sim.plots import plot_all
-    from qdz.sim.replay import JOINT_TYPES, replay
+    from qdz.sim.replay import JOINT_TYPES, parse_gains, replay
     from qdz.workflows.pipeline import robot_of_gait
 
     if not args.seconds > 0:
         raise InputError(None, "--seconds", args.seconds, "must be positive")
+    kp = None if args.kp is None else parse_gains("--kp", args.kp, positive=True)
+    kd = None if args.kd is None else parse_gains("--kd", args.kd, positive=False)
     gait = load_gait(args.gait)
     robot = robot_of_gait(gait, args.gait)
     rep = replay(
         gait,
         robot,
         args.seconds,
+        kp=kp,
+        kd=kd,
         feedforward=args.feedforward,
         contact_timeconst=args.contact_timeconst,
         video=args.video,
@@ -212,18 +219,21 @@ def cmd_replay(args) -> int:
             if rep.feedforward
             else "PD law (22)"
         )
+        gains = "k_p " + "/".join(f"{g:g}" for g in rep.kp)
+        gains += ", k_d " + "/".join(f"{g:g}" for g in rep.kd)
         print(
-            f"replay     {args.gait}: {args.seconds:g} s, {law}, k_p 230/230/300, k_d 5; contact time "
-            f"constant {rep.contact_timeconst:g} s"
+            f"replay     {args.gait}: {args.seconds:g} s, {law}, {gains} (hip roll/hip "
+            f"pitch/knee); contact time constant {rep.contact_timeconst:g} s"
         )
+        print(f"scene      {rep.scene}")
         print(
             f"survived   {rep.survived:.2f} s"
             + (f"  FELL: {rep.reason}" if rep.fell else "  (no fall)")
         )
         print(
             f"base       height {rep.height_band[0]:.3f}..{rep.height_band[1]:.3f} m (planned mean "
-            f"{rep.nominal_height:.3f}), roll {rep.roll_band[0]:+.3f}..{rep.roll_band[1]:+.3f}, pitch "
-            f"{rep.pitch_band[0]:+.3f}..{rep.pitch_band[1]:+.3f} rad"
+            f"{rep.nominal_height:.3f}), roll {rep.roll_band[0]:+.3f}..{rep.roll_band[1]:+.3f}, "
+            f"pitch {rep.pitch_band[0]:+.3f}..{rep.pitch_band[1]:+.3f} rad"
         )
         print(f"speed      {rep.speed:+.3f} m/s (planned {gait.speed:+.3f})")
         print(
@@ -235,8 +245,9 @@ def cmd_replay(args) -> int:
         td = rep.touchdown_summary()
         if td["mean_ms"] is not None:
             print(
-                f"touchdown  {td['mean_ms']:+.1f} ms from the planned strike on average ({td['earliest_ms']:+.1f}.."
-                f"{td['latest_ms']:+.1f}; - is early), {td['strikes']} strikes, {td['missed']} missed"
+                f"touchdown  {td['mean_ms']:+.1f} ms from the planned strike on average "
+                f"({td['earliest_ms']:+.1f}..{td['latest_ms']:+.1f}; - is early), "
+                f"{td['strikes']} strikes, {td['missed']} missed"
             )
         for name, path in figures.items():
             print(f"figure     {path}")
@@ -423,6 +434,20 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="add the planned torques to the PD law: not the paper's law (22), a diagnostic of whether a "
         "failure is the PD tracking's or the plan's",
+    )
+    p.add_argument(
+        "--kp",
+        default=None,
+        metavar="A,B,C",
+        help="PD law (22)'s k_p for hip roll, hip pitch, knee, N m/rad (default: the robot "
+        "config's replay.kp, else the paper's 230,230,300)",
+    )
+    p.add_argument(
+        "--kd",
+        default=None,
+        metavar="A,B,C",
+        help="PD law (22)'s k_d for hip roll, hip pitch, knee, N m s/rad (default: the robot "
+        "config's replay.kd, else the paper's 5,5,5)",
     )
     p.add_argument(
         "--video", default=None, help="write an MP4 (MUJOCO_GL=osmesa or egl when headless)"

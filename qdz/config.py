@@ -14,6 +14,9 @@ Robot config (``configs/robots/*.yaml``)::
       FL: {joints: [fl_hip_roll, fl_hip_pitch, fl_knee], toe: toe0, end: front, side: left}
       ...
     velocity_limits: {hip_roll: 8.6, hip_pitch: 30.0, knee: 30.0}   # optional, rad/s
+    replay:                         # optional: gains of the replay's PD law (22) per joint type
+      kp: {hip_roll: 230, hip_pitch: 230, knee: 300}   # N m/rad; default the paper's
+      kd: {hip_roll: 5, hip_pitch: 5, knee: 5}         # N m s/rad; default the paper's
 
 Leg indices follow the paper, whatever the order in the file: 0 = front-left, 1 = rear-left,
 2 = front-right, 3 = rear-right.  ``joints`` lists hip roll, hip pitch and knee, in that order.
@@ -22,6 +25,12 @@ Leg indices follow the paper, whatever the order in the file: 0 = front-left, 1 
 legs; any of the three may be left out (no limit).  MJCF has no joint-velocity limit, so they live
 here.  The gait NLP bounds every node's joint rates and the post-impact rates by them (the paper's
 C5, "joint feasible space (q, q') in X"), and ``qdz validate`` checks them.
+
+``replay``: the gains k_p, k_d of the PD law (22) that ``qdz replay`` applies, per joint type and
+the same for all four legs; any of ``kp``, ``kd`` and of the three types may be left out, which
+then keeps the paper's gains for the Vision 60 (:data:`PAPER_KP`, :data:`PAPER_KD`; Sec. IV).  A
+lighter robot needs lower gains: the law's torque k_p e must stay inside its motors' limits.
+``qdz replay --kp A,B,C --kd A,B,C`` overrides them.  k_p must be positive, k_d not negative.
 """
 
 from __future__ import annotations
@@ -37,8 +46,14 @@ import yaml
 
 from qdz.errors import InputError
 
-#: (end, side) -> paper leg index (DESIGN.md section 1).
+#: (end, side) -> paper leg index: the paper's legs 0 = front-left, 1 = rear-left, 2 = front-right,
+#: 3 = rear-right.
 LEG_INDEX = {("front", "left"): 0, ("rear", "left"): 1, ("front", "right"): 2, ("rear", "right"): 3}
+
+#: The paper's PD gains (Sec. IV) per joint type (hip roll, hip pitch, knee), all legs: k_p in
+#: N m/rad and k_d in N m s/rad, for the Vision 60.
+PAPER_KP = (230.0, 230.0, 300.0)
+PAPER_KD = (5.0, 5.0, 5.0)
 
 
 def load_yaml(path: str | os.PathLike) -> dict:
@@ -101,7 +116,8 @@ class LegConfig:
 
 @dataclasses.dataclass(frozen=True)
 class RobotConfig:
-    """A validated robot config.  ``legs`` is in the paper's order (index 0..3)."""
+    """A validated robot config.  ``legs`` is in the paper's order (index 0..3); ``replay_kp`` and
+    ``replay_kd`` are the replay's PD gains per joint type (hip roll, hip pitch, knee)."""
 
     file: Path
     name: str
@@ -110,13 +126,17 @@ class RobotConfig:
     trunk: str | None
     legs: tuple[LegConfig, LegConfig, LegConfig, LegConfig]
     velocity_limits: tuple[float, float, float] = (math.inf,) * 3
+    replay_kp: tuple[float, float, float] = PAPER_KP
+    replay_kd: tuple[float, float, float] = PAPER_KD
 
 
 def load_robot_config(path: str | os.PathLike) -> RobotConfig:
     """Parse and validate a robot config file (see the module docstring)."""
     path = Path(path)
     data = load_yaml(path)
-    check_keys(path, data, "", {"asset", "legs"}, {"name", "scene", "trunk", "velocity_limits"})
+    check_keys(
+        path, data, "", {"asset", "legs"}, {"name", "scene", "trunk", "velocity_limits", "replay"}
+    )
     name = expect(path, "name", data.get("name", path.stem), str, "a string")
     asset = _asset_path(path, "asset", data["asset"])
     scene = _asset_path(path, "scene", data["scene"]) if "scene" in data else None
@@ -177,6 +197,8 @@ def load_robot_config(path: str | os.PathLike) -> RobotConfig:
         if "velocity_limits" in data
         else {}
     )
+    if "replay" in data:
+        optional["replay_kp"], optional["replay_kd"] = _replay_gains(path, data["replay"])
     return RobotConfig(
         path, name, asset, scene, trunk, tuple(legs[i] for i in range(4)), **optional
     )
@@ -187,7 +209,8 @@ JOINT_TYPES = ("hip_roll", "hip_pitch", "knee")
 
 
 def _velocity_limits(path: Path, value: Any) -> tuple[float, float, float]:
-    """``velocity_limits``: a mapping of joint types to positive speeds (rad/s); inf where absent."""
+    """``velocity_limits``: a mapping of joint types to positive speeds (rad/s); inf where
+    absent."""
     if not isinstance(value, dict) or not value:
         raise InputError(
             path,
@@ -202,6 +225,30 @@ def _velocity_limits(path: Path, value: Any) -> tuple[float, float, float]:
         if not (v > 0 and math.isfinite(v)):
             raise InputError(path, key, v, "must be a positive, finite speed (rad/s)")
     return tuple(float(value.get(kind, math.inf)) for kind in JOINT_TYPES)
+
+
+def _replay_gains(path: Path, value: Any) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """``replay``: {kp: {type: gain}, kd: {type: gain}}, each part optional; the paper's gains
+    where a part or a joint type is left out."""
+    if not isinstance(value, dict):
+        raise InputError(path, "replay", value, "must be a mapping with kp and/or kd")
+    check_keys(path, value, "replay", set(), {"kp", "kd"})
+    out = []
+    for name, paper, positive in (("kp", PAPER_KP, True), ("kd", PAPER_KD, False)):
+        gains = value.get(name, {})
+        key = f"replay.{name}"
+        if not isinstance(gains, dict):
+            raise InputError(
+                path, key, gains, f"must map joint types ({', '.join(JOINT_TYPES)}) to gains"
+            )
+        check_keys(path, gains, key, set(), set(JOINT_TYPES))
+        for kind, g in gains.items():
+            expect(path, f"{key}.{kind}", g, (int, float), "a number")
+            if not (math.isfinite(g) and (g > 0 if positive else g >= 0)):
+                what = "positive" if positive else "not negative"
+                raise InputError(path, f"{key}.{kind}", g, f"must be finite and {what}")
+        out.append(tuple(float(gains.get(k, p)) for k, p in zip(JOINT_TYPES, paper)))
+    return out[0], out[1]
 
 
 def _asset_path(config: Path, key: str, value: Any) -> Path:

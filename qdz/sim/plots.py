@@ -63,9 +63,8 @@ def plot_joints(gait: Gait, rep: Replay, path, steps: int = 4) -> Path:
             if k == 2:
                 ax.set_xlabel("t (s)")
     axes[0, 0].legend(fontsize=8)
-    fig.suptitle(
-        f"{gait.metadata.get('spec', {}).get('name', 'gait')}: joint references and replay (PD law 22)"
-    )
+    name = gait.metadata.get("spec", {}).get("name", "gait")
+    fig.suptitle(f"{name}: joint references and replay (PD law 22)")
     return _save(fig, path)
 
 

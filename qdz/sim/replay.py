@@ -1,32 +1,35 @@
 """Replay of a gait in MuJoCo (CPU, C engine) under the paper's time-based PD law (22), Sec. IV.
 
-The whole quadruped is simulated on the floor of the robot's scene (contacts, friction), from the
-gait's initial state (q(0), q'(0)).  The scene sets the contact model: the Vision 60 scene uses
-elliptic (isotropic Coulomb) friction cones, not MuJoCo's default pyramidal ones, whose friction
-depends on the direction of sliding (assets/vision60/scene.xml says why it matters here).
-Every simulation step applies
+The whole quadruped is simulated on the floor of the robot's replay scene (:mod:`qdz.sim.scene`:
+its config's ``scene:``, or its own MJCF, free joint and all, on a floor qdz adds), from the
+gait's initial state (q(0), q'(0)).  The scene sets the contact model: elliptic (isotropic
+Coulomb) friction cones, not MuJoCo's default pyramidal ones, whose friction depends on the
+direction of sliding (assets/vision60/scene.xml says why it matters here).  Every simulation step
+applies
 
     u = -k_p (theta - B(t)) - k_d (theta' - B'(t)),
 
-with the paper's gains k_p = 230, 230, 300 and k_d = 5 for hip roll, hip pitch and knee (all legs),
+with gains per joint type (hip roll, hip pitch, knee; all legs) from the robot config's
+``replay:`` (:mod:`qdz.config`), the paper's k_p = 230, 230, 300 and k_d = 5 where it gives none,
 clipped by the actuators' limits.  The references switch to the next step's at t = T, relabeled:
-step k uses ``joint_relabel^k @ B(s)`` (:meth:`qdz.gait.files.Gait.reference`).  No other feedback, no
-heuristics: as in the paper, the gait must be stable under this open-loop-timed law.
+step k uses ``joint_relabel^k @ B(s)`` (:meth:`qdz.gait.files.Gait.reference`).  No other
+feedback, no heuristics: as in the paper, the gait must be stable under this open-loop-timed law.
 
 The *touchdown timing* of every step: the time the striking toes first carry a normal force of
 :data:`TOUCHDOWN_FORCE` times the robot's weight, less the planned strike t = k T.  Under law (22)
 the stance legs sag by about torque / k_p, so the swing toes meet the floor before t = k T; a toe
 that lands early while still moving forward lands short, and each such step gives up part of its
-planned progress.  The timing says how much a plan depends on landing on time: the paper's stepping
-gaits land 22-27 ms early (11-13 % of T) and drift backwards at ~0.12 m/s; of the ambles planned at
-0.35 m/s, the one whose swing toes descend onto the floor at 3 m/s lands 5 ms early and walks at
-0.33 m/s, three whose touchdown speed was bounded land 21-24 ms early and advance at 0.01-0.09 m/s
-(BENCHMARKS.md, session 16).
+planned progress.  The timing says how much a plan depends on landing on time: the paper's
+stepping gaits land 22-27 ms early (11-13 % of T) and drift backwards at ~0.12 m/s; of the ambles
+planned at 0.35 m/s, the one whose swing toes descend onto the floor at 3 m/s lands 5 ms early and
+walks at 0.33 m/s, three whose touchdown speed is bounded land 21-24 ms early and advance at
+0.01-0.09 m/s.
 
 A run *falls* at the first time the base height leaves +-25 % of its planned mean, |roll| or |pitch|
 exceeds 0.3 rad, or the trunk touches the floor; the run stops there.  Reported: survival time,
 base height and attitude bands, average forward speed, tracking RMS per joint and mean |u| per joint
-type (the rows of Table II), and time series for the plots (:mod:`qdz.sim.plots`).
+type (the rows of Table II), and time series for the plots (:mod:`qdz.sim.plots`), the base in
+qdz's coordinates (Euler angles and their rates) whatever the scene's base joints.
 """
 
 from __future__ import annotations
@@ -39,20 +42,23 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
+from qdz.config import PAPER_KD, PAPER_KP
 from qdz.errors import InputError
 from qdz.gait.files import Gait
 from qdz.robot.model import Robot
+from qdz.sim.scene import Scene, scene_of
 
-#: The paper's gains (Sec. IV) per joint type: hip roll, hip pitch, knee.
-KP = (230.0, 230.0, 300.0)
-KD = (5.0, 5.0, 5.0)
+#: The paper's gains (Sec. IV) per joint type: hip roll, hip pitch, knee; a robot config's
+#: ``replay:`` may set its own.
+KP = PAPER_KP
+KD = PAPER_KD
 #: Fall criteria (the reproduction's acceptance): relative base-height band and attitude bound.
 HEIGHT_BAND = 0.25
 ATTITUDE_LIMIT = 0.3
-#: A striking toe has touched down once its normal contact force exceeds this fraction of the robot's
-#: weight m g (2.6 N for the Vision 60): a contact that carries load, not a graze, and far below a
-#: stance toe's load (~130 N in the paper gaits' plans).  For gait 1 and the amble the times equal, to
-#: the simulation step, those of any contact force at all (threshold 1e-12 N; session 16).
+#: A striking toe has touched down once its normal contact force exceeds this fraction of the
+#: robot's weight m g (2.6 N for the Vision 60): a contact that carries load, not a graze, and far
+#: below a stance toe's load (~130 N in the paper gaits' plans).  For gait 1 and the amble the
+#: times equal, to the simulation step, those of any contact force at all (threshold 1e-12 N).
 TOUCHDOWN_FORCE = 0.01
 #: The stiffest contact ``replay`` accepts, in simulation steps: MuJoCo resolves a contact's time
 #: constant only down to about two steps (its documentation's advice for solref).
@@ -60,7 +66,8 @@ MIN_TIMECONST_STEPS = 2
 #: Samples recorded per second for plots and statistics.
 RECORD_RATE = 500.0
 #: Simulation steps whose references :func:`replay` evaluates in one vectorized call (and whose
-#: tracking and torque statistics it sums at once): 4,096 steps are 2 s at 0.5 ms, 0.4 MB of buffers.
+#: tracking and torque statistics it sums at once): 4,096 steps are 2 s at 0.5 ms, 0.4 MB of
+#: buffers.
 REPLAY_CHUNK = 4096
 JOINT_TYPES = ("hip roll", "hip pitch", "knee")
 
@@ -83,7 +90,9 @@ class Replay:
       contact_timeconst: () the contacts' time constant (s; MuJoCo's solref[0]) the run used.
       feedforward: whether the planned torques were added to law (22) (a diagnostic).
       series: dict of recorded arrays: 't' (S,), 'theta', 'dtheta', 'ref', 'dref', 'u' (S, 12),
-        'base' (S, 6), 'grf' (S, 4, 3) (world-frame contact force on each toe).
+        'base', 'dbase' (S, 6) (qdz's base coordinates and their rates), 'grf' (S, 4, 3)
+        (world-frame contact force on each toe).
+      kp, kd: (3,) the gains used per joint type.  scene: what the scene was made from.
     """
 
     seconds: float
@@ -102,6 +111,9 @@ class Replay:
     contact_timeconst: float
     feedforward: bool
     series: dict
+    kp: tuple = KP
+    kd: tuple = KD
+    scene: str = ""
 
     def to_dict(self) -> dict:
         return {
@@ -120,7 +132,8 @@ class Replay:
             "touchdown": self.touchdown_summary(),
             "contact_timeconst": self.contact_timeconst,
             "feedforward": self.feedforward,
-            "gains": {"kp": list(KP), "kd": list(KD)},
+            "gains": {"kp": list(self.kp), "kd": list(self.kd)},
+            "scene": self.scene,
         }
 
     def touchdown_summary(self) -> dict:
@@ -146,13 +159,34 @@ class Replay:
 
 
 def scene_model(robot: Robot) -> mujoco.MjModel:
-    """The robot's simulation scene (robot plus floor) from its config's ``scene``."""
-    scene = robot.config.scene
-    if scene is None:
+    """The robot's replay scene's model (robot plus floor; :func:`qdz.sim.scene.scene_of`)."""
+    return scene_of(robot).model
+
+
+def parse_gains(flag: str, text: str, positive: bool) -> tuple[float, float, float]:
+    """``--kp``/``--kd`` text 'A,B,C' -> (hip roll, hip pitch, knee) gains, finite and positive
+    (``positive``, k_p) or not negative (k_d); else one InputError naming ``flag``."""
+    try:
+        gains = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        gains = ()
+    if len(gains) != 3:
         raise InputError(
-            robot.config.file, "scene", None, "replay needs a scene (the robot on a floor)"
+            None, flag, text, "must be three numbers A,B,C (hip roll, hip pitch, knee)"
         )
-    return mujoco.MjModel.from_xml_path(os.fspath(scene))
+    return tuple(_gains(flag, gains, positive).tolist())
+
+
+def _gains(name: str, value, positive: bool) -> np.ndarray:
+    """Gains per joint type (3,) checked: finite, positive (k_p) or not negative (k_d)."""
+    g = np.asarray(value, float) if np.ndim(value) else np.full(3, float(value))
+    ok = g.shape == (3,) and np.all(np.isfinite(g)) and np.all(g > 0 if positive else g >= 0)
+    if not ok:
+        what = "positive" if positive else "not negative"
+        raise InputError(
+            None, name, np.asarray(value).tolist(), f"must be three finite gains, {what}"
+        )
+    return g
 
 
 def replay(
@@ -160,8 +194,8 @@ def replay(
     robot: Robot,
     seconds: float = 20.0,
     *,
-    kp=KP,
-    kd=KD,
+    kp=None,
+    kd=None,
     feedforward: bool = False,
     contact_timeconst: float | None = None,
     video: str | os.PathLike | None = None,
@@ -170,184 +204,70 @@ def replay(
 ) -> Replay:
     """Simulate ``gait`` for ``seconds`` under the PD law (22) (see the module docstring).
 
+    ``kp``, ``kd``: the gains per joint type (hip roll, hip pitch, knee; three numbers, or one for
+    all three), default the robot config's ``replay:`` (the paper's where it sets none).
     ``feedforward`` adds the planned torques u(t) (linear between nodes, relabeled like the
     references) to the PD law: not the paper's law (22), a diagnostic of whether a gait's failure
     comes from the PD tracking error or from the open-loop orbit itself.  ``contact_timeconst``
     sets the time constant of every contact (MuJoCo's solref[0], s; the scene's, MuJoCo's default
     0.02 s, when None), at least :data:`MIN_TIMECONST_STEPS` simulation steps: a diagnostic of
     how a replay depends on the contact's softness, which the NLP's rigid contact and impact do
-    not model (a softer contact lets a fast strike skid; BENCHMARKS.md, session 19).  With
-    ``video`` an MP4 is written through MuJoCo's offscreen renderer (set ``MUJOCO_GL=egl`` or
-    ``osmesa`` on a headless machine), the camera following the trunk."""
+    not model (a softer contact lets a fast strike skid).  With ``video`` an MP4 is written
+    through MuJoCo's offscreen renderer (set ``MUJOCO_GL=egl`` or ``osmesa`` on a headless
+    machine), the camera following the trunk."""
     if not seconds > 0:
         raise InputError(None, "seconds", seconds, "must be positive")
-    model = scene_model(robot)
-    if contact_timeconst is not None:
-        least = MIN_TIMECONST_STEPS * model.opt.timestep
-        if not (np.isfinite(contact_timeconst) and contact_timeconst >= least):
-            raise InputError(
-                None,
-                "contact_timeconst",
-                contact_timeconst,
-                f"must be at least {least:g} s ({MIN_TIMECONST_STEPS} simulation steps of "
-                f"{model.opt.timestep:g} s; a stiffer contact is not resolved)",
-            )
-        model.geom_solref[:, 0] = contact_timeconst
+    kp = _gains("kp", robot.config.replay_kp if kp is None else kp, positive=True)
+    kd = _gains("kd", robot.config.replay_kd if kd is None else kd, positive=False)
+    scene = scene_of(robot)
+    model = scene.model
+    _set_timeconst(model, contact_timeconst)
     data = mujoco.MjData(model)
-    names = list(robot.joint_names)
-    jq = np.array([model.jnt_qposadr[model.joint(n).id] for n in names])
-    jv = np.array([model.jnt_dofadr[model.joint(n).id] for n in names])
-    bq = np.array([model.jnt_qposadr[model.joint(j).id] for j in _base_joint_names(robot)])
-    acts = np.array([model.actuator(a).id for a in robot.actuator_names])
-    gear = model.actuator_gear[acts, 0]
-    kp_j = np.tile(np.asarray(kp, float), 4)
-    kd_j = np.tile(np.asarray(kd, float), 4)
-    lo, hi = model.actuator_ctrlrange[acts].T
-    limited = model.actuator_ctrllimited[acts].astype(bool)
-    lo, hi = np.where(limited, lo, -np.inf), np.where(limited, hi, np.inf)
-
-    data.qpos[bq] = gait.q[0, :6]
-    data.qpos[jq] = gait.q[0, 6:]
-    data.qvel[bq] = gait.dq[0, :6]
-    data.qvel[jv] = gait.dq[0, 6:]
+    scene.set_state(data, gait.q[0], gait.dq[0])
     mujoco.mj_forward(model, data)
 
-    trunk = model.body(robot.config.trunk or robot.spec.worldbody.bodies[0].name).id
-    is_trunk = model.geom_bodyid == trunk  # (ngeom,) masks of the trunk's and the floor's geoms
-    is_floor = model.geom_bodyid == 0
-    toe_body = [model.site_bodyid[model.site(leg.toe).id] for leg in robot.config.legs]
-    geom_leg = {
-        g: i
-        for i, b in enumerate(toe_body)
-        for g in range(model.ngeom)
-        if model.geom_bodyid[g] == b
-    }
-
-    nominal = float(np.mean(gait.q[:, 2]))
     dt = model.opt.timestep
     n_steps = int(round(seconds / dt))
     every = max(1, int(round(1.0 / (RECORD_RATE * dt))))
-    rec = {k: [] for k in ("t", "theta", "dtheta", "ref", "dref", "u", "base", "grf")}
-    err2 = np.zeros(12)
-    n_err = 0
-    u_abs = np.zeros(12)
-    u_peak = 0.0
-    x0 = float(data.qpos[bq[0]])
-    fell, reason = False, ""
+    law = _Law(gait, scene, kp, kd, feedforward, n_steps)
+    timing = _Touchdown(gait, scene, seconds)
+    rec = _Recorder(scene)
+    nominal = float(np.mean(gait.q[:, 2]))
+    is_trunk = model.geom_bodyid == scene.trunk  # (ngeom,) masks of the trunk's and world's geoms
+    is_floor = model.geom_bodyid == 0
+    x0 = float(data.qpos[scene.base_qpos[0]])
+    reason = ""
     renderer, frames, next_frame = None, [], 0.0
     if video is not None:
         renderer, camera = _renderer(model, video_size)
-    f6 = np.zeros(6)
-    T = gait.period
-    u_lo, u_hi = lo * gear, hi * gear
-    # Step k (1, 2, ...) spans [(k - 1) T, k T); the toes that swing in the gait's step strike on odd
-    # k, the gait's stance toes (their relabeled images) on even k.
-    strikers = (np.flatnonzero(~gait.stance), np.flatnonzero(gait.stance))
-    n_strikes = int(np.floor(seconds / T + 0.5))
-    touchdown = np.full((n_strikes, 2), np.nan)
-    timing = [True] * n_strikes  # strike k's touchdowns still to be found
-    weight = float(np.sum(model.body_mass)) * float(np.linalg.norm(model.opt.gravity))
-    # The references (and planned torques) of REPLAY_CHUNK steps at a time, evaluated at once at the
-    # times MuJoCo will reach (each mj_step adds the timestep to data.time, as np.add.accumulate
-    # does, one addition after another); a step whose time differs evaluates its own.  The tracking
-    # and torque statistics are summed over each chunk's recorded rows.
-    theta_buf, ref_buf, u_buf = (np.empty((REPLAY_CHUNK, 12)) for _ in range(3))
-    n_buf = 0
-
-    def flush():
-        nonlocal err2, u_abs, u_peak, n_err, n_buf
-        if n_buf:
-            err2 = err2 + np.sum((theta_buf[:n_buf] - ref_buf[:n_buf]) ** 2, axis=0)
-            u_abs = u_abs + np.sum(np.abs(u_buf[:n_buf]), axis=0)
-            u_peak = max(u_peak, float(np.max(np.abs(u_buf[:n_buf]))))
-            n_err += n_buf
-            n_buf = 0
-
     try:
         for i in range(n_steps):
-            j = i % REPLAY_CHUNK
-            if j == 0:
-                flush()
-                m = min(REPLAY_CHUNK, n_steps - i)
-                times = np.add.accumulate(np.concatenate([[data.time], np.full(m - 1, dt)]))
-                refs, drefs = gait.reference(times)
-                planned = gait.planned_torque(times) if feedforward else None
             t = data.time
-            if t == times[j]:
-                ref, dref = refs[j], drefs[j]
-                ff = planned[j] if feedforward else None
-            else:
-                ref, dref = gait.reference(t)
-                ff = gait.planned_torque(t) if feedforward else None
-            theta, dtheta = data.qpos[jq], data.qvel[jv]
-            u = -kp_j * (theta - ref) - kd_j * (dtheta - dref)
-            if feedforward:
-                u = u + ff
-            u = np.minimum(np.maximum(u, u_lo), u_hi)
-            data.ctrl[acts] = u / gear
-            theta_buf[n_buf], ref_buf[n_buf], u_buf[n_buf] = theta, ref, u
-            n_buf += 1
+            u, theta, dtheta, ref, dref = law.control(i, t, data)
+            data.ctrl[scene.actuators] = u / law.gear
             if i % every == 0:
-                grf = _toe_forces(model, data, geom_leg, f6)
-                base = data.qpos[bq].copy()
-                for k, v in (
-                    ("t", t),
-                    ("theta", theta.copy()),
-                    ("dtheta", dtheta.copy()),
-                    ("ref", ref),
-                    ("dref", dref),
-                    ("u", u),
-                    ("base", base),
-                    ("grf", grf),
-                ):
-                    rec[k].append(v)
+                rec.record(data, t, theta, dtheta, ref, dref, u, timing.forces(data))
             if renderer is not None and t >= next_frame:
-                camera.lookat[:] = data.xpos[trunk]
+                camera.lookat[:] = data.xpos[scene.trunk]
                 renderer.update_scene(data, camera)
                 frames.append(renderer.render().copy())
                 next_frame += 1.0 / video_fps
             mujoco.mj_step(model, data)
             # The contacts in data are those of the state mj_step started from, at time t.
-            k = math.floor(t / T + 0.5)  # the strike k T nearest to t
-            if 1 <= k <= n_strikes and timing[k - 1]:
-                normal = _toe_forces(model, data, geom_leg, f6)[:, 2]  # the floor's normal is z
-                for j2, leg in enumerate(strikers[(k - 1) % 2]):
-                    if np.isnan(touchdown[k - 1, j2]) and normal[leg] > TOUCHDOWN_FORCE * weight:
-                        touchdown[k - 1, j2] = t - k * T
-                timing[k - 1] = bool(np.isnan(touchdown[k - 1]).any())
-            qpos = data.qpos
-            z, pitch, roll = float(qpos[bq[2]]), float(qpos[bq[4]]), float(qpos[bq[5]])
-            if abs(z - nominal) > HEIGHT_BAND * abs(nominal):
-                fell, reason = (
-                    True,
-                    f"base height {z:.3f} m outside {nominal:.3f} m +- {100 * HEIGHT_BAND:.0f} %",
-                )
-            elif max(abs(pitch), abs(roll)) > ATTITUDE_LIMIT:
-                fell, reason = (
-                    True,
-                    (
-                        f"attitude |pitch| {abs(pitch):.2f}, |roll| {abs(roll):.2f} "
-                        f"rad beyond {ATTITUDE_LIMIT}"
-                    ),
-                )
-            elif data.ncon:
-                g1, g2 = data.contact.geom1, data.contact.geom2
-                if ((is_trunk[g1] & is_floor[g2]) | (is_trunk[g2] & is_floor[g1])).any():
-                    fell, reason = True, "trunk touched the floor"
-            if fell:
+            timing.update(t, data)
+            reason = _fall(scene, data, nominal, is_trunk, is_floor)
+            if reason:
                 break
-        flush()
+        law.flush()
     finally:
         if renderer is not None:
             renderer.close()
-    survived = float(data.time) if fell else float(seconds)
-    touchdown = touchdown[
-        : int(np.floor(survived / T - 0.5 + 1e-9))
-    ]  # strikes whose window was simulated to its end
-    series = {k: np.asarray(v) for k, v in rec.items()}
-    base = series["base"]
     if video is not None:
         _write_video(video, frames, video_fps)
+    fell = bool(reason)
+    survived = float(data.time) if fell else float(seconds)
+    series = rec.series()
+    base = series["base"]
     return Replay(
         seconds=float(seconds),
         survived=survived,
@@ -357,15 +277,171 @@ def replay(
         height_band=(float(base[:, 2].min()), float(base[:, 2].max())),
         pitch_band=(float(base[:, 4].min()), float(base[:, 4].max())),
         roll_band=(float(base[:, 5].min()), float(base[:, 5].max())),
-        speed=float((data.qpos[bq[0]] - x0) / max(data.time, dt)),
-        tracking_rms=np.sqrt(err2 / max(n_err, 1)),
-        torque_mean=(u_abs / max(n_err, 1)).reshape(4, 3).mean(axis=0),
-        torque_peak=u_peak,
-        touchdown=touchdown,
+        speed=float((data.qpos[scene.base_qpos[0]] - x0) / max(data.time, dt)),
+        tracking_rms=np.sqrt(law.err2 / max(law.n, 1)),
+        torque_mean=(law.u_abs / max(law.n, 1)).reshape(4, 3).mean(axis=0),
+        torque_peak=law.u_peak,
+        touchdown=timing.completed(survived),
         contact_timeconst=float(np.max(model.geom_solref[:, 0])),
         feedforward=bool(feedforward),
         series=series,
+        kp=tuple(kp.tolist()),
+        kd=tuple(kd.tolist()),
+        scene=scene.source,
     )
+
+
+def _set_timeconst(model: mujoco.MjModel, contact_timeconst: float | None) -> None:
+    """Every geom's contact time constant (solref[0]) set to ``contact_timeconst`` (s), checked."""
+    if contact_timeconst is None:
+        return
+    least = MIN_TIMECONST_STEPS * model.opt.timestep
+    if not (np.isfinite(contact_timeconst) and contact_timeconst >= least):
+        raise InputError(
+            None,
+            "contact_timeconst",
+            contact_timeconst,
+            f"must be at least {least:g} s ({MIN_TIMECONST_STEPS} simulation steps of "
+            f"{model.opt.timestep:g} s; a stiffer contact is not resolved)",
+        )
+    model.geom_solref[:, 0] = contact_timeconst
+
+
+def _fall(scene: Scene, data, nominal: float, is_trunk, is_floor) -> str:
+    """Why the run falls at ``data``'s state ('' while it does not): the module docstring."""
+    z, pitch, roll = scene.height_pitch_roll(data.qpos)
+    if abs(z - nominal) > HEIGHT_BAND * abs(nominal):
+        return f"base height {z:.3f} m outside {nominal:.3f} m +- {100 * HEIGHT_BAND:.0f} %"
+    if max(abs(pitch), abs(roll)) > ATTITUDE_LIMIT:
+        return (
+            f"attitude |pitch| {abs(pitch):.2f}, |roll| {abs(roll):.2f} rad beyond {ATTITUDE_LIMIT}"
+        )
+    if data.ncon:
+        g1, g2 = data.contact.geom1, data.contact.geom2
+        if ((is_trunk[g1] & is_floor[g2]) | (is_trunk[g2] & is_floor[g1])).any():
+            return "trunk touched the floor"
+    return ""
+
+
+class _Law:
+    """The PD law (22) at every step, and the tracking and torque statistics of the run.
+
+    The references (and planned torques) of REPLAY_CHUNK steps at a time are evaluated at once at
+    the times MuJoCo will reach (each mj_step adds the timestep to data.time, as np.add.accumulate
+    does, one addition after another); a step whose time differs evaluates its own.  The tracking
+    and torque statistics are summed over each chunk's rows."""
+
+    def __init__(self, gait: Gait, scene: Scene, kp, kd, feedforward: bool, n_steps: int):
+        model, acts = scene.model, scene.actuators
+        self.gait, self.scene, self.feedforward, self.n_steps = gait, scene, feedforward, n_steps
+        self.dt = model.opt.timestep
+        self.gear = model.actuator_gear[acts, 0]
+        self.kp, self.kd = np.tile(kp, 4), np.tile(kd, 4)
+        lo, hi = model.actuator_ctrlrange[acts].T
+        limited = model.actuator_ctrllimited[acts].astype(bool)
+        lo, hi = np.where(limited, lo, -np.inf), np.where(limited, hi, np.inf)
+        self.u_lo, self.u_hi = lo * self.gear, hi * self.gear
+        self.buf = [np.empty((REPLAY_CHUNK, 12)) for _ in range(3)]  # theta, ref, u
+        self.n_buf, self.n, self.u_peak = 0, 0, 0.0
+        self.err2, self.u_abs = np.zeros(12), np.zeros(12)
+
+    def control(self, i: int, t: float, data):
+        """(u, theta, theta', ref, ref') at step ``i``, time ``t``."""
+        gait, j = self.gait, i % REPLAY_CHUNK
+        if j == 0:
+            self.flush()
+            m = min(REPLAY_CHUNK, self.n_steps - i)
+            self.times = np.add.accumulate(np.concatenate([[t], np.full(m - 1, self.dt)]))
+            self.refs, self.drefs = gait.reference(self.times)
+            self.planned = gait.planned_torque(self.times) if self.feedforward else None
+        if t == self.times[j]:
+            ref, dref = self.refs[j], self.drefs[j]
+            ff = self.planned[j] if self.feedforward else None
+        else:
+            ref, dref = gait.reference(t)
+            ff = gait.planned_torque(t) if self.feedforward else None
+        theta, dtheta = data.qpos[self.scene.joint_qpos], data.qvel[self.scene.joint_dof]
+        u = -self.kp * (theta - ref) - self.kd * (dtheta - dref)
+        if self.feedforward:
+            u = u + ff
+        u = np.minimum(np.maximum(u, self.u_lo), self.u_hi)
+        theta_buf, ref_buf, u_buf = self.buf
+        theta_buf[self.n_buf], ref_buf[self.n_buf], u_buf[self.n_buf] = theta, ref, u
+        self.n_buf += 1
+        return u, theta, dtheta, ref, dref
+
+    def flush(self) -> None:
+        if self.n_buf:
+            theta, ref, u = (b[: self.n_buf] for b in self.buf)
+            self.err2 = self.err2 + np.sum((theta - ref) ** 2, axis=0)
+            self.u_abs = self.u_abs + np.sum(np.abs(u), axis=0)
+            self.u_peak = max(self.u_peak, float(np.max(np.abs(u))))
+            self.n += self.n_buf
+            self.n_buf = 0
+
+
+class _Touchdown:
+    """The touchdown timing (module docstring).  Step k (1, 2, ...) spans [(k - 1) T, k T); the
+    toes that swing in the gait's step strike on odd k, the gait's stance toes (their relabeled
+    images) on even k."""
+
+    def __init__(self, gait: Gait, scene: Scene, seconds: float):
+        model = scene.model
+        self.model, self.T = model, gait.period
+        self.strikers = (np.flatnonzero(~gait.stance), np.flatnonzero(gait.stance))
+        self.n_strikes = int(np.floor(seconds / self.T + 0.5))
+        self.touchdown = np.full((self.n_strikes, 2), np.nan)
+        self.open = [True] * self.n_strikes  # strike k's touchdowns still to be found
+        self.weight = float(np.sum(model.body_mass)) * float(np.linalg.norm(model.opt.gravity))
+        self.geom_leg = {
+            g: i
+            for i, b in enumerate(scene.toe_bodies)
+            for g in range(model.ngeom)
+            if model.geom_bodyid[g] == b
+        }
+        self.f6 = np.zeros(6)
+
+    def forces(self, data) -> np.ndarray:
+        return _toe_forces(self.model, data, self.geom_leg, self.f6)
+
+    def update(self, t: float, data) -> None:
+        k = math.floor(t / self.T + 0.5)  # the strike k T nearest to t
+        if 1 <= k <= self.n_strikes and self.open[k - 1]:
+            normal = self.forces(data)[:, 2]  # the floor's normal is z
+            for j, leg in enumerate(self.strikers[(k - 1) % 2]):
+                if (
+                    np.isnan(self.touchdown[k - 1, j])
+                    and normal[leg] > TOUCHDOWN_FORCE * self.weight
+                ):
+                    self.touchdown[k - 1, j] = t - k * self.T
+            self.open[k - 1] = bool(np.isnan(self.touchdown[k - 1]).any())
+
+    def completed(self, survived: float) -> np.ndarray:
+        """The strikes whose window was simulated to its end."""
+        return self.touchdown[: int(np.floor(survived / self.T - 0.5 + 1e-9))]
+
+
+class _Recorder:
+    """The time series of :class:`Replay`, at RECORD_RATE, the base in qdz's coordinates."""
+
+    KEYS = ("t", "theta", "dtheta", "ref", "dref", "u", "base", "dbase", "grf")
+
+    def __init__(self, scene: Scene):
+        self.scene = scene
+        self.rows = {k: [] for k in self.KEYS}
+
+    def record(self, data, t, theta, dtheta, ref, dref, u, grf) -> None:
+        q, dq = self.scene.state(data)
+        values = (t, theta.copy(), dtheta.copy(), ref, dref, u, q[:6], dq[:6], grf)
+        for k, v in zip(self.KEYS, values):
+            self.rows[k].append(v)
+
+    def series(self) -> dict:
+        out = {k: np.asarray(v) for k, v in self.rows.items()}
+        if self.scene.free and len(out["base"]):
+            # Euler angles from quaternions lie in (-pi, pi]; hinges are continuous: unwrap.
+            out["base"][:, 3:] = np.unwrap(out["base"][:, 3:], axis=0)
+        return out
 
 
 def _toe_forces(model, data, geom_leg: dict, f6: np.ndarray) -> np.ndarray:
@@ -382,13 +458,6 @@ def _toe_forces(model, data, geom_leg: dict, f6: np.ndarray) -> np.ndarray:
         fw = con.frame.reshape(3, 3).T @ f6[:3]  # force of geom1 on geom2, world frame
         grf[leg] += fw if g2 in geom_leg else -fw
     return grf
-
-
-def _base_joint_names(robot: Robot) -> list[str]:
-    """MJCF names of the six base joints (x, y, z, yaw, pitch, roll), from the quadruped's model."""
-    m = robot.quad.mj_model
-    by_qpos = {int(m.jnt_qposadr[j]): m.joint(j).name for j in range(m.njnt)}
-    return [by_qpos[int(a)] for a in robot.quad.qpos_of[:6]]
 
 
 def _renderer(model, size):

@@ -16,12 +16,14 @@ ansatz q_r = A q_f (eq. 13).  Under the ansatz the impact (20) is overdetermined
 quadruped's map takes a symmetric state off the ansatz by G(q) Lambda, with G = N D^-1 J^T (6 x 6;
 N spans the complement of the ansatz).  A soft landing (Lambda = 0) is always exact; a strike with
 an impulse is exact only at a pose where G is singular and along its null vector, which holds on a
-hypersurface of poses only, and elsewhere leaves a residual in proportion to the impulse
-(BENCHMARKS.md, session 17).
+hypersurface of poses only, and elsewhere leaves a residual in proportion to the impulse.
 
 Plus the kinematic and feasibility conditions a planner promises: stance toes on the floor and at
-rest, swing toes above it and landing on it, friction-pyramid use, torque peaks, joint limits and
-speed limits, and the periodicity error under the relabeling R.
+rest, swing toes above it and landing on it, friction-pyramid use, torque peaks against the spec's
+``torque_limit`` and against each actuator's own limit (the MJCF's ctrlrange or forcerange times
+gear, :attr:`qdz.robot.model.Robot.torque_limit`; the NLP bounds |u| by the smaller of the two),
+joint limits and speed limits, and the periodicity error under the relabeling R.  Each check
+names its bound (:attr:`Check.bound`).
 
 Each check has a named tolerance; :data:`TOLERANCES` says why each is what it is.
 """
@@ -42,8 +44,9 @@ GRAVITY = 9.81
 
 #: Check name -> (tolerance, unit, why).
 TOLERANCES = {
-    # The issue's acceptance bound.  The NLP imposes the dynamics to tol_violation (1e-6 of m g) on
-    # the same scale, and the decomposition is exact (Proposition 1), so a correct gait is far below.
+    # The reproduction's acceptance bound.  The NLP imposes the dynamics to tol_violation (1e-6 of
+    # m g) on the same scale, and the decomposition is exact (Proposition 1), so a correct gait is
+    # far below.
     "dynamics": (
         1e-4,
         "relative to m g",
@@ -79,7 +82,14 @@ TOLERANCES = {
         "max(|f_x|, |f_y|) / (mu f_z) where f_z > 1 N",
     ),
     "normal_force": (1e-6, "N", "-min f_z over the stance forces (a pull on the floor)"),
+    # The NLP bounds every u_i by min(torque_limit, the actuator's limit) as a variable bound, met
+    # to tol_violation (1e-6 by default, N m here); the spec's bound is its torque_limit + 1e-6.
     "torque": (None, "N m", "largest |u| (bound: the spec's torque limit)"),
+    "actuator_torque": (
+        1e-6,
+        "N m",
+        "largest |u_i| less joint i's own actuator limit (robot.torque_limit), at least 0",
+    ),
     "joint_limits": (1e-9, "rad", "largest excursion beyond a joint limit"),
     # Bounds on the nodes' rates and q'+; no limit where the robot config gives none.
     "joint_velocity": (
@@ -135,6 +145,7 @@ class Check:
     tol: float
     unit: str
     where: str = ""
+    bound: str = ""
 
     @property
     def passed(self) -> bool:
@@ -147,6 +158,7 @@ class Check:
             "tol": self.tol,
             "unit": self.unit,
             "where": self.where,
+            "bound": self.bound,
             "passed": self.passed,
         }
 
@@ -190,8 +202,9 @@ def _impact_map(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Eq. (2) solved: M (q'+ - q'-) = J^T Lambda, J q'+ = 0, for (q'+, Lambda).
 
-    The same KKT solve as :func:`qdz.robot.dynamics.impact_map`, which works on MJX's terms; this one
-    takes MuJoCo C's M and J (numpy), so that validation shares nothing with the path it checks.
+    The same KKT solve as :func:`qdz.robot.dynamics.impact_map`, which works on MJX's terms; this
+    one takes MuJoCo C's M and J (numpy), so that validation shares nothing with the path it
+    checks.
 
     Args:
       M: (n, n) mass matrix at the impact configuration.  J: (m, n) the striking toes' Jacobians,
@@ -235,6 +248,38 @@ class Validation:
             "torque_mean": self.torque_mean.tolist(),
             "impact_map": self.impact.to_dict(),
         }
+
+
+def actuator_check(u_abs: np.ndarray, robot: Robot) -> tuple[str, float, str]:
+    """("actuator_torque", value, where) of planned |u| (K, 12): the largest excess of a joint's
+    peak |u| over its own actuator's limit (0 when every joint is inside; an actuator without a
+    limit has none), and where the peak nearest its limit is."""
+    peak = np.max(u_abs, axis=0)
+    limit = np.asarray(robot.torque_limit, float)
+    excess = np.where(np.isfinite(limit), peak - limit, -np.inf)
+    j = int(np.argmax(excess)) if np.isfinite(limit).any() else int(np.argmax(peak))
+    node = int(np.argmax(u_abs[:, j]))
+    where = f"joint {robot.joint_names[j]}, node {node}: {peak[j]:.3g} of {limit[j]:.3g} N m"
+    return "actuator_torque", max(float(np.max(excess)), 0.0), where
+
+
+def _bound(name: str, spec: dict, robot: Robot) -> str:
+    """What a check's bound is, where the tolerance alone does not say it."""
+    if name == "torque":
+        return f"the spec's torque_limit {float(spec.get('torque_limit', 50.0)):g} N m"
+    if name == "actuator_torque":
+        lim = np.asarray(robot.torque_limit, float).reshape(4, 3)
+        if np.all(lim == lim[0]):
+            types = ("hip roll", "hip pitch", "knee")
+            return (
+                "each actuator's limit: "
+                + ", ".join(f"{t} {v:g}" for t, v in zip(types, lim[0]))
+                + " N m"
+            )
+        return "each actuator's limit (N m): " + ", ".join(
+            f"{n} {v:g}" for n, v in zip(robot.joint_names, lim.reshape(-1))
+        )
+    return ""
 
 
 def validate(gait: Gait, robot: Robot) -> Validation:
@@ -356,6 +401,7 @@ def validate(gait: Gait, robot: Robot) -> Validation:
         ("friction_use", use, ""),
         ("normal_force", -np.min(fz), worst(-fz, ("node", "stance toe"))),
         ("torque", np.max(u_abs), worst(u_abs, ("node", "joint"))),
+        actuator_check(u_abs, robot),
         ("joint_limits", excursion, ""),
         ("joint_velocity", max(np.max(overspeed), 0.0), worst(overspeed, ("node", "joint"))),
         ("periodic_q", np.max(np.abs(per_q)), f"coordinate {int(np.argmax(np.abs(per_q)))}"),
@@ -366,7 +412,7 @@ def validate(gait: Gait, robot: Robot) -> Validation:
     for name, value, where in checks:
         unit = TOLERANCES[name][1]
         tol = torque_limit + 1e-6 if name == "torque" else check_tolerance(name, tol_violation)
-        out.append(Check(name, float(value), float(tol), unit, where))
+        out.append(Check(name, float(value), float(tol), unit, where, _bound(name, spec, robot)))
     return Validation(
         checks=tuple(out),
         dynamics_residual=dyn,
