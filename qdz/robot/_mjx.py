@@ -4,7 +4,7 @@
 absent; qdz uses the JAX backend only, so that line is swallowed here (stdout must stay clean for
 ``--json`` output).  The import itself (~0.85 s: its collision modules pull in trimesh and SciPy)
 waits until an MJX function or model is first needed: a process that reads its solver program
-back from the cache and composes the gait in NumPy never traces MJX (BENCHMARKS.md, session 25).
+back from the cache and composes the gait in NumPy never traces MJX, and saves that time.
 """
 
 import contextlib

@@ -1,8 +1,10 @@
 """Rigid-body terms and constrained dynamics in pure JAX on MJX (paper Sec. II-A).
 
 Everything here is a pure function of arrays, jit- and vmap-able, in float64; the MuJoCo model is
-data (the :class:`~qdz.robot.model.Mechanism`), not code.  Terms are in the mechanism's coordinate order
-(for the quadruped: the paper's q of DESIGN.md section 1), whatever the MJCF's joint order.
+data (the :class:`~qdz.robot.model.Mechanism`), not code.  Terms are in the mechanism's
+coordinate order (for the quadruped: the paper's q, :mod:`qdz.robot.model`), whatever the MJCF's
+joint order.  The contact points are the quadruped's foot-sphere centres (or bare toe sites):
+:func:`qdz.robot.model.resolve_contact`.
 
 The equations, with D the mass matrix, H the bias, B the actuation matrix and J the toe
 Jacobians:
@@ -98,7 +100,7 @@ def position_terms(mech: Mechanism, q: jax.Array, model=None) -> PositionTerms:
     """The q-dependent half of :func:`terms` (see there for ``model``): kinematics, the mass matrix
     and the contact points.  Split from the velocity half so that a forward-mode Jacobian over
     (q, q') can push only q's tangents through it (q' does not reach it): the gait NLP's node
-    Jacobians (:meth:`qdz.gait.nlp.GaitNLP._node_jacobians`; BENCHMARKS.md, session 26)."""
+    Jacobians (:meth:`qdz.gait.nlp.GaitNLP._node_jacobians`)."""
     m, d = _kinematics(mech, q, None, model)
     D, d = _inertia(mech, m, d)
     sites = mech.point_sites
@@ -200,8 +202,7 @@ def paired_terms(a: Mechanism, b: Mechanism, qa, dqa, qb, dqb) -> tuple[Terms, T
     """(terms(a, qa, dqa), terms(b, qb, dqb)), as one MJX evaluation vmapped over the two when
     :func:`pairable` (the same numbers to round-off, with half the operations in the program:
     on the CPU, where a gait iteration is bounded by the count of small operations rather than
-    by arithmetic, that is most of the two calls' cost; BENCHMARKS.md, session 20), else as
-    two calls."""
+    by arithmetic, that is most of the two calls' cost), else as two calls."""
     return paired_velocity_terms(a, b, paired_position_terms(a, b, qa, qb), dqa, dqb)
 
 
