@@ -27,7 +27,7 @@ def array_namespace(*xs):
     inside jit too), else NumPy, so that an initial guess or a composed gait computes in NumPy
     instead of dispatching a small device program for every eager operation (each compiled, or
     read back from the persistent compilation cache, in a fresh process: ~1.2 s of the first
-    gait's guess, BENCHMARKS.md, session 20; ~0.6 s of composing it, session 21)."""
+    gait's guess, ~0.5 s of composing it; docs/decisions.md#numpy-eager)."""
     return jnp if any(isinstance(x, jax.Array) for x in xs) else np
 
 

@@ -1,4 +1,4 @@
-"""Hermite–Simpson direct collocation (DESIGN.md section 3; FROST's scheme, paper Sec. III).
+"""Hermite–Simpson direct collocation (docs/design.md section 3; FROST's scheme, paper Sec. III).
 
 One step of duration T is discretized on K = 2N + 1 nodes t_j = j T / (2N): N intervals
 [t_{2i}, t_{2i+2}] of length h = T / N, each with its midpoint t_{2i+1}.  For a trajectory x with

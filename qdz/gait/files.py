@@ -1,23 +1,23 @@
 """Gaits as files: composition of an NLP solution into a quadruped gait, and the gait directory
-(DESIGN.md section 6).
+(docs/design.md section 6).
 
 A gait directory holds ``gait.npz`` (numeric arrays, read with ``allow_pickle=False``) and
 ``gait.json`` (metadata).  The arrays are the quadruped-level trajectory of one step, so a gait can
 be replayed without qdz's optimisation code:
 
-==================  ==========  ======================================================================
+==================  ==========  ====================================================================
 key                 shape       meaning
-==================  ==========  ======================================================================
+==================  ==========  ====================================================================
 ``t``               (K,)        node times, t[0] = 0, t[-1] = T
-``q, dq, ddq``      (K, 18)     quadruped coordinates (DESIGN.md section 1) and their time derivatives
+``q, dq, ddq``      (K, 18)     quadruped coordinates (docs/design.md section 1), time derivatives
 ``u``               (K, 12)     joint torques (N m), paper order
-``grf``             (K, 4, 3)   world-frame ground reaction force on each toe (N); zero for swing toes
+``grf``             (K, 4, 3)   world-frame ground reaction force on each toe (N); zero for swing
 ``stance``          (4,)        True for the toes in stance during the step
 ``dq_post``         (18,)       post-impact velocity
 ``impulse``         (4, 3)      impact impulses (N s) on each toe; zero for the lifting toes
 ``bezier``          (12, M+1)   Bezier coefficients of the 12 joint references, phase s = t / T
-``joint_relabel``   (12, 12)    joint block of R: the next step's references are joint_relabel @ B(s)
-==================  ==========  ======================================================================
+``joint_relabel``   (12, 12)    joint block of R: the next step's references: joint_relabel @ B(s)
+==================  ==========  ====================================================================
 
 Composition (the end of the paper's Sec. III): the decomposed solution's front-biped trajectory is
 mapped to the quadruped by q = C q_f (C stacks E_f^T and the rear biped's ansatz q_r = A q_f of eqs.
@@ -134,8 +134,9 @@ class Gait:
         return np.where(odd, b @ Rj.T, b), np.where(odd, db @ Rj.T, db)
 
     def planned_torque(self, time) -> np.ndarray:
-        """Planned torques (..., 12) at times ``time`` of the periodic gait, linear between the nodes,
-        relabeled on odd steps like :meth:`reference` (torques are conjugate to the joints)."""
+        """Planned torques (..., 12) at times ``time`` of the periodic gait, linear between the
+        nodes, relabeled on odd steps like :meth:`reference` (torques are conjugate to the joints).
+        """
         tau, odd = self._steps(time)
         u = np.stack([np.interp(tau, self.t, self.u[:, j]) for j in range(12)], axis=-1)
         return np.where(odd, u @ self.joint_relabel.T, u)
@@ -147,8 +148,8 @@ class Gait:
 def bezier_values(coeffs: np.ndarray, s) -> tuple[np.ndarray, np.ndarray]:
     """B(s) and dB/ds, each (..., n_out), of Bezier coefficients (n_out, M + 1) at phases s (...).
 
-    NumPy twin of :func:`qdz.gait.bezier.evaluate_with_derivatives` for the replay loop (one call per
-    simulation step, where dispatching to JAX would dominate); tested against it."""
+    NumPy twin of :func:`qdz.gait.bezier.evaluate_with_derivatives` for the replay loop (one call
+    per simulation step, where dispatching to JAX would dominate); tested against it."""
     coeffs = np.asarray(coeffs, float)
     M = coeffs.shape[-1] - 1
     s = np.asarray(s, float)[..., None]

@@ -37,11 +37,11 @@ from qdz.robot.reference import c_terms
 
 #: Standing toe depth below the hip-pitch joint, as a fraction of the leg's reach (a spec's
 #: ``standing_height`` overrides it).  The cost of eq. (21) does not fix the posture, so the guess
-#: does.  In the replays of sessions 5-6 the posture decided whether a gait survived the PD law
-#: (22) (at 0.8, base 0.42 m, gaits 3, 4 and the amble rolled over within 2.5 s; at 0.65, base
-#: 0.37 m, they walked: BENCHMARKS.md, "Posture"); those replays used MuJoCo's pyramidal friction
-#: cones, whose direction-dependent friction session 14 found to be what tipped marginal gaits
-#: over (the scene now uses elliptic cones), and the other postures were not replayed again.  The
+#: does.  The posture decided whether a gait survived the PD law (22): at 0.8, base 0.42 m, gaits
+#: 3, 4 and the amble rolled over within 2.5 s; at 0.65, base 0.37 m, they walked
+#: (docs/decisions.md#standing-height).  Those replays used MuJoCo's pyramidal friction cones,
+#: whose direction-dependent friction tipped marginal gaits over (the scene now uses elliptic
+#: cones: docs/decisions.md#elliptic-cones), and the other postures were not replayed again.  The
 #: paper gives no standing height.
 STANDING_HEIGHT = 0.65
 #: Phases sampled for the Bezier fit of the guess (a few times the degree; 21 is plenty for M <= 8).
@@ -202,8 +202,8 @@ def initial_guess(nlp: GaitNLP, p: GaitParams, standing_height: float | None = N
 def _affine_parts(f):
     """Jitted (r0, G) of the formulation's dynamics and impact residuals, both affine in their
     unknowns x: residual(x) = r0 + G x.  Dynamics: x = (u (12), lam (2, 3), lam_c), per node
-    (vmapped over the nodes); impact: x = (Lambda (2, 3), Lambda_c), at the given q'+.  Cached per formulation, so
-    that every guess after the first costs no tracing."""
+    (vmapped over the nodes); impact: x = (Lambda (2, 3), Lambda_c), at the given q'+.  Cached per
+    formulation, so that every guess after the first costs no tracing."""
     nc = f.n_connection
     n = f.n
     zeros = lambda *shape: jnp.zeros(shape)  # noqa: E731
