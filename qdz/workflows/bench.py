@@ -1,12 +1,13 @@
-"""``qdz bench``: the speed of gait generation, measured side by side in one run (issue 6).
+"""``qdz bench``: the speed of gait generation, measured side by side in one run.
 
 Sections, each a function that returns rows and a Markdown table:
 
 * :func:`bench_solvers`: qdz's solver against IPOPT on the same NLP (same tolerances, same exact
   derivatives), per paper gait: iterations, solve time (compile excluded), time per iteration.
 * :func:`bench_formulations`: the decomposed NLP against the full-body one with qdz's solver.
-* :func:`bench_cold`: time to the first gait in a fresh process (``python -m qdz.workflows.bench first``):
-  without the compilation cache, filling an empty one, and with it warm.
+* :func:`bench_cold`: time to the first gait in a fresh process
+  (``python -m qdz.workflows.bench first``): without the compilation cache, filling an empty one,
+  and with it warm.
 * :func:`bench_nodes`: cost against the number of collocation nodes.
 * :func:`bench_batch`: a vmapped batch of gait problems (one compiled program), 1 to 1,024 lanes:
   time per batch and per lane, on whatever device JAX runs on (the GPU too), smallest first, with
@@ -15,7 +16,8 @@ Sections, each a function that returns rows and a Markdown table:
 
 Times are medians over ``repeat`` runs in this process (these machines are shared and noisy; a
 median of a few is robust to one slow run).  The machine, the device, the command and the commit
-head the report.  ``--out BENCHMARKS.md`` appends the report to that file.
+head the report.  ``--out FILE`` appends the report to FILE; BENCHMARKS.md's tables are taken
+from such reports (its section "How to trust these numbers" says what each section measures).
 """
 
 from __future__ import annotations
@@ -87,7 +89,8 @@ def machine() -> str:
     kind = getattr(dev, "device_kind", dev.platform)
     blas = blas_thread_count()
     return (
-        f"{cpu}, {os.cpu_count()} cores; JAX {jax.__version__} on {dev.platform} ({kind}); float64; "
+        f"{cpu}, {os.cpu_count()} cores; JAX {jax.__version__} on {dev.platform} ({kind}); "
+        "float64; "
         f"BLAS threads {'the library default' if blas is None else blas}"
     )
 
@@ -99,8 +102,9 @@ def _table(header, rows) -> str:
 
 
 def _timed(call, repeat: int):
-    """(wall times of ``repeat`` calls of ``call()``, each to completion, and the last result), under
-    :func:`qdz.workflows.runtime.blas_threads` as :func:`qdz.workflows.pipeline.solve_spec` and ``run_sweep`` run."""
+    """(wall times of ``repeat`` calls of ``call()``, each to completion, and the last result),
+    under :func:`qdz.workflows.runtime.blas_threads` as :func:`qdz.workflows.pipeline.solve_spec`
+    and ``run_sweep`` run."""
     import jax
 
     times, res = [], None
@@ -119,7 +123,8 @@ def _spec(configs: Path, name: str):
 
 
 def _warm_qdz(spec, repeat: int, options=None):
-    """(median solve s, iterations, status, compile s) of qdz's solver on one spec, compiled once."""
+    """(median solve s, iterations, status, compile s) of qdz's solver on one spec, compiled
+    once."""
     import jax.numpy as jnp
 
     from qdz.gait.guess import initial_guess
@@ -235,13 +240,14 @@ def bench_formulations(configs: Path, gait: str, repeat: int):
     rows = [
         [f, st, it, f"{s:.2f}", f"{1e3 * s / max(it, 1):.1f}"] for f, (s, it, st) in out.items()
     ]
+    per_iteration = {f: s / max(it, 1) for f, (s, it, _) in out.items()}
     rows.append(
         [
             "full / decomposed",
             "",
             "",
             f"{out['full'][0] / out['decomposed'][0]:.2f}",
-            f"{(out['full'][0] / max(out['full'][1], 1)) / (out['decomposed'][0] / max(out['decomposed'][1], 1)):.2f}",
+            f"{per_iteration['full'] / per_iteration['decomposed']:.2f}",
         ]
     )
     return out, _table(["formulation", "status", "iterations", "solve (s)", "ms/iteration"], rows)
@@ -382,7 +388,8 @@ def bench_batch(configs: Path, gait: str, sizes, repeat: int, max_iter: int | No
             ]
         )
         print(
-            f"  batch {B}: {t:.2f} s ({1e3 * t / B:.1f} ms/lane), {ok}/{B} converged, compile {compile_s:.0f} s, "
+            f"  batch {B}: {t:.2f} s ({1e3 * t / B:.1f} ms/lane), {ok}/{B} converged, "
+            f"compile {compile_s:.0f} s, "
             f"program {need / 2**20:.0f} MiB, process peak {peak / 2**30:.2f} GiB",
             file=sys.stderr,
             flush=True,
@@ -466,8 +473,9 @@ def bench_step(configs: Path, gait: str, sizes, repeat: int):
             s = solver.init(prob, z, options)
             return prob.merit(z, s.lam, s.nu, s.mu, prob.gmask(z), 1.0)
 
-        # One lane is solved unbatched (as :func:`qdz.workflows.pipeline.solve_spec` does), so it is timed
-        # unbatched: a vmapped batch of one costs ~3x as much on the CPU (BENCHMARKS.md, session 22).
+        # One lane is solved unbatched (as :func:`qdz.workflows.pipeline.solve_spec` does), so it
+        # is timed unbatched: a vmapped batch of one costs ~2.4-3x as much per iteration on the CPU
+        # (docs/decisions.md#pool-lanes).
         lanes = (lambda fn: fn) if B == 1 else jax.vmap
         if B == 1:
             z0, params = jax.tree.map(lambda x: x[0], (z0, params))
@@ -583,7 +591,8 @@ def run(args: argparse.Namespace, command: str = "qdz bench") -> str:
     if "solvers" in sections:
         _, t = bench_solvers(configs, gaits, repeat, ipopt=not args.no_ipopt)
         parts += [
-            "### qdz against IPOPT (decomposed NLP, same tolerances and derivatives; compile excluded)",
+            "### qdz against IPOPT (decomposed NLP, same tolerances and derivatives; "
+            "compile excluded)",
             "",
             t,
             "",
