@@ -21,7 +21,8 @@ import numpy as np
 from qdz.errors import InputError
 from qdz.gait.spec import load_spec
 
-#: The paper's Table I: frequency (Hz), clearance (cm), IPOPT iterations, IPOPT time (s), NLP time (s).
+#: The paper's Table I: frequency (Hz), clearance (cm), IPOPT iterations, IPOPT time (s), NLP time
+#: (s).
 TABLE_I = {
     "gait1": (2.5, 11, 96, 1.60, 3.54),
     "gait2": (2.3, 12, 122, 2.10, 5.34),
@@ -50,7 +51,8 @@ SPEED_TOLERANCE = 0.10
 
 
 def find_specs(configs) -> list[Path]:
-    """The gait specs of a directory (or one file), in Table I's order when the names are the paper's."""
+    """The gait specs of a directory (or one file), in Table I's order when the names are the
+    paper's."""
     configs = Path(configs)
     if configs.is_file():
         return [configs]
@@ -155,7 +157,8 @@ def reproduce(
         tqdm.write(
             f"{label}: {sol.status} in {sol.iterations} it ({sol.timings['solve_s']:.2f} s), "
             f"validation {'passed' if val.passed else 'FAILED'}, replay "
-            f"{'no fall' if not rep.fell else f'FELL at {rep.survived:.2f} s'}, speed {rep.speed:+.3f} m/s"
+            f"{'no fall' if not rep.fell else f'FELL at {rep.survived:.2f} s'}, speed "
+            f"{rep.speed:+.3f} m/s"
         )
         return {
             "name": spec.name,
@@ -285,18 +288,23 @@ def report_markdown(summary: dict) -> str:
     lines = [
         "# qdz reproduction of Ma & Ames (ICRA 2020)",
         "",
-        f"Date {summary['date']}; machine: {m['processor']}, {m['cpu_count']} CPUs, {m['platform']}, "
-        f"Python {m['python']}, jax {m['jax']} ({m['backend']}), BLAS threads {m.get('blas_threads') or 'default'}; "
+        f"Date {summary['date']}; machine: {m['processor']}, {m['cpu_count']} CPUs, "
+        f"{m['platform']}, "
+        f"Python {m['python']}, jax {m['jax']} ({m['backend']}), BLAS threads "
+        f"{m.get('blas_threads') or 'default'}; "
         f"solver: {summary['solver']}; replay "
-        f"{summary['seconds']:g} s per gait. Overall: **{'PASSED' if summary['passed'] else 'FAILED'}**.",
+        f"{summary['seconds']:g} s per gait. Overall: "
+        f"**{'PASSED' if summary['passed'] else 'FAILED'}**.",
         "",
-        "Frequency is the gait-cycle frequency: a cycle is two steps, so the step lasts T = 1 / (2 f) "
-        "(see `qdz.gait.spec`).",
+        "Frequency is the gait-cycle frequency: a cycle is two steps, so the step lasts "
+        "T = 1 / (2 f) (see `qdz.gait.spec`).",
         "",
         "## Table I: gait generation",
         "",
-        "| gait | formulation | start | frequency (Hz) | T (s) | clearance (cm) | speed (m/s) | status | "
-        "max violation (tolerance) | iterations | solve (s) | compile (s) | paper: IPOPT iterations | "
+        "| gait | formulation | start | frequency (Hz) | T (s) | clearance (cm) | speed (m/s) | "
+        "status | "
+        "max violation (tolerance) | iterations | solve (s) | compile (s) | paper: IPOPT "
+        "iterations | "
         "paper: IPOPT (s) | paper: NLP (s) |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
@@ -304,29 +312,39 @@ def report_markdown(summary: dict) -> str:
         p = TABLE_I.get(_paper_name(r["name"]))
         paper = f"{p[2]} | {p[3]:.2f} | {p[4]:.2f}" if p else "- | - | -"
         lines.append(
-            f"| {r['label']} | {r['formulation']} | {r.get('start', 'guess')} | {r['frequency']:.3g} | {r['period']:.4f} | "
-            f"{100 * r['clearance']:.3g} | {r['speed']:g} | {r['status']} | {_violation(r)} | {r['iterations']} | "
+            f"| {r['label']} | {r['formulation']} | {r.get('start', 'guess')} | "
+            f"{r['frequency']:.3g} | {r['period']:.4f} | "
+            f"{100 * r['clearance']:.3g} | {r['speed']:g} | {r['status']} | {_violation(r)} | "
+            f"{r['iterations']} | "
             f"{r['solve_s']:.2f} | {r['compile_s']:.1f} | {paper} |"
         )
     lines += [
         "",
         "Max violation: the largest constraint violation in the NLP's scaled rows (forces by m g, "
-        "momenta by m sqrt(g l)), and the tolerance the gait was solved to: qdz's gait default 1e-6, or "
+        "momenta by m sqrt(g l)), and the tolerance the gait was solved to: qdz's gait default "
+        "1e-6, or "
         "the spec's own (the amble: the paper's 1e-5, Sec. IV; configs/paper/amble.yaml says why).",
         "",
-        "Solve time excludes compilation; the compile column is 0 when a compiled program was reused "
-        "(same formulation, node count and iteration caps). A full-body spec whose gait a decomposed spec also asks for "
-        "is solved twice: from qdz's guess (the paper's full-body baseline, ref. [22], for the timing "
-        "comparison) and refined from the decomposed solution (start 'from ...'), which is feasible for "
+        "Solve time excludes compilation; the compile column is 0 when a compiled program was "
+        "reused "
+        "(same formulation, node count and iteration caps). A full-body spec whose gait a "
+        "decomposed spec also asks for "
+        "is solved twice: from qdz's guess (the paper's full-body baseline, ref. [22], for the "
+        "timing "
+        "comparison) and refined from the decomposed solution (start 'from ...'), which is "
+        "feasible for "
         "the full-body NLP; the refined gait is the one the overall verdict judges.",
         "",
         "## Validation against the full quadruped (MuJoCo C, Fig. 5)",
         "",
         "Impact map: eq. (2) solved for the post-impact velocity from the plan's pre-impact state "
-        "(qdz.sim.validation.ImpactMap): its largest difference from the plan's, and for a decomposed gait how "
-        "far it takes the rear legs off the ansatz q_r = A q_f (m/s or rad/s; reported, not a check).",
+        "(qdz.sim.validation.ImpactMap): its largest difference from the plan's, and for a "
+        "decomposed gait how "
+        "far it takes the rear legs off the ansatz q_r = A q_f (m/s or rad/s; reported, not a "
+        "check).",
         "",
-        "| gait | formulation | eq. (1) residual / (m g) | max planned \\|u\\| (N m) | impact map: q'+ against "
+        "| gait | formulation | eq. (1) residual / (m g) | max planned \\|u\\| (N m) | impact map: "
+        "q'+ against "
         "the plan | off the ansatz | checks |",
         "|---|---|---|---|---|---|---|",
     ]
@@ -346,18 +364,22 @@ def report_markdown(summary: dict) -> str:
         "",
         "## Replay under the PD law (22), Table II",
         "",
-        "k_p = 230, 230, 300 and k_d = 5 (hip roll, hip pitch, knee); mean |u| in N m as qdz / paper's "
+        "k_p = 230, 230, 300 and k_d = 5 (hip roll, hip pitch, knee); mean |u| in N m as qdz / "
+        "paper's "
         "MuJoCo / paper's experiment.",
         "",
-        "Touchdown: the striking toes' mean touchdown time less the planned strike k T (ms; - is early; "
+        "Touchdown: the striking toes' mean touchdown time less the planned strike k T (ms; - is "
+        "early; "
         "qdz.sim.replay).",
         "",
         "Contact: the robot's scene"
         + (f" (time constant {', '.join(timeconsts)} s)" if timeconsts else "")
-        + ". The plans assume a rigid contact and impact; a moving gait's replayed speed depends on the "
-        "contact's softness (`qdz replay --contact-timeconst`; BENCHMARKS.md, session 19).",
+        + ". The plans assume a rigid contact and impact; a moving gait's replayed speed depends "
+        "on the contact's softness (`qdz replay --contact-timeconst`; "
+        "docs/decisions.md#replay-contact-softness).",
         "",
-        "| gait | formulation | survived (s) | speed (m/s) | touchdown (ms) | base height (m) | roll (rad) | "
+        "| gait | formulation | survived (s) | speed (m/s) | touchdown (ms) | base height (m) | "
+        "roll (rad) | "
         "pitch (rad) | HR | HP | K |",
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
