@@ -1,14 +1,15 @@
 """A sweep grid solved as one compiled pool, by continuation and from qdz's guess, in one process
-(issue 7; BENCHMARKS.md, session 11).
+(docs/decisions.md#continuation).
 
     python scripts/bench_continuation.py configs/sweeps/frequency_clearance_continuation.yaml \
         --pool-lanes 128 [--guesses guesses.npy] [--order continuation,none]
 
-Both runs use the same compiled program (:func:`qdz.workflows.pipeline.batch_program`, ``lanes='pool'``):
-the continuation passes the grid's parents (:func:`qdz.workflows.sweep.continuation_parents`, the config's
-``seed_stride``), the other run none (every point from its guess), so the difference is the warm
-starts alone.  Prints, per run: converged points, iterations (median, max, sum), solve time
-(compile apart) and the time per pool iteration.  ``--guesses``: qdz's initial guesses of every
+Both runs use the same compiled program (:func:`qdz.workflows.pipeline.batch_program`,
+``lanes='pool'``): the continuation passes the grid's parents
+(:func:`qdz.workflows.sweep.continuation_parents`, the config's ``seed_stride``), the other run
+none (every point from its guess), so the difference is the warm starts alone.  Prints, per run:
+converged points, iterations (median, max, sum), solve time (compile apart) and the time per pool
+iteration.  ``--guesses``: qdz's initial guesses of every
 point, read from this .npy file if it exists, else computed and written there (they take ~30 ms
 a point on the CPU).  Nothing is written to a gait library.
 """
@@ -86,7 +87,8 @@ def main(argv=None) -> int:
     )
     print(
         f"compile {compile_s:.1f} s ({program.source}); pool of {args.pool_lanes} lanes; "
-        f"{int(np.sum(depth == 0))} seeds (stride {cfg.seed_stride}), depth up to {int(depth.max())}",
+        f"{int(np.sum(depth == 0))} seeds (stride {cfg.seed_stride}), depth up to "
+        f"{int(depth.max())}",
         flush=True,
     )
     out = {}
@@ -101,8 +103,10 @@ def main(argv=None) -> int:
         ok = np.asarray(res.converged)
         out[run] = solve_s
         print(
-            f"{run}: {int(ok.sum())}/{len(ok)} converged; iterations median {np.median(it):.0f}, max {it.max()}, "
-            f"sum {it.sum()} (seeds: median {np.median(it[depth == 0]):.0f}, max {it[depth == 0].max()}); "
+            f"{run}: {int(ok.sum())}/{len(ok)} converged; iterations median {np.median(it):.0f}, "
+            f"max {it.max()}, "
+            f"sum {it.sum()} (seeds: median {np.median(it[depth == 0]):.0f}, max "
+            f"{it[depth == 0].max()}); "
             f"solve {solve_s:.2f} s, {1e3 * solve_s / len(ok):.1f} ms a gait, "
             f"{1e6 * solve_s / it.sum():.0f} us per lane-iteration",
             flush=True,

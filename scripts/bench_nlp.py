@@ -52,11 +52,13 @@ def main() -> None:
     ).stdout.strip()
     print(
         f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
-        f"{jax.device_count()} {jax.default_backend()} device(s), jax {jax.__version__}, commit {commit}"
+        f"{jax.device_count()} {jax.default_backend()} device(s), jax {jax.__version__}, commit "
+        f"{commit}"
     )
     print(f"spec: {spec.name}, K = {args.nodes} nodes, median of {args.repeat} calls")
     print(
-        "| formulation | variables | equalities | inequalities | constraints: compile (s) | constraints (ms) "
+        "| formulation | variables | equalities | inequalities | constraints: compile (s) | "
+        "constraints (ms) "
         "| + Jacobians: compile (s) | + Jacobians (ms) |"
     )
     print("|---|---|---|---|---|---|---|---|")

@@ -29,7 +29,8 @@ def main() -> None:
     from qdz.solver import ipopt, solve
 
     print(
-        f"machine: {platform.processor() or platform.machine()}, {jax.device_count()} {jax.default_backend()} "
+        f"machine: {platform.processor() or platform.machine()}, {jax.device_count()} "
+        f"{jax.default_backend()} "
         f"device(s), jax {jax.__version__}"
     )
     print(
@@ -54,7 +55,8 @@ def main() -> None:
             ip_times.append(ip["wall_time"])
         theirs = statistics.median(ip_times)
         print(
-            f"| {name} | {int(res.iterations)} ({int(res.outer_iterations)} outer) | {ours * 1e3:.2f} | "
+            f"| {name} | {int(res.iterations)} ({int(res.outer_iterations)} outer) | "
+            f"{ours * 1e3:.2f} | "
             f"{ip['iterations']} | {theirs * 1e3:.2f} | {theirs / ours:.1f} |"
         )
 

@@ -1,8 +1,8 @@
 """Experiment (not a test): IPOPT on the very gait NLP qdz builds, with qdz's node-wise Jacobians,
 from qdz's initial guess; the Lagrangian Hessian exact (qdz's node-wise one) or L-BFGS.
 
-    python scripts/ipopt_gait.py configs/paper/gait1.yaml [--formulation decomposed] [--max-iter 1000]
-                                 [--hessian limited-memory] [--print-level 3]
+    python scripts/ipopt_gait.py configs/paper/gait1.yaml [--formulation decomposed]
+        [--max-iter 1000] [--hessian limited-memory] [--print-level 3]
 
 Prints IPOPT's summary, its status and wall time, and the worst violation per constraint block.
 """

@@ -39,7 +39,8 @@ def main() -> None:
     val = qdz.validate(gait, robot)
     worst = max(val.checks, key=lambda c: c.value / c.tol if c.tol > 0 else 0.0)
     print(
-        f"validate  {'passed' if val.passed else 'FAILED'}; closest to its bound: {worst.name} {worst.value:.2e}"
+        f"validate  {'passed' if val.passed else 'FAILED'}; closest to its bound: {worst.name} "
+        f"{worst.value:.2e}"
     )
 
     rep = qdz.replay(gait, robot, seconds=args.seconds)

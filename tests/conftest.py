@@ -41,9 +41,9 @@ def evaluated(robot, states):
     Two calls, not one: with everything in one XLA program (eight MJX evaluations and four LU
     solves per lane), XLA's CPU runtime on this 2-core machine deadlocked (a futex wait at 0 % CPU)
     with jax 0.10.2; each half alone runs in seconds.  The cause, found later with gdb on the
-    vmapped gait solve (BENCHMARKS.md, session 5): jaxlib's batched LAPACK kernels wait on XLA's
-    intra-op pool from inside it, so two of them running at once can park every pool thread
-    (qdz.solver.cholesky_solve avoids it for the solver)."""
+    vmapped gait solve (docs/decisions.md#cpu-lanewise-lapack): jaxlib's batched LAPACK kernels
+    wait on XLA's intra-op pool from inside it, so two of them running at once can park every pool
+    thread (qdz.solver.cholesky_solve avoids it for the solver)."""
 
     @jax.jit
     @jax.vmap

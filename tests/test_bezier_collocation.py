@@ -1,4 +1,5 @@
-"""Bezier polynomials and Hermite–Simpson defects against known polynomials and finite differences."""
+"""Bezier polynomials and Hermite–Simpson defects against known polynomials and finite
+differences."""
 
 from __future__ import annotations
 

@@ -1,5 +1,5 @@
-"""Process-wide settings of qdz.workflows.runtime: the BLAS thread count of the CPU solves, and the XLA
-compiler options of qdz's programs."""
+"""Process-wide settings of qdz.workflows.runtime: the BLAS thread count of the CPU solves, and the
+XLA compiler options of qdz's programs."""
 
 from __future__ import annotations
 

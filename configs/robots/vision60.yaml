@@ -10,5 +10,6 @@ legs:
   RR: {joints: [rr_hip_roll, rr_hip_pitch, rr_knee], toe: toe3, end: rear, side: right}
 # Joint speed limits (rad/s), from the limits the GTDynamics vision60.urdf (the source of the
 # asset's parameters) gives its joints: abduction 8.6, hip and knee 30.  The gait NLP bounds the
-# joint rates by them (the paper's C5, "joint feasible space"); `qdz validate` checks them.
+# joint rates by them (the paper's C5, "joint feasible space"); `qdz validate` checks them
+# (docs/decisions.md#velocity-limits).
 velocity_limits: {hip_roll: 8.6, hip_pitch: 30.0, knee: 30.0}
