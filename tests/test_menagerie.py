@@ -292,6 +292,7 @@ UNSUPPORTED = {
         "body base.gravcomp",
     ),
     "fluid forces": (_edit('impratio="100"', 'impratio="100" density="1.2"'), "density"),
+    "tilted gravity": (_edit('impratio="100"', 'impratio="100" gravity="1 0 -9.81"'), "gravity"),
     "foot geom not a sphere": (ASSET.read_text(), "geom floor is a plane"),
     "foot spheres of different radii": (
         _edit('<geom name="RR" class="foot"', '<geom name="RR" class="foot" size="0.03"'),
@@ -313,6 +314,14 @@ def test_unsupported_features_are_refused_by_name(tmp_path, capsys, case):
     assert main(["check-model", str(cfg), "--no-cache"]) == 2
     err = capsys.readouterr().err
     assert len(err.strip().splitlines()) == 1 and words in err, err
+
+
+def test_simulation_options_mjx_lacks_do_not_matter(tmp_path):
+    """An implicit integrator and the PGS solver (which MJX 3.17 refuses) are simulation settings:
+    qdz's dynamics model takes MuJoCo's defaults instead and MJX accepts it."""
+    text = _edit('impratio="100"', 'impratio="100" integrator="implicit" solver="PGS"')
+    robot = qdz.load_robot(_variant(tmp_path, text))
+    assert int(robot.quad.mjx.opt.solver) == int(mujoco.mjtSolver.mjSOL_NEWTON)
 
 
 def test_mjx_refusal_is_an_input_error(tmp_path):

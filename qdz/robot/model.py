@@ -381,6 +381,13 @@ def check_supported(model: mujoco.MjModel, trunk: int, file) -> None:
         if getattr(model, attr):
             raise InputError(file, _element(model, kind, 0), None, problem + ": remove it")
     opt = model.opt
+    if np.any(opt.gravity[:2]) or not opt.gravity[2] < 0:
+        raise InputError(
+            file,
+            "option gravity",
+            opt.gravity.tolist(),
+            "gravity must point down the world's z axis: the floor is the plane z = const",
+        )
     if opt.density or opt.viscosity:
         raise InputError(
             file,
@@ -572,8 +579,17 @@ def dynamics_spec(
     * Each leg gets a site at its contact point under its ``toe:`` name (:func:`resolve_contact`).
     * Leg joints' ``frictionloss`` (dry friction, a constraint force in MuJoCo) is set to 0:
       qdz's dynamics are smooth.
+    * The simulation options (integrator, friction cone, solver, enable flags) are MuJoCo's
+      defaults: qdz simulates nothing with this model, and MJX 3.17 refuses some of them (the
+      implicit integrator, the PGS solver).  Gravity and the disable flags stay.
     """
     notes = []
+    opt = spec.option
+    opt.integrator = mujoco.mjtIntegrator.mjINT_EULER
+    opt.cone = mujoco.mjtCone.mjCONE_PYRAMIDAL
+    opt.solver = mujoco.mjtSolver.mjSOL_NEWTON
+    opt.jacobian = mujoco.mjtJacobian.mjJAC_AUTO
+    opt.enableflags = 0
     by_id = {b.id: b for b in spec.bodies}
     for bid, body in by_id.items():
         if bid == 0:
