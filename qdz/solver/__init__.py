@@ -110,7 +110,7 @@ from qdz.solver.certificate import (  # noqa: F401
 )
 from qdz.solver.driver import (  # noqa: F401
     JAC_KEYS,
-    _problem,
+    PROBLEM_ARGS,
     _result,
     problem,
     solve,
@@ -121,7 +121,14 @@ from qdz.solver.driver import (  # noqa: F401
 from qdz.solver.lm import (  # noqa: F401
     CHOICES,
     RETRIES,
+    Attempt,
+    Retries,
+    feasibility_start,
+    grow_damping,
     init,
+    lm_step,
+    outer_update,
+    shrink_damping,
     step,
     terminate,
 )
@@ -133,6 +140,7 @@ from qdz.solver.problem import (  # noqa: F401
     _violation,
 )
 from qdz.solver.types import (  # noqa: F401
+    Linearization,
     Options,
     Result,
     State,

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import functools
 import time
 from collections.abc import Callable
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -35,7 +37,35 @@ def _result(problem: _Problem, s: State, wall_time) -> Result:
     )
 
 
-def _problem(objective, residual, eq, ineq, lower, upper, params, z0, jac, typical=None):
+#: The structured-derivative hooks ``solve(..., jac=)`` accepts.
+JAC_KEYS = (
+    "residual",
+    "eq",
+    "ineq",
+    "constraints",
+    "constraints_jac",
+    "lagrangian_hessian",
+    "structure",
+)
+#: The keyword arguments of :func:`problem` (and so of :func:`solve` besides ``options``).
+PROBLEM_ARGS = ("residual", "eq", "ineq", "lower", "upper", "params", "jac", "typical")
+
+
+def problem(
+    objective: Callable | None,
+    z0,
+    *,
+    residual: Callable | None = None,
+    eq: Callable | None = None,
+    ineq: Callable | None = None,
+    lower=None,
+    upper=None,
+    params=None,
+    jac: dict | None = None,
+    typical=None,
+) -> _Problem:
+    """The problem :func:`solve` would solve (same arguments, no options), for :func:`init`,
+    :func:`step` and :func:`solve_pool`."""
     if (objective is None) == (residual is None):
         raise ValueError("give exactly one of objective (a scalar) and residual (least squares)")
     n = jnp.shape(z0)[-1]
@@ -71,36 +101,6 @@ def _problem(objective, residual, eq, ineq, lower, upper, params, z0, jac, typic
         lagrangian_hessian=jac.get("lagrangian_hessian"),
         structure=jac.get("structure"),
     )
-
-
-#: The structured-derivative hooks ``solve(..., jac=)`` accepts.
-JAC_KEYS = (
-    "residual",
-    "eq",
-    "ineq",
-    "constraints",
-    "constraints_jac",
-    "lagrangian_hessian",
-    "structure",
-)
-
-
-def problem(
-    objective: Callable | None,
-    z0,
-    *,
-    residual: Callable | None = None,
-    eq: Callable | None = None,
-    ineq: Callable | None = None,
-    lower=None,
-    upper=None,
-    params=None,
-    jac: dict | None = None,
-    typical=None,
-) -> _Problem:
-    """The problem :func:`solve` would solve (same arguments, no options), for :func:`init`,
-    :func:`step` and :func:`solve_pool`."""
-    return _problem(objective, residual, eq, ineq, lower, upper, params, z0, jac, typical)
 
 
 def solve(
@@ -142,11 +142,19 @@ def solve(
     Returns:
       :class:`Result`.  ``wall_time`` is measured only for an eager (un-jitted) call.
     """
-    return solve_problem(
-        _problem(objective, residual, eq, ineq, lower, upper, params, z0, jac, typical),
+    pr = problem(
+        objective,
         z0,
-        options or Options(),
+        residual=residual,
+        eq=eq,
+        ineq=ineq,
+        lower=lower,
+        upper=upper,
+        params=params,
+        jac=jac,
+        typical=typical,
     )
+    return solve_problem(pr, z0, options or Options())
 
 
 def solve_problem(problem: _Problem, z0, options: Options) -> Result:
@@ -166,9 +174,9 @@ def solve_pool(build: Callable, z0s, params, options: Options, lanes: int, paren
     soon as its own is done (a work pool), instead of all lanes running until the slowest is done.
 
     A batch vmapped in lockstep costs (lanes x the slowest lane's iterations); on the gait sweep
-    that wasted ~44 % of the lane-iterations (BENCHMARKS.md).  Here the lanes are refilled inside
-    the compiled loop (no host round trip): after each iteration the lanes that finished write
-    their :class:`Result` into the output at their problem's index and are re-initialised
+    that wastes ~44 % of the lane-iterations.  Here the lanes are refilled inside the compiled
+    loop (no host round trip): after each iteration the lanes that finished write their
+    :class:`Result` into the output at their problem's index and are re-initialised
     (:func:`init`) with the next problems, so the cost is about (the sum of all iterations /
     lanes).  A lane's arithmetic does not depend on the other lanes, so each problem's result is
     the one a vmapped batch of the same lane count gives it.
@@ -180,9 +188,9 @@ def solve_pool(build: Callable, z0s, params, options: Options, lanes: int, paren
     problems that may start, lowest index first.  Waiting for every parent, not just the first to
     converge, makes each start (and so each result) independent of the lane count and of which
     lane finishes first.  The parent graph must be acyclic (a parent's index need not be lower):
-    a cycle would leave its problems unsolved forever, so :func:`qdz.sweep.continuation_parents`
-    builds it from a grid's distances to its seed points.  Without ``parents`` every problem
-    starts from its own z0, in index order.
+    a cycle would leave its problems unsolved forever, so
+    :func:`qdz.workflows.sweep.continuation_parents` builds it from a grid's distances to its
+    seed points.  Without ``parents`` every problem starts from its own z0, in index order.
 
     Args:
       build: ``(z0 (n,), params) -> problem`` for one problem (see :func:`problem`), called with
@@ -195,97 +203,118 @@ def solve_pool(build: Callable, z0s, params, options: Options, lanes: int, paren
     Returns:
       :class:`Result` with a leading axis N; ``wall_time`` is NaN.
     """
-    n_problems = z0s.shape[0]
-    lanes = max(1, min(int(lanes), n_problems))
-    if parents is None:
-        parents = jnp.full((n_problems, 1), -1, jnp.int32)
-    parents = jnp.asarray(parents, jnp.int32)
-    has_parent = parents >= 0
-    safe_parents = jnp.where(has_parent, parents, 0)
+    return _Pool(build, z0s, params, options, lanes, parents).run()
 
-    def build_lanes(
-        points, z_start
-    ):  # each lane's problem, built from where it starts (as solve does)
-        at = jnp.minimum(points, n_problems - 1)  # a lane past the end holds the last one, frozen
-        return jax.vmap(build)(z_start, jax.tree.map(lambda a: a[at], params))
 
-    def start(points, z_start):  # the lanes' problems and initial states
-        lane_problems = build_lanes(points, z_start)
-        return lane_problems, jax.vmap(lambda pr, z: init(pr, z, options))(lane_problems, z_start)
+class _PoolCarry(NamedTuple):
+    """The pool loop's carry: each lane's problem and state and the problem index it holds
+    (N: none), and per problem whether it is done and its :class:`Result`."""
 
-    def result_of(lane_problems, states):
+    lane_problems: Any
+    states: State
+    points: jax.Array
+    finished: jax.Array
+    results: Result
+
+
+class _Pool:
+    """The static parts of :func:`solve_pool` (the problems' data, the lane count and the parent
+    graph) and the pieces of its loop."""
+
+    def __init__(self, build, z0s, params, options, lanes, parents):
+        self.build, self.z0s, self.params, self.options = build, z0s, params, options
+        self.n = n_problems = z0s.shape[0]
+        self.lanes = max(1, min(int(lanes), n_problems))
+        if parents is None:
+            parents = jnp.full((n_problems, 1), -1, jnp.int32)
+        parents = jnp.asarray(parents, jnp.int32)
+        self.has_parent = parents >= 0
+        self.safe_parents = jnp.where(self.has_parent, parents, 0)
+
+    def start(self, points, z_start):
+        """The lanes' problems, built from where each starts (as :func:`solve` does), and their
+        initial states.  A lane past the end holds the last problem, frozen."""
+        at = jnp.minimum(points, self.n - 1)
+        params = jax.tree.map(lambda a: a[at], self.params)
+        lane_problems = jax.vmap(self.build)(z_start, params)
+        return lane_problems, jax.vmap(lambda pr, z: init(pr, z, self.options))(
+            lane_problems, z_start
+        )
+
+    @staticmethod
+    def result_of(lane_problems, states) -> Result:
         return jax.vmap(lambda pr, s: _result(pr, s, jnp.nan))(lane_problems, states)
 
-    def assign(free, points, finished, results):
+    def assign(self, free, points, finished, results):
         """The problems the free lanes take (N for none) and where each starts."""
+        n, lanes, has_parent, safe_parents = self.n, self.lanes, self.has_parent, self.safe_parents
         conv = finished & results.converged
         parent_conv = has_parent & conv[safe_parents]
         # Taken: finished, or held by a lane that is not free.
-        taken = finished.at[jnp.where(free, n_problems, points)].set(True, mode="drop")
+        taken = finished.at[jnp.where(free, n, points)].set(True, mode="drop")
         may_start = ~taken & jnp.all(~has_parent | finished[safe_parents], axis=1)
-        ready = jnp.nonzero(may_start, size=lanes, fill_value=n_problems)[0]
+        ready = jnp.nonzero(may_start, size=lanes, fill_value=n)[0]
         rank = jnp.cumsum(free) - 1
-        points = jnp.where(free, ready[jnp.clip(rank, 0, lanes - 1)], n_problems)
-        row = jnp.minimum(points, n_problems - 1)
+        points = jnp.where(free, ready[jnp.clip(rank, 0, lanes - 1)], n)
+        row = jnp.minimum(points, n - 1)
         first = jnp.argmax(parent_conv[row], axis=1)  # the first converged parent, if any
         warm = jnp.any(parent_conv[row], axis=1)
-        z_start = jnp.where(warm[:, None], results.z[safe_parents[row, first]], z0s[row])
+        z_start = jnp.where(warm[:, None], results.z[safe_parents[row, first]], self.z0s[row])
         return points, z_start
 
-    template = jax.eval_shape(
-        lambda pz: result_of(*start(*pz)),
-        (jnp.zeros(lanes, jnp.int32), jnp.zeros((lanes,) + z0s.shape[1:], z0s.dtype)),
-    )
-    results = jax.tree.map(lambda a: jnp.zeros((n_problems,) + a.shape[1:], a.dtype), template)
-    finished = jnp.zeros(n_problems, bool)
-    points, z_start = assign(jnp.ones(lanes, bool), jnp.full(lanes, n_problems), finished, results)
-    lane_problems, states = start(points, z_start)
-
-    def steps(lane_problems, states):
-        if lanes == 1:  # one lane: the single solve's step, not a vmapped batch of one
+    def steps(self, lane_problems, states):
+        """One :func:`step` on every lane."""
+        if self.lanes == 1:  # one lane: the single solve's step, not a vmapped batch of one
             one = jax.tree.map(lambda a: a[0], (lane_problems, states))
-            return jax.tree.map(lambda a: a[None], step(*one, options))
-        return jax.vmap(lambda pr, s: step(pr, s, options))(lane_problems, states)
+            return jax.tree.map(lambda a: a[None], step(*one, self.options))
+        return jax.vmap(lambda pr, s: step(pr, s, self.options))(lane_problems, states)
 
-    def body(carry):
-        lane_problems, states, points, finished, results = carry
-        states = steps(lane_problems, states)
-        done = terminate(states) & (points < n_problems)
+    def harvest(self, done, c: _PoolCarry) -> _PoolCarry:
+        """The finished lanes' results written out, and those lanes refilled."""
+        out = self.result_of(c.lane_problems, c.states)
+        where = jnp.where(done, c.points, self.n)  # out of range: dropped
+        results = jax.tree.map(lambda r, o: r.at[where].set(o, mode="drop"), c.results, out)
+        finished = c.finished.at[where].set(True, mode="drop")
+        free = done | (c.points >= self.n)
+        new_points, z_start = self.assign(free, c.points, finished, results)
+        refill = free & (new_points < self.n)
 
-        def harvest(carry):
-            lane_problems, states, points, finished, results = carry
-            out = result_of(lane_problems, states)
-            where = jnp.where(done, points, n_problems)  # out of range: dropped
-            results = jax.tree.map(lambda r, o: r.at[where].set(o, mode="drop"), results, out)
-            finished = finished.at[where].set(True, mode="drop")
-            free = done | (points >= n_problems)
-            new_points, z_start = assign(free, points, finished, results)
-            refill = free & (new_points < n_problems)
+        def refilled(fresh, old):
+            return jnp.where(refill.reshape((-1,) + (1,) * (fresh.ndim - 1)), fresh, old)
 
-            def refilled(fresh, old):
-                return jnp.where(refill.reshape((-1,) + (1,) * (fresh.ndim - 1)), fresh, old)
-
-            fresh_problems, fresh_states = start(new_points, z_start)
-            states = jax.tree.map(refilled, fresh_states, states)
-            # Leaf by leaf: a build may return new (equivalent) function objects, the problem's
-            # static part, which therefore stays the first build's.
-            lane_problems = jax.tree.unflatten(
-                jax.tree.structure(lane_problems),
-                [
-                    refilled(f, o)
-                    for f, o in zip(jax.tree.leaves(fresh_problems), jax.tree.leaves(lane_problems))
-                ],
-            )
-            points = jnp.where(free, new_points, points)
-            return lane_problems, states, points, finished, results
-
-        return jax.lax.cond(
-            jnp.any(done), harvest, lambda c: c, (lane_problems, states, points, finished, results)
+        fresh_problems, fresh_states = self.start(new_points, z_start)
+        states = jax.tree.map(refilled, fresh_states, c.states)
+        # Leaf by leaf: a build may return new (equivalent) function objects, the problem's
+        # static part, which therefore stays the first build's.
+        lane_problems = jax.tree.unflatten(
+            jax.tree.structure(c.lane_problems),
+            [
+                refilled(f, o)
+                for f, o in zip(jax.tree.leaves(fresh_problems), jax.tree.leaves(c.lane_problems))
+            ],
         )
+        points = jnp.where(free, new_points, c.points)
+        return _PoolCarry(lane_problems, states, points, finished, results)
 
-    carry = (lane_problems, states, points, finished, results)
-    carry = jax.lax.while_loop(lambda c: jnp.any(c[2] < n_problems), body, carry)
-    return carry[4]
+    def body(self, c: _PoolCarry) -> _PoolCarry:
+        states = self.steps(c.lane_problems, c.states)
+        done = terminate(states) & (c.points < self.n)
+        c = c._replace(states=states)
+        return jax.lax.cond(jnp.any(done), functools.partial(self.harvest, done), lambda c: c, c)
+
+    def run(self) -> Result:
+        n, lanes = self.n, self.lanes
+        template = jax.eval_shape(
+            lambda pz: self.result_of(*self.start(*pz)),
+            (jnp.zeros(lanes, jnp.int32), jnp.zeros((lanes,) + self.z0s.shape[1:], self.z0s.dtype)),
+        )
+        results = jax.tree.map(lambda a: jnp.zeros((n,) + a.shape[1:], a.dtype), template)
+        finished = jnp.zeros(n, bool)
+        points, z_start = self.assign(jnp.ones(lanes, bool), jnp.full(lanes, n), finished, results)
+        lane_problems, states = self.start(points, z_start)
+        carry = _PoolCarry(lane_problems, states, points, finished, results)
+        carry = jax.lax.while_loop(lambda c: jnp.any(c.points < n), self.body, carry)
+        return carry.results
 
 
 def solve_with_history(
@@ -293,60 +322,57 @@ def solve_with_history(
 ) -> tuple[Result, list[dict[str, float]]]:
     """:func:`solve` for one problem outside jit, recording each iteration: violation,
     objective, stationarity, penalty, damping, outer and inner counts, the size of the active set
-    (inequality and bound rows in the merit) and how many rows entered or left it, and status.  With
-    ``verbose`` each iteration is also printed, one line each."""
+    (inequality and bound rows in the merit) and how many rows entered or left it, and status.
+    With ``verbose`` each iteration is also printed, one line each."""
     options = kwargs.pop("options", None) or Options()
-    problem = _problem(
-        objective,
-        kwargs.pop("residual", None),
-        kwargs.pop("eq", None),
-        kwargs.pop("ineq", None),
-        kwargs.pop("lower", None),
-        kwargs.pop("upper", None),
-        kwargs.pop("params", None),
-        z0,
-        kwargs.pop("jac", None),
-        kwargs.pop("typical", None),
-    )
+    args = {k: kwargs.pop(k, None) for k in PROBLEM_ARGS}
     if kwargs:
         raise TypeError(f"unexpected arguments {sorted(kwargs)}")
+    pr = problem(objective, z0, **args)
     t0 = time.perf_counter()
-    step_fn = jax.jit(lambda s: step(problem, s, options))
+    step_fn = jax.jit(lambda s: step(pr, s, options))
     # Committed to one device like every step's output, so that the second call does not compile
     # the step again (jit keys on the arguments' shardings, and uncommitted arrays have none).
-    state = jax.device_put(init(problem, z0, options), jax.devices()[0])
+    state = jax.device_put(init(pr, z0, options), jax.devices()[0])
 
     @jax.jit
     def active_set(s):
-        g = problem.g(s.z)
-        return problem.gmask(s.z) & (g + s.nu / s.mu > 0)
+        g = pr.g(s.z)
+        return pr.gmask(s.z) & (g + s.nu / s.mu > 0)
 
     history = []
     last = active_set(state)
     while not bool(terminate(state)):
         state = step_fn(state)
         act = active_set(state)
-        history.append(
-            {
-                "iteration": int(state.iterations),
-                "outer": int(state.outer),
-                "violation": float(state.violation),
-                "objective": float(state.objective),
-                "stationarity": float(state.stationarity),
-                "penalty": float(state.mu),
-                "damping": float(state.delta),
-                "factorizations": int(state.factorizations),
-                "active": int(act.sum()),
-                "active_changed": int((act != last).sum()),
-                "status": status_name(state.status),
-            }
-        )
+        history.append(_history_row(state, act, last))
         last = act
         if verbose:
-            h = history[-1]
-            print(
-                f"{h['iteration']:5d} {h['outer']:3d}  viol {h['violation']:.3e}  f {h['objective']:+.6e}  "
-                f"stat {h['stationarity']:.2e}  mu {h['penalty']:.1e}  delta {h['damping']:.1e}  "
-                f"active {h['active']} ({h['active_changed']:+d})  {h['status']}"
-            )
-    return _result(problem, state, time.perf_counter() - t0), history
+            print(_history_line(history[-1]))
+    return _result(pr, state, time.perf_counter() - t0), history
+
+
+def _history_row(state: State, act, last) -> dict:
+    """One iteration's row of :func:`solve_with_history` (``act``, ``last``: the active sets
+    after and before it)."""
+    return {
+        "iteration": int(state.iterations),
+        "outer": int(state.outer),
+        "violation": float(state.violation),
+        "objective": float(state.objective),
+        "stationarity": float(state.stationarity),
+        "penalty": float(state.mu),
+        "damping": float(state.delta),
+        "factorizations": int(state.factorizations),
+        "active": int(act.sum()),
+        "active_changed": int((act != last).sum()),
+        "status": status_name(state.status),
+    }
+
+
+def _history_line(h: dict) -> str:
+    return (
+        f"{h['iteration']:5d} {h['outer']:3d}  viol {h['violation']:.3e}  "
+        f"f {h['objective']:+.6e}  stat {h['stationarity']:.2e}  mu {h['penalty']:.1e}  "
+        f"delta {h['damping']:.1e}  active {h['active']} ({h['active_changed']:+d})  {h['status']}"
+    )
