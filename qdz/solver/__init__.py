@@ -1,4 +1,4 @@
-"""A jitted, vmappable augmented-Lagrangian / Levenberg–Marquardt solver (DESIGN.md section 4).
+"""A jitted, vmappable augmented-Lagrangian / Levenberg–Marquardt solver.
 
 Problem::
 
@@ -21,12 +21,13 @@ Algorithm (Powell–Hestenes–Rockafellar augmented Lagrangian around Levenberg
   ``curvature='gauss-newton'``.  ``curvature='exact'`` adds the constraint curvature at the
   current multipliers, sum_i lambda_i grad^2 c_i + sum_active nu_j grad^2 g_j (from the
   ``lagrangian_hessian`` hook, or ``jax.hessian``); the penalty's own curvature mu c . grad^2 c
-  is left out (far from feasibility it makes the step indefinite).  On the gait NLP this did
-  not pay (BENCHMARKS.md): it costs 10x per linearization and converged no faster, so
-  Gauss–Newton is the default.  The system is solved by Cholesky, or, when the problem declares
-  its sparsity (a :class:`JacobianStructure` with the residual's groups, as the gait NLP does),
-  by block elimination (:mod:`qdz.solver.elimination`: the same factorization in another order).  H may
-  be indefinite: a failed factorization counts as a rejected step.  Within one iteration the step is retried with a larger delta (up to
+  is left out (far from feasibility it makes the step indefinite).  On the gait NLP this does
+  not pay: it costs 10x per linearization and converges no faster, so Gauss–Newton is the
+  default (docs/decisions.md#solver-gauss-newton-default).  The system is solved by Cholesky,
+  or, when the problem declares its sparsity (a :class:`JacobianStructure` with the residual's
+  groups, as the gait NLP does), by block elimination (:mod:`qdz.solver.elimination`: the same
+  factorization in another order).  H may be indefinite: a failed factorization counts as a
+  rejected step.  Within one iteration the step is retried with a larger delta (up to
   ``max_tries`` times) until it is accepted, so that each linearization is used until it yields
   a step (``retry='next-step'``: the same retries, one per call of :func:`step`, for vmapped lanes
   that would otherwise wait for the batch's slowest retry loop).  A step is accepted when the
@@ -36,19 +37,20 @@ Algorithm (Powell–Hestenes–Rockafellar augmented Lagrangian around Levenberg
   full step delta shrinks by max(``delta_shrink``, 1 - (2 rho - 1)^3) (Nielsen's rule; his cap is
   1/3); a shortened step keeps delta; when no step is acceptable delta grows by a factor that
   doubles on each consecutive rejection.  Why the gait specs set k = 3 and a cap of 1/100
-  (BENCHMARKS.md, session 8): on the gait NLP the damping that yields an acceptable step swings
-  over five decades within a few iterations (a narrow curved valley of the merit, left by nearly
-  dependent impact rows).  Under Nielsen's rule every rejection there cost a refactorization and
-  multiplied delta by up to 2^15, and the ten iterations that brought it back down at 1/3 each made
-  almost no progress; halving the step keeps delta small and costs about 0.4 ms a merit instead of
-  a 5.5 ms factorization.  The inner solve ends when ||grad Phi||_inf <=
-  omega_k, after ``max_inner`` steps, or when delta exceeds ``delta_max`` (no acceptable step);
-  an iteration that ends it this way (known from the linearization) solves no LM system.
+  (docs/decisions.md#solver-backtracking): on the gait NLP the damping that yields an
+  acceptable step swings over five decades within a few iterations (a narrow curved valley of
+  the merit, left by nearly dependent impact rows).  Under Nielsen's rule every rejection there
+  costs a refactorization and multiplies delta by up to 2^15, and the ten iterations that bring
+  it back down at 1/3 each make almost no progress; halving the step keeps delta small and costs
+  about 0.4 ms a merit instead of a 5.5 ms factorization.  The inner solve ends when
+  ||grad Phi||_inf <= omega_k, after ``max_inner`` steps, or when delta exceeds ``delta_max``
+  (no acceptable step); an iteration that ends it this way (known from the linearization)
+  solves no LM system.
 * Geodesic acceleration (``geodesic``; Transtrum & Sethna, "Improvements to the
   Levenberg-Marquardt algorithm for nonlinear least-squares minimization", 2012): in a narrow
   curved valley of Phi an LM step v is accurate only over a short distance, because the residual
   R bends along it (on the gait NLP the steps are then accepted undamped and still converge
-  linearly; the constraints' exact curvature does not change that: BENCHMARKS.md, session 12).
+  linearly; the constraints' exact curvature does not change that).
   The acceleration a = -(H + delta D)^-1 J_R^T R''(v, v), with R''(v, v) the second directional
   derivative of R along v (through r, c and the active g; the bounds are linear), is the next term
   of the path R follows.  R''(v, v) comes by default from a central second difference of R's values
@@ -80,14 +82,32 @@ Algorithm (Powell–Hestenes–Rockafellar augmented Lagrangian around Levenberg
   INFEASIBLE when mu is at its
   cap and an outer iteration reduced the violation by less than ``infeasible_progress`` (1 %),
   with the violation above ``tol_infeasible``; STALLED when the same happens at a smaller
-  violation, or when an outer iteration's inner solve found no acceptable step at all; NONFINITE when f,
-  c, g or a Jacobian is not finite at the current iterate; MAX_ITERATIONS after ``max_iter`` LM
-  iterations or ``max_outer`` outer iterations.
+  violation, or when an outer iteration's inner solve found no acceptable step at all;
+  NONFINITE when f, c, g or a Jacobian is not finite at the current iterate; MAX_ITERATIONS
+  after ``max_iter`` LM iterations or ``max_outer`` outer iterations.
 
 Everything is one ``lax.while_loop`` over :func:`step`, which under ``vmap`` runs until every lane
 is done; a lane that is done is frozen (its state no longer changes), so a NaN in one lane changes
 no other lane's result.  Iteration caps are static Python ints (part of the compiled program);
 tolerances and all problem data are traced, so a sweep over them compiles once.
+
+The package, by stage (in the manner of optimistix: the loop's ``init`` / ``step`` /
+``terminate`` apart from the drivers that run it):
+
+* :mod:`~qdz.solver.types`: :class:`Status`, :class:`Options`, :class:`Linearization`,
+  :class:`State` and :class:`Result`;
+* :mod:`~qdz.solver.problem`: the problem's functions (:class:`_Problem`), its Jacobian
+  structure (:class:`RowGroups`, :class:`JacobianStructure`) and its linearization;
+* :mod:`~qdz.solver.certificate`: the KKT certificate and the Cholesky solves;
+* :mod:`~qdz.solver.lm`: one iteration (:func:`init`, :func:`step`, :func:`terminate`) and its
+  parts: the LM step, the damping rules, the outer update and the feasibility start;
+* :mod:`~qdz.solver.driver`: :func:`problem`, :func:`solve`, :func:`solve_problem`,
+  :func:`solve_pool` and :func:`solve_with_history`;
+* :mod:`~qdz.solver.elimination` (block elimination), :mod:`~qdz.solver.lanes` (branches and
+  loops on the lanes that need them under vmap), :mod:`~qdz.solver.ipopt` (the IPOPT baseline)
+  and :mod:`~qdz.solver.implicit` (derivatives of a solution).
+
+Every name is importable from ``qdz.solver``.
 """
 
 from __future__ import annotations
