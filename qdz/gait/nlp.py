@@ -1,8 +1,9 @@
-"""The HZD gait NLP of eq. (21): decomposed front biped or full-body quadruped (DESIGN.md section 3).
+"""The HZD gait NLP of eq. (21): decomposed front biped or full-body quadruped.
 
 One step of duration T (toes 1 and 2 in stance, toes 0 and 3 swinging and striking at t = T) is
 transcribed by Hermite–Simpson collocation on K = 2N + 1 nodes (:mod:`qdz.gait.collocation`), with
-Bezier virtual constraints (:mod:`qdz.gait.bezier`).  Two formulations share everything but the model:
+Bezier virtual constraints (:mod:`qdz.gait.bezier`).  Two formulations share everything but the
+model:
 
 * ``decomposed`` (the paper's method): the decision trajectory is the front biped's q_f (12,);
   the rear biped follows the symmetric-gait ansatz q_r = A q_f (eqs. 12-13).  Both bipeds'
@@ -52,9 +53,9 @@ inequalities (g <= 0)
 
 bounds: joint limits and the joints' speed limits |theta'| at every node and after the impact (the
 robot config's ``velocity_limits``; in the decomposed formulation both intersected with the rear
-joints' limits mapped through A), |u| <= torque limit (the spec's, capped by the actuators'), lambda_z >= 0,
-Lambda_z >= 0, T_min <= T <= T_max, and the spec's ``base_height`` bounds on the base's height
-z at every node (none by default).
+joints' limits mapped through A), |u| <= torque limit (the spec's, capped by the actuators'),
+lambda_z >= 0, Lambda_z >= 0, T_min <= T <= T_max, and the spec's ``base_height`` bounds on the
+base's height z at every node (none by default).
 
 cost: sum over nodes of ||q_b' - v e_x||^2, the base velocity (eq. 21) measured from the gait's
 mean velocity v e_x (v: the spec's speed), as the least-squares residual sqrt(2) (q_b' - v e_x)
@@ -67,9 +68,18 @@ midpoints and slowly at the shared nodes lowers it (Simpson's weights 1, 4, 1: a
 friction and joint limits let it.  The amble's optima of eq. (21) sat on those bounds (qdz:
 50 N m, friction use 1.0, hip roll at its limit, cost 1.29 below the 1.35 of a steady 0.35 m/s;
 IPOPT: a 0.19 m crouch), which is neither the paper's "more static torso movement" (Sec. III)
-nor a gait that walks (BENCHMARKS.md, session 14).  Measured from the mean, the cost is zero for a steady torso and rewards nothing else.
+nor a gait that walks.  Measured from the mean, the cost is zero for a steady torso and rewards
+nothing else.
 
-Jacobians are assembled node by node (DESIGN.md section 4): ``jax.jacfwd`` of the per-node
+torque regulariser: the cost adds w sum_j ||u_j||^2 (w: the spec's ``torque_weight``, (m/s)^2 per
+(N m)^2), as the residual rows sqrt(2 w) u.  Eq. (21) alone is nearly flat on the feasible set:
+the trunk's velocity fixes few of the ~720 variables, and a solved gait is one point of a family
+of equally good gaits (the reduced Hessian of the Lagrangian on the active constraints' null space
+is singular; :mod:`qdz.solver.implicit` measures it), which has no derivative with respect to the
+spec.  The torque term makes the optimum unique where w > 0 (:mod:`qdz.gait.spec` gives the default
+and its effect on the paper's gaits).
+
+Jacobians are assembled node by node: ``jax.jacfwd`` of the per-node
 constraint function, vmapped over the nodes, and of the small boundary functions, scattered into
 the dense matrix through the layout's index arrays.  :meth:`GaitNLP.eq_jac` equals
 ``jax.jacfwd(nlp.eq)`` to round-off (tested).
@@ -103,10 +113,11 @@ from qdz.robot.dynamics import (
 from qdz.robot.model import FRONT_LEGS, REAR_LEGS, Robot
 from qdz.solver import JacobianStructure
 
-#: Toes in stance during the step, and the toes that swing and strike at t = T (DESIGN.md 1).
+#: Toes in stance during the step, and the toes that swing and strike at t = T.
 STANCE = (1, 2)
 SWING = (0, 3)
-#: The side of the centreline each stance toe stands on: +1 left (y > 0: toe 1, RL), -1 right (toe 2, FR).
+#: The side of the centreline each stance toe stands on: +1 left (y > 0: toe 1, RL), -1 right
+#: (toe 2, FR).
 _LATERAL_SIDE = (1.0, -1.0)
 #: The base's height coordinate z in q (the base coordinates are x, y, z, yaw, pitch, roll).
 BASE_HEIGHT = 2
@@ -267,7 +278,8 @@ class Layout:
 # --------------------------------------------------------------------------------------------
 # The two models: decomposed front biped, full quadruped
 # --------------------------------------------------------------------------------------------
-#: The formulation inside :meth:`Formulation.shapes_only` on this thread (attribute ``formulation``).
+#: The formulation inside :meth:`Formulation.shapes_only` on this thread (its attribute
+#: ``formulation``).
 _SHAPES_ONLY = threading.local()
 
 
@@ -303,9 +315,8 @@ class Formulation:
         """The rigid-body terms at (q, dq): :meth:`velocity` of :meth:`position`, each through one
         ``jax.jit`` per formulation: MJX's Python is traced once per argument shape, and every
         other use in a program (the values, their Jacobians, under vmap, inside ``eval_shape``)
-        transforms those jaxprs instead of tracing MJX again.  The gait solve used the terms at
-        six places, whose tracing was three quarters of the solver program's (BENCHMARKS.md,
-        session 24)."""
+        transforms those jaxprs instead of tracing MJX again.  The gait solve uses the terms at
+        six places, whose tracing, repeated, would be three quarters of the solver program's."""
         if getattr(_SHAPES_ONLY, "formulation", None) is self:
             return jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), self._terms_shape())
         return self._terms_jit(q, dq)
@@ -315,8 +326,8 @@ class Formulation:
         return jax.jit(lambda q, dq: self.velocity(self.position(q), dq))
 
     def position(self, q):
-        """The terms' q-dependent half at q (:func:`qdz.robot.dynamics.position_terms`; a pytree that
-        :meth:`velocity` takes), through one ``jax.jit``."""
+        """The terms' q-dependent half at q (:func:`qdz.robot.dynamics.position_terms`; a pytree
+        that :meth:`velocity` takes), through one ``jax.jit``."""
         return self._position_jit(q)
 
     def velocity(self, a, dq):
@@ -494,7 +505,8 @@ class Decomposed(Formulation):
         }
 
     def _output_bounds(self, rng):
-        """The front joints' bounds intersected with the rear joints' bounds pulled back through A."""
+        """The front joints' bounds intersected with the rear joints' bounds pulled back through
+        A."""
         lo, hi = rng[self.robot.front_coords[6:] - 6].copy().T
         for i, rear in enumerate(self.robot.rear_coords[6:] - 6):
             row = self.A[6 + i, 6:]
@@ -528,7 +540,8 @@ def shared_vars(v: Variables) -> Shared:
 @dataclasses.dataclass(frozen=True, eq=False)
 class GaitNLP:
     """The gait NLP for one robot, formulation, node count and Bezier degree (the static choices of
-    a :class:`~qdz.gait.spec.GaitSpec`); the traced :class:`~qdz.gait.spec.GaitParams` are arguments.
+    a :class:`~qdz.gait.spec.GaitSpec`); the traced :class:`~qdz.gait.spec.GaitParams` are
+    arguments.
 
     Functions follow :func:`qdz.solver.solve`'s conventions: ``f(z, params)``.  Everything jits
     and vmaps over (z, params); one compilation serves every spec with these static choices.
@@ -665,7 +678,7 @@ class GaitNLP:
 
             # Forward mode over (q, q'), as jax.jacfwd, but MJX's q-dependent half (kinematics,
             # mass matrix, contact Jacobians) sees only q's n tangents: q' does not reach it, and
-            # jacfwd would push 2 n tangents through it, n of them zero (BENCHMARKS.md, session 26).
+            # jacfwd would push 2 n tangents through it, n of them zero.
             Js, out, t = _state_jacobian(f.position, through_state, nv.q, nv.dq)
 
             def rest(ddq, u, lam, lam_c, shared):
@@ -721,7 +734,7 @@ class GaitNLP:
         """The Hessian (size, size) of w_eq . eq(z) + w_ineq . ineq(z): the constraint curvature of
         the Lagrangian, which Gauss–Newton leaves out.
 
-        Node by node (DESIGN.md section 4): with x_s = (q, q') (through MJX) and x_r the node's other
+        Node by node: with x_s = (q, q') (through MJX) and x_r the node's other
         variables and the shared ones (algebra on the terms), the blocks are d2/dx_s2 (forward over
         reverse through MJX, 2n tangents), d2/dx_r dx_s (forward over the algebra's reverse) and
         d2/dx_r2 (algebra only).  The global blocks (Hermite–Simpson defects, periodicity, origin)
@@ -777,7 +790,10 @@ class GaitNLP:
         H = jnp.zeros((lay.size, lay.size), blocks.dtype)
         H = H.at[local[:, :, None], local[:, None, :]].add(blocks)
         iT = int(lay.index.T)
-        ell_g = lambda zz: sum(jnp.vdot(W_glob[k], b) for k, b in self._global_eq(zz, p).items())  # noqa: E731
+
+        def ell_g(zz):
+            return sum(jnp.vdot(W_glob[k], b) for k, b in self._global_eq(zz, p).items())
+
         row = jax.grad(lambda zz: jax.grad(ell_g)(zz)[iT])(jnp.asarray(z))
         return H.at[iT, :].add(row).at[:, iT].add(row).at[iT, iT].add(-row[iT])
 
@@ -858,32 +874,45 @@ class GaitNLP:
         return _flat(self.ineq_blocks(z, p), INEQ_BLOCKS)
 
     def residual(self, z, p: GaitParams):
-        """Cost residual: sqrt(2) (q_b' - v e_x) at every node, so 0.5 ||r||^2 =
-        sum_j ||q_b'^j - v e_x||^2: eq. (21) measured from the gait's mean base velocity (v = the
-        spec's speed; identical to eq. (21) for the stepping gaits, v = 0).  See the module
-        docstring for why the amble needs the shift."""
+        """Cost residual (6 K + 12 K,): sqrt(2) (q_b' - v e_x) at every node, then
+        sqrt(2 w) u at every node (w: the spec's ``torque_weight``), so 0.5 ||r||^2 =
+        sum_j ||q_b'^j - v e_x||^2 + w sum_j ||u_j||^2: eq. (21) measured from the gait's mean
+        base velocity (v = the spec's speed; identical to eq. (21) for the stepping gaits, v = 0)
+        plus the torque regulariser.  See the module docstring for why the amble needs the shift
+        and why the regulariser.  At w = 0 the torque rows are zero and their derivative with
+        respect to w is infinite (sqrt): a derivative by w needs w > 0."""
         v = self.layout.unravel(z)
         mean = jnp.zeros(6, dtype=v.dq.dtype).at[0].set(p.speed)
-        return jnp.sqrt(2.0) * (v.dq[:, :6] - mean).reshape(-1)
+        base = jnp.sqrt(2.0) * (v.dq[:, :6] - mean).reshape(-1)
+        return jnp.concatenate([base, jnp.sqrt(2.0 * p.torque_weight) * v.u.reshape(-1)])
 
     def cost(self, z, p: GaitParams):
+        """The whole cost, 0.5 ||:meth:`residual`||^2 (what the solver minimizes)."""
         r = self.residual(z, p)
+        return 0.5 * r @ r
+
+    def base_cost(self, z, p: GaitParams):
+        """Eq. (21)'s part of the cost alone, sum_j ||q_b'^j - v e_x||^2 (no regulariser)."""
+        r = self.residual(z, p)[: 6 * self.n_nodes]
         return 0.5 * r @ r
 
     # ---- Jacobians -----------------------------------------------------------------------------
     def eq_jac(self, z, p: GaitParams):
-        """Jacobian of :meth:`eq` (m_e, size), assembled node by node (see :meth:`constraints_jac`)."""
+        """Jacobian of :meth:`eq` (m_e, size), assembled node by node (:meth:`constraints_jac`)."""
         return self.constraints_jac(z, p)[2]
 
     def ineq_jac(self, z, p: GaitParams):
-        """Jacobian of :meth:`ineq` (m_i, size), assembled node by node (see :meth:`constraints_jac`)."""
+        """Jacobian of :meth:`ineq` (m_i, size), node by node (:meth:`constraints_jac`)."""
         return self.constraints_jac(z, p)[3]
 
     def residual_jac(self, z, p):
+        """Jacobian of :meth:`residual` (18 K, size): constant entries sqrt(2) and sqrt(2 w)."""
         lay = self.layout
-        rows = self.n_nodes * 6
-        cols = lay.index.dq[:, :6].reshape(-1)
-        return jnp.zeros((rows, lay.size)).at[np.arange(rows), cols].set(jnp.sqrt(2.0))
+        base = self.n_nodes * 6
+        cols = np.concatenate([lay.index.dq[:, :6].reshape(-1), lay.index.u.reshape(-1)])
+        rows = np.arange(cols.size)
+        vals = jnp.where(rows < base, jnp.sqrt(2.0), jnp.sqrt(2.0 * p.torque_weight))
+        return jnp.zeros((rows.size, lay.size)).at[rows, cols].set(vals)
 
     def constraints(self, z, p: GaitParams):
         """(eq(z), ineq(z)) from one evaluation of the node terms."""
@@ -1047,8 +1076,9 @@ class GaitNLP:
         pattern_groups.append(
             np.concatenate([cols] + [np.ravel(getattr(idx, f)[[0, K - 1]]) for f in state])
         )
-        # The cost residual sqrt(2) q_b' (6 rows per node, :meth:`residual`).
+        # The cost residual sqrt(2) q_b' (6 rows per node), then sqrt(2 w) u (12 rows per node).
         residual_groups = [(6 * k + np.arange(6), idx.dq[k, :6]) for k in range(K)]
+        residual_groups += [(6 * K + 12 * k + np.arange(12), idx.u[k]) for k in range(K)]
         return JacobianStructure.create(
             eq_groups, ineq_groups, self.layout.size, residual_groups, pattern_groups
         )
@@ -1199,6 +1229,7 @@ def _params_template() -> GaitParams:
         stance_width=z,
         base_height_min=z,
         base_height_max=z,
+        torque_weight=z,
     )
 
 
@@ -1244,7 +1275,7 @@ def _dense_node_rows(J, idx, axes, size):
     dense rows are the leaves' blocks concatenated in z's order: a per-node leaf's (K, r, S)
     spread on its (K, K S) block diagonal, a shared leaf's as it is, zeros between.  One
     concatenation instead of a scatter-add per leaf with full index arrays: gait 4's node
-    Jacobians jitted alone 9.0 -> 6.7 ms (BENCHMARKS.md, session 26); the same entries bit for
+    Jacobians jitted alone take 6.7 ms this way, 9.0 ms by scatter-adds; the same entries bit for
     bit."""
     pieces = []
     K = r = None

@@ -15,6 +15,7 @@ A spec (``configs/paper/*.yaml``)::
     friction: 0.6                   # friction coefficient of the pyramid; default 0.6
     stance_width: 0.14              # stance toes this far (m) from the centreline or more;
                                     # default: the robot's (below)
+    torque_weight: 1.0e-8           # cost weight of sum_j ||u_j||^2, (m/s)^2 / (N m)^2 (below)
     # base_height: {min: 0.2, max: 0.25}  # optional bounds on the base's height at every node, m
     bezier_degree: 5                # degree M of the virtual-constraint polynomials; default 5
     standing_height: 0.65           # initial guess: toe depth below the hip, fraction of the
@@ -88,6 +89,7 @@ DEFAULTS = {
     "formulation": "decomposed",
     "standing_height": None,
     "stance_width": None,
+    "torque_weight": 0.0,
 }
 #: The default ``stance_width`` as a fraction of the toes' lateral distance at hip roll 0
 #: (:func:`toe_width`).  The paper's stepping gaits stand at 0.79-0.81 of it unbounded (0.124-0.128
@@ -110,6 +112,7 @@ _OPTIONAL = {
     "torque_limit",
     "friction",
     "stance_width",
+    "torque_weight",
     "base_height",
     "bezier_degree",
     "standing_height",
@@ -183,6 +186,8 @@ class GaitParams:
       stance_width: () least distance (m) of each stance toe from the gait's centreline y = 0.
       base_height_min, base_height_max: () bounds on the base's height at every node (m; -inf and
         inf when the spec sets none).
+      torque_weight: () weight of the torque regulariser sum_j ||u_j||^2 in the cost
+        (:mod:`qdz.gait.nlp`; (m/s)^2 per (N m)^2).
     """
 
     period_min: Any
@@ -195,6 +200,7 @@ class GaitParams:
     stance_width: Any
     base_height_min: Any
     base_height_max: Any
+    torque_weight: Any
 
 
 @dataclasses.dataclass(frozen=True)
@@ -220,6 +226,7 @@ class GaitSpec:
     stance_width: float | None = DEFAULTS["stance_width"]
     base_height_min: float | None = None
     base_height_max: float | None = None
+    torque_weight: float = DEFAULTS["torque_weight"]
     bezier_degree: int = DEFAULTS["bezier_degree"]
     standing_height: float | None = None
     description: str = ""
@@ -244,6 +251,7 @@ class GaitSpec:
             base_height_max=f(
                 _NO_HEIGHT[1] if self.base_height_max is None else self.base_height_max
             ),
+            torque_weight=f(self.torque_weight),
         )
 
     def resolved_stance_width(self, robot: Robot | None = None) -> float:
@@ -406,6 +414,12 @@ def load_spec(path: str | os.PathLike) -> GaitSpec:
     )  # base_height: absent = no bound; a number, or {min, max} with either end open
     if data.get("base_height") is not None:
         height = _range(path, "base_height", data["base_height"], open_ends=True, positive=True)
+    torque_weight = _number(
+        path,
+        "torque_weight",
+        data.get("torque_weight", DEFAULTS["torque_weight"]),
+        nonnegative=True,
+    )
     solver = solver_options(path, data.get("solver", {}))
     standing = data.get("standing_height")
     if standing is not None:
@@ -431,6 +445,7 @@ def load_spec(path: str | os.PathLike) -> GaitSpec:
         stance_width=width,
         base_height_min=height[0],
         base_height_max=height[1],
+        torque_weight=torque_weight,
         bezier_degree=degree,
         standing_height=standing,
         description=description,
@@ -490,6 +505,8 @@ def _check_consistency(spec: GaitSpec) -> None:
         raise InputError(f, "friction", spec.friction, "must be positive")
     if spec.torque_limit <= 0:
         raise InputError(f, "torque_limit", spec.torque_limit, "must be positive")
+    if not (math.isfinite(spec.torque_weight) and spec.torque_weight >= 0):
+        raise InputError(f, "torque_weight", spec.torque_weight, "must be a finite weight >= 0")
     w = spec.stance_width
     if w is not None and not (isinstance(w, (int, float)) and math.isfinite(w) and w >= 0):
         raise InputError(f, "stance_width", spec.stance_width, "must be a finite distance >= 0 (m)")
