@@ -348,6 +348,22 @@ def cmd_replay_library(args) -> int:
     return 0
 
 
+def cmd_sensitivity(args) -> int:
+    """Print (and plot) how a solved gait's cost, torques, base height, step impulse and Bezier
+    coefficients change per unit change of each spec parameter: the implicit derivatives of the
+    spec's solution (its spec, from gait.json, solved again as ``qdz solve`` solves it)."""
+    from qdz.workflows.sensitivity import bar_chart, gait_sensitivities, write_json
+
+    sens, diff = gait_sensitivities(args.gait)
+    print(sens.table())
+    print(f"re-solved gait against the file: max |q difference| {diff:.2e}")
+    if args.json:
+        print(f"json       {write_json(sens, args.json)}")
+    if args.plot:
+        print(f"figure     {bar_chart(sens, args.plot)}")
+    return 0 if sens.unique else 1
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="qdz",
@@ -552,6 +568,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true", help="replay gaits already replayed")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_replay_library)
+
+    p = sub.add_parser(
+        "sensitivity",
+        help="derivatives of a solved gait with respect to its spec's parameters",
+        description=cmd_sensitivity.__doc__,
+    )
+    p.add_argument("gait", help="gait directory (written by qdz solve)")
+    p.add_argument("--json", metavar="FILE", help="write every derivative as JSON to FILE")
+    p.add_argument("--plot", metavar="FILE", help="write a bar chart (PNG) to FILE")
+    _cache_args(p)
+    p.set_defaults(func=cmd_sensitivity)
 
     from qdz.workflows.bench import add_arguments
 
