@@ -179,13 +179,15 @@ def parse_gains(flag: str, text: str, positive: bool) -> tuple[float, float, flo
 
 def _gains(name: str, value, positive: bool) -> np.ndarray:
     """Gains per joint type (3,) checked: finite, positive (k_p) or not negative (k_d)."""
-    g = np.asarray(value, float) if np.ndim(value) else np.full(3, float(value))
+    try:
+        g = np.asarray(value, float) if np.ndim(value) else np.full(3, float(value))
+    except (TypeError, ValueError):
+        g = np.full(0, np.nan)
     ok = g.shape == (3,) and np.all(np.isfinite(g)) and np.all(g > 0 if positive else g >= 0)
     if not ok:
         what = "positive" if positive else "not negative"
-        raise InputError(
-            None, name, np.asarray(value).tolist(), f"must be three finite gains, {what}"
-        )
+        shown = value if isinstance(value, str) else repr(value)
+        raise InputError(None, name, shown, f"must be three finite gains, {what}")
     return g
 
 

@@ -23,7 +23,8 @@ those (gravity among them) are kept.
 Coordinates.  qdz's base is q = (x, y, z, yaw, pitch, roll), the orientation intrinsic Z-Y-X Euler
 angles, R = Rz(yaw) Ry(pitch) Rx(roll), with q' their rates.  A MuJoCo free joint's qpos is the
 body's position and unit quaternion (w, x, y, z); its qvel is the linear velocity in the world frame
-and the angular velocity in the body frame (MuJoCo's documentation, "Floating objects").  The body
+and the angular velocity in the body frame (MuJoCo's convention; tests/test_replay.py checks both
+against MuJoCo's kinematics of the six base joints).  The body
 frame's angular velocity of Euler rates is omega = E(pitch, roll) q'[3:6] (:func:`body_rates`); the
 map back (:func:`euler_rates`) is singular at pitch +-pi/2 only, beyond any replay (a replay falls
 at |pitch| > 0.3 rad).
