@@ -281,23 +281,27 @@ def cmd_bench(args) -> int:
 
 
 def cmd_sweep(args) -> int:
-    """Solve a grid of gaits (a sweep config) in compiled, sharded batches into a resumable gait library."""
-    from qdz.workflows.sweep import load_sweep, run_sweep, summary_text
+    """Solve a grid of gaits (a sweep config) in compiled, sharded batches into a resumable gait
+    library (one writer at a time; --shard I/N solves a part of the grid into its own library)."""
+    from qdz.workflows.sweep import load_sweep, parse_shard, run_sweep, summary_text
 
     cfg = load_sweep(args.config)
     if args.batch_size is not None and args.batch_size < 1:
         raise InputError(None, "--batch-size", args.batch_size, "must be at least 1")
+    if args.pool_lanes is not None and args.pool_lanes < 1:
+        raise InputError(None, "--pool-lanes", args.pool_lanes, "must be at least 1")
+    shard = parse_shard(args.shard, cfg.size)
     import jax
 
+    part = "" if shard is None else f", shard {shard[0]}/{shard[1]}"
     print(
-        f"sweep {cfg.name}: {cfg.size} points ({' x '.join(f'{len(v)} {a}' for a, v in cfg.axes)}) on "
-        f"{args.devices or jax.device_count()} {jax.default_backend()} device(s); the first batch compiles (minutes without "
-        f"the compilation cache) ...",
+        f"sweep {cfg.name}: {cfg.size} points"
+        f" ({' x '.join(f'{len(v)} {a}' for a, v in cfg.axes)}{part}) on"
+        f" {args.devices or jax.device_count()} {jax.default_backend()} device(s); the first batch"
+        " compiles (minutes without the compilation cache) ...",
         file=sys.stderr,
         flush=True,
     )
-    if args.pool_lanes is not None and args.pool_lanes < 1:
-        raise InputError(None, "--pool-lanes", args.pool_lanes, "must be at least 1")
     rep = run_sweep(
         cfg,
         args.out,
@@ -306,20 +310,29 @@ def cmd_sweep(args) -> int:
         lanes=args.lanes,
         devices=args.devices,
         pool_lanes=args.pool_lanes,
+        shard=shard,
     )
     print(
-        f"solved     {rep.solved} now ({rep.skipped} finished before) in {rep.batches} batches of {rep.lanes} "
-        f"lanes ({rep.lane_mode}) on {rep.devices} device(s): solve {rep.solve_s:.1f} s, compile {rep.compile_s:.1f} s, "
-        f"wall {rep.wall_s:.1f} s"
+        f"solved     {rep.solved} now ({rep.skipped} finished before) in {rep.batches} batches of"
+        f" {rep.lanes} lanes ({rep.lane_mode}) on {rep.devices} device(s): solve"
+        f" {rep.solve_s:.1f} s, compile {rep.compile_s:.1f} s, wall {rep.wall_s:.1f} s"
     )
     print(summary_text(args.out))
     return 0
 
 
 def cmd_library(args) -> int:
-    """Summarise a gait library and draw its heat maps."""
+    """Summarise a gait library (each failed point with its status, iterations and worst
+    constraint block) and draw its heat maps; or, as ``qdz library merge SHARD... --out LIB``,
+    merge libraries of one sweep config (e.g. the shards of qdz sweep --shard) into one."""
     from qdz.workflows.sweep import heatmaps, summary, summary_text
 
+    if args.lib == "merge" and (args.sources or args.out):
+        return cmd_library_merge(args)
+    if args.sources or args.out:
+        raise InputError(
+            None, "lib", " ".join([args.lib, *args.sources]), "give one library (or: merge ...)"
+        )
     if args.json:
         print(json.dumps(summary(args.lib), indent=2))
     else:
@@ -328,6 +341,21 @@ def cmd_library(args) -> int:
         for name, path in heatmaps(args.lib).items():
             if not args.json:
                 print(f"figure     {path}")
+    return 0
+
+
+def cmd_library_merge(args) -> int:
+    """``qdz library merge SHARD... --out LIB``: the finished points of every SHARD into LIB."""
+    from qdz.workflows.sweep import merge_libraries, summary_text
+
+    if args.out is None:
+        raise InputError(None, "--out", None, "qdz library merge needs --out LIB")
+    if not args.sources:
+        raise InputError(None, "sources", None, "give one or more libraries to merge")
+    taken = merge_libraries(args.out, args.sources)
+    for src, n in taken.items():
+        print(f"merged     {n} points from {src}")
+    print(summary_text(args.out))
     return 0
 
 
@@ -517,7 +545,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--batch-size",
         type=int,
         default=None,
-        help="lanes per batch, one compiled call (default: the config's; rounded up to a multiple of the devices)",
+        help="lanes per batch, one compiled call (default: the config's, else 2 per device on the "
+        "CPU and 256 per GPU, at most the grid; rounded up to a multiple of the devices)",
     )
     p.add_argument(
         "--devices",
@@ -539,16 +568,27 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="with --lanes pool: vmapped lanes in all (default: a quarter of the batch size)",
     )
+    p.add_argument(
+        "--shard",
+        default=None,
+        metavar="I/N",
+        help="solve only shard I (0 to N-1) of N of the grid into --out (e.g. one job of a job "
+        "array: --shard $SLURM_ARRAY_TASK_ID/N); join the shards with qdz library merge",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     _cache_args(p)
     p.set_defaults(func=cmd_sweep)
 
     p = sub.add_parser(
         "library",
-        help="summarise a gait library and draw heat maps",
+        help="summarise a gait library and draw heat maps; merge libraries (library merge)",
         description=cmd_library.__doc__,
     )
-    p.add_argument("lib", help="library directory (written by qdz sweep)")
+    p.add_argument("lib", help="library directory (written by qdz sweep), or: merge")
+    p.add_argument(
+        "sources", nargs="*", help="with merge: the libraries to merge (e.g. a sweep's shards)"
+    )
+    p.add_argument("--out", default=None, help="with merge: the merged library (new or resumed)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.add_argument("--no-plots", action="store_true", help="do not write LIB/heatmaps/*.png")
     p.set_defaults(func=cmd_library)

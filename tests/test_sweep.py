@@ -465,13 +465,13 @@ def test_library_summary_heatmaps_and_replay(resumed, tmp_path, capsys):
 
 def test_vmapped_lanes_follow_the_mapped_ones():
     """The GPU paths (lanes vmapped in lockstep, or a pool of refilled lanes) against the CPU path
-    (lanes mapped one by one) on two grid points, over the first ITERATIONS iterations of the solver.  They are the same
-    algorithm; only the batched arithmetic rounds differently (about 1e-16 relative), and a few LM
-    steps grow that by a few orders of magnitude at most.  Z_TOL is far above that and far below
-    the first step's size (0.1 to 10 in these variables), so a wrong lane (a mixed-up batch
-    index, a frozen or unfrozen lane, a broken per-lane Cholesky) fails it.  Over a whole solve
-    the two paths part (the flat cost amplifies the rounding), so the full solves are compared
-    only in status, in the sharded test above (mapped) and on the GPU (BENCHMARKS.md).
+    (lanes mapped one by one) on two grid points, over the first ITERATIONS iterations of the
+    solver.  They are the same algorithm; only the batched arithmetic rounds differently (about
+    1e-16 relative), and a few LM steps grow that by a few orders of magnitude at most.  Z_TOL is
+    far above that and far below the first step's size (0.1 to 10 in these variables), so a wrong
+    lane (a mixed-up batch index, a frozen or unfrozen lane, a broken per-lane Cholesky) fails it.
+    Over a whole solve the two paths part (the flat cost amplifies the rounding), so the full
+    solves are compared only in status, in the sharded test above (mapped) and on the GPU.
 
     The damping falls by Nielsen's 1/3 here, not by the gait specs' 1/100: that bound on the growth
     holds for damped steps, and the specs' rule reaches nearly undamped Gauss-Newton steps within
@@ -504,3 +504,145 @@ def test_vmapped_lanes_follow_the_mapped_ones():
     for mode in ("vmap", "pool"):
         np.testing.assert_array_equal(out[mode].iterations, out["map"].iterations)
         np.testing.assert_allclose(out[mode].z, out["map"].z, rtol=0, atol=Z_TOL, err_msg=mode)
+
+
+# ---------------------------------------------------------------------------------------------
+# One writer at a time; shards and merge; the default batch size; why points failed
+# ---------------------------------------------------------------------------------------------
+def _smoke_copy(tmp_path: Path, drop_batch: bool = False) -> Path:
+    """The smoke config with an absolute base (and without its batch_size, for the default)."""
+    text = SMOKE.read_text().replace("base: ../paper/gait4.yaml", f"base: {GAIT4}")
+    if drop_batch:
+        text = text.replace("batch_size: 4\n", "")
+    f = tmp_path / "smoke.yaml"
+    f.write_text(text)
+    return f
+
+
+def _fake_library(lib: Path, cfg, solved: dict, shard=None, status: str = "SUCCESS") -> None:
+    """A library whose points ``solved`` ({index: z bytes}) are finished without solving (the
+    merge copies directories and compares z.npy; it never reads a gait)."""
+    from qdz.workflows.sweep import write_json_atomic
+
+    man = open_library(lib, cfg, shard)
+    for i, z in solved.items():
+        rel = f"gaits/p{i:04d}"
+        (lib / rel).mkdir(parents=True)
+        (lib / rel / Z_FILE).write_bytes(z)
+        (lib / rel / "gait.npz").write_bytes(b"gait " + z)
+        man["points"][i].update(
+            status=status,
+            path=rel,
+            iterations=829,
+            max_violation=3.2e-7,
+            objective=1e-6,
+            stationarity=1e-9,
+            peak_torque=18.0,
+            period=0.2,
+            batch=0,
+            worst={"block": "impact", "violation": 3.2e-7},
+        )
+    man["batches"].append({"index": 0, "points": sorted(solved), "solve_s": 1.0, "compile_s": 0})
+    write_json_atomic(lib / MANIFEST, man)
+
+
+def test_a_second_writer_is_refused_naming_the_holder(tmp_path):
+    """In one process too: flock locks belong to open files, so a second lock_library of the same
+    library conflicts.  A lock file naming a holder whose flock is gone is stale: taken over and
+    handed to the caller to report."""
+    import socket
+
+    from qdz.workflows.library import read_lock
+    from qdz.workflows.sweep import LOCK, lock_library
+
+    lib = tmp_path / "lib"
+    with lock_library(lib, command="first") as stale:
+        assert stale is None
+        with pytest.raises(qdz.InputError, match=f"pid {os.getpid()} on host") as exc:
+            with lock_library(lib):
+                pass
+        assert exc.value.key == "pid" and socket.gethostname() in str(exc.value)
+        assert "first" in str(exc.value)
+        assert read_lock(lib)[0] == "held"
+    assert read_lock(lib) is None and (lib / LOCK).read_text() == ""
+    dead = {"pid": 999999999, "host": "node7", "started": "2026-12-21T00:00:00+00:00"}
+    (lib / LOCK).write_text(json.dumps({**dead, "command": "qdz sweep x"}))
+    assert read_lock(lib) == ("stale", {**dead, "command": "qdz sweep x"})
+    with lock_library(lib) as stale:
+        assert stale["pid"] == 999999999 and stale["host"] == "node7"
+
+
+def test_shards_partition_the_grid_and_parse():
+    from qdz.workflows.sweep import parse_shard, shard_points
+
+    cfg = load_sweep(SMOKE)
+    parts = [shard_points(cfg, (i, 3)) for i in range(3)]
+    assert parts == [{0, 3}, {1}, {2}]  # interleaved without warm starts
+    cont = type(cfg)(**{**cfg.__dict__, "warm_start": "continuation"})
+    assert [shard_points(cont, (i, 2)) for i in range(2)] == [{0, 1}, {2, 3}]  # contiguous
+    assert parse_shard("1/4") == (1, 4) and parse_shard(None) is None
+    for bad in ("4/4", "-1/4", "1", "a/b", "1/0"):
+        with pytest.raises(qdz.InputError, match="I/N") as exc:
+            parse_shard(bad)
+        assert exc.value.key == "--shard"
+    with pytest.raises(qdz.InputError, match="more shards than the grid's 4 points"):
+        parse_shard("0/5", 4)
+
+
+def test_merge_joins_shards_and_refuses_conflicts(tmp_path, capsys):
+    """Two shards (and a resumed merge) without solving: every point arrives once, byte for byte,
+    with its batch renumbered; a rerun copies nothing; a point finished twice with different
+    solutions, or a library of another config, is refused before anything is written."""
+    cfg = load_sweep(SMOKE)
+    a, b, out = tmp_path / "a", tmp_path / "b", tmp_path / "merged"
+    _fake_library(a, cfg, {0: b"z0", 2: b"z2"}, shard=(0, 2))
+    _fake_library(b, cfg, {1: b"z1", 3: b"z3"}, shard=(1, 2), status="STALLED")
+    assert main(["library", "merge", str(a), str(b), "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "merged     2 points from" in text and "STALLED 2" in text
+    assert "p0001 (frequency 2.5, clearance 0.14): STALLED, 829 iterations, worst block impact" in (
+        text
+    )
+    man = read_manifest(out)
+    assert "shard" not in man and [p["status"] for p in man["points"]] == [
+        "SUCCESS",
+        "STALLED",
+        "SUCCESS",
+        "STALLED",
+    ]
+    for p in man["points"]:
+        src = a if p["index"] % 2 == 0 else b
+        assert (out / p["path"] / Z_FILE).read_bytes() == (src / p["path"] / Z_FILE).read_bytes()
+    assert [bt["source"] for bt in man["batches"]] == [str(a), str(b)]
+    assert [p["batch"] for p in man["points"]] == [0, 1, 0, 1]
+    before = {p["index"]: os.stat(out / p["path"] / Z_FILE).st_ino for p in man["points"]}
+    assert main(["library", "merge", str(a), str(b), "--out", str(out)]) == 0
+    assert "merged     0 points" in capsys.readouterr().out
+    again = read_manifest(out)
+    assert {p["index"]: os.stat(out / p["path"] / Z_FILE).st_ino for p in again["points"]} == before
+    c = tmp_path / "c"
+    _fake_library(c, cfg, {0: b"other z0"})
+    manifest_before = (out / MANIFEST).read_bytes()
+    assert main(["library", "merge", str(c), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "points[0]" in err and "different solutions" in err and "Traceback" not in err
+    assert (out / MANIFEST).read_bytes() == manifest_before
+    other = load_sweep(_config(tmp_path, "  clearance: [0.12, 0.15]", name="other.yaml"))
+    d = tmp_path / "d"
+    _fake_library(d, other, {0: b"z0"})
+    assert main(["library", "merge", str(d), "--out", str(out)]) == 2
+    assert "grid.clearance" in capsys.readouterr().err
+    assert main(["library", "merge", str(a)]) == 2  # no --out
+    assert "--out" in capsys.readouterr().err
+
+
+def test_default_batch_size_suits_the_device(tmp_path):
+    """Without a batch size in the config or on the command line: 2 lanes per CPU device, 256
+    per GPU, at most the grid; an explicit value stays authoritative."""
+    from qdz.workflows.sweep import default_batch_size
+
+    assert default_batch_size("cpu", 1, 1024) == 2 and default_batch_size("cpu", 4, 1024) == 8
+    assert default_batch_size("gpu", 1, 1024) == 256 and default_batch_size("gpu", 2, 100) == 100
+    assert load_sweep(_smoke_copy(tmp_path, drop_batch=True)).batch_size is None
+    assert load_sweep(ROOT / "configs" / "sweeps" / "frequency_clearance.yaml").batch_size is None
+    assert load_sweep(SMOKE).batch_size == 4

@@ -1,4 +1,4 @@
-"""Gait sweeps: grids of gait specs solved in compiled, sharded batches into a resumable gait library.
+"""Gait sweeps: grids of gait specs solved in compiled, sharded batches into a resumable library.
 
 A sweep config (``configs/sweeps/*.yaml``) is a base gait spec and grid axes::
 
@@ -8,9 +8,9 @@ A sweep config (``configs/sweeps/*.yaml``) is a base gait spec and grid axes::
     grid:                              # one or more axes; the grid is their Cartesian product
       frequency: [2.5, 2.7]            # a list of values ...
       clearance: {start: 0.12, stop: 0.14, num: 2}   # ... or evenly spaced, ends included
-    batch_size: 4                      # lanes per batch (one compiled call); default 64 (the CLI may override)
+    batch_size: 4                      # lanes per batch (one compiled call); optional, see below
     warm_start: none                   # 'none' (default), 'neighbour' or 'continuation' (see below)
-    seed_stride: 8                     # with 'continuation': grid steps between seed points (default 8)
+    seed_stride: 8                     # 'continuation': grid steps between seeds (default 8)
     solver: {retry: next-step}         # optional: qdz.solver.Options over the base spec's own
 
 Axes (:data:`AXES`): ``frequency`` (gait-cycle frequency, Hz: the step duration T = 1 / (2 f) is
@@ -19,23 +19,28 @@ fixed), ``clearance`` (swing-toe height at mid-step, m, fixed), ``speed`` (m/s),
 physical range (:func:`axis_range`), which is checked before any compute; so are empty axes,
 repeated values and unknown names.
 
-**Batches.**  Every batch is one call of one compiled program (:func:`qdz.workflows.pipeline.batch_program`):
-its batch axis sharded with :mod:`jax.sharding` (``shard_map``) over all visible devices (the GPUs,
-or ``--xla_force_host_platform_device_count`` host devices on the CPU), and on each device the
-solve of :mod:`qdz.solver` vmapped over the device's lanes (GPUs: the lanes run in lockstep until
-the slowest is done; a finished lane is frozen) or, on the CPU, mapped over them one by one
-(``lax.map``: each lane stops at its own iteration count and is bit for bit its single solve;
-:func:`qdz.workflows.pipeline.lane_mode` says why).  The batch size is rounded up to a multiple of the device
-count, and the last, short batch is padded with copies of its last point (discarded), so one
-program serves all batches.
+**Batches.**  Every batch is one call of one compiled program
+(:func:`qdz.workflows.pipeline.batch_program`): its batch axis sharded with :mod:`jax.sharding`
+(``shard_map``) over all visible devices (the GPUs, or ``--xla_force_host_platform_device_count``
+host devices on the CPU), and on each device the solve of :mod:`qdz.solver` vmapped over the
+device's lanes (GPUs: the lanes run in lockstep until the slowest is done; a finished lane is
+frozen) or, on the CPU, mapped over them one by one (``lax.map``: each lane stops at its own
+iteration count and is bit for bit its single solve; :func:`qdz.workflows.pipeline.lane_mode` says
+why).  The batch size is rounded up to a multiple of the device count, and the last, short batch
+is padded with copies of its last point (discarded), so one program serves all batches.
+
+**Batch size.**  ``--batch-size`` if given, else the config's ``batch_size``, else
+:func:`default_batch_size`: 2 lanes per device on the CPU (a CPU maps its lanes one by one, so
+small batches cost nothing and the progress bar and the manifest advance every 2 gaits), 256 per
+device on a GPU (the 32 x 32 map in 4 commits), never more than the grid.  Progress and commits
+advance by batches: a point is finished when its batch is committed.
 
 **Warm starts** (``warm_start: neighbour``): a point starts from the solution of the nearest
 converged point already in the library (distance in grid steps), else from qdz's initial guess
-(:func:`qdz.gait.guess.initial_guess`).  Batches then go in grid order, so each batch's neighbours are
-mostly in the batch before.  This changes which solution a point converges to (the gait NLP's cost
-is flat, so its optima are not isolated) and makes the result depend on the order of the batches;
-with ``none`` every point is solved exactly as ``qdz solve`` would solve its spec.  BENCHMARKS.md
-("Sweeps") records what warm starts bought on the paper's grid.
+(:func:`qdz.gait.guess.initial_guess`).  Batches then go in grid order, so each batch's neighbours
+are mostly in the batch before.  This changes which solution a point converges to (the gait NLP's
+cost is flat, so its optima are not isolated) and makes the result depend on the order of the
+batches; with ``none`` every point is solved exactly as ``qdz solve`` would solve its spec.
 
 **Continuation** (``warm_start: continuation``, pool lanes only): every ``seed_stride``-th point
 of each axis (the middle of each block of that many) is a *seed*, solved from qdz's guess; every
@@ -46,41 +51,42 @@ are done and starts from the first of them (axis neighbours before diagonal ones
 else from the guess.  Points go in order of their distance from the seeds, so a parent is in the
 same batch or an earlier one (then read from the library).  What it buys: at the spacing of the
 32 x 32 grid a point started from a solved neighbour needs 30 to 90 iterations against 65 to 350
-from the guess (BENCHMARKS.md, session 11): half the work, which is what the CPU pays for.  A
-GPU pays for the pool's critical path instead (one H200, session 30: 307.6 s against 90.2 s from
-the guess, a few warm starts of 580-990 iterations chaining ~1,480 pool iterations).  The start
-of each point, and so its result, depends on the seeds and on which parents share its batch, but
-not on the pool's lane count or on timing; with several devices a parent counts only when it is
-in the same device's part of the batch.
+from the guess (measured on that grid): half the work, which is what the CPU pays for.  A GPU
+pays for the pool's critical path instead (one H200: 307.6 s against 90.2 s from the guess, a few
+warm starts of 580-990 iterations chaining ~1,480 pool iterations).  The start of each point, and so
+its result, depends on the seeds and on which parents share its batch, but not on the pool's lane
+count or on timing; with several devices a parent counts only when it is in the same device's
+part of the batch.  With warm starts the batch size and the shard count are part of the
+library's identity (they decide the results).
 
-**The library** ``LIB``:
+**The library** (:mod:`qdz.workflows.library`): ``LIB/manifest.json`` lists every grid point
+with its status, gait directory ``LIB/gaits/pNNNN/`` and solver statistics (iterations, worst
+constraint block).  Each finished batch is committed by rewriting the manifest atomically: a
+point is finished exactly when the manifest says so.  A rerun of the same command resumes:
+finished points are neither recomputed nor rewritten; a gait directory left by a killed batch
+(written, not yet in the manifest) is replaced.  A changed config against an existing library is
+refused, naming the keys that changed.  One writer at a time: a second ``qdz sweep`` (or
+``qdz replay-library``, ``qdz library merge``) on a library being written is refused, naming the
+holder's pid and host; a killed writer's stale lock is taken over and reported.
 
-* ``LIB/manifest.json``: the sweep config's identity (every number that decides a result, and its
-  SHA-256), the axes, and every grid point with its ``params``, ``status`` (the solver's status
-  name, ``PENDING`` until solved) and ``path`` (its gait directory, relative to LIB), with the
-  solver statistics and, after ``qdz replay-library``, the replay's survival and speed.
-* ``LIB/gaits/pNNNN/``: one gait directory per solved point (DESIGN.md section 6), plus ``z.npy``,
-  the NLP's solution vector (the warm starts read it).
-
-Each finished batch is committed by rewriting the manifest atomically (temporary file, fsync,
-rename): a point is finished exactly when the manifest says so.  A rerun of the same command
-resumes: finished points are neither recomputed nor rewritten; a gait directory left by a killed
-batch (written, not yet in the manifest) is replaced.  A changed config against an existing library
-is refused, naming the keys that changed.
+**Beyond one machine.**  ``--shard I/N`` (``shard=(I, N)``) solves shard I of N
+(:func:`shard_points`: every N-th point, or with warm starts a contiguous part of the grid) into
+a library of its own, e.g. one job of a scheduler's job array each (``scripts/slurm_sweep.sh``);
+``qdz library merge SHARD... --out LIB`` (:func:`qdz.workflows.library.merge_libraries`) merges
+them, refusing libraries of another config and points solved twice with different results.
+Across GPU hosts of one job, ``jax.distributed.initialize()`` before the sweep makes every host's
+GPUs visible devices of one mesh.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import datetime
-import hashlib
 import io
 import itertools
 import json
 import math
 import os
-import shutil
-import tempfile
+import sys
 import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
@@ -92,13 +98,53 @@ import numpy as np
 from qdz.config import check_keys, expect, load_yaml
 from qdz.errors import InputError
 from qdz.gait.spec import STEPS_PER_CYCLE, GaitSpec, load_spec, solver_options
+from qdz.workflows.library import (
+    FORMAT,
+    FORMAT_VERSION,
+    GAITS,
+    LOCK,
+    MANIFEST,
+    PENDING,
+    Z_FILE,
+    _digest,
+    _now,
+    check_identity,
+    clean_leftovers,
+    is_empty_dir,
+    lock_library,
+    merge_libraries,
+    point_dir,
+    read_lock,
+    read_manifest,
+    stale_lock_text,
+    write_json_atomic,
+)
 
-MANIFEST = "manifest.json"
-GAITS = "gaits"
-Z_FILE = "z.npy"
-FORMAT = "qdz-gait-library"
-FORMAT_VERSION = 1
-PENDING = "PENDING"
+__all__ = [
+    "AXES",
+    "GAITS",
+    "LOCK",
+    "MANIFEST",
+    "PENDING",
+    "Z_FILE",
+    "SweepConfig",
+    "SweepReport",
+    "continuation_parents",
+    "default_batch_size",
+    "heatmaps",
+    "load_sweep",
+    "lock_library",
+    "merge_libraries",
+    "open_library",
+    "parse_shard",
+    "read_manifest",
+    "replay_library",
+    "run_sweep",
+    "shard_points",
+    "summary",
+    "summary_text",
+    "write_json_atomic",
+]
 WARM_STARTS = ("none", "neighbour", "continuation")
 #: Solver options that change what a solve costs, not its algorithm (:class:`qdz.solver.Options`;
 #: the same iterates bit for bit on the CPU, on a GPU the two programs round differently): left
@@ -106,7 +152,6 @@ WARM_STARTS = ("none", "neighbour", "continuation")
 SAME_RESULTS = ("retry",)
 #: Grid steps between continuation seeds (``seed_stride``) unless the config says otherwise.
 DEFAULT_SEED_STRIDE = 8
-DEFAULT_BATCH = 64
 #: Grid axes and the spec fields each one sets.
 AXES = {
     "frequency": ("period_min", "period_max"),
@@ -162,18 +207,20 @@ class SweepConfig:
       file: the config file (or None).  name, description: strings.
       base: the base :class:`~qdz.gait.spec.GaitSpec`.  axes: ((axis name, (values...)), ...) in the
       file's order; the grid is their Cartesian product, the last axis fastest.
-      batch_size: lanes per batch.  warm_start: 'none', 'neighbour' or 'continuation'.
-      seed_stride: grid steps between the seeds of a continuation.
+      batch_size: lanes per batch (None: :func:`default_batch_size`).  warm_start: 'none',
+      'neighbour' or 'continuation'.  seed_stride: grid steps between the seeds of a
+      continuation.  shards: how many shards the grid is solved in (``--shard I/N``).
     """
 
     file: Path | None
     name: str
     base: GaitSpec
     axes: tuple[tuple[str, tuple[float, ...]], ...]
-    batch_size: int = DEFAULT_BATCH
+    batch_size: int | None = None
     warm_start: str = "none"
     description: str = ""
     seed_stride: int = DEFAULT_SEED_STRIDE
+    shards: int = 1
 
     @property
     def shape(self) -> tuple[int, ...]:
@@ -184,7 +231,7 @@ class SweepConfig:
         return int(np.prod(self.shape))
 
     def points(self) -> list[dict]:
-        """Every grid point: {index, grid_index, params: {axis: value}}, in grid (row-major) order."""
+        """Every grid point: {index, grid_index, params: {axis: value}}, in row-major order."""
         names = [a for a, _ in self.axes]
         out = []
         for i, idx in enumerate(itertools.product(*(range(len(v)) for _, v in self.axes))):
@@ -211,8 +258,8 @@ class SweepConfig:
 
     def identity(self) -> dict:
         """Every input that decides the library's results (JSON-ready): the base spec's numbers,
-        the robot's asset hash, the grid, the solver options.  The batch size is left out (lanes
-        are independent) unless warm starts make results depend on the batches."""
+        the robot's asset hash, the grid, the solver options.  The batch size and the shard count
+        are left out (lanes are independent) unless warm starts make results depend on them."""
         spec = self.base.to_dict()
         for key in ("file", "name", "description", "robot"):
             spec.pop(key, None)
@@ -232,6 +279,8 @@ class SweepConfig:
         }
         if self.warm_start != "none":
             ident["batch_size"] = self.batch_size
+            if self.shards > 1:
+                ident["shards"] = self.shards
         if self.warm_start == "continuation":
             ident["seed_stride"] = self.seed_stride
         return ident
@@ -289,9 +338,11 @@ def load_sweep(path: str | os.PathLike) -> SweepConfig:
     if "solver" in data:  # over the base spec's own solver section (checked as a spec's is)
         merged = {**dict(base.solver), **dict(solver_options(path, data["solver"]))}
         base = base.replace(solver=tuple(sorted(merged.items())))
-    batch = expect(path, "batch_size", data.get("batch_size", DEFAULT_BATCH), int, "an integer")
-    if batch < 1:
-        raise InputError(path, "batch_size", batch, "must be at least 1")
+    batch = data.get("batch_size")  # None: default_batch_size, from the devices at run time
+    if batch is not None:
+        batch = expect(path, "batch_size", batch, int, "an integer")
+        if batch < 1:
+            raise InputError(path, "batch_size", batch, "must be at least 1")
     warm = data.get("warm_start", "none")
     if warm not in WARM_STARTS:
         raise InputError(path, "warm_start", warm, f"must be one of {', '.join(WARM_STARTS)}")
@@ -301,32 +352,7 @@ def load_sweep(path: str | os.PathLike) -> SweepConfig:
     stride = expect(path, "seed_stride", stride, int, "an integer")
     if stride < 1:
         raise InputError(path, "seed_stride", stride, "must be at least 1")
-    grid = data["grid"]
-    if not isinstance(grid, dict) or not grid:
-        raise InputError(
-            path, "grid", grid, f"must be a mapping of one or more axes ({', '.join(AXES)})"
-        )
-    reaches = None
-    axes = []
-    for axis, value in grid.items():
-        if axis not in AXES:
-            raise InputError(
-                path, f"grid.{axis}", value, f"unknown axis (known axes: {', '.join(AXES)})"
-            )
-        vals = _values(path, f"grid.{axis}", value)
-        if reaches is None:
-            reaches = _reach(base)
-        lo, hi, lo_in, hi_in = axis_range(axis, *reaches)
-        for i, v in enumerate(vals):
-            if (v < lo or (v == lo and not lo_in)) or (v > hi or (v == hi and not hi_in)):
-                rng = f"{'[' if lo_in else '('}{lo:g}, {hi:g}{']' if hi_in else ')'}"
-                raise InputError(
-                    path,
-                    f"grid.{axis}",
-                    v,
-                    f"outside the physical range {rng} of {axis} (see qdz.workflows.sweep.axis_range)",
-                )
-        axes.append((axis, vals))
+    axes = _grid_axes(path, base, data["grid"])
     cfg = SweepConfig(
         file=path,
         name=name,
@@ -351,6 +377,37 @@ def load_sweep(path: str | os.PathLike) -> SweepConfig:
     return cfg
 
 
+def _grid_axes(path: Path, base: GaitSpec, grid) -> list[tuple[str, tuple[float, ...]]]:
+    """The grid axes, each value checked against its physical range (:func:`axis_range`)."""
+    if not isinstance(grid, dict) or not grid:
+        raise InputError(
+            path, "grid", grid, f"must be a mapping of one or more axes ({', '.join(AXES)})"
+        )
+    reaches = None
+    axes = []
+    for axis, value in grid.items():
+        if axis not in AXES:
+            raise InputError(
+                path, f"grid.{axis}", value, f"unknown axis (known axes: {', '.join(AXES)})"
+            )
+        vals = _values(path, f"grid.{axis}", value)
+        if reaches is None:
+            reaches = _reach(base)
+        lo, hi, lo_in, hi_in = axis_range(axis, *reaches)
+        for i, v in enumerate(vals):
+            if (v < lo or (v == lo and not lo_in)) or (v > hi or (v == hi and not hi_in)):
+                rng = f"{'[' if lo_in else '('}{lo:g}, {hi:g}{']' if hi_in else ')'}"
+                raise InputError(
+                    path,
+                    f"grid.{axis}",
+                    v,
+                    f"outside the physical range {rng} of {axis}"
+                    " (see qdz.workflows.sweep.axis_range)",
+                )
+        axes.append((axis, vals))
+    return axes
+
+
 def _reach(spec: GaitSpec) -> tuple[float, float]:
     """(:func:`qdz.gait.nlp.leg_reach`, :func:`qdz.gait.nlp.lateral_reach`) of the spec's robot."""
     from qdz.gait.nlp import lateral_reach, leg_reach
@@ -363,57 +420,10 @@ def _reach(spec: GaitSpec) -> tuple[float, float]:
 # --------------------------------------------------------------------------------------------
 # The library
 # --------------------------------------------------------------------------------------------
-def _digest(identity: dict) -> str:
-    return hashlib.sha256(json.dumps(identity, sort_keys=True).encode()).hexdigest()
-
-
-def write_json_atomic(path: Path, data: dict) -> None:
-    """Write JSON to ``path`` atomically: a temporary file in the same directory, fsync, rename,
-    then fsync of the directory (so the rename itself survives a crash)."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as fh:
-            fh.write(json.dumps(data, indent=1, allow_nan=True) + "\n")
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    dfd = os.open(path.parent, os.O_RDONLY)
-    try:
-        os.fsync(dfd)
-    finally:
-        os.close(dfd)
-
-
-def read_manifest(lib: str | os.PathLike) -> dict:
-    """LIB/manifest.json, checked for its format and keys (an :class:`InputError` otherwise)."""
-    file = Path(lib) / MANIFEST
-    if not file.is_file():
-        raise InputError(file, None, None, "not found: not a gait library (qdz sweep writes one)")
-    try:
-        data = json.loads(file.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise InputError(file, None, None, f"not valid JSON: {exc}") from None
-    if not isinstance(data, dict) or data.get("format") != FORMAT:
-        raise InputError(
-            file,
-            "format",
-            data.get("format") if isinstance(data, dict) else None,
-            f"must be '{FORMAT}'",
-        )
-    for key in ("identity", "identity_sha256", "axes", "points"):
-        if key not in data:
-            raise InputError(file, key, None, "required key is missing")
-    return data
-
-
-def _new_manifest(cfg: SweepConfig) -> dict:
+def _new_manifest(cfg: SweepConfig, shard: tuple[int, int] | None = None) -> dict:
     ident = cfg.identity()
     points = [{**p, "status": PENDING, "path": None} for p in cfg.points()]
-    return {
+    man = {
         "format": FORMAT,
         "version": FORMAT_VERSION,
         "name": cfg.name,
@@ -427,63 +437,88 @@ def _new_manifest(cfg: SweepConfig) -> dict:
         "batches": [],
         "points": points,
     }
+    if shard is not None:
+        man["shard"] = {"index": shard[0], "count": shard[1]}
+    return man
 
 
-def _now() -> str:
-    return datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
-
-
-def _changes(old: Any, new: Any, prefix: str = "") -> list[str]:
-    """Dotted keys where two JSON values differ."""
-    if isinstance(old, dict) and isinstance(new, dict):
-        out = []
-        for k in sorted(set(old) | set(new)):
-            out += _changes(old.get(k), new.get(k), f"{prefix}.{k}" if prefix else str(k))
-        return out
-    return [] if old == new else [prefix or "(all)"]
-
-
-def open_library(lib: str | os.PathLike, cfg: SweepConfig) -> dict:
-    """The manifest of ``lib`` for ``cfg``: a new one for a new (or empty) directory, the existing
-    one when it was made by the same config; a library made by another config is refused."""
+def open_library(
+    lib: str | os.PathLike, cfg: SweepConfig, shard: tuple[int, int] | None = None
+) -> dict:
+    """The manifest of ``lib`` for ``cfg`` (and ``shard``, (I, N) or None: the whole grid): a new
+    one for a new (or empty) directory, the existing one when it was made by the same config and
+    shard; a library made by another config or for another shard is refused."""
     lib = Path(lib)
     if lib.exists() and not lib.is_dir():
         raise InputError(lib, None, None, "exists and is not a directory")
+    want = None if shard is None else {"index": shard[0], "count": shard[1]}
     if (lib / MANIFEST).exists():
         man = read_manifest(lib)
         ident = json.loads(json.dumps(cfg.identity()))  # as JSON would give it back
-        if man["identity_sha256"] != _digest(ident) or man["identity"] != ident:
-            changed = _changes(man["identity"], ident)
+        check_identity(
+            lib / MANIFEST,
+            man,
+            ident,
+            "this library was made by a different sweep config",
+            "use a new --out directory",
+        )
+        if man.get("shard") != want:
+            have = man.get("shard")
+            name = "the whole grid" if have is None else f"shard {have['index']}/{have['count']}"
             raise InputError(
                 lib / MANIFEST,
-                changed[0] if changed else "identity",
-                None,
-                f"this library was made by a different sweep config (changed: {', '.join(changed[:6])}"
-                f"{', ...' if len(changed) > 6 else ''}); use a new --out directory",
+                "shard",
+                have,
+                f"this library holds {name}: resume it with the same --shard, or use a new --out",
             )
         return man
-    if lib.exists() and any(lib.iterdir()):
+    if lib.exists() and not is_empty_dir(lib):
         raise InputError(
             lib, None, None, "exists, is not empty and has no manifest.json: not a gait library"
         )
     lib.mkdir(parents=True, exist_ok=True)
-    man = _new_manifest(cfg)
+    man = _new_manifest(cfg, shard)
     write_json_atomic(lib / MANIFEST, man)
     return man
 
 
-def _point_dir(index: int, size: int) -> str:
-    return f"{GAITS}/p{index:0{max(4, len(str(size - 1)))}d}"
+def shard_points(cfg: SweepConfig, shard: tuple[int, int] | None) -> set[int]:
+    """The grid indices of shard (I, N): every N-th point from the I-th without warm starts (the
+    costly points cluster in the grid, so interleaving balances the shards), a contiguous run of
+    the grid's row-major order with them (so that a point's neighbours are mostly in its shard)."""
+    if shard is None:
+        return set(range(cfg.size))
+    i, n = shard
+    if cfg.warm_start == "none":
+        return set(range(i, cfg.size, n))
+    return set(range(i * cfg.size // n, (i + 1) * cfg.size // n))
 
 
-def _clean_leftovers(lib: Path) -> None:
-    """Remove what a killed batch left: temporary directories of save_gait and manifest temp files."""
-    gaits = lib / GAITS
-    for d in list(gaits.iterdir()) if gaits.is_dir() else []:
-        if d.name.startswith("."):
-            shutil.rmtree(d, ignore_errors=True)
-    for f in lib.glob(f".{MANIFEST}.*"):
-        f.unlink(missing_ok=True)
+def parse_shard(text: str | None, size: int | None = None) -> tuple[int, int] | None:
+    """``--shard I/N`` as (I, N): shard I (0 to N - 1) of N; None for None."""
+    if text is None:
+        return None
+    usage = "must be I/N with 0 <= I < N, e.g. 0/4 to 3/4 (SLURM: $SLURM_ARRAY_TASK_ID/N)"
+    try:
+        i, n = (int(x) for x in str(text).split("/"))
+    except ValueError:
+        raise InputError(None, "--shard", text, usage) from None
+    if not 0 <= i < n:
+        raise InputError(None, "--shard", text, usage)
+    if size is not None and n > size:
+        raise InputError(None, "--shard", text, f"more shards than the grid's {size} points")
+    return i, n
+
+
+def _failure(sol) -> dict:
+    """The worst constraint block of a solution: {block, violation} (None without constraints)."""
+    from qdz.workflows.pipeline import worst_blocks
+
+    worst = worst_blocks(sol.violations)
+    if not worst:
+        return {"block": None, "violation": 0.0}
+    name, info = worst[0]
+    return {"block": name, "violation": info["max"]}
 
 
 # --------------------------------------------------------------------------------------------
@@ -494,8 +529,8 @@ class SweepReport:
     """What :func:`sweep` did: points solved now, already finished before, converged and failed
     counts over the whole library, the batches run, compile and solve seconds (the sum of the
     batches' own times, which overlap when two batches are solved side by side on the CPU), devices,
-    lanes per batch, how they were solved ('vmap', 'map' or 'pool'), and the wall time of the
-    whole run (guesses, compile, solves and writing)."""
+    lanes per batch, how they were solved ('vmap', 'map' or 'pool'), the wall time of the whole
+    run (guesses, compile, solves and writing), and the stale lock taken over (its holder)."""
 
     solved: int
     skipped: int
@@ -508,6 +543,25 @@ class SweepReport:
     lanes: int
     lane_mode: str
     wall_s: float = float("nan")
+    stale_lock: dict | None = None
+
+
+#: Lanes a device gets in a batch when neither the config nor ``--batch-size`` sets the batch
+#: size (:func:`default_batch_size`).  On the CPU a device maps its lanes one by one (lane_mode),
+#: so a batch costs the sum of its lanes' solves whatever its size: 2 lanes a device commit every
+#: 2 gaits (and, side by side, keep 2 batches in flight) at no cost in throughput.
+CPU_LANES_PER_DEVICE = 2
+#: Off the CPU the lanes run in lockstep and a larger batch costs less a gait: gait 4's first 40
+#: iterations on one H200 cost 9.7 ms a lane at 64 lanes, 4.0 at 256 and 2.6 at 1,024.  256 keeps
+#: 65 % of 1,024's throughput and commits the 32 x 32 map in 4 batches instead of 1.
+GPU_LANES_PER_DEVICE = 256
+
+
+def default_batch_size(platform: str, devices: int, size: int) -> int:
+    """The batch size of a sweep whose config and command line set none: CPU_LANES_PER_DEVICE
+    (``platform`` 'cpu') or GPU_LANES_PER_DEVICE lanes per device, at most the grid's ``size``."""
+    per = CPU_LANES_PER_DEVICE if platform == "cpu" else GPU_LANES_PER_DEVICE
+    return max(1, min(per * devices, size))
 
 
 def _mesh(devices: int | None = None):
@@ -622,14 +676,18 @@ def run_sweep(
     lanes: str = "auto",
     devices: int | None = None,
     pool_lanes: int | None = None,
+    shard: tuple[int, int] | None = None,
 ) -> SweepReport:
     """Solve every pending point of ``cfg``'s grid into the library ``lib`` (see the module
     docstring), batch by batch; resumable.  ``max_batches`` stops after that many batches (the
     rest stays PENDING); ``on_batch(k)`` is called after batch k is committed.  ``lanes``: how a
-    device solves its lanes (:func:`qdz.workflows.pipeline.lane_mode`: vmapped on GPUs, mapped one by one
-    on the CPU; or 'pool': ``pool_lanes`` vmapped lanes refilled from the batch's points, default a
-    quarter of the batch).  ``devices``: shard over the first that many visible devices (default all).
-    The solves run with :func:`qdz.workflows.runtime.blas_threads`' BLAS thread count."""
+    device solves its lanes (:func:`qdz.workflows.pipeline.lane_mode`: vmapped on GPUs, mapped one
+    by one on the CPU; or 'pool': ``pool_lanes`` vmapped lanes refilled from the batch's points,
+    default a quarter of the batch).  ``devices``: shard over the first that many visible devices
+    (default all).  ``shard``: (I, N) solves only shard I of N (:func:`shard_points`) into a
+    library of its own.  The batch size is ``batch_size``, else the config's, else
+    :func:`default_batch_size`'s.  The library is locked for the run (:func:`lock_library`).  The
+    solves run with :func:`qdz.workflows.runtime.blas_threads`' BLAS thread count."""
     from qdz.workflows.runtime import blas_threads
 
     with blas_threads():
@@ -643,12 +701,120 @@ def run_sweep(
             lanes=lanes,
             devices=devices,
             pool_lanes=pool_lanes,
+            shard=shard,
         )
 
 
 #: On a one-device CPU, solve the next batch beside the current one on a second thread (without
-#: warm starts; see _run_sweep).  False: one batch at a time (for timing the difference).
+#: warm starts; see _Sweep.side_by_side).  False: one batch at a time (for timing the difference).
 SIDE_BY_SIDE = True
+
+
+@dataclasses.dataclass
+class _Sweep:
+    """One run of a sweep: what every step needs (set by :func:`_plan` and :meth:`open`)."""
+
+    cfg: SweepConfig
+    lib: Path
+    mesh: Any
+    mode: str
+    B: int
+    pool_lanes: int | None
+    shard: tuple[int, int] | None
+    progress: bool
+    man: dict = dataclasses.field(default_factory=dict)
+    chunks: list = dataclasses.field(default_factory=list)
+    skipped: int = 0
+    total: int = 0
+    first_batch: int = 0
+    grid_parents: np.ndarray | None = None
+    runner: ThreadPoolExecutor | None = None
+    bar: Any = None
+    compile_s: float = 0.0
+    solve_s: float = 0.0
+    batches: int = 0
+    solved: int = 0
+
+    @property
+    def n_dev(self) -> int:
+        return self.mesh.devices.size
+
+    @property
+    def platform(self) -> str:
+        return self.mesh.devices.flat[0].platform
+
+    @property
+    def continuation(self) -> bool:
+        return self.cfg.warm_start == "continuation"
+
+    def say(self, msg: str) -> None:
+        if self.progress:
+            self.bar.write(msg)
+
+    def counts(self) -> tuple[int, int]:
+        st = [p["status"] for p in self.man["points"]]
+        return sum(s == "SUCCESS" for s in st), sum(s not in ("SUCCESS", PENDING) for s in st)
+
+
+def _plan(cfg, lib, batch_size, lanes, devices, pool_lanes, shard, progress) -> _Sweep:
+    """Check the run's options and settle its devices, lane mode, batch size and pool lanes
+    (nothing is written)."""
+    from qdz.workflows.pipeline import lane_mode, pool_lane_count
+
+    mesh = _mesh(devices)
+    n_dev = mesh.devices.size
+    platform = mesh.devices.flat[0].platform
+    if cfg.warm_start == "continuation":  # parents are solved in the same pool as their children
+        if lanes not in ("auto", "pool"):
+            raise InputError(
+                cfg.file,
+                "warm_start",
+                cfg.warm_start,
+                f"needs pool lanes (--lanes pool), not {lanes!r}",
+            )
+        lanes = "pool"
+    mode = lane_mode(lanes, platform)
+    if batch_size is not None and batch_size < 1:
+        raise InputError(None, "--batch-size", batch_size, "must be at least 1")
+    asked = batch_size or cfg.batch_size or default_batch_size(platform, n_dev, cfg.size)
+    shards = 1 if shard is None else shard[1]
+    # The batches decide the results with warm starts: the identity holds what was asked for.
+    cfg = dataclasses.replace(cfg, batch_size=asked, shards=shards)
+    B = n_dev * math.ceil(asked / n_dev)
+    if mode == "pool":
+        if cfg.warm_start == "continuation" and pool_lanes is None and platform == "cpu":
+            pool_lanes = n_dev  # a CPU gains nothing from vmapped lanes (lane_mode): one per device
+        pool_lanes = pool_lane_count(pool_lanes, B, n_dev, "--pool-lanes")
+    return _Sweep(
+        cfg=cfg,
+        lib=Path(lib),
+        mesh=mesh,
+        mode=mode,
+        B=B,
+        pool_lanes=pool_lanes,
+        shard=shard,
+        progress=progress,
+    )
+
+
+def _open(run: _Sweep, max_batches: int | None) -> None:
+    """Open (or create) the library, clear a killed run's leftovers and cut the pending points of
+    the run's shard into batches (nearest the seeds first with a continuation: a point's parents
+    are then in its batch or an earlier one)."""
+    cfg = run.cfg
+    run.man = open_library(run.lib, cfg, run.shard)
+    clean_leftovers(run.lib)
+    mine = shard_points(cfg, run.shard)
+    pending = [p for p in run.man["points"] if p["status"] == PENDING and p["index"] in mine]
+    if run.continuation:
+        depth, run.grid_parents = continuation_parents(cfg.shape, cfg.seed_stride)
+        pending.sort(key=lambda p: (depth[p["index"]], p["index"]))
+    run.total = len(mine)
+    run.skipped = len(mine) - len(pending)
+    run.chunks = [pending[s : s + run.B] for s in range(0, len(pending), run.B)]
+    if max_batches is not None:
+        run.chunks = run.chunks[:max_batches]
+    run.first_batch = len(run.man["batches"])  # the library's index of chunks[0]
 
 
 def _run_sweep(
@@ -662,288 +828,282 @@ def _run_sweep(
     lanes: str = "auto",
     devices: int | None = None,
     pool_lanes: int | None = None,
+    shard: tuple[int, int] | None = None,
 ) -> SweepReport:
+    from tqdm.auto import tqdm
+
+    from qdz.workflows.pipeline import batch_shardings, nlp_for, robot_for
+
+    t_start = time.perf_counter()
+    run = _plan(cfg, lib, batch_size, lanes, devices, pool_lanes, shard, progress)
+    with lock_library(run.lib) as stale:
+        if stale is not None:
+            print(stale_lock_text(run.lib, stale), file=sys.stderr, flush=True)
+        _open(run, max_batches)
+        robot = robot_for(run.cfg.base)
+        ctx = dict(robot=robot, nlp=nlp_for(run.cfg.base, robot), options=run.cfg.base.options())
+        ctx["shardings"] = batch_shardings(run.mesh)
+        ctx["host"] = _host_device()
+        run.bar = tqdm(
+            total=run.total,
+            initial=run.skipped,
+            desc=f"sweep {run.cfg.name}",
+            unit="gait",
+            dynamic_ncols=True,
+            disable=not progress,
+        )
+        ok, bad = run.counts()
+        run.bar.set_postfix(converged=ok, failed=bad)
+        _solve_batches(run, ctx, on_batch)
+        run.bar.close()
+    ok, bad = run.counts()
+    return SweepReport(
+        solved=run.solved,
+        skipped=run.skipped,
+        converged=ok,
+        failed=bad,
+        batches=run.batches,
+        compile_s=run.compile_s,
+        solve_s=run.solve_s,
+        devices=run.n_dev,
+        lanes=run.B,
+        lane_mode=run.mode,
+        wall_s=time.perf_counter() - t_start,
+        stale_lock=stale,
+    )
+
+
+def _starts(run: _Sweep, ctx: dict, chunk: list[dict], specs: list) -> tuple[list, np.ndarray]:
+    """Each point's start (warm, or qdz's guess) and its pool parents (-1 padded; continuation)."""
+    import jax
+
+    from qdz.gait.guess import initial_guess
+
+    nlp = ctx["nlp"]
+    width = run.grid_parents.shape[1] if run.continuation else 1
+    parents = np.full((run.B, width), -1, np.int32)
+    z0s = []
+    with jax.default_device(ctx["host"]):
+        position = {p["index"]: b for b, p in enumerate(chunk)}
+        for i, (p, s) in enumerate(zip(chunk, specs)):
+            z = _neighbour_z(run.man, run.lib, p) if run.cfg.warm_start == "neighbour" else None
+            if run.continuation:
+                z, parents[i] = _continuation_start(
+                    run.man,
+                    run.lib,
+                    position,
+                    i,
+                    run.grid_parents[p["index"]],
+                    run.B // run.n_dev,
+                )
+            if z is None:
+                z = nlp.layout.ravel(initial_guess(nlp, s.params(), s.standing_height))
+            z0s.append(np.asarray(z, float))
+    return z0s, parents
+
+
+def _prepare(run: _Sweep, ctx: dict, k: int) -> dict:
+    """Batch k's specs, starts, stacked arguments and compiled program (host work).  The last,
+    short batch is padded with copies of its last point, so one program serves every batch."""
     import jax
     import jax.numpy as jnp
 
-    from qdz.gait.guess import initial_guess
-    from qdz.solver import status_name
-    from qdz.workflows.pipeline import (
-        batch_program,
-        batch_shardings,
-        lane_mode,
-        nlp_for,
-        pool_lane_count,
-        robot_for,
-        solution_of,
-        write_solution,
+    from qdz.workflows.pipeline import batch_program
+
+    chunk = run.chunks[k]
+    specs = [run.cfg.spec_at(p["params"]) for p in chunk]
+    z0s, parents = _starts(run, ctx, chunk, specs)
+    pad = run.B - len(chunk)
+    z0 = jnp.asarray(np.stack(z0s + [z0s[-1]] * pad))
+    pool_parents = jnp.asarray(parents)
+    params = jax.tree.map(
+        lambda *a: jnp.stack(list(a) + [a[-1]] * pad), *[s.params() for s in specs]
+    )
+    opts = options = ctx["options"]
+    if run.n_dev > 1:  # one device: a plain program (which the program cache can keep)
+        lanes_sh, repl_sh = ctx["shardings"]
+        z0, params = jax.device_put(z0, lanes_sh), jax.device_put(params, lanes_sh)
+        opts = jax.device_put(options, repl_sh)
+        pool_parents = jax.device_put(pool_parents, lanes_sh)
+    k_batch = run.first_batch + k
+    run.say(f"batch {k_batch}: {len(chunk)} points, {run.B} lanes: guesses ready, compiling ...")
+    program, compile_s = batch_program(
+        ctx["nlp"],
+        z0,
+        params,
+        opts,
+        mesh=run.mesh if run.n_dev > 1 else None,
+        lanes=run.mode,
+        pool_lanes=run.pool_lanes,
+        parent_slots=parents.shape[1],
+    )
+    args = (z0, params, opts) + ((pool_parents,) if run.mode == "pool" else ())
+    return dict(
+        chunk=chunk, specs=specs, args=args, program=program, compile_s=compile_s, k_batch=k_batch
     )
 
-    t_start = time.perf_counter()
-    lib = Path(lib)
-    mesh = _mesh(devices)
-    n_dev = mesh.devices.size
-    continuation = cfg.warm_start == "continuation"
-    if continuation:  # the parents are solved in the same compiled pool as their children
-        if lanes not in ("auto", "pool"):
-            raise InputError(
-                cfg.file,
-                "warm_start",
-                cfg.warm_start,
-                f"needs pool lanes (--lanes pool), not {lanes!r}",
-            )
-        lanes = "pool"
-    mode = lane_mode(lanes, mesh.devices.flat[0].platform)
-    B = batch_size or cfg.batch_size
-    if B < 1:
-        raise InputError(None, "--batch-size", B, "must be at least 1")
-    B = n_dev * math.ceil(B / n_dev)
-    if mode == "pool":
-        if continuation and pool_lanes is None and mesh.devices.flat[0].platform == "cpu":
-            pool_lanes = n_dev  # a CPU gains nothing from vmapped lanes (lane_mode): one per device
-        pool_lanes = pool_lane_count(pool_lanes, B, n_dev, "--pool-lanes")
-    man = open_library(lib, cfg)
-    _clean_leftovers(lib)
-    pending = [p for p in man["points"] if p["status"] == PENDING]
-    if (
-        continuation
-    ):  # nearest the seeds first: a point's parents are in its batch or an earlier one
-        depth, grid_parents = continuation_parents(cfg.shape, cfg.seed_stride)
-        pending.sort(key=lambda p: (depth[p["index"]], p["index"]))
-    skipped = len(man["points"]) - len(pending)
-    robot = robot_for(cfg.base)
-    nlp = nlp_for(cfg.base, robot)
-    options = cfg.base.options()
-    lanes_sh, repl_sh = batch_shardings(mesh)
 
-    from tqdm.auto import tqdm
+def _launch(run: _Sweep, b: dict) -> dict:
+    """Dispatch batch b (asynchronously: the call returns before the device is done; on a thread
+    of its own when batches run side by side)."""
+    import jax
 
-    def counts():
-        st = [p["status"] for p in man["points"]]
-        return sum(s == "SUCCESS" for s in st), sum(s not in ("SUCCESS", PENDING) for s in st)
-
-    bar = tqdm(
-        total=len(man["points"]),
-        initial=skipped,
-        desc=f"sweep {cfg.name}",
-        unit="gait",
-        dynamic_ncols=True,
-        disable=not progress,
+    run.say(
+        f"batch {b['k_batch']}: program {b['program'].source} in {b['compile_s']:.1f} s;"
+        " solving ..."
     )
-    ok, bad = counts()
-    bar.set_postfix(converged=ok, failed=bad)
-    compile_total = solve_total = 0.0
-    done_batches = solved = 0
-    say = bar.write if progress else (lambda msg: None)
-    host = _host_device()
-    chunks = [pending[start : start + B] for start in range(0, len(pending), B)]
-    if max_batches is not None:
-        chunks = chunks[:max_batches]
-    first_batch = len(man["batches"])  # the library's index of chunks[0]
+    b["t0"] = time.perf_counter()
+    if run.runner is None:
+        b["out"] = b["program"](*b["args"])
+    else:
 
-    def prepare(k: int) -> dict:
-        """Batch k's specs, guesses, stacked arguments and compiled program (host work)."""
-        chunk = chunks[k]
-        specs = [cfg.spec_at(p["params"]) for p in chunk]
-        z0s = []
-        parents = np.full((B, grid_parents.shape[1] if continuation else 1), -1, np.int32)
-        with jax.default_device(host):
-            position = {p["index"]: b for b, p in enumerate(chunk)}
-            for i, (p, s) in enumerate(zip(chunk, specs)):
-                z = _neighbour_z(man, lib, p) if cfg.warm_start == "neighbour" else None
-                if continuation:
-                    z, parents[i] = _continuation_start(
-                        man, lib, position, i, grid_parents[p["index"]], B // n_dev
-                    )
-                if z is None:
-                    z = nlp.layout.ravel(initial_guess(nlp, s.params(), s.standing_height))
-                z0s.append(np.asarray(z, float))
-        pad = B - len(chunk)
-        z0 = jnp.asarray(np.stack(z0s + [z0s[-1]] * pad))
-        pool_parents = jnp.asarray(parents)
-        params = jax.tree.map(
-            lambda *a: jnp.stack(list(a) + [a[-1]] * pad), *[s.params() for s in specs]
-        )
-        opts = options
-        if n_dev > 1:  # one device: a plain program (which the program cache can keep)
-            z0, params, opts = (
-                jax.device_put(z0, lanes_sh),
-                jax.device_put(params, lanes_sh),
-                jax.device_put(options, repl_sh),
-            )
-            pool_parents = jax.device_put(pool_parents, lanes_sh)
-        k_batch = first_batch + k
-        say(f"batch {k_batch}: {len(chunk)} points, {B} lanes: guesses ready, compiling ...")
-        program, compile_s = batch_program(
-            nlp,
-            z0,
-            params,
-            opts,
-            mesh=mesh if n_dev > 1 else None,
-            lanes=mode,
-            pool_lanes=pool_lanes,
-            parent_slots=parents.shape[1],
-        )
-        args = (z0, params, opts) + ((pool_parents,) if mode == "pool" else ())
-        return dict(
-            chunk=chunk,
-            specs=specs,
-            args=args,
-            program=program,
-            compile_s=compile_s,
-            k_batch=k_batch,
-        )
+        def solve():
+            out = jax.block_until_ready(b["program"](*b["args"]))
+            b["t1"] = time.perf_counter()
+            return out
 
-    # While the device solves batch k, the host prepares batch k+1 (guesses) and then, once k+1 is
-    # dispatched, writes batch k's gaits: on a GPU that host work was 20 % of the wall time
-    # (BENCHMARKS.md).  Warm starts need batch k's solutions first, so there it stays serial.
-    # The host work runs on the CPU device: on a GPU it would queue behind the solve on the GPU.
-    # On a one-device CPU, batch k+1 is solved beside batch k, each call on a thread of its own:
-    # XLA's CPU operations are small and mostly run on the calling thread, so two calls use two
-    # cores (1.3-1.6x the throughput of one after the other, every lane's arithmetic the same;
-    # BENCHMARKS.md, session 24), where two dispatches from one thread would run in turn.  Their
-    # solve times then overlap.
-    overlap = cfg.warm_start == "none"
-    side_by_side = (
+        b["out"] = run.runner.submit(solve)
+    return b
+
+
+def _side_by_side(run: _Sweep) -> bool:
+    """Whether batch k+1 is solved beside batch k.  XLA's CPU operations are small and mostly run
+    on the calling thread, so on a one-device CPU two calls on two threads use two cores: 1.3 to
+    1.6 times the throughput of one batch after the other on the 2-core CPU, every lane's
+    arithmetic the same (two dispatches from one thread would run in turn).  Their solve times
+    then overlap.  Not with warm starts: batch k+1 starts from batch k's solutions."""
+    return (
         SIDE_BY_SIDE
-        and overlap
-        and n_dev == 1
-        and mesh.devices.flat[0].platform == "cpu"
-        and len(chunks) > 1
-    )
-    runner = (
-        ThreadPoolExecutor(max_workers=2, thread_name_prefix="qdz-batch") if side_by_side else None
+        and run.cfg.warm_start == "none"
+        and run.n_dev == 1
+        and run.platform == "cpu"
+        and len(run.chunks) > 1
     )
 
-    def launch(b: dict) -> dict:
-        """Dispatch batch b (asynchronously: the call returns before the device is done)."""
-        say(
-            f"batch {b['k_batch']}: program {b['program'].source} in {b['compile_s']:.1f} s; solving ..."
-        )
-        b["t0"] = time.perf_counter()
-        if runner is None:
-            b["out"] = b["program"](*b["args"])
-        else:
 
-            def solve():
-                out = jax.block_until_ready(b["program"](*b["args"]))
-                b["t1"] = time.perf_counter()
-                return out
+def _solve_batches(run: _Sweep, ctx: dict, on_batch: Callable[[int], None] | None) -> None:
+    """Solve and commit the run's batches in order.  While the device solves batch k, the host
+    prepares batch k+1 (guesses) and then, once k+1 is dispatched, writes batch k's gaits: on a
+    GPU that host work is 20 % of the wall time when done in turn.  Warm starts need batch k's
+    solutions first, so there it stays serial.  The host work runs on the CPU device (on a GPU it
+    would queue behind the solve)."""
+    import jax
 
-            b["out"] = runner.submit(solve)
-        return b
-
+    overlap = run.cfg.warm_start == "none"
+    if _side_by_side(run):
+        run.runner = ThreadPoolExecutor(max_workers=2, thread_name_prefix="qdz-batch")
+    n = len(run.chunks)
     try:
-        current = launch(prepare(0)) if chunks else None
-        for k in range(len(chunks)):
-            nxt = prepare(k + 1) if overlap and k + 1 < len(chunks) else None
-            if nxt is not None and runner is not None:
-                nxt = launch(nxt)  # solved beside batch k
-            if runner is not None:
+        current = _launch(run, _prepare(run, ctx, 0)) if n else None
+        for k in range(n):
+            nxt = _prepare(run, ctx, k + 1) if overlap and k + 1 < n else None
+            if nxt is not None and run.runner is not None:
+                nxt = _launch(run, nxt)  # solved beside batch k
+            if run.runner is not None:
                 res = current["out"].result()
                 solve_s = current["t1"] - current["t0"]
             else:
                 res = jax.block_until_ready(current["out"])
                 solve_s = time.perf_counter() - current["t0"]
                 if nxt is not None:
-                    nxt = launch(nxt)
-            chunk, specs, compile_s = current["chunk"], current["specs"], current["compile_s"]
-            res = jax.tree.map(np.asarray, res)
-            say(
-                f"batch {current['k_batch']}: solved in {solve_s:.1f} s (slowest lane {int(np.max(res.iterations))} "
-                f"iterations, {int(np.sum(res.converged))}/{B} lanes converged); writing gaits ..."
-            )
-            compile_total += compile_s
-            solve_total += solve_s
-            for i, (p, s) in enumerate(zip(chunk, specs)):
-                stats = dict(
-                    status=status_name(res.status[i]),
-                    converged=bool(res.converged[i]),
-                    iterations=int(res.iterations[i]),
-                    max_violation=float(res.max_violation[i]),
-                    objective=float(res.objective[i]),
-                    stationarity=float(res.stationarity[i]),
-                )
-                timings = {
-                    "compile_s": compile_s,
-                    "solve_s": solve_s,
-                    "total_s": compile_s + solve_s,
-                    "batch_lanes": B,
-                    "devices": n_dev,
-                }
-                with jax.default_device(host):
-                    sol = solution_of(
-                        s,
-                        robot,
-                        nlp,
-                        res.z[i],
-                        "qdz",
-                        stats,
-                        options,
-                        timings,
-                        values=(res.eq_values[i], res.ineq_values[i]),
-                    )
-                rel = _point_dir(p["index"], len(man["points"]))
-                buf = io.BytesIO()
-                np.save(buf, np.asarray(res.z[i]), allow_pickle=False)
-                # A directory here is a killed batch's (the manifest does not list it): replaced.
-                write_solution(sol, lib / rel, force=True, extra_files={Z_FILE: buf.getvalue()})
-                p.update(
-                    status=stats["status"],
-                    path=rel,
-                    iterations=stats["iterations"],
-                    max_violation=stats["max_violation"],
-                    objective=stats["objective"],
-                    stationarity=stats["stationarity"],
-                    peak_torque=float(np.max(np.abs(sol.gait.u))),
-                    period=float(sol.gait.period),
-                    batch=len(man["batches"]),
-                )
-            man["batches"].append(
-                {
-                    "index": len(man["batches"]),
-                    "points": [p["index"] for p in chunk],
-                    "lanes": B,
-                    "devices": n_dev,
-                    "backend": mesh.devices.flat[0].platform,
-                    "lane_mode": mode,
-                    "pool_lanes": pool_lanes if mode == "pool" else None,
-                    "compile_s": compile_s,
-                    "solve_s": solve_s,
-                    "finished": _now(),
-                }
-            )
-            write_json_atomic(lib / MANIFEST, man)  # the commit point of this batch
-            done_batches += 1
-            solved += len(chunk)
-            ok, bad = counts()
-            bar.update(len(chunk))
-            bar.set_postfix(converged=ok, failed=bad)
+                    nxt = _launch(run, nxt)
+            _commit(run, ctx, current, jax.tree.map(np.asarray, res), solve_s)
             if on_batch is not None:
-                on_batch(done_batches)
-            current = (
-                nxt
-                if nxt is not None
-                else (launch(prepare(k + 1)) if k + 1 < len(chunks) else None)
-            )
+                on_batch(run.batches)
+            if nxt is None and k + 1 < n:
+                nxt = _launch(run, _prepare(run, ctx, k + 1))
+            current = nxt
     finally:
-        if runner is not None:
-            runner.shutdown(wait=True, cancel_futures=True)
-    bar.close()
-    ok, bad = counts()
-    return SweepReport(
-        solved=solved,
-        skipped=skipped,
-        converged=ok,
-        failed=bad,
-        batches=done_batches,
-        compile_s=compile_total,
-        solve_s=solve_total,
-        devices=n_dev,
-        lanes=B,
-        lane_mode=mode,
-        wall_s=time.perf_counter() - t_start,
+        if run.runner is not None:
+            run.runner.shutdown(wait=True, cancel_futures=True)
+            run.runner = None
+
+
+def _write_point(run: _Sweep, ctx: dict, p: dict, spec, res, i: int, timings: dict) -> None:
+    """Write lane i's gait directory (and z.npy) and record its results in the point ``p``."""
+    import jax
+
+    from qdz.solver import status_name
+    from qdz.workflows.pipeline import solution_of, write_solution
+
+    stats = dict(
+        status=status_name(res.status[i]),
+        converged=bool(res.converged[i]),
+        iterations=int(res.iterations[i]),
+        max_violation=float(res.max_violation[i]),
+        objective=float(res.objective[i]),
+        stationarity=float(res.stationarity[i]),
     )
+    with jax.default_device(ctx["host"]):
+        sol = solution_of(
+            spec,
+            ctx["robot"],
+            ctx["nlp"],
+            res.z[i],
+            "qdz",
+            stats,
+            ctx["options"],
+            timings,
+            values=(res.eq_values[i], res.ineq_values[i]),
+        )
+    rel = point_dir(p["index"], len(run.man["points"]))
+    buf = io.BytesIO()
+    np.save(buf, np.asarray(res.z[i]), allow_pickle=False)
+    # A directory here is a killed batch's (the manifest does not list it): replaced.
+    write_solution(sol, run.lib / rel, force=True, extra_files={Z_FILE: buf.getvalue()})
+    p.update(
+        status=stats["status"],
+        path=rel,
+        iterations=stats["iterations"],
+        max_violation=stats["max_violation"],
+        objective=stats["objective"],
+        stationarity=stats["stationarity"],
+        worst=_failure(sol),
+        peak_torque=float(np.max(np.abs(sol.gait.u))),
+        period=float(sol.gait.period),
+        batch=len(run.man["batches"]),
+    )
+
+
+def _commit(run: _Sweep, ctx: dict, b: dict, res, solve_s: float) -> None:
+    """Write batch b's gaits, then commit the batch: one atomic rewrite of the manifest."""
+    chunk, compile_s = b["chunk"], b["compile_s"]
+    run.say(
+        f"batch {b['k_batch']}: solved in {solve_s:.1f} s (slowest lane"
+        f" {int(np.max(res.iterations))} iterations, {int(np.sum(res.converged))}/{run.B} lanes"
+        " converged); writing gaits ..."
+    )
+    run.compile_s += compile_s
+    run.solve_s += solve_s
+    timings = {
+        "compile_s": compile_s,
+        "solve_s": solve_s,
+        "total_s": compile_s + solve_s,
+        "batch_lanes": run.B,
+        "devices": run.n_dev,
+    }
+    for i, (p, s) in enumerate(zip(chunk, b["specs"])):
+        _write_point(run, ctx, p, s, res, i, timings)
+    run.man["batches"].append(
+        {
+            "index": len(run.man["batches"]),
+            "points": [p["index"] for p in chunk],
+            "lanes": run.B,
+            "devices": run.n_dev,
+            "backend": run.platform,
+            "lane_mode": run.mode,
+            "pool_lanes": run.pool_lanes if run.mode == "pool" else None,
+            "compile_s": compile_s,
+            "solve_s": solve_s,
+            "finished": _now(),
+        }
+    )
+    write_json_atomic(run.lib / MANIFEST, run.man)  # the commit point of this batch
+    run.batches += 1
+    run.solved += len(chunk)
+    ok, bad = run.counts()
+    run.bar.update(len(chunk))
+    run.bar.set_postfix(converged=ok, failed=bad)
 
 
 # --------------------------------------------------------------------------------------------
@@ -970,7 +1130,13 @@ def summary(lib: str | os.PathLike) -> dict:
         "batches": len(man.get("batches", [])),
         "replayed": len(replayed),
         "survived": sum(1 for p in replayed if not p["replay"]["fell"]),
+        "failed_points": [_why(p) for p in pts if p["status"] not in ("SUCCESS", PENDING)],
     }
+    if man.get("shard"):
+        out["shard"] = {**man["shard"], "points": len(shard_points_of(man))}
+    lock = read_lock(lib)
+    if lock is not None:
+        out["lock"] = {"state": lock[0], **lock[1]}
     if ok:
         out["iterations"] = {
             "median": float(np.median([p["iterations"] for p in ok])),
@@ -989,6 +1155,52 @@ def summary(lib: str | os.PathLike) -> dict:
     return out
 
 
+def _why(p: dict) -> dict:
+    """Why a point failed: its status, iterations, worst violation and worst constraint block
+    (None in a library written before the manifest recorded it)."""
+    worst = p.get("worst") or {}
+    return {
+        "index": p["index"],
+        "params": p["params"],
+        "status": p["status"],
+        "iterations": p.get("iterations"),
+        "max_violation": p.get("max_violation"),
+        "worst_block": worst.get("block"),
+        "worst_violation": worst.get("violation"),
+    }
+
+
+def shard_points_of(man: dict) -> set[int]:
+    """The grid indices of a shard library's shard (every point for a whole library)."""
+    shard = man.get("shard")
+    size = len(man["points"])
+    if not shard:
+        return set(range(size))
+    i, n = shard["index"], shard["count"]
+    if man["identity"].get("warm_start", "none") == "none":
+        return set(range(i, size, n))
+    return set(range(i * size // n, (i + 1) * size // n))
+
+
+#: Failed points listed by ``qdz library`` (all of them are in ``--json``'s failed_points).
+FAILED_SHOWN = 20
+
+
+def _failed_lines(failed: list[dict]) -> list[str]:
+    lines = []
+    for f in failed[:FAILED_SHOWN]:
+        where = ", ".join(f"{a} {v:g}" for a, v in f["params"].items())
+        block = f["worst_block"] or "?"
+        viol = "?" if f["worst_violation"] is None else f"{f['worst_violation']:.1e}"
+        lines.append(
+            f"  p{f['index']:04d} ({where}): {f['status']}, {f['iterations']} iterations,"
+            f" worst block {block} ({viol})"
+        )
+    if len(failed) > FAILED_SHOWN:
+        lines.append(f"  ... {len(failed) - FAILED_SHOWN} more (qdz library --json)")
+    return lines
+
+
 def summary_text(lib: str | os.PathLike) -> str:
     s = summary(lib)
     man = read_manifest(lib)
@@ -996,6 +1208,18 @@ def summary_text(lib: str | os.PathLike) -> str:
         f"library    {lib}: {s['name']}, {s['points']} points "
         f"({' x '.join(f'{len(v)} {a}' for a, v in s['axes'].items())})"
     ]
+    if "shard" in s:
+        sh = s["shard"]
+        lines.append(
+            f"shard      {sh['index']}/{sh['count']}: {sh['points']} of the grid's points"
+            " (the others pending here; qdz library merge joins the shards)"
+        )
+    if "lock" in s:
+        lk = s["lock"]
+        state = "being written by" if lk["state"] == "held" else "stale lock of (killed)"
+        lines.append(
+            f"writer     {state} pid {lk.get('pid')} on {lk.get('host')} since {lk.get('started')}"
+        )
     for a, v in s["axes"].items():
         lines.append(f"  {a:12s} {v[0]:g} .. {v[-1]:g} ({len(v)} values)")
     lines.append(
@@ -1003,18 +1227,23 @@ def summary_text(lib: str | os.PathLike) -> str:
         + ", ".join(f"{k} {v}" for k, v in sorted(s["status"].items(), key=lambda kv: -kv[1]))
     )
     lines.append(
-        f"solve      {s['batches']} batches, solve {s['solve_s']:.1f} s, compile {s['compile_s']:.1f} s"
+        f"solve      {s['batches']} batches, solve {s['solve_s']:.1f} s,"
+        f" compile {s['compile_s']:.1f} s"
     )
     if "iterations" in s:
         lines.append(
             f"converged  {s['converged']}: iterations median {s['iterations']['median']:.0f}, max "
-            f"{s['iterations']['max']}; peak |u| {s['peak_torque']['min']:.1f}..{s['peak_torque']['max']:.1f} N m"
+            f"{s['iterations']['max']}; peak |u| {s['peak_torque']['min']:.1f}.."
+            f"{s['peak_torque']['max']:.1f} N m"
         )
         lc = s["lowest_cost"]
         lines.append(
             f"lowest     cost {lc['objective']:.3e} at "
             + ", ".join(f"{a} {v:g}" for a, v in lc["params"].items())
         )
+    if s["failed_points"]:
+        lines.append(f"failed     {len(s['failed_points'])}: status, iterations, worst block")
+        lines += _failed_lines(s["failed_points"])
     if s["replayed"]:
         lines.append(f"replay     {s['replayed']} replayed, {s['survived']} survived")
     axes = list(s["axes"])
@@ -1135,16 +1364,29 @@ def replay_library(
 ) -> dict:
     """Replay every converged gait of the library under the PD law (22) in parallel processes and
     record survival and speed in the manifest (committed after each gait; resumable: gaits already
-    replayed for as long are skipped unless ``force``).  Returns the library's summary."""
+    replayed for as long are skipped unless ``force``).  The library is locked while it runs
+    (:func:`qdz.workflows.library.lock_library`).  Returns the library's summary."""
+    if not seconds > 0:
+        raise InputError(None, "--seconds", seconds, "must be positive")
+    lib = Path(lib)
+    read_manifest(lib)  # a library, before the lock creates anything
+    with lock_library(lib) as stale:
+        if stale is not None:
+            print(stale_lock_text(lib, stale), file=sys.stderr, flush=True)
+        _replay_points(lib, read_manifest(lib), seconds, workers, force, progress)
+    return summary(lib)
+
+
+def _replay_points(
+    lib: Path, man: dict, seconds: float, workers: int | None, force: bool, progress: bool
+) -> None:
+    """Replay the library's converged points (not yet replayed for ``seconds``, or all with
+    ``force``), committing the manifest after each one."""
     import concurrent.futures as cf
     import multiprocessing as mp
 
     from tqdm.auto import tqdm
 
-    if not seconds > 0:
-        raise InputError(None, "--seconds", seconds, "must be positive")
-    lib = Path(lib)
-    man = read_manifest(lib)
     todo = [
         p
         for p in man["points"]
@@ -1160,7 +1402,7 @@ def replay_library(
         disable=not progress,
     )
     if todo:
-        # spawn: a fresh interpreter per worker (forking a process that holds XLA's threads is unsafe).
+        # spawn: a fresh interpreter per worker (forking a process holding XLA's threads is unsafe).
         with cf.ProcessPoolExecutor(
             max_workers=workers, mp_context=mp.get_context("spawn")
         ) as pool:
@@ -1178,4 +1420,3 @@ def replay_library(
                     )
                 )
     bar.close()
-    return summary(lib)
