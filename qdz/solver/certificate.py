@@ -1,5 +1,5 @@
-"""The KKT certificate: least-squares multipliers on the active set and the stationarity test, and the
-Cholesky solves they and the LM step share."""
+"""The KKT certificate: least-squares multipliers on the active set and the stationarity test,
+and the Cholesky solves they and the LM step share."""
 
 from __future__ import annotations
 
@@ -13,16 +13,17 @@ import jax.numpy as jnp
 #: where a ridge picks near-minimum-norm multipliers, and also nearly dependent ones (the amble's
 #: impact rows: singular values 1e-10 of the largest), whose multipliers a ridge of 1e-12 cuts off
 #: and 1e-16 resolves: at IPOPT's amble solution the certificate is 1.6e-2 with 1e-12 alone, 8.8e-5
-#: with 1e-16 (BENCHMARKS.md, session 8).  A smaller ridge cannot flatter the test: the residual is
-#: recomputed with the multipliers used, plus a bound on the rounding of that product.
+#: with 1e-16 (docs/decisions.md#solver-certificate-ridges).  A smaller ridge cannot flatter the
+#: test: the residual is recomputed with the multipliers used, plus a bound on the rounding of
+#: that product.
 LS_RIDGES = (1e-12, 1e-14, 1e-16)
 #: Steps of iterated Tikhonov refinement of each ridge's multipliers, on its own factorization
 #: (:func:`_ls_multipliers`).  The ridged normal equations square J's conditioning; where rows are
 #: nearly dependent they leave the fit a residual and can give an active inequality's multiplier
-#: the wrong sign, which the certificate charges.  At the amble's valley floor (BENCHMARKS.md,
-#: session 27: stationary to 3.3e-7 by an SVD least squares) one solve per ridge certified 2.3e-4
-#: and the lane stalled at max_outer; two steps certify ~1e-5.  Each step costs one solve with the
-#: factorization at hand, no factorization.
+#: the wrong sign, which the certificate charges.  At the amble's valley floor (stationary to
+#: 3.3e-7 by an SVD least squares) one solve per ridge certifies 2.3e-4 and the lane stalls at
+#: max_outer; two steps certify ~1e-5 (docs/decisions.md#solver-certificate-refinement).  Each
+#: step costs one solve with the factorization at hand, no factorization.
 LS_REFINE = 2
 #: The geodesic acceleration's second difference probes GEODESIC_PROBE times the LM step, at least
 #: GEODESIC_PROBE_MIN in typical units (:meth:`_Problem.second_difference`).  0.1: Transtrum &
@@ -110,9 +111,10 @@ def _ls_multipliers(
     factor=None,
     solve_factored=None,
 ):
-    """(certificate, lambda (m_e,), nu (m_i + 2 n,)).  The certificate is an upper bound on min ||grad f + J_c^T lambda + J_g^T nu - nu_lo + nu_hi||_inf over free
-    lambda and nonnegative nu, nu_lo, nu_hi supported on the active rows (g_i > -act_tol, bounds
-    within act_tol): the stationarity of the best multipliers, independent of the AL's estimates.
+    """(certificate, lambda (m_e,), nu (m_i + 2 n,)).  The certificate is an upper bound on
+    min ||grad f + J_c^T lambda + J_g^T nu - nu_lo + nu_hi||_inf over free lambda and nonnegative
+    nu, nu_lo, nu_hi supported on the active rows (g_i > -act_tol, bounds within act_tol): the
+    stationarity of the best multipliers, independent of the AL's estimates.
 
     Least squares over the equality and active inequality rows restricted to the coordinates that
     no active bound holds (a bound's multiplier absorbs its coordinate exactly, if its sign is
@@ -139,7 +141,7 @@ def _ls_multipliers(
     residual's component along a singular direction sigma of A shrinks by eps / (sigma^2 + eps) a
     step, so the ridge's bias falls to its power k + 1 while the ridge still damps the directions
     below sqrt(eps)."""
-    n, me, mi = z.size, Jc.shape[0], Jgi.shape[0]
+    me, mi = Jc.shape[0], Jgi.shape[0]
     act = gi > -act_tol
     lo_act = jnp.isfinite(lower) & (z - lower <= act_tol)
     hi_act = jnp.isfinite(upper) & (upper - z <= act_tol)
@@ -159,24 +161,30 @@ def _ls_multipliers(
     # The ridges relative to the largest diagonal entry of A A^T (the rows' squared norms).
     top = jnp.maximum(jnp.max(jnp.sum(A * A, axis=1), initial=0.0), 1.0)
     norms = jnp.max(jnp.abs(Jgi), axis=1, initial=0.0)
-    # Opposite pairs by two fixed random projections (exact negatives agree in both).
-    proj = Jgi @ jax.random.normal(jax.random.PRNGKey(0), (n, 2), Jgi.dtype)
-    opposite = jnp.all(
-        jnp.abs(proj[:, None, :] + proj[None, :, :])
-        <= PAIR_TOL * (jnp.abs(proj[:, None, :]) + jnp.abs(proj[None, :, :]) + 1e-300),
-        axis=-1,
-    )
-    partnered = jnp.any(opposite & act[:, None] & act[None, :] & ~jnp.eye(mi, dtype=bool), axis=1)
-    # |fl(rows^T lam) - rows^T lam| <= gamma |rows|^T |lam| (the standard bound for a sum of m terms).
+    partnered = _partnered(Jgi, act)
+    # |fl(rows^T lam) - rows^T lam| <= gamma |rows|^T |lam| (the standard bound for a sum of m
+    # terms).
     gamma = (me + mi) * jnp.finfo(z.dtype).eps
     g_kept = grad_f * keep
+
+    def certify(lam):
+        return _certify(lam, grad_f, rows, keep, lo_act, hi_act, act, partnered, norms, me, gamma)
+
+    return _best_of_ridges(AtA, A, top, g_kept, factor, solve_factored, certify)
+
+
+def _best_of_ridges(AtA, A, top, g_kept, factor, solve_factored, certify):
+    """The smallest ``certify(lambda)`` over the ridges :data:`LS_RIDGES` (relative to ``top``),
+    lambda = -A (A^T A + eps I)^-1 g refined by :data:`LS_REFINE` Tikhonov steps (see
+    :func:`_ls_multipliers`)."""
+    n = AtA.shape[0]
     best = None
     for rel in LS_RIDGES:
         F = factor(AtA + rel * top * jnp.eye(n, dtype=AtA.dtype))
         lam = -(A @ solve_factored(F, g_kept))
         for _ in range(LS_REFINE):
             lam = lam - A @ solve_factored(F, g_kept + A.T @ lam)
-        cand = _certify(lam, grad_f, rows, keep, lo_act, hi_act, act, partnered, norms, me, gamma)
+        cand = certify(lam)
         best = (
             cand
             if best is None
@@ -185,12 +193,24 @@ def _ls_multipliers(
     return best
 
 
+def _partnered(Jgi, act):
+    """(m_i,) bool: the active inequality rows with an active opposite partner (an equality
+    written as two inequalities: gradients opposite to :data:`PAIR_TOL`), found by two fixed
+    random projections of the rows (exact negatives agree in both)."""
+    n, mi = Jgi.shape[1], Jgi.shape[0]
+    proj = Jgi @ jax.random.normal(jax.random.PRNGKey(0), (n, 2), Jgi.dtype)
+    opposite = jnp.all(
+        jnp.abs(proj[:, None, :] + proj[None, :, :])
+        <= PAIR_TOL * (jnp.abs(proj[:, None, :]) + jnp.abs(proj[None, :, :]) + 1e-300),
+        axis=-1,
+    )
+    return jnp.any(opposite & act[:, None] & act[None, :] & ~jnp.eye(mi, dtype=bool), axis=1)
+
+
 def _certify(lam, grad_f, rows, keep, lo_act, hi_act, act, partnered, norms, me, gamma):
     """(certificate, lambda, nu) for the multipliers ``lam`` (see :func:`_ls_multipliers`)."""
     r = grad_f + rows.T @ lam
-    err = gamma * (
-        jnp.abs(rows).T @ jnp.abs(lam)
-    )  # bounds the rounding of r: the test never flatters
+    err = gamma * (jnp.abs(rows).T @ jnp.abs(lam))  # bounds r's rounding: the test never flatters
     free = jnp.max((jnp.abs(r) + err) * keep, initial=0.0)
     # A lower bound's row is -e_i (multiplier r_i must be >= 0), an upper bound's +e_i (-r_i >= 0).
     wrong = jnp.where(

@@ -3,18 +3,20 @@
 The LM system of the gait NLP, H + delta D with H = J^T J (Gauss–Newton), is 721 x 721 but
 sparse: a node's torques and contact forces (u, lambda, lambda_c) touch only that node's rows, and
 Hermite–Simpson couples a midpoint node only to its interval's two end nodes (eqs. 19-21).  Its
-dense Cholesky (125 MFLOP) was the largest single part of a CPU iteration (BENCHMARKS.md, session
-7).  An :class:`Elimination` solves the same system by Schur complements, level by level:
+dense Cholesky (125 MFLOP) is the largest single part of a CPU iteration
+(docs/decisions.md#solver-block-elimination).  An :class:`Elimination` solves the same system
+by Schur complements, level by level:
 
 * at each level, groups of variables with identical adjacency (supervariables) that are pairwise
   non-adjacent are eliminated: each group's diagonal block A_b is factorized (small, one after
   another) and its Schur update B_b^T A_b^-1 B_b is added into the remaining variables' matrix;
 * what remains after the last level is solved densely.
 
-For the decomposed gait at 11 nodes (planned on the pattern :meth:`qdz.gait.nlp.GaitNLP.jacobian_structure`
-declares): level 1 removes the 11 nodes' 24 (u, lambda, lambda_c) and the impulses (Lambda,
-Lambda_c), level 2 the (q, q', q'') of the five midpoint nodes and q'+, and the dense remainder
-is 253 of the 721 variables: the six end nodes' states, alpha and T.  The arithmetic is block Gaussian elimination in another order: the same
+For the decomposed gait at 11 nodes (planned on the pattern
+:meth:`qdz.gait.nlp.GaitNLP.jacobian_structure` declares): level 1 removes the 11 nodes' 24 (u,
+lambda, lambda_c) and the impulses (Lambda, Lambda_c), level 2 the (q, q', q'') of the five
+midpoint nodes and q'+, and the dense remainder is 253 of the 721 variables: the six end nodes'
+states, alpha and T.  The arithmetic is block Gaussian elimination in another order: the same
 solution, with the rounding of a Cholesky in that order (backward stable for any order on an SPD
 matrix).  The plan is built once in numpy from the declared pattern (static) and applied with
 gathers, small factorizations and scatter-adds (traced).
@@ -40,9 +42,9 @@ MAX_NEIGHBOUR_FRACTION = 0.5
 #: floating-point operations ((r^3 - r'^3) / 3): each level costs a gather, a run of small
 #: factorizations and a scatter-add, about 1 ms on the project's 2-core CPU for the gait NLP's
 #: first level, where the dense Cholesky runs at ~15-20 GFLOP/s.  For the decomposed gait at 11
-#: nodes this keeps two levels (721 -> 445 -> 253); a third cost more than it saved, on session
-#: 9's pattern (241 -> 181, 2.7 MFLOP) and on session 20's (253 -> 145: factor and solve 2.90
-#: ms against 2.63; BENCHMARKS.md).
+#: nodes this keeps two levels (721 -> 445 -> 253); a third costs more than it saves (253 -> 145:
+#: factor and solve 2.90 ms against 2.63; with coarser row groups 241 -> 181, 2.7 MFLOP;
+#: docs/decisions.md#solver-elimination-levels).
 MIN_LEVEL_SAVING_FLOP = 2e7
 #: At most this many levels.
 MAX_LEVELS = 6

@@ -20,18 +20,30 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from qdz.solver import Options
+from qdz.solver.types import Options
 
 #: IPOPT's return codes that count as success (Solve_Succeeded, Solved_To_Acceptable_Level).
 IPOPT_SUCCESS = (0, 1)
+#: What to install when cyipopt is missing.
+INSTALL = (
+    "apt-get install coinor-libipopt-dev liblapack-dev libblas-dev pkg-config, "
+    "then pip install -e '.[ipopt]'"
+)
+#: Finite stand-in for an infinite bound (IPOPT's default nlp_upper_bound_inf is 1e19).
+IPOPT_INF = 1e20
+
+
+def _cyipopt():
+    """cyipopt, imported on first use: an optional dependency (the lazy import of this module)."""
+    try:
+        import cyipopt
+    except ImportError:
+        return None
+    return cyipopt
 
 
 def available() -> bool:
-    try:
-        import cyipopt  # noqa: F401
-    except ImportError:
-        return False
-    return True
+    return _cyipopt() is not None
 
 
 def solve_ipopt(
@@ -64,13 +76,9 @@ def solve_ipopt(
     compile_time (s: compiling the derivatives, on the first solve of these functions in the
     process, and probing their sparsity).
     """
-    try:
-        import cyipopt
-    except ImportError:
-        raise RuntimeError(
-            "IPOPT is not installed: apt-get install coinor-libipopt-dev liblapack-dev "
-            "libblas-dev pkg-config, then pip install -e '.[ipopt]'"
-        ) from None
+    cyipopt = _cyipopt()
+    if cyipopt is None:
+        raise RuntimeError(f"IPOPT is not installed: {INSTALL}")
     options = options or Options()
     jac = jac or {}
     if (objective is None) == (residual is None):
@@ -82,12 +90,64 @@ def solve_ipopt(
     exact = hessian == "exact"
     t0 = time.perf_counter()
     fns, (m_e, m_i) = _callbacks(objective, residual, eq, ineq, jac, z0, params)
-    m = m_e + m_i
-    f_j, grad_j, cons_j, jac_j = (functools.partial(_call, fn, params) for fn in fns[:4])
+    fns = tuple(functools.partial(_call, fn, params) for fn in fns[:4]) + (
+        functools.partial(_call_hessian, fns[4], params),
+    )
+    structure = _sparsity(fns[3], fns[4] if exact else None, z0, m_e + m_i)
+    compile_time = time.perf_counter() - t0
+    lb, ub = _bound(lower, n, -np.inf), _bound(upper, n, np.inf)
+    problem = _NLP(fns, *structure)
+    nlp = cyipopt.Problem(
+        n=n,
+        m=m_e + m_i,
+        problem_obj=problem,
+        lb=np.nan_to_num(lb, neginf=-IPOPT_INF, posinf=IPOPT_INF),
+        ub=np.nan_to_num(ub, neginf=-IPOPT_INF, posinf=IPOPT_INF),
+        cl=np.nan_to_num(np.r_[np.zeros(m_e), np.full(m_i, -np.inf)], neginf=-IPOPT_INF),
+        cu=np.zeros(m_e + m_i),
+    )
+    _set_options(nlp, options, max_iter, print_level, exact)
+    t1 = time.perf_counter()
+    z, info = nlp.solve(z0)
+    wall = time.perf_counter() - t1
+    c = np.asarray(fns[2](z))
+    viol = max(
+        np.max(np.abs(c[:m_e]), initial=0.0),
+        np.max(c[m_e:], initial=0.0),
+        np.max(lb - z, initial=0.0),
+        np.max(z - ub, initial=0.0),
+    )
+    return _report(z, info, viol, problem.iterations, wall, compile_time)
 
-    def hess_j(z, sigma, lam):
-        return fns[4](z, params, sigma, lam)
 
+def _report(z, info: dict, viol, iterations: int, wall: float, compile_time: float) -> dict:
+    """:func:`solve_ipopt`'s dict from IPOPT's ``info`` and the violation at z."""
+    ok = info["status"] in IPOPT_SUCCESS
+    return {
+        "z": z,
+        "objective": float(info["obj_val"]),
+        "max_violation": float(viol),
+        "iterations": iterations,
+        "status": "SUCCESS" if ok else _text(info["status_msg"]),
+        "ipopt_status": int(info["status"]),
+        "converged": ok,
+        "wall_time": wall,
+        "compile_time": compile_time,
+    }
+
+
+def _bound(value, n: int, default: float) -> np.ndarray:
+    """(n,) bounds from None (``default`` everywhere), a scalar or an array."""
+    if value is None:
+        return np.full(n, default)
+    return np.broadcast_to(np.asarray(value, float), (n,)).copy()
+
+
+def _sparsity(jac_j, hess_j, z0, m: int):
+    """(jac rows, jac cols, hess rows, hess cols): the nonzeros of the constraint Jacobian and of
+    the Lagrangian Hessian's lower triangle (none without ``hess_j``), the union over z0 and two
+    random perturbations of it, at a random multiplier vector (the module docstring)."""
+    n = z0.size
     rng = np.random.default_rng(0)
     probes = [z0] + [z0 + rng.normal(scale=0.1, size=n) * (1 + np.abs(z0)) for _ in range(2)]
     lam_probe = rng.normal(size=m)
@@ -95,62 +155,13 @@ def solve_ipopt(
     hess_nz = np.zeros((n, n), bool)
     for z in probes:
         jac_nz |= np.asarray(jac_j(z)) != 0
-        if exact:
+        if hess_j is not None:
             hess_nz |= np.asarray(hess_j(z, 1.0, lam_probe)) != 0
-    jr, jc = np.nonzero(jac_nz)
-    hr, hc = np.nonzero(np.tril(hess_nz | hess_nz.T))
-    compile_time = time.perf_counter() - t0
+    return (*np.nonzero(jac_nz), *np.nonzero(np.tril(hess_nz | hess_nz.T)))
 
-    class _NLP:
-        iterations = 0
 
-        def intermediate(self, alg_mod, iter_count, *args):
-            self.iterations = int(iter_count)
-            return True
-
-        def objective(self, z):
-            return float(f_j(z))
-
-        def gradient(self, z):
-            return np.asarray(grad_j(z))
-
-        def constraints(self, z):
-            return np.asarray(cons_j(z))
-
-        def jacobian(self, z):
-            return np.asarray(jac_j(z))[jr, jc]
-
-        def jacobianstructure(self):
-            return jr, jc
-
-        def hessian(self, z, lam, sigma):
-            return np.asarray(hess_j(z, sigma, np.asarray(lam)))[hr, hc]
-
-        def hessianstructure(self):
-            return hr, hc
-
-    lb = (
-        np.full(n, -np.inf)
-        if lower is None
-        else np.broadcast_to(np.asarray(lower, float), (n,)).copy()
-    )
-    ub = (
-        np.full(n, np.inf)
-        if upper is None
-        else np.broadcast_to(np.asarray(upper, float), (n,)).copy()
-    )
-    cl = np.r_[np.zeros(m_e), np.full(m_i, -np.inf)]
-    cu = np.zeros(m)
-    problem = _NLP()
-    nlp = cyipopt.Problem(
-        n=n,
-        m=m,
-        problem_obj=problem,
-        lb=np.nan_to_num(lb, neginf=-1e20, posinf=1e20),
-        ub=np.nan_to_num(ub, neginf=-1e20, posinf=1e20),
-        cl=np.nan_to_num(cl, neginf=-1e20),
-        cu=cu,
-    )
+def _set_options(nlp, options: Options, max_iter: int, print_level: int, exact: bool) -> None:
+    """qdz's tolerances as IPOPT's (the module docstring), and the caps and output."""
     nlp.add_option("tol", float(options.tol_stationarity))
     nlp.add_option("constr_viol_tol", float(options.tol_violation))
     nlp.add_option("max_iter", int(max_iter))
@@ -158,28 +169,41 @@ def solve_ipopt(
     nlp.add_option("sb", "yes")
     if not exact:
         nlp.add_option("hessian_approximation", "limited-memory")
-    t1 = time.perf_counter()
-    z, info = nlp.solve(z0)
-    wall = time.perf_counter() - t1
-    c = np.asarray(cons_j(z))
-    viol = max(
-        np.max(np.abs(c[:m_e]), initial=0.0),
-        np.max(c[m_e:], initial=0.0),
-        np.max(lb - z, initial=0.0),
-        np.max(z - ub, initial=0.0),
-    )
-    ok = info["status"] in IPOPT_SUCCESS
-    return {
-        "z": z,
-        "objective": float(info["obj_val"]),
-        "max_violation": float(viol),
-        "iterations": problem.iterations,
-        "status": "SUCCESS" if ok else _text(info["status_msg"]),
-        "ipopt_status": int(info["status"]),
-        "converged": ok,
-        "wall_time": wall,
-        "compile_time": compile_time,
-    }
+
+
+class _NLP:
+    """cyipopt's problem object: the jitted callbacks (f, grad f, constraints, their Jacobian,
+    the Lagrangian Hessian) of z and the sparsity structure they are handed over in."""
+
+    def __init__(self, fns, jr, jc, hr, hc):
+        self.f, self.grad, self.cons, self.jac, self.hess = fns
+        self.jr, self.jc, self.hr, self.hc = jr, jc, hr, hc
+        self.iterations = 0
+
+    def intermediate(self, alg_mod, iter_count, *args):
+        self.iterations = int(iter_count)
+        return True
+
+    def objective(self, z):
+        return float(self.f(z))
+
+    def gradient(self, z):
+        return np.asarray(self.grad(z))
+
+    def constraints(self, z):
+        return np.asarray(self.cons(z))
+
+    def jacobian(self, z):
+        return np.asarray(self.jac(z))[self.jr, self.jc]
+
+    def jacobianstructure(self):
+        return self.jr, self.jc
+
+    def hessian(self, z, lam, sigma):
+        return np.asarray(self.hess(z, sigma, np.asarray(lam)))[self.hr, self.hc]
+
+    def hessianstructure(self):
+        return self.hr, self.hc
 
 
 #: Jitted callbacks per problem (its functions and hooks), so that repeated solves of one NLP, or of
@@ -189,6 +213,10 @@ _CALLBACKS: dict = {}
 
 def _call(fn, params, z):
     return fn(z, params)
+
+
+def _call_hessian(fn, params, z, sigma, lam):
+    return fn(z, params, sigma, lam)
 
 
 def _callbacks(objective, residual, eq, ineq, jac, z0, params):

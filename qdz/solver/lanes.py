@@ -5,8 +5,8 @@ evaluates both branches on every lane, and a ``lax.while_loop`` whose predicate 
 body on every lane until the last lane is done.  On the GPU sweep that made the solver's rare and
 expensive work the common cost: the KKT certificate (due only at feasible iterates) ran on every
 lane at every iteration, and each lane's LM retries (more damping until a step is accepted) ran
-the whole batch's factorizations as long as one lane of 512 was still retrying (BENCHMARKS.md,
-session 10).
+the whole batch's factorizations as long as one lane of 512 was still retrying
+(docs/decisions.md#solver-lanes).
 
 :func:`lane_cond` and :func:`lane_while` are ``lax.cond`` and ``lax.while_loop`` everywhere
 except under ``vmap`` with a batched predicate, where the lanes that need the expensive branch
