@@ -570,6 +570,14 @@ def test_a_second_writer_is_refused_naming_the_holder(tmp_path):
     assert read_lock(lib) == ("stale", {**dead, "command": "qdz sweep x"})
     with lock_library(lib) as stale:
         assert stale["pid"] == 999999999 and stale["host"] == "node7"
+    with pytest.raises(qdz.InputError, match="changed"):  # a writer that fails lets go too
+        with lock_library(lib):
+            raise qdz.InputError(None, "x", 1, "changed")
+    assert read_lock(lib) is None
+    (tmp_path / "file").write_text("")
+    with pytest.raises(qdz.InputError, match="not a directory"):
+        with lock_library(tmp_path / "file"):
+            pass
 
 
 def test_shards_partition_the_grid_and_parse():
@@ -646,3 +654,146 @@ def test_default_batch_size_suits_the_device(tmp_path):
     assert load_sweep(_smoke_copy(tmp_path, drop_batch=True)).batch_size is None
     assert load_sweep(ROOT / "configs" / "sweeps" / "frequency_clearance.yaml").batch_size is None
     assert load_sweep(SMOKE).batch_size == 4
+
+
+def test_shard_equals_the_whole_sweep_and_merges_with_it(resumed, tmp_path):
+    """Shard 0 of 2 of the smoke grid (points 0 and 2, interleaved) at the CPU's default batch size
+    (2 lanes: the config sets none), solved into its own library: each point is its single solve,
+    so bit for bit the resumed library's.  Merged with that library, the shard's points are
+    finished in both places with the same solution (accepted), the others come from it."""
+    cfg = load_sweep(_smoke_copy(tmp_path, drop_batch=True))
+    shard = tmp_path / "shard0"
+    report = run_sweep(cfg, shard, progress=False, shard=(0, 2))
+    assert (report.solved, report.lanes, report.batches) == (2, 2, 1)
+    man = read_manifest(shard)
+    assert man["shard"] == {"index": 0, "count": 2}
+    assert [p["status"] == PENDING for p in man["points"]] == [False, True, False, True]
+    with pytest.raises(qdz.InputError, match="holds shard 0/2") as exc:
+        run_sweep(cfg, shard, progress=False, shard=(1, 2))
+    assert exc.value.key == "shard"
+    ref = _arrays(resumed["lib"], resumed["man"])
+    out = tmp_path / "merged"
+    assert main(["library", "merge", str(shard), str(resumed["lib"]), "--out", str(out)]) == 0
+    merged = read_manifest(out)
+    ours = _arrays(out, merged)
+    for p, q in zip(merged["points"], resumed["man"]["points"]):
+        assert (p["status"], p["iterations"]) == (q["status"], q["iterations"])
+        for k in ref[q["index"]]:
+            np.testing.assert_array_equal(ours[p["index"]][k], ref[q["index"]][k], err_msg=k)
+    assert [b["source"] for b in merged["batches"]] == [str(shard), str(resumed["lib"])]
+    assert [p["batch"] for p in merged["points"]] == [0, 1, 0, 1]
+
+
+#: A sweep process's wall time bound: a cold compile of the solver on the loaded 2-core CPU takes
+#: minutes (the sharded test allows 1,500 s for one), then 4 gait solves of ~10-60 s each.
+SWEEP_PROCESS_S = 1500
+#: How often the test looks at the library while a sweep process runs (s): short against a gait
+#: solve (10 s or more), so the kill lands right after a commit with points still pending.
+POLL_S = 0.2
+
+
+def _sweep_cmd(cfg_file: Path, lib: Path) -> list[str]:
+    """qdz sweep in batches of 1 (four commits) with the default compilation cache, so that the
+    second process reuses the first's compile."""
+    return [
+        sys.executable,
+        "-m",
+        "qdz.cli",
+        "sweep",
+        str(cfg_file),
+        "--out",
+        str(lib),
+        "--batch-size",
+        "1",
+        "--no-progress",
+    ]
+
+
+def _wait_for(what: str, check, proc, limit_s: float):
+    import time
+
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < limit_s:
+        got = check()
+        if got:
+            return got
+        if proc.poll() is not None:
+            raise AssertionError(f"the sweep ended (rc {proc.returncode}) before {what}")
+        time.sleep(POLL_S)
+    raise AssertionError(f"no {what} within {limit_s} s")
+
+
+def test_two_writers_and_a_hard_kill_lose_nothing(tmp_path):
+    """Real processes: writer A sweeps the smoke grid; writer B on the same library is refused at
+    once (exit 2, one line naming A's pid and host), changing nothing; A is killed hard (SIGKILL)
+    right after its first commit; writer C reports A's stale lock and resumes.  Every point A
+    committed is kept as it was (the same files, not rewritten, the same manifest entry), and the
+    library ends complete."""
+    import signal
+    import socket
+
+    from qdz.workflows.library import LOCK
+
+    cfg_file = _smoke_copy(tmp_path)
+    lib = tmp_path / "lib"
+    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
+    log = open(tmp_path / "a.log", "w")  # A's output (a pipe could fill up): closed below
+    a = subprocess.Popen(_sweep_cmd(cfg_file, lib), env=env, stdout=log, stderr=log)
+    try:
+        holder = _wait_for(
+            "lock",
+            lambda: (lib / LOCK).is_file() and (lib / LOCK).read_text().strip(),
+            a,
+            SWEEP_PROCESS_S,
+        )
+        assert json.loads(holder)["pid"] == a.pid
+        b = subprocess.run(
+            _sweep_cmd(cfg_file, lib),
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=SWEEP_PROCESS_S,
+        )
+        assert b.returncode == 2, b.stderr[-2000:]
+        lines = [ln for ln in b.stderr.splitlines() if ln.startswith("qdz: error")]
+        assert len(lines) == 1 and "Traceback" not in b.stderr
+        assert f"pid {a.pid} on host {socket.gethostname()}" in lines[0]
+
+        def committed():
+            try:
+                man = read_manifest(lib)
+            except qdz.InputError:
+                return None
+            return [p for p in man["points"] if p["status"] != PENDING] or None
+
+        _wait_for("committed point", committed, a, SWEEP_PROCESS_S)
+        a.send_signal(signal.SIGKILL)
+        a.wait(timeout=60)
+    finally:
+        if a.poll() is None:
+            a.kill()
+            a.wait()
+        log.close()
+    assert a.returncode == -signal.SIGKILL, (tmp_path / "a.log").read_text()[-3000:]
+    killed = read_manifest(lib)
+    done = {p["index"]: p for p in killed["points"] if p["status"] != PENDING}
+    assert 0 < len(done) < 4, "the kill must leave committed and pending points"
+    files = {i: {f.name: os.stat(f) for f in (lib / p["path"]).iterdir()} for i, p in done.items()}
+    assert json.loads((lib / LOCK).read_text())["pid"] == a.pid  # the stale lock
+    c = subprocess.run(
+        _sweep_cmd(cfg_file, lib), env=env, capture_output=True, text=True, timeout=SWEEP_PROCESS_S
+    )
+    assert c.returncode == 0, c.stderr[-3000:]
+    assert f"stale lock of pid {a.pid}" in c.stderr
+    assert f"solved     {4 - len(done)} now ({len(done)} finished before)" in c.stdout
+    man = read_manifest(lib)
+    assert all(p["status"] != PENDING for p in man["points"])
+    for i, p in done.items():
+        assert man["points"][i] == p
+        for name, st in files[i].items():
+            now = os.stat(lib / p["path"] / name)
+            assert (now.st_ino, now.st_mtime_ns) == (st.st_ino, st.st_mtime_ns), (i, name)
+    assert [b["points"] for b in man["batches"]][: len(killed["batches"])] == [
+        b["points"] for b in killed["batches"]
+    ]
+    assert (lib / LOCK).read_text() == ""  # let go at the end

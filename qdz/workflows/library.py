@@ -196,12 +196,15 @@ def lock_library(lib: str | os.PathLike, command: str | None = None) -> Iterator
     (pid, host, start time, command).  A second writer is refused with an :class:`InputError`
     naming the holder.  A lock file still naming a holder whose ``flock`` is gone is a *stale*
     lock (its writer was killed): it is taken over, and the block receives the old holder (None
-    otherwise) so that the caller reports it.  On a clean exit the file is emptied, not removed
-    (removing it would let a third writer lock a new file while a second holds the old one).
+    otherwise) so that the caller reports it.  When the block ends (an error too) the file is
+    emptied, not removed (removing it would let a third writer lock a new file while a second
+    holds the old one).
     """
     from qdz.errors import InputError
 
     lib = Path(lib)
+    if lib.exists() and not lib.is_dir():
+        raise InputError(lib, None, None, "exists and is not a directory")
     lib.mkdir(parents=True, exist_ok=True)
     file = lib / LOCK
     fd = os.open(file, os.O_RDWR | os.O_CREAT, 0o644)
@@ -234,9 +237,11 @@ def lock_library(lib: str | os.PathLike, command: str | None = None) -> Iterator
         os.ftruncate(fd, 0)
         os.pwrite(fd, (json.dumps(me) + "\n").encode(), 0)
         os.fsync(fd)
-        yield stale
-        os.ftruncate(fd, 0)
-        os.fsync(fd)
+        try:
+            yield stale
+        finally:  # an error ends the writer too: only a killed writer leaves its name behind
+            os.ftruncate(fd, 0)
+            os.fsync(fd)
     finally:
         os.close(fd)  # closing the last descriptor releases the flock
 

@@ -74,8 +74,8 @@ holder's pid and host; a killed writer's stale lock is taken over and reported.
 a library of its own, e.g. one job of a scheduler's job array each (``scripts/slurm_sweep.sh``);
 ``qdz library merge SHARD... --out LIB`` (:func:`qdz.workflows.library.merge_libraries`) merges
 them, refusing libraries of another config and points solved twice with different results.
-Across GPU hosts of one job, ``jax.distributed.initialize()`` before the sweep makes every host's
-GPUs visible devices of one mesh.
+A sweep itself runs in one process over that host's devices: one started under
+``jax.distributed`` (several processes) is refused, since every process would write the library.
 """
 
 from __future__ import annotations
@@ -759,8 +759,18 @@ class _Sweep:
 def _plan(cfg, lib, batch_size, lanes, devices, pool_lanes, shard, progress) -> _Sweep:
     """Check the run's options and settle its devices, lane mode, batch size and pool lanes
     (nothing is written)."""
+    import jax
+
     from qdz.workflows.pipeline import lane_mode, pool_lane_count
 
+    if jax.process_count() > 1:  # every process would write the library, each its own batches
+        raise InputError(
+            None,
+            "jax.process_count()",
+            jax.process_count(),
+            "a sweep runs in one process (its devices: all GPUs of one host); across hosts run"
+            " one --shard I/N per host and join them with qdz library merge",
+        )
     mesh = _mesh(devices)
     n_dev = mesh.devices.size
     platform = mesh.devices.flat[0].platform
