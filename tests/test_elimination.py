@@ -1,4 +1,5 @@
-"""Block elimination (:mod:`qdz.solver.elimination`) against dense solves, and its plan for the gait NLP."""
+"""Block elimination (:mod:`qdz.solver.elimination`) against dense solves, and its plan for the
+gait NLP."""
 
 from __future__ import annotations
 

@@ -596,11 +596,11 @@ def test_kkt_certificate_on_dependent_rows_pairs_and_bounds():
 
 
 def test_kkt_certificate_resolves_nearly_dependent_rows():
-    """Rows with singular values 1, 1e-6 and 1e-7 (the gait NLP's impact rows are nearly dependent
-    like this; BENCHMARKS.md, session 27) and a gradient along the smallest singular direction:
-    multipliers exist (of size 1e7) and cancel it.  The smallest ridge (1e-16 of the largest row
-    norm) leaves a fraction eps / (sigma^2 + eps) = 1e-2 of that component, and each refinement
-    step (LS_REFINE) multiplies it by 1e-2 again: ~1e-2, 1e-4, 1e-6 after 0, 1, 2 steps (measured
+    """Rows with singular values 1, 1e-6 and 1e-7 (the gait NLP's impact rows are nearly
+    dependent like this: docs/decisions.md#solver-certificate-refinement) and a gradient along
+    the smallest singular direction: multipliers exist (of size 1e7) and cancel it.  The smallest
+    ridge (1e-16 of the largest row norm) leaves a fraction eps / (sigma^2 + eps) = 1e-2 of that
+    component, and each refinement step (LS_REFINE) multiplies it by 1e-2 again: ~1e-2, 1e-4, 1e-6 after 0, 1, 2 steps (measured
     6e-3, 6e-5, 5e-7; the rounding floor is ~5e-9).  The bound 1e-5 holds with two steps and
     fails with fewer."""
     from qdz.solver import LS_REFINE, kkt_certificate
@@ -620,8 +620,8 @@ def test_kkt_certificate_resolves_nearly_dependent_rows():
 
 def test_stuck_near_feasibility_is_stalled_not_infeasible():
     """x = 0 and x = 1e-6 cannot both hold, but the least violation, 5e-7, is below tol_infeasible:
-    a verdict of infeasibility there would mislead (it is what ill-conditioning near a feasible point
-    looks like too), so the lane ends STALLED; with tol_infeasible below it, INFEASIBLE."""
+    a verdict of infeasibility there would mislead (it is what ill-conditioning near a feasible
+    point looks like too), so the lane ends STALLED; with tol_infeasible below it, INFEASIBLE."""
     fn = jax.jit(
         lambda z, o: solve(
             lambda z, p: z @ z, z, eq=lambda z, p: jnp.array([z[0], z[0] - 1e-6]), options=o
@@ -632,10 +632,10 @@ def test_stuck_near_feasibility_is_stalled_not_infeasible():
 
 
 def test_lane_cond_and_lane_while_equal_cond_and_while_lane_by_lane():
-    """qdz.solver.lanes under vmap: each lane's result is lax.cond's or lax.while_loop's to the last bit
-    (the same arithmetic on the same lane), for batches smaller than, equal to and not divisible by
-    a chunk, with no, some and all lanes taking the expensive branch, and with closures over batched
-    values (hoisted into operands); the expensive branch is traced at the chunk's lane count."""
+    """qdz.solver.lanes under vmap: each lane's result is lax.cond's or lax.while_loop's to the
+    last bit (the same arithmetic on the same lane), for batches smaller than, equal to and not
+    divisible by a chunk, with no, some and all lanes taking the expensive branch, and with
+    closures over batched values (hoisted into operands); the expensive branch is traced at the chunk's lane count."""
     from qdz.solver.lanes import CHUNK, lane_cond, lane_while
 
     rng = np.random.default_rng(0)
@@ -681,7 +681,8 @@ def test_lane_cond_and_lane_while_equal_cond_and_while_lane_by_lane():
 @pytest.mark.parametrize("where", ["eq", "ineq", "residual"])
 def test_nonfinite_jacobian_is_detected_with_a_structure(where):
     """With a JacobianStructure the solver checks diag(H) instead of scanning the Jacobians: one
-    non-finite entry of any of them (value finite, derivative not: sqrt at 0) still ends NONFINITE."""
+    non-finite entry of any of them (value finite, derivative not: sqrt at 0) still ends
+    NONFINITE."""
     from qdz.solver import JacobianStructure
 
     kink = {
@@ -714,3 +715,23 @@ def test_nonfinite_jacobian_is_detected_with_a_structure(where):
         jac={"structure": st},
     )
     assert ok.status_name() == "SUCCESS"
+
+
+def test_linearization_is_a_dataclass_with_the_documented_shapes():
+    """:meth:`linearize` returns a :class:`Linearization` (n = 4 variables, m_e = 1, m_i = 1 and 8
+    bound rows for HS071); the dict it was reads on, with a DeprecationWarning."""
+    from qdz.solver import Linearization, init, problem
+
+    kwargs, z0, _ = PROBLEMS["hs071"]
+    kwargs = dict(kwargs)
+    z0 = jnp.asarray(z0)
+    prob = problem(kwargs.pop("objective"), z0, **kwargs)
+    s = init(prob, z0, OPTS)
+    lin = prob.linearize(z0, s.lam, s.nu, s.mu, prob.gmask(z0))
+    assert isinstance(lin, Linearization)
+    shapes = {"grad": (4,), "H": (4, 4), "c": (1,), "g": (9,), "Jc": (1, 4), "Jgi": (1, 4)}
+    for name, shape in shapes.items():
+        assert getattr(lin, name).shape == shape, name
+    assert lin.r is None and lin.Jr is None  # a scalar objective
+    with pytest.warns(DeprecationWarning, match="lin.H"):
+        np.testing.assert_array_equal(lin["H"], lin.H)
