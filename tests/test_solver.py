@@ -600,9 +600,9 @@ def test_kkt_certificate_resolves_nearly_dependent_rows():
     dependent like this: docs/decisions.md#solver-certificate-refinement) and a gradient along
     the smallest singular direction: multipliers exist (of size 1e7) and cancel it.  The smallest
     ridge (1e-16 of the largest row norm) leaves a fraction eps / (sigma^2 + eps) = 1e-2 of that
-    component, and each refinement step (LS_REFINE) multiplies it by 1e-2 again: ~1e-2, 1e-4, 1e-6 after 0, 1, 2 steps (measured
-    6e-3, 6e-5, 5e-7; the rounding floor is ~5e-9).  The bound 1e-5 holds with two steps and
-    fails with fewer."""
+    component, and each refinement step (LS_REFINE) multiplies it by 1e-2 again: ~1e-2, 1e-4,
+    1e-6 after 0, 1, 2 steps (measured 6e-3, 6e-5, 5e-7; the rounding floor is ~5e-9).  The
+    bound 1e-5 holds with two steps and fails with fewer."""
     from qdz.solver import LS_REFINE, kkt_certificate
 
     assert LS_REFINE >= 2
@@ -635,7 +635,8 @@ def test_lane_cond_and_lane_while_equal_cond_and_while_lane_by_lane():
     """qdz.solver.lanes under vmap: each lane's result is lax.cond's or lax.while_loop's to the
     last bit (the same arithmetic on the same lane), for batches smaller than, equal to and not
     divisible by a chunk, with no, some and all lanes taking the expensive branch, and with
-    closures over batched values (hoisted into operands); the expensive branch is traced at the chunk's lane count."""
+    closures over batched values (hoisted into operands); the expensive branch is traced at the
+    chunk's lane count."""
     from qdz.solver.lanes import CHUNK, lane_cond, lane_while
 
     rng = np.random.default_rng(0)
