@@ -8,7 +8,24 @@ import numpy as np
 import pytest
 
 from qdz.gait.spec import GAIT_SOLVER_DEFAULTS
-from qdz.solver import Options, Status, solve, solve_with_history, status_name
+from qdz.solver import (
+    GEODESIC_PROBE,
+    LS_REFINE,
+    LS_RIDGES,
+    JacobianStructure,
+    Linearization,
+    Options,
+    Status,
+    init,
+    kkt_certificate,
+    problem,
+    solve,
+    solve_pool,
+    solve_with_history,
+    status_name,
+    step,
+)
+from qdz.solver.lanes import CHUNK, lane_cond, lane_while
 
 #: The solver stops at max violation <= tol_violation = 1e-8 (the default); near a regular
 #: solution the distance to the optimum is of the same order (the KKT matrix is well conditioned
@@ -215,7 +232,6 @@ def _pool_f(z, p):
 
 
 def _pool(z0, targets, **kwargs):
-    from qdz.solver import problem, solve_pool
 
     return jax.jit(
         lambda z0, t: solve_pool(
@@ -285,7 +301,6 @@ def test_rejected_step_is_halved_and_keeps_the_damping():
     (to -0.70) lowers it (rho 0.94).  With backtrack = 1 one iteration takes the half step on one
     factorization and keeps delta; with backtrack = 0 the full step is rejected, so delta grows and
     it refactorizes."""
-    from qdz.solver import init, problem, step
 
     prob = problem(None, jnp.array([2.0]), residual=lambda z, p: jnp.arctan(z))
     for k in (0, 1):
@@ -313,7 +328,6 @@ def test_geodesic_step_is_velocity_plus_half_the_acceleration(z0, accelerated):
     against the formulas by hand: v = -A^-1 J^T r, a = -A^-1 J^T r''(v, v) with r''(v, v) =
     (0, -20 v_x^2), A = J^T J + delta0 D.  From (2, 2) 2 ||a||_D / ||v||_D is 0.31 and the step
     is v + a / 2; from (0.5, 0) it is 0.76, above geodesic_alpha 0.75, and the step is v alone."""
-    from qdz.solver import init, problem, step
 
     z0 = jnp.asarray(z0)
     prob = problem(None, z0, residual=_rosenbrock_residual)
@@ -338,7 +352,6 @@ def test_second_directional_derivative_against_finite_differences():
     """_Problem.second_directional (forward over forward mode) against a central second
     difference of r, c and g along v, h = 1e-4: truncation ~h^2 |f^(4)| and rounding
     ~eps |f| / h^2, both below 1e-7 for these smooth functions of size ~1; checked to 1e-6."""
-    from qdz.solver import problem
 
     z0 = jnp.array([0.3, -0.7, 1.1])
     v = jnp.array([0.5, 1.0, -2.0])
@@ -363,7 +376,6 @@ def test_second_directional_derivative_against_finite_differences():
 
 
 def _smooth_problem(residual, eq, ineq, z0):
-    from qdz.solver import problem
 
     return problem(None, z0, residual=residual, eq=eq, ineq=ineq)
 
@@ -392,7 +404,6 @@ def test_second_difference_truncation_is_the_fourth_derivative():
     move, 2, exceeds GEODESIC_PROBE_MIN / GEODESIC_PROBE): the error against forward over forward
     mode must match that leading term to within 10 % of it, the size of the next term
     (k^2 / 30 times the sixth derivative over the fourth, ~1e-3 here)."""
-    from qdz.solver import GEODESIC_PROBE
 
     z0 = jnp.array([0.3, -0.7, 1.1])
     v = jnp.array([0.5, 1.0, -2.0])
@@ -422,7 +433,6 @@ def test_second_difference_truncation_is_the_fourth_derivative():
 
 def test_geodesic_derivative_is_checked():
     """A misspelt ``geodesic_derivative`` fails when the step is traced, naming the choices."""
-    from qdz.solver import init, problem, step
 
     z0 = jnp.array([2.0, 2.0])
     prob = problem(None, z0, residual=_rosenbrock_residual)
@@ -548,7 +558,6 @@ def test_kkt_certificate_on_dependent_rows_pairs_and_bounds():
     ones) is cancelled to round-off; an orthogonal component remains; an equality written as two
     opposite inequalities accepts either sign; a lone inequality with the wrong sign, or a bound
     pushed the wrong way, is charged."""
-    from qdz.solver import LS_RIDGES, kkt_certificate
 
     rng = np.random.default_rng(0)
     n = 7
@@ -603,7 +612,6 @@ def test_kkt_certificate_resolves_nearly_dependent_rows():
     component, and each refinement step (LS_REFINE) multiplies it by 1e-2 again: ~1e-2, 1e-4,
     1e-6 after 0, 1, 2 steps (measured 6e-3, 6e-5, 5e-7; the rounding floor is ~5e-9).  The
     bound 1e-5 holds with two steps and fails with fewer."""
-    from qdz.solver import LS_REFINE, kkt_certificate
 
     assert LS_REFINE >= 2
     rng = np.random.default_rng(1)
@@ -637,7 +645,6 @@ def test_lane_cond_and_lane_while_equal_cond_and_while_lane_by_lane():
     divisible by a chunk, with no, some and all lanes taking the expensive branch, and with
     closures over batched values (hoisted into operands); the expensive branch is traced at the
     chunk's lane count."""
-    from qdz.solver.lanes import CHUNK, lane_cond, lane_while
 
     rng = np.random.default_rng(0)
     y = rng.standard_normal(3)
@@ -684,7 +691,6 @@ def test_nonfinite_jacobian_is_detected_with_a_structure(where):
     """With a JacobianStructure the solver checks diag(H) instead of scanning the Jacobians: one
     non-finite entry of any of them (value finite, derivative not: sqrt at 0) still ends
     NONFINITE."""
-    from qdz.solver import JacobianStructure
 
     kink = {
         w: (lambda z: jnp.sqrt(jnp.abs(z[1]))) if w == where else (lambda z: z[1])
@@ -721,7 +727,6 @@ def test_nonfinite_jacobian_is_detected_with_a_structure(where):
 def test_linearization_is_a_dataclass_with_the_documented_shapes():
     """:meth:`linearize` returns a :class:`Linearization` (n = 4 variables, m_e = 1, m_i = 1 and 8
     bound rows for HS071); the dict it was reads on, with a DeprecationWarning."""
-    from qdz.solver import Linearization, init, problem
 
     kwargs, z0, _ = PROBLEMS["hs071"]
     kwargs = dict(kwargs)
