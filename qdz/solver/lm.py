@@ -168,6 +168,7 @@ def step(problem: _Problem, state: State, options: Options) -> State:
     ends_inner = ends_inner_solve(s, lin, feasible, options)
     retries, more = lm_step(it, scale, ends_inner, options)
     att = retries.attempt
+    # A step that moves no coordinate of z ends the inner solve as well.
     tiny = jnp.max(jnp.abs(att.dz), initial=0.0) <= TINY_STEP * (
         1.0 + jnp.max(jnp.abs(s.z), initial=0.0)
     )
@@ -182,6 +183,7 @@ def step(problem: _Problem, state: State, options: Options) -> State:
     )
     outer, converged = outer_update(s, lin, options)
     start = feasibility_start(s, lin, feasible, converged, options)
+    # An inner solve that ends in the feasibility phase (0) starts the augmented Lagrangian.
     outer = jax.tree.map(lambda a, b: jnp.where(s.phase == 0, a, b), start, outer)
     return merge(it, lm, outer, ends_inner | (tiny & att.factor_ok), retries, more, options)
 
