@@ -228,3 +228,104 @@ def test_gradient_of_a_function_of_the_solution(grad_mode):
     g = (jax.grad if grad_mode == "grad" else jax.jacfwd)(value)(p)
     r = float(jnp.linalg.norm(p))
     np.testing.assert_allclose(g, 2 * (r - 1) * np.asarray(p) / r, rtol=CLOSED_RTOL)
+
+
+# --------------------------------------------------------------------------------------------
+# A small gait NLP (K = GAIT_K nodes): the same code path as the paper's K = 11 gaits
+# --------------------------------------------------------------------------------------------
+GAIT_K = 5
+#: The torque regulariser of the small gaits (the spec default's order; qdz.gait.spec).
+GAIT_WEIGHT = 1e-6
+#: Tightened solves for the finite differences: violation and stationarity 1e-9.  The reduced
+#: Hessian's smallest eigenvalue on these gaits is ~GAIT_WEIGHT, so z* is within ~1e-9 / 1e-6 =
+#: 1e-3 of the exact optimum in its softest direction, and within far less in the rest.
+GAIT_TIGHT = {"tol_stationarity": 1e-9, "tol_violation": 1e-9, "max_iter": 2000}
+#: Central differences of re-solves, step 1e-3 of each parameter's value (frequency 2.5 Hz,
+#: clearance 0.11 m, friction 0.6): the derivatives of z* agree to 1e-4 of their largest entry
+#: where the active set holds (the issue's bound): truncation ~h^2 ~1e-6 and the solves' error
+#: over 2 h stay below it.
+GAIT_FD_STEPS = {"frequency": 2.5e-3, "clearance": 1.1e-4, "friction": 6e-4}
+GAIT_FD_RTOL = 1e-4
+GAIT_PARAMETERS = ("frequency", "clearance", "friction")
+
+
+@pytest.fixture(scope="module")
+def small_gait(robot):
+    from conftest import ROOT
+
+    from qdz.gait.guess import initial_guess
+    from qdz.gait.nlp import GaitNLP
+    from qdz.gait.spec import load_spec
+    from qdz.solver import solve_problem
+    from qdz.workflows.pipeline import gait_problem
+    from qdz.workflows.sensitivity import directions
+
+    spec = load_spec(ROOT / "configs" / "paper" / "gait1.yaml").replace(
+        nodes=GAIT_K, torque_weight=GAIT_WEIGHT
+    )
+    nlp = GaitNLP.from_spec(robot, spec)
+    p = spec.params(robot)
+    opt = spec.options(**GAIT_TIGHT)
+    z0 = jnp.asarray(nlp.layout.ravel(initial_guess(nlp, p, spec.standing_height)), float)
+    solve = jax.jit(lambda p: solve_problem(gait_problem(nlp, z0, p), z0, opt))
+    res = solve(p)
+
+    def build(q, z=res.z):
+        return gait_problem(nlp, z, q)
+
+    return dict(nlp=nlp, p=p, solve=solve, res=res, build=build, dirs=directions(spec, p))
+
+
+def test_small_gait_derivatives_match_finite_differences_of_re_solves(small_gait):
+    from qdz.solver.implicit import kkt_system, tangent
+
+    g = small_gait
+    assert g["res"].converged
+    p, z = g["p"], g["res"].z
+    dirs = {k: g["dirs"][k] for k in GAIT_PARAMETERS}
+
+    @jax.jit
+    def derivatives(z, p):
+        system = kkt_system(g["build"], p, z)
+        return system.info, {k: tangent(g["build"], p, z, system, d)[0] for k, d in dirs.items()}
+
+    info, dz = derivatives(z, p)
+    assert info.flags == 0, info.flag_names()
+    for k, d in dirs.items():
+        h = GAIT_FD_STEPS[k]
+        plus = g["solve"](jax.tree.map(lambda a, b: a + h * b, p, d))
+        minus = g["solve"](jax.tree.map(lambda a, b: a - h * b, p, d))
+        assert plus.converged and minus.converged
+        fd = (np.asarray(plus.z) - np.asarray(minus.z)) / (2 * h)
+        scale = np.max(np.abs(fd))
+        err = np.max(np.abs(np.asarray(dz[k]) - fd)) / scale
+        assert err <= GAIT_FD_RTOL, (k, err, scale)
+
+
+def test_small_gait_forward_and_reverse_mode_agree(small_gait):
+    """The tangent map dp -> dz of the gait (what jax.jvp of solve_implicit applies) against its
+    transpose (what jax.grad / jax.vjp apply): v . (J u) = (J^T v) . u to 1e-10."""
+    from qdz.solver.implicit import kkt_system, tangent
+
+    g = small_gait
+    p, z = g["p"], g["res"].z
+    rng = np.random.default_rng(1)
+    u = jax.tree.map(lambda a: jnp.asarray(rng.normal(), float), p)
+    u = u.replace(base_height_min=0.0, base_height_max=0.0)  # infinite bounds: no tangent
+    v = jnp.asarray(rng.normal(size=z.shape))
+
+    @jax.jit
+    def both(u, v):
+        system = kkt_system(g["build"], p, z)
+
+        def fwd(dp):
+            return tangent(g["build"], p, z, system, dp)[0]
+
+        Ju = fwd(u)
+        (JTv,) = jax.linear_transpose(fwd, u)(v)
+        return Ju, JTv
+
+    Ju, JTv = both(u, v)
+    fwd = float(v @ Ju)
+    rev = sum(float(a) * float(b) for a, b in zip(jax.tree.leaves(JTv), jax.tree.leaves(u)))
+    assert np.isfinite(fwd) and abs(fwd - rev) <= DOT_RTOL * max(abs(fwd), 1.0), (fwd, rev)

@@ -164,7 +164,7 @@ def _lanewise(fn):
     @wrapped.def_vmap
     def _vmap(axis_size, in_batched, *args):
         args = [
-            a if b else jnp.broadcast_to(a, (axis_size,) + a.shape)
+            a if b else jnp.broadcast_to(a, (axis_size,) + jnp.shape(a))
             for a, b in zip(args, in_batched)
         ]
         out = jax.lax.map(lambda a: fn(*a), args)
