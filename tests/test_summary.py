@@ -1,4 +1,4 @@
-"""``Solution.summary()`` (what ``qdz solve`` prints) for every solver status, converged or not,
+"""``GaitSolution.summary()`` (what ``qdz solve`` prints) for every solver status, converged or not,
 with the blocks a failed solve reports: a solve that ends feasible but not stationary
 (MAX_ITERATIONS) once raised a NameError here.  Solutions are built by hand (no solve)."""
 
@@ -12,7 +12,7 @@ from test_replay import hand_made_gait
 
 from qdz.gait.spec import load_spec
 from qdz.solver import Status
-from qdz.workflows.pipeline import Solution
+from qdz.workflows.pipeline import GaitSolution
 
 SPEC = ROOT / "configs" / "paper" / "gait1.yaml"
 #: IPOPT's statuses are its messages (qdz.solver.ipopt); one of them, beside qdz's own.
@@ -24,10 +24,10 @@ VIOLATED = {"impact": [2.5e-6, 1e-9], "dynamics": [3e-7, 1e-8], "friction": []}
 FEASIBLE = {"impact": [4e-7], "dynamics": [1e-8]}
 
 
-def _solution(robot, status: str, violations: dict, solver: str = "qdz", **timings) -> Solution:
+def _solution(robot, status: str, violations: dict, solver: str = "qdz", **timings) -> GaitSolution:
     gait = hand_made_gait(robot)
     converged = status == "SUCCESS"
-    return Solution(
+    return GaitSolution(
         spec=load_spec(SPEC),
         gait=gait,
         z=gait.q.reshape(-1),
@@ -67,7 +67,7 @@ def test_summary_without_a_program_name_and_with_recorded_tolerances(robot):
     records having been solved to, not the spec's."""
     sol = _solution(robot, "MAX_ITERATIONS", FEASIBLE)
     meta = dict(sol.gait.metadata, solver={"options": {"tol_violation": 1e-5}})
-    sol = Solution(**{**sol.__dict__, "gait": sol.gait.replace(metadata=meta)})
+    sol = GaitSolution(**{**sol.__dict__, "gait": sol.gait.replace(metadata=meta)})
     text = sol.summary()
     assert "(-)" in text and "(tolerance 1e-05)" in text
     assert "no block violated above tol_violation 1e-05" in text
