@@ -192,6 +192,7 @@ def test_contact_points_are_the_foot_sphere_centres(menagerie, original):
     for leg, body, offset in zip(r.config.legs, r.contact_body, r.contact_offset):
         foot = original.geom(r.contact_geom[leg.index])
         assert original.body(body).name == f"{leg.label}_calf"
+        assert r.contact_body_names[leg.index] == f"{leg.label}_calf"
         np.testing.assert_array_equal(offset, foot.pos)
         corrected = [n for n in r.notes if n.startswith(f"legs.{leg.label}.toe")]
         if leg.toe.endswith("_foot"):

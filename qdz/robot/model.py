@@ -772,6 +772,12 @@ class Robot:
     def biped(self, which: str) -> Mechanism:
         return {"front": self.front, "rear": self.rear}[which]
 
+    @property
+    def contact_body_names(self) -> tuple[str, ...]:
+        """(4,) names of the bodies carrying the contact points, to find them in a scene that
+        includes the robot's MJCF (body ids there may differ)."""
+        return tuple(self.quad.mj_model.body(int(b)).name for b in self.contact_body)
+
     def leg_slice(self, leg: int) -> slice:
         """Slice of q (18,) holding the three joints of ``leg``."""
         return slice(6 + 3 * leg, 9 + 3 * leg)
