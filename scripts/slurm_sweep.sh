@@ -10,7 +10,8 @@
 #     bash scripts/slurm_sweep.sh submit
 # or by hand:
 #   jid=$(sbatch --parsable --array=0-7 --export=ALL,CONFIG=...,OUT=...,N=8 scripts/slurm_sweep.sh)
-#   sbatch --dependency=afterok:$jid --export=ALL,CONFIG=...,OUT=...,N=8,STEP=merge scripts/slurm_sweep.sh
+#   sbatch --dependency=afterok:$jid --export=ALL,CONFIG=...,OUT=...,N=8,STEP=merge \
+#     scripts/slurm_sweep.sh
 #
 # OUT must be on a file system every node sees.  Shard I goes to $OUT/shards/I, the merged
 # library to $OUT/merged; `qdz library $OUT/merged` summarises it (and lists failed points).
@@ -36,7 +37,8 @@ export QDZ_CACHE_DIR=${QDZ_CACHE_DIR:-$OUT/jax-cache}
 case "${1:-${STEP:-shard}}" in
   submit)
     jid=$(sbatch --parsable --array="0-$((N - 1))" --export="ALL,CONFIG=$CONFIG,OUT=$OUT,N=$N" "$0")
-    sbatch --dependency="afterok:$jid" --gpus=0 --export="ALL,CONFIG=$CONFIG,OUT=$OUT,N=$N,STEP=merge" "$0"
+    sbatch --dependency="afterok:$jid" --gpus=0 \
+      --export="ALL,CONFIG=$CONFIG,OUT=$OUT,N=$N,STEP=merge" "$0"
     ;;
   shard)
     I=${SLURM_ARRAY_TASK_ID:?run as an array task (sbatch --array=0-$((N - 1)))}
