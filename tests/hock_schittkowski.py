@@ -960,7 +960,8 @@ PROBLEMS: list[HS] = [
             - (12 * x[0] + 11.9 * x[1] + 41.8 * x[2] + 52.1 * x[3]),
         ),
         lower=(0.0,) * 4,
-        note="x* is not checked: the published point at hand, (0.6355216, 0, 0.3127019, 0.05003), is not confirmed in its last entry (IPOPT and qdz both reach x4 = 0.0517766 with f within 5e-9 of f*)",
+        note="x* is not checked: the point at hand, (0.6355216, 0, 0.3127019, 0.05003), is not "
+        "confirmed in its last entry (IPOPT and qdz both reach x4 = 0.0517766, f within 5e-9)",
     ),
 ]
 
