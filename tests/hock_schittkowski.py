@@ -53,6 +53,14 @@ class HS:
     def name(self) -> str:
         return f"hs{self.number:03d}"
 
+    @property
+    def source(self) -> str:
+        """The citation of this problem's formulation, x0, f* and x* (see the module docstring)."""
+        return (
+            f"Hock & Schittkowski (1981), problem {self.number}; Schittkowski's PROB.FOR, "
+            f"TP{self.number}; OptimizationProblems.jl, src/ADNLPProblems/hs{self.number}.jl"
+        )
+
 
 def _rosenbrock(x):
     return 100.0 * (x[1] - x[0] ** 2) ** 2 + (1.0 - x[0]) ** 2
@@ -949,7 +957,7 @@ PROBLEMS: list[HS] = [
         "E+I+B",
         (1.0,) * 4,
         29.894378,
-        None,
+        (0.6355216, 0.0, 0.3127019, 0.05177655),
         lambda x: 24.55 * x[0] + 26.75 * x[1] + 39 * x[2] + 40.50 * x[3],
         eq=lambda x: _a(jnp.sum(x) - 1.0),
         ineq=lambda x: _a(
@@ -960,8 +968,8 @@ PROBLEMS: list[HS] = [
             - (12 * x[0] + 11.9 * x[1] + 41.8 * x[2] + 52.1 * x[3]),
         ),
         lower=(0.0,) * 4,
-        note="x* is not checked: the point at hand, (0.6355216, 0, 0.3127019, 0.05003), is not "
-        "confirmed in its last entry (IPOPT and qdz both reach x4 = 0.0517766, f within 5e-9)",
+        note="x* as published (x2 = -0.12e-11 there), quoted with the same digits in SciPy's "
+        "shgo documentation (its HS73 example); the point's 7 digits match IPOPT's",
     ),
 ]
 

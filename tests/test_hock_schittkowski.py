@@ -5,10 +5,9 @@ and infeasible, degenerate and unbounded problems, which must end without a fals
 One compiled program solves every problem: the problems are padded to common shapes (N_VAR
 variables, N_EQ equalities, N_INEQ inequalities) and selected by ``lax.switch`` on the problem's
 index, which ``lax.map`` walks through (an unbatched index: each evaluation runs one problem's
-branch).  For
-each problem a vmapped batch of two lanes is solved: the standard start and a perturbed start.
-A program per problem would cost a compilation of the solver each (~10 s on 2 cores), which this
-file cannot afford for 60 problems.
+branch).  For each problem a vmapped batch of two lanes is solved: the standard start and a
+perturbed start.  A program per problem would cost a compilation of the solver each (28 s of wall
+time for one small problem on this loaded 2-core machine), which this file cannot afford for 67.
 
 The padding does not change the solve: a pad variable p enters the objective as p^2 / 2 and, for
 each equality missing from N_EQ, an equality p = 0; a missing inequality is the constant -1.  At
@@ -80,9 +79,12 @@ QDZ_EXCEPTIONS = {
         (0, 1),
         "both lanes end SUCCESS at another KKT point, x = (0.677, 0.726, 1.215, 1.751, 1.477), "
         "f = -0.0267 < f* = 0 (the (x2 - x3)^3 term lets f fall below the published local "
-        "optimum); the SUCCESS is honest (feasible, stationary) but not at the published x*, which "
-        "IPOPT reaches.  Also with curvature='exact'.  The path, not the termination, differs: "
-        "the feasibility phase's first steps leave x*'s basin.",
+        "optimum): an honest SUCCESS (feasible, stationary), but not the published x*, which "
+        "IPOPT reaches.  The feasibility phase (feasibility_first: least squares on the "
+        "constraints alone) lands in that basin: with Options(feasibility_first=False) both lanes "
+        "reach f* = 0 in 23 iterations.  Fix: end the feasibility phase at a loose violation "
+        "(or regularize it toward x0, or run it only when the augmented Lagrangian stalls) so "
+        "that the objective steers the approach to the feasible set.",
     ),
     56: (
         (0, 1),
@@ -95,8 +97,9 @@ QDZ_EXCEPTIONS = {
         (1,),
         "from the perturbed start (1 % of the way to x*) it ends SUCCESS at another KKT point, "
         "x = (4.291, 1.714, 2.483), f = -81.92 (x2 of the other sign; c1 = 3 x1 - 2 x2^2 - 7 is "
-        "even in x2), where IPOPT reaches x* from the same start.  The path differs, not the "
-        "termination.",
+        "even in x2), where IPOPT reaches x* from the same start.  As HS47, the feasibility "
+        "phase chooses the basin: with Options(feasibility_first=False) both lanes reach x* (28 "
+        "and 27 iterations).  Fix as HS47.",
     ),
     64: (
         (0,),
