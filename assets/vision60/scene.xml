@@ -11,7 +11,7 @@
   swing toes touch down a little early (the stance legs sag by about u / k_p) and skid ~2 cm before
   t = T; with pyramidal cones the four toes skidded unequally (14 to 32 mm a step for gait 3) and
   the bias rolled gait 3 over in 4 s, with elliptic cones they skid alike (18-19 mm) and every
-  stepping gait holds its roll within 0.05 rad (BENCHMARKS.md, session 14).
+  stepping gait holds its roll within 0.05 rad (docs/decisions.md#elliptic-cones).
 -->
 <mujoco model="vision60 scene">
   <include file="vision60.xml"/>
