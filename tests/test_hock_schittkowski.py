@@ -132,20 +132,9 @@ PROBLEMS = hs.PROBLEMS
 
 #: Issue 45, item 2: problems without a KKT solution, which must end with the status named (in
 #: bounded time: the iteration cap), never with a false SUCCESS.  f_star is the infimum where it
-#: is attained.  Solved in the same program as the suite.
+#: is attained.  Solved in the same program as the suite.  Inconsistent linear equalities and
+#: bounds against an inequality are test_solver's (test_infeasible_*).
 DEGENERATE = {
-    "inconsistent linear equalities": (
-        hs.HS(
-            0,
-            "E",
-            (0.0, 0.0),
-            np.nan,
-            None,
-            lambda x: x @ x,
-            eq=lambda x: jnp.array([x[0] + x[1] - 1.0, x[0] + x[1] - 2.0]),
-        ),
-        ("INFEASIBLE",),
-    ),
     "inconsistent nonlinear equality": (
         hs.HS(
             0,
