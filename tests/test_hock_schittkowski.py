@@ -37,12 +37,15 @@ from qdz.solver import Options, Status, ipopt, solve, status_name
 F_TOL = 1e-6
 X_TOL = 1e-6
 #: Solver tolerances, tighter than F_TOL / X_TOL.  A point stationary to t lies ~t / (smallest
-#: reduced-Hessian eigenvalue) from a regular optimum; 1e-7 puts these problems' points within
-#: ~4e-7 (measured: at most 1.1e-7 over the suite with the published digits' own error).  1e-8 is
-#: not reachable everywhere: the merit's decrease (~t^2) meets its round-off (~1e-16 |f|), and
-#: HS43, HS63 and HS100 then end MAX_ITERATIONS at stationarity 2e-8 to 5e-8.  The violation
-#: tolerance is 1e-10 because the KKT certificate counts a row within ACTIVE_FACTOR (100) times it
-#: as active: at 1e-8 a bound 8e-7 away counted active and HS16 ended 8e-7 from x*.
+#: reduced-Hessian eigenvalue) from a regular optimum; t = 1e-7 leaves the suite's points within
+#: 6.3e-7 of x* (HS63, the published digits' own error included) and its objectives within 1.4e-7,
+#: except HS16 (7.9e-7 in both; below).  1e-8 is not reachable everywhere: the merit's decrease
+#: (~t^2) meets its round-off (~1e-16 |f|), and HS43, HS63 and HS100 then end MAX_ITERATIONS at
+#: stationarity 2e-8 to 5e-8.  The violation tolerance is 1e-10 because the KKT certificate counts
+#: a row within ACTIVE_FACTOR (100) times it as active.  HS16 ends SUCCESS with x1 = 0.49999921,
+#: 7.9e-7 inside its bound x1 <= 0.5 whose multiplier is 1: the stationarity test uses the
+#: multiplier estimate max(0, nu + mu g), so a lagging nu leaves a complementarity gap nu g of
+#: 7.9e-7 that no test bounds (a qdz termination weakness, within X_TOL here).
 OPTS = Options(tol_stationarity=1e-7, tol_violation=1e-10)
 #: IPOPT's points are checked more loosely: its barrier stops with complementarity ~tol, which
 #: leaves a variable at a degenerate (cusp or weakly active) bound up to ~sqrt(tol) = 3e-4 inside
@@ -114,11 +117,10 @@ QDZ_EXCEPTIONS = {
         "x0 = (0, 0, 3) has x2 = 0, where every derivative in x2 vanishes (x2 enters squared): "
         "qdz stays on x2 = 0 and ends SUCCESS at the KKT point (0, 0, 2), f = -4, a saddle (f "
         "falls along x2; the bound x2 >= 0 is active with multiplier 0).  IPOPT's barrier moves x2 "
-        "into the interior first; the perturbed start (x2 = 0.014) reaches x*.  Fix: a "
-        "second-order "
-        "check before SUCCESS (a direction of negative curvature of the exact Lagrangian on the "
-        "null space of the active rows, and a step along it), or a start moved into the interior "
-        "of the bounds.",
+        "into the interior first; the perturbed start (x2 = 0.014) reaches x*; curvature='exact' "
+        "ends at (0, 0, 2) too.  Fix: a second-order check before SUCCESS (a direction of "
+        "negative curvature of the exact Lagrangian on the null space of the active rows, and a "
+        "step along it), or a start moved into the interior of the bounds.",
     ),
 }
 #: Problems IPOPT does not solve to the published optimum from the standard start (qdz does):
