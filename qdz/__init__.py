@@ -20,7 +20,7 @@ from qdz.gait.spec import GaitParams, GaitSpec, load_spec
 from qdz.robot.model import Mechanism, Robot, load_robot
 from qdz.sim.replay import Replay, replay
 from qdz.sim.validation import Validation, validate
-from qdz.workflows.pipeline import Solution, solve_spec, write_solution
+from qdz.workflows.pipeline import GaitSolution, solve_spec, write_solution
 from qdz.workflows.runtime import enable_compilation_cache, enable_float64
 from qdz.workflows.sweep import SweepConfig, load_sweep, replay_library, run_sweep
 
@@ -34,7 +34,7 @@ __all__ = [
     "Replay",
     "Robot",
     "RobotConfig",
-    "Solution",
+    "GaitSolution",
     "SweepConfig",
     "Validation",
     "Variables",
@@ -57,6 +57,16 @@ __all__ = [
     "validate",
     "write_solution",
 ]
+
+
+def __getattr__(name: str):
+    # ``qdz.Solution`` is the deprecated name of GaitSolution; the pipeline's alias warns.
+    if name == "Solution":
+        from qdz.workflows import pipeline
+
+        return pipeline.Solution
+    raise AttributeError(f"module 'qdz' has no attribute {name!r}")
+
 
 # Old flat module paths (qdz.nlp, qdz.pipeline, ...) import with a DeprecationWarning.
 _compat.install()
