@@ -204,18 +204,11 @@ def _reduced(Vt, range_, H):
     return jnp.where(live, evals, jnp.inf), Minv
 
 
-def _rows(problem, z, near_i, bound):
+def _rows(Jc, Jgi, near_i, bound):
     """A (m_e + m_i + n, n): the equality rows, the near inequality rows and a unit row per bound
     in A (zero rows elsewhere)."""
-    _, _, Jc, Jgi = problem.linear_constraints(z)
-    B = jnp.diag(bound.astype(z.dtype))
+    B = jnp.diag(bound.astype(Jc.dtype))
     return jnp.concatenate([Jc, jnp.where(near_i[:, None], Jgi, 0.0), B])
-
-
-def _lagrangian(problem, z, lam, nu_i):
-    c, g = problem.cg(z)
-    mi = nu_i.shape[0]
-    return problem.f(z) + lam @ c + nu_i @ g[:mi]
 
 
 def kkt_system(build: Callable, params, z, converged=True, thresholds: Thresholds | None = None):
@@ -224,7 +217,8 @@ def kkt_system(build: Callable, params, z, converged=True, thresholds: Threshold
     thr = thresholds or Thresholds()
     pr = build(params)
     n = z.size
-    c, g = pr.cg(z)
+    c, gi, Jc, Jgi = pr.linear_constraints(z)
+    g = jnp.concatenate([gi, pr.bound_g(z)])
     me = c.shape[0]
     mask = pr.gmask(z)
     mi = g.shape[0] - 2 * n
@@ -233,7 +227,7 @@ def kkt_system(build: Callable, params, z, converged=True, thresholds: Threshold
     lo_near, hi_near = near[mi : mi + n], near[mi + n :]
     bound = lo_near | hi_near
     grad_f = jax.grad(pr.f)(z)
-    A = _rows(pr, z, near_i, bound)
+    A = _rows(Jc, Jgi, near_i, bound)
     # Multipliers first (on the near set), for H_L; the bound rows do not bend (no curvature).
     U, s, Vt, range_, mu = _svd(A, grad_f, thr.rank)
     lam, nu_i, nu_b = mu[:me], jnp.where(near_i, mu[me : me + mi], 0.0), mu[me + mi :]
@@ -346,22 +340,18 @@ def tangent(build: Callable, params, z, system: _System, dparams, nan_on_flag: b
     info = st.info
     mi = st.near_i.shape[0]
 
-    def grad_lagrangian(p):
+    def stationarity_and_rows(p):
+        """(grad_z L, the rows of A's values) at (z, p), from one linearization."""
         pr = build(p)
-        return jax.grad(lambda x: _lagrangian(pr, x, info.lam, info.nu[:mi]))(z)
-
-    def active_values(p):
-        pr = build(p)
-        c, g = pr.cg(z)
-        gi = jnp.where(st.near_i, g[:mi], 0.0)
+        c, gi, Jc, Jgi = pr.linear_constraints(z)
+        grad = jax.grad(pr.f)(z) + Jc.T @ info.lam + Jgi.T @ info.nu[:mi]
         # A bound row +e_i stands for z_i - bound_i(p).
         lo = jnp.where(jnp.isfinite(pr.lower), pr.lower, 0.0)
         hi = jnp.where(jnp.isfinite(pr.upper), pr.upper, 0.0)
-        b = jnp.where(st.bound, z - jnp.where(st.upper, hi, lo), 0.0)
-        return jnp.concatenate([c, gi, b])
+        bounds = jnp.where(st.bound, z - jnp.where(st.upper, hi, lo), 0.0)
+        return grad, jnp.concatenate([c, jnp.where(st.near_i, gi, 0.0), bounds])
 
-    _, b = jax.jvp(grad_lagrangian, (params,), (dparams,))
-    _, a = jax.jvp(active_values, (params,), (dparams,))
+    _, (b, a) = jax.jvp(stationarity_and_rows, (params,), (dparams,))
     s_inv = jnp.where(st.range_, 1.0 / jnp.where(st.range_, st.s, 1.0), 0.0)
     y_range = -s_inv * (st.U.T @ a)
     dz_range = st.Vt.T @ y_range
