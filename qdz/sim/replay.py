@@ -9,6 +9,10 @@ applies
 
     u = -k_p (theta - B(t)) - k_d (theta' - B'(t)),
 
+(the default controller, ``pd``; :mod:`qdz.sim.controllers` has the others: ``pd-feedforward``
+adds the plan's torques, ``hzd`` takes the references' phase from the state, reset at every
+detected touchdown),
+
 with gains per joint type (hip roll, hip pitch, knee; all legs) from the robot config's
 ``replay:`` (:mod:`qdz.config`), the paper's k_p = 230, 230, 300 and k_d = 5 where it gives none,
 clipped by the actuators' limits.  The references switch to the next step's at t = T, relabeled:
@@ -46,6 +50,7 @@ from qdz.config import PAPER_KD, PAPER_KP
 from qdz.errors import InputError
 from qdz.gait.files import Gait
 from qdz.robot.model import Robot
+from qdz.sim.controllers import check_controller, phase_of, uses_feedforward
 from qdz.sim.scene import Scene, scene_of
 
 #: The paper's gains (Sec. IV) per joint type: hip roll, hip pitch, knee; a robot config's
@@ -88,7 +93,12 @@ class Replay:
         ... (in leg order), less the planned strike k T (s; negative: early; NaN: no touchdown
         within half a step of k T; -T/2: the toe was already on the floor half a step before).
       contact_timeconst: () the contacts' time constant (s; MuJoCo's solref[0]) the run used.
-      feedforward: whether the planned torques were added to law (22) (a diagnostic).
+      feedforward: whether the planned torques were added to the PD law.
+      controller: the controller's name (:data:`qdz.sim.controllers.CONTROLLERS`).
+      phase: how its references' time was found: 'clock', 'time' or 'base-x'.
+      resets: the touchdowns the ``hzd`` controller detected (steps it ended; 0 for the others).
+      timeouts: of those, the steps ended without a touchdown (:data:`STEP_TIMEOUT`).
+      perturbation: what :mod:`qdz.sim.perturb` changed ({} for none).
       series: dict of recorded arrays: 't' (S,), 'theta', 'dtheta', 'ref', 'dref', 'u' (S, 12),
         'base', 'dbase' (S, 6) (qdz's base coordinates and their rates), 'grf' (S, 4, 3)
         (world-frame contact force on each toe).
@@ -114,6 +124,11 @@ class Replay:
     kp: tuple = KP
     kd: tuple = KD
     scene: str = ""
+    controller: str = "pd"
+    phase: str = "clock"
+    resets: int = 0
+    timeouts: int = 0
+    perturbation: dict = dataclasses.field(default_factory=dict)
 
     def to_dict(self) -> dict:
         return {
@@ -132,6 +147,11 @@ class Replay:
             "touchdown": self.touchdown_summary(),
             "contact_timeconst": self.contact_timeconst,
             "feedforward": self.feedforward,
+            "controller": self.controller,
+            "phase": self.phase,
+            "resets": self.resets,
+            "timeouts": self.timeouts,
+            "perturbation": self.perturbation,
             "gains": {"kp": list(self.kp), "kd": list(self.kd)},
             "scene": self.scene,
         }
@@ -199,73 +219,96 @@ def replay(
     kp=None,
     kd=None,
     feedforward: bool = False,
+    controller: str | None = None,
+    perturbation=None,
     contact_timeconst: float | None = None,
     video: str | os.PathLike | None = None,
     video_fps: int = 30,
     video_size: tuple[int, int] = (480, 640),
 ) -> Replay:
-    """Simulate ``gait`` for ``seconds`` under the PD law (22) (see the module docstring).
+    """Simulate ``gait`` for ``seconds`` under a controller (see the module docstring).
 
-    ``kp``, ``kd``: the gains per joint type (hip roll, hip pitch, knee; three numbers, or one for
-    all three), default the robot config's ``replay:`` (the paper's where it sets none).
-    ``feedforward`` adds the planned torques u(t) (linear between nodes, relabeled like the
-    references) to the PD law: not the paper's law (22), a diagnostic of whether a gait's failure
-    comes from the PD tracking error or from the open-loop orbit itself.  ``contact_timeconst``
-    sets the time constant of every contact (MuJoCo's solref[0], s; the scene's, MuJoCo's default
-    0.02 s, when None), at least :data:`MIN_TIMECONST_STEPS` simulation steps: a diagnostic of
-    how a replay depends on the contact's softness, which the NLP's rigid contact and impact do
-    not model (a softer contact lets a fast strike skid).  With ``video`` an MP4 is written
-    through MuJoCo's offscreen renderer (set ``MUJOCO_GL=egl`` or ``osmesa`` on a headless
-    machine), the camera following the trunk."""
+    ``controller``: one of :data:`qdz.sim.controllers.CONTROLLERS`, default ``pd``, the paper's
+    law (22).  ``feedforward=True`` is the deprecated spelling of ``controller='pd-feedforward'``
+    (the planned torques u(t), linear between nodes, added to law (22): whether a gait's failure
+    comes from the PD tracking error or from the open-loop orbit itself).  ``perturbation``: a
+    :class:`qdz.sim.perturb.Perturbation` (a push, model error, friction, terrain, sensor noise
+    or delay), None for the nominal replay.  ``kp``, ``kd``: the gains per joint type (hip roll,
+    hip pitch, knee; three numbers, or one for all three), default the robot config's
+    ``replay:`` (the paper's where it sets none).  ``contact_timeconst`` sets the time constant of
+    every contact (MuJoCo's solref[0], s; the scene's, MuJoCo's default 0.02 s, when None), at
+    least :data:`MIN_TIMECONST_STEPS` simulation steps: a diagnostic of how a replay depends on
+    the contact's softness, which the NLP's rigid contact and impact do not model.  With ``video``
+    an MP4 is written through MuJoCo's offscreen renderer (set ``MUJOCO_GL=egl`` or ``osmesa`` on
+    a headless machine), the camera following the trunk."""
     if not seconds > 0:
         raise InputError(None, "seconds", seconds, "must be positive")
+    name = check_controller(controller or ("pd-feedforward" if feedforward else "pd"))
+    if feedforward and name != "pd-feedforward":
+        raise InputError(None, "feedforward", feedforward, f"contradicts controller '{name}'")
     kp = _gains("kp", robot.config.replay_kp if kp is None else kp, positive=True)
     kd = _gains("kd", robot.config.replay_kd if kd is None else kd, positive=False)
-    scene = scene_of(robot)
+    terrain = None if perturbation is None else perturbation.terrain
+    scene = scene_of(robot, terrain=terrain)
     model = scene.model
     _set_timeconst(model, contact_timeconst)
+    if perturbation is not None:
+        perturbation.apply_model(model, scene)
     data = mujoco.MjData(model)
-    scene.set_state(data, gait.q[0], gait.dq[0])
+    q0 = np.array(gait.q[0], float)
+    q0[2] += 0.0 if perturbation is None else perturbation.lift
+    scene.set_state(data, q0, gait.dq[0])
     mujoco.mj_forward(model, data)
-
-    dt = model.opt.timestep
-    n_steps = int(round(seconds / dt))
-    every = max(1, int(round(1.0 / (RECORD_RATE * dt))))
-    law = _Law(gait, scene, kp, kd, feedforward, n_steps)
+    n_steps = int(round(seconds / model.opt.timestep))
+    law = _Law(gait, scene, kp, kd, name, n_steps, perturbation)
     timing = _Touchdown(gait, scene, seconds)
+    renderer = None if video is None else _renderer(model, video_size)
+    try:
+        reason, rec, x0 = _run(gait, scene, data, law, timing, renderer, video_fps, perturbation)
+    finally:
+        if renderer is not None:
+            renderer[0].close()
+    if video is not None:
+        _write_video(video, rec.frames, video_fps)
+    return _outcome(gait, scene, data, law, timing, rec, seconds, reason, x0, perturbation)
+
+
+def _run(gait, scene, data, law, timing, renderer, fps, perturbation):
+    """The simulation loop: (why it fell or '', the recorder, the trunk's initial x)."""
+    model = scene.model
+    every = max(1, int(round(1.0 / (RECORD_RATE * model.opt.timestep))))
     rec = _Recorder(scene)
     nominal = float(np.mean(gait.q[:, 2]))
     is_trunk = model.geom_bodyid == scene.trunk  # (ngeom,) masks of the trunk's and world's geoms
     is_floor = model.geom_bodyid == 0
     x0 = float(data.qpos[scene.base_qpos[0]])
-    reason = ""
-    renderer, frames, next_frame = None, [], 0.0
-    if video is not None:
-        renderer, camera = _renderer(model, video_size)
-    try:
-        for i in range(n_steps):
-            t = data.time
-            u, theta, dtheta, ref, dref = law.control(i, t, data)
-            data.ctrl[scene.actuators] = u / law.gear
-            if i % every == 0:
-                rec.record(data, t, theta, dtheta, ref, dref, u, timing.forces(data))
-            if renderer is not None and t >= next_frame:
-                camera.lookat[:] = data.xpos[scene.trunk]
-                renderer.update_scene(data, camera)
-                frames.append(renderer.render().copy())
-                next_frame += 1.0 / video_fps
-            mujoco.mj_step(model, data)
-            # The contacts in data are those of the state mj_step started from, at time t.
-            timing.update(t, data)
-            reason = _fall(scene, data, nominal, is_trunk, is_floor)
-            if reason:
-                break
-        law.flush()
-    finally:
-        if renderer is not None:
-            renderer.close()
-    if video is not None:
-        _write_video(video, frames, video_fps)
+    reason, next_frame = "", 0.0
+    for i in range(law.n_steps):
+        t = data.time
+        u, theta, dtheta, ref, dref = law.control(i, t, data, timing)
+        data.ctrl[scene.actuators] = law.strength * u / law.gear
+        if perturbation is not None:
+            perturbation.step(model, data, scene, t)
+        if i % every == 0:
+            rec.record(data, t, theta, dtheta, ref, dref, u, timing.forces(data))
+        if renderer is not None and t >= next_frame:
+            r, camera = renderer
+            camera.lookat[:] = data.xpos[scene.trunk]
+            r.update_scene(data, camera)
+            rec.frames.append(r.render().copy())
+            next_frame += 1.0 / fps
+        mujoco.mj_step(model, data)
+        # The contacts in data are those of the state mj_step started from, at time t.
+        timing.update(t, data)
+        reason = _fall(scene, data, nominal, is_trunk, is_floor)
+        if reason:
+            break
+    law.flush()
+    return reason, rec, x0
+
+
+def _outcome(gait, scene, data, law, timing, rec, seconds, reason, x0, perturbation) -> Replay:
+    model, dt = scene.model, scene.model.opt.timestep
     fell = bool(reason)
     survived = float(data.time) if fell else float(seconds)
     series = rec.series()
@@ -275,7 +318,7 @@ def replay(
         survived=survived,
         fell=fell,
         reason=reason,
-        nominal_height=nominal,
+        nominal_height=float(np.mean(gait.q[:, 2])),
         height_band=(float(base[:, 2].min()), float(base[:, 2].max())),
         pitch_band=(float(base[:, 4].min()), float(base[:, 4].max())),
         roll_band=(float(base[:, 5].min()), float(base[:, 5].max())),
@@ -285,11 +328,16 @@ def replay(
         torque_peak=law.u_peak,
         touchdown=timing.completed(survived),
         contact_timeconst=float(np.max(model.geom_solref[:, 0])),
-        feedforward=bool(feedforward),
+        feedforward=law.feedforward,
         series=series,
-        kp=tuple(kp.tolist()),
-        kd=tuple(kd.tolist()),
+        kp=tuple(law.kp[:3].tolist()),
+        kd=tuple(law.kd[:3].tolist()),
         scene=scene.source,
+        controller=law.name,
+        phase=law.phase.phase,
+        resets=int(law.phase.resets),
+        timeouts=int(getattr(law.phase, "timeouts", 0)),
+        perturbation={} if perturbation is None else perturbation.to_dict(),
     )
 
 
@@ -326,17 +374,26 @@ def _fall(scene: Scene, data, nominal: float, is_trunk, is_floor) -> str:
 
 
 class _Law:
-    """The PD law (22) at every step, and the tracking and torque statistics of the run.
+    """The controller's PD law at every step (:mod:`qdz.sim.controllers`), and the tracking and
+    torque statistics of the run.
 
-    The references (and planned torques) of REPLAY_CHUNK steps at a time are evaluated at once at
-    the times MuJoCo will reach (each mj_step adds the timestep to data.time, as np.add.accumulate
-    does, one addition after another); a step whose time differs evaluates its own.  The tracking
-    and torque statistics are summed over each chunk's rows."""
+    Under the clock (``pd``, ``pd-feedforward``) the references (and planned torques) of
+    REPLAY_CHUNK steps at a time are evaluated at once at the times MuJoCo will reach (each
+    mj_step adds the timestep to data.time, as np.add.accumulate does, one addition after
+    another); a step whose reference time differs (every step of ``hzd``) evaluates its own.  The
+    tracking and torque statistics are summed over each chunk's rows.  A perturbation's sensors
+    (noise, delay) change the theta, theta' the law sees, its motor strength the torque applied;
+    the statistics are of the true theta and the commanded u."""
 
-    def __init__(self, gait: Gait, scene: Scene, kp, kd, feedforward: bool, n_steps: int):
+    def __init__(self, gait: Gait, scene: Scene, kp, kd, name: str, n_steps: int, perturbation):
         model, acts = scene.model, scene.actuators
-        self.gait, self.scene, self.feedforward, self.n_steps = gait, scene, feedforward, n_steps
+        self.gait, self.scene, self.n_steps, self.name = gait, scene, n_steps, name
+        self.feedforward = uses_feedforward(name)
+        self.perturbation = perturbation
+        self.strength = 1.0 if perturbation is None else perturbation.strength
         self.dt = model.opt.timestep
+        weight = float(np.sum(model.body_mass)) * float(np.linalg.norm(model.opt.gravity))
+        self.phase = phase_of(name, gait, scene, weight, self.dt)
         self.gear = model.actuator_gear[acts, 0]
         self.kp, self.kd = np.tile(kp, 4), np.tile(kd, 4)
         lo, hi = model.actuator_ctrlrange[acts].T
@@ -347,7 +404,7 @@ class _Law:
         self.n_buf, self.n, self.u_peak = 0, 0, 0.0
         self.err2, self.u_abs = np.zeros(12), np.zeros(12)
 
-    def control(self, i: int, t: float, data):
+    def control(self, i: int, t: float, data, timing):
         """(u, theta, theta', ref, ref') at step ``i``, time ``t``."""
         gait, j = self.gait, i % REPLAY_CHUNK
         if j == 0:
@@ -356,14 +413,20 @@ class _Law:
             self.times = np.add.accumulate(np.concatenate([[t], np.full(m - 1, self.dt)]))
             self.refs, self.drefs = gait.reference(self.times)
             self.planned = gait.planned_torque(self.times) if self.feedforward else None
-        if t == self.times[j]:
+        forces = timing.forces(data) if self.name == "hzd" else None
+        tau, rate = self.phase.time(t, data, forces)
+        if tau == self.times[j] and rate == 1.0:
             ref, dref = self.refs[j], self.drefs[j]
             ff = self.planned[j] if self.feedforward else None
         else:
-            ref, dref = gait.reference(t)
-            ff = gait.planned_torque(t) if self.feedforward else None
+            ref, dref = gait.reference(tau)
+            dref = dref * rate
+            ff = gait.planned_torque(tau) if self.feedforward else None
         theta, dtheta = data.qpos[self.scene.joint_qpos], data.qvel[self.scene.joint_dof]
-        u = -self.kp * (theta - ref) - self.kd * (dtheta - dref)
+        seen, dseen = theta, dtheta
+        if self.perturbation is not None:
+            seen, dseen = self.perturbation.sense(theta, dtheta)
+        u = -self.kp * (seen - ref) - self.kd * (dseen - dref)
         if self.feedforward:
             u = u + ff
         u = np.minimum(np.maximum(u, self.u_lo), self.u_hi)
@@ -391,6 +454,7 @@ class _Touchdown:
         model = scene.model
         self.model, self.T = model, gait.period
         self.strikers = (np.flatnonzero(~gait.stance), np.flatnonzero(gait.stance))
+        self.f6 = np.zeros(6)
         self.n_strikes = int(np.floor(seconds / self.T + 0.5))
         self.touchdown = np.full((self.n_strikes, 2), np.nan)
         self.open = [True] * self.n_strikes  # strike k's touchdowns still to be found
@@ -431,6 +495,7 @@ class _Recorder:
     def __init__(self, scene: Scene):
         self.scene = scene
         self.rows = {k: [] for k in self.KEYS}
+        self.frames = []
 
     def record(self, data, t, theta, dtheta, ref, dref, u, grf) -> None:
         q, dq = self.scene.state(data)

@@ -197,19 +197,81 @@ class Scene:
         return float(qpos[a[2]]), pitch, roll
 
 
-def scene_of(robot: Robot) -> Scene:
+@dataclasses.dataclass(frozen=True)
+class Terrain:
+    """A height field that replaces a scene's floor plane (:mod:`qdz.sim.perturb` makes them).
+
+    Attributes:
+      heights: (ny, nx) heights above the floor plane (m) on a regular grid, row 0 at y = cy - ry,
+        column 0 at x = cx - rx (MuJoCo's hfield layout).
+      half: (rx, ry) half-extents of the field (m).  center: (cx, cy) its centre (m).
+    """
+
+    heights: np.ndarray
+    half: tuple
+    center: tuple
+
+    def apply(self, spec: mujoco.MjSpec) -> float:
+        """Replace ``spec``'s floor plane by this height field, with the plane's contact
+        properties; returns the plane's height.  MuJoCo's hfield spans [0, size z] above its
+        geom's z, so the field's lowest point sits at the geom and its range is size z (at least
+        :data:`_MIN_RELIEF`, MuJoCo refuses a zero range)."""
+        planes = [g for g in spec.worldbody.geoms if g.type == mujoco.mjtGeom.mjGEOM_PLANE]
+        if not planes:
+            raise InputError(None, "terrain", None, "the scene has no floor plane to replace")
+        plane = planes[0]
+        floor = float(plane.pos[2])
+        h = np.asarray(self.heights, float)
+        lo, relief = float(h.min()), max(float(np.ptp(h)), _MIN_RELIEF)
+        field = spec.add_hfield(name="qdz_terrain")
+        field.nrow, field.ncol = h.shape
+        field.size = [self.half[0], self.half[1], relief, _HFIELD_BASE]
+        field.userdata = ((h - lo) / relief).reshape(-1).tolist()
+        spec.worldbody.add_geom(
+            name="qdz_terrain",
+            type=mujoco.mjtGeom.mjGEOM_HFIELD,
+            hfieldname="qdz_terrain",
+            pos=[self.center[0], self.center[1], floor + lo],
+            friction=list(plane.friction),
+            condim=plane.condim,
+            contype=plane.contype,
+            conaffinity=plane.conaffinity,
+            solref=list(plane.solref),
+            solimp=list(plane.solimp),
+            material=plane.material,
+        )
+        spec.delete(plane)
+        return floor
+
+
+#: The smallest relief (m) of a terrain's height field: MuJoCo needs size z > 0; 1 um of a flat
+#: field is far below the contact's 1e-3 m margin of penetration.
+_MIN_RELIEF = 1e-6
+#: The depth (m) of a height field's solid base below its lowest point (MuJoCo's size[3]).
+_HFIELD_BASE = 0.1
+
+
+def scene_of(robot: Robot, terrain: Terrain | None = None) -> Scene:
     """The robot's replay scene (see the module docstring): its config's ``scene:`` when it has
-    one, else one built from its MJCF."""
+    one, else one built from its MJCF; with ``terrain`` its floor plane is that height field."""
     if robot.config.scene is not None:
-        return _config_scene(robot)
-    return _built_scene(robot)
+        return _config_scene(robot, terrain)
+    return _built_scene(robot, terrain)
 
 
-def _config_scene(robot: Robot) -> Scene:
+def _config_scene(robot: Robot, terrain: Terrain | None = None) -> Scene:
     """The config's ``scene:`` MJCF; qdz's base joints, leg joints, actuators and bodies by name."""
     path = robot.config.scene
+    floor = None
     try:
-        model = mujoco.MjModel.from_xml_path(os.fspath(path))
+        if terrain is None:
+            model = mujoco.MjModel.from_xml_path(os.fspath(path))
+        else:
+            spec = mujoco.MjSpec.from_file(os.fspath(path))
+            floor = terrain.apply(spec)
+            model = spec.compile()
+    except InputError:
+        raise
     except Exception as exc:  # MuJoCo raises ValueError with its own multi-line text
         raise InputError(
             robot.config.file, "scene", os.fspath(path), "MuJoCo cannot load it: " + _line(exc)
@@ -242,10 +304,11 @@ def _config_scene(robot: Robot) -> Scene:
         np.array([find("actuator", n) for n in robot.actuator_names]),
         trunk,
         np.array([find("body", quad.body(int(b)).name) for b in robot.contact_body]),
+        floor,
     )
 
 
-def _built_scene(robot: Robot) -> Scene:
+def _built_scene(robot: Robot, terrain: Terrain | None = None) -> Scene:
     """The robot's own MJCF with its floor replaced by qdz's (see the module docstring)."""
     asset = robot.config.asset
     spec = load_mjcf(asset)
@@ -269,6 +332,8 @@ def _built_scene(robot: Robot) -> Scene:
     if not free:
         trunk.pos = [0.0, 0.0, 0.0]  # as qdz's model: q[:3] is the trunk frame's position
     _add_floor(spec, -radius)
+    if terrain is not None:
+        terrain.apply(spec)
     for key, value in OPTIONS.items():
         setattr(spec.option, key, value)
     model = compile_spec(spec, asset)
@@ -289,12 +354,14 @@ def _built_scene(robot: Robot) -> Scene:
         np.asarray(robot.quad.actuator_of),
         trunk_id,
         np.asarray(robot.contact_body),
+        -radius,
     )
 
 
-def _scene(model, source, free, bq, bv, joints, acts, trunk, toes) -> Scene:
-    floor = [g for g in range(model.ngeom) if model.geom_type[g] == mujoco.mjtGeom.mjGEOM_PLANE]
-    height = float(model.geom_pos[floor[0], 2]) if floor else math.nan
+def _scene(model, source, free, bq, bv, joints, acts, trunk, toes, floor=None) -> Scene:
+    planes = [g for g in range(model.ngeom) if model.geom_type[g] == mujoco.mjtGeom.mjGEOM_PLANE]
+    height = float(model.geom_pos[planes[0], 2]) if planes else math.nan
+    height = height if floor is None else float(floor)
     return Scene(
         model=model,
         source=source,

@@ -1,0 +1,151 @@
+"""The controllers of a replay (:func:`qdz.sim.replay.replay`, ``qdz replay --controller NAME``).
+
+Every controller applies a joint-space PD law about a reference, clipped by the actuators' limits
+u_lo, u_hi (the robot's ``torque_limit``, ctrl or force range times gear):
+
+    u = clip(u_ff(tau) - k_p (theta - B(tau)) - k_d (theta' - B'(tau)), u_lo, u_hi),
+
+and they differ in the reference time tau and the feedforward u_ff:
+
+* ``pd`` (the default; the paper's law (22), Sec. IV): tau = t, the clock; u_ff = 0.
+* ``pd-feedforward``: tau = t; u_ff = u*(tau), the plan's torques (linear between its nodes,
+  relabeled like the references).  The former ``feedforward=True``.
+* ``hzd``: the HZD tracking controller as a user deploys it: the outputs y = theta - B(s) are
+  driven to zero by the same PD law with the plan's feedforward, but the phase s in [0, 1] is a
+  function of the state, reset at each detected touchdown, not the clock:
+
+      tau = k T + s T,   B'(tau) = dB/ds (s) ds/dt,
+
+  k the number of touchdowns detected so far (step k uses ``joint_relabel^k @ B``).  The phase is
+
+  - ``base-x`` when the plan's trunk advances at least :data:`PHASE_MIN_TRAVEL` over a step (the
+    ambles): s = (p(x) - p+)/(p- - p+), p = x_trunk - mean x of the stance toes, p+ and p- its
+    planned values at the step's start and end (the plan's q(0), q(T) through MuJoCo's
+    kinematics); p moves monotonically as the trunk vaults over its stance toes, and
+    ds/dt = x_trunk' / (p- - p+) (the stance toes are still);
+  - ``time`` otherwise (stepping in place, where no coordinate of the state moves monotonically
+    over the plan's step): s = (t - t_k) / T, t_k the last detected touchdown: the clock restarted
+    by every touchdown, ds/dt = 1 / T.
+
+  s is held at 1 (the plan's pre-impact pose) until the touchdown is detected, and a step is ended
+  regardless at s_clock = (t - t_k)/T = :data:`STEP_TIMEOUT` (a foot that never lands).  A
+  touchdown is a swing toe's normal contact force above :data:`TOUCHDOWN_FORCE` m g for
+  :data:`DEBOUNCE_STEPS` consecutive simulation steps, once s_clock >= :data:`ARM_PHASE` (the
+  swing toes scuffing the floor at lift-off are no touchdown).
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+from qdz.errors import InputError
+
+#: The controllers, by name (the first is the default: the paper's law).
+CONTROLLERS = ("pd", "pd-feedforward", "hzd")
+#: A touchdown: a swing toe's normal force above this fraction of m g (2.6 N for the Vision 60),
+#: the replay's touchdown-timing threshold (:data:`qdz.sim.replay.TOUCHDOWN_FORCE`).
+TOUCHDOWN_FORCE = 0.01
+#: Consecutive simulation steps (0.5 ms each: 2 ms) the force must last: a bounce of a toe
+#: (MuJoCo's soft contact separates for a step or two after a fast strike) is no touchdown.
+DEBOUNCE_STEPS = 4
+#: The clock phase (t - t_k)/T from which touchdowns are detected: the paper's stepping gaits land
+#: 11-13 % of T early, never half a step early, and the swing toes may drag at lift-off.
+ARM_PHASE = 0.5
+#: A step that sees no touchdown ends at this clock phase: 30 % of T late is beyond every late
+#: touchdown seen in nominal replays (all landed early) and keeps a missed foot from freezing
+#: the references for good.
+STEP_TIMEOUT = 1.3
+#: The trunk's planned travel over its stance toes (m) from which the phase is ``base-x``: the
+#: paper's ambles travel 0.35 m/s x T (7 cm); the stepping gaits' trunk moves < 1 mm.
+PHASE_MIN_TRAVEL = 0.02
+#: Just below one step: tau = k T + s T with s = 1 stays in step k (Gait.reference takes
+#: floor(tau / T + 1e-12) as the step; 1e-9 of T is 0.2 ns, far below the 0.5 ms step).
+_END = 1.0 - 1e-9
+
+
+def check_controller(name: str, key: str = "controller", file=None) -> str:
+    """``name`` if it is one of :data:`CONTROLLERS`, else one InputError naming ``key``."""
+    if name not in CONTROLLERS:
+        raise InputError(file, key, name, "must be one of " + ", ".join(CONTROLLERS))
+    return name
+
+
+class ClockPhase:
+    """tau = t (``pd`` and ``pd-feedforward``): the reference time is the simulation time."""
+
+    resets = 0
+    phase = "clock"
+
+    def time(self, t: float, data, forces) -> tuple[float, float]:
+        """(tau, d tau / dt) at time ``t``."""
+        return t, 1.0
+
+
+class StatePhase:
+    """The ``hzd`` controller's reference time from the state (module docstring)."""
+
+    def __init__(self, gait, scene, weight: float, dt: float):
+        self.T, self.scene = gait.period, scene
+        self.stance = (np.asarray(gait.stance, bool), ~np.asarray(gait.stance, bool))
+        self.threshold = TOUCHDOWN_FORCE * weight
+        self.k, self.t_k, self.count, self.resets, self.timeouts = 0, 0.0, 0, 0, 0
+        self.p_plus, self.p_minus = (_progress(scene, gait.q[i], gait.stance) for i in (0, -1))
+        travel = self.p_minus - self.p_plus
+        self.phase = "base-x" if abs(travel) >= PHASE_MIN_TRAVEL else "time"
+
+    def time(self, t: float, data, forces) -> tuple[float, float]:
+        clock = (t - self.t_k) / self.T
+        swing = ~self.stance[self.k % 2]
+        if clock >= ARM_PHASE and np.any(forces[swing, 2] > self.threshold):
+            self.count += 1
+        else:
+            self.count = 0
+        if self.count >= DEBOUNCE_STEPS or clock >= STEP_TIMEOUT:
+            self.timeouts += self.count < DEBOUNCE_STEPS
+            self.resets += 1
+            self.k, self.t_k, self.count, clock = self.k + 1, t, 0, 0.0
+        if self.phase == "time":
+            s, rate = clock, 1.0
+        else:
+            p = _progress_data(self.scene, data, self.stance[self.k % 2])
+            span = self.p_minus - self.p_plus
+            s, rate = (p - self.p_plus) / span, self._xdot(data) / span * self.T
+        if not 0.0 <= s < _END:
+            s, rate = min(max(s, 0.0), _END), 0.0
+        return self.k * self.T + s * self.T, rate
+
+    def _xdot(self, data) -> float:
+        return float(data.qvel[self.scene.base_dof[0]])
+
+
+def _progress(scene, q, stance) -> float:
+    """p = x_trunk - mean x of the stance toes at qdz's state ``q`` (MuJoCo's kinematics)."""
+    data = mujoco.MjData(scene.model)
+    scene.set_state(data, q, np.zeros(18))
+    mujoco.mj_kinematics(scene.model, data)
+    return _progress_data(scene, data, np.asarray(stance, bool))
+
+
+def _progress_data(scene, data, stance) -> float:
+    toes = data.xpos[scene.toe_bodies[stance], 0]
+    return float(data.xpos[scene.trunk, 0] - np.mean(toes))
+
+
+def phase_of(name: str, gait, scene, weight: float, dt: float):
+    """The reference-time object of controller ``name``."""
+    return StatePhase(gait, scene, weight, dt) if name == "hzd" else ClockPhase()
+
+
+def uses_feedforward(name: str) -> bool:
+    """Whether controller ``name`` adds the plan's torques."""
+    return name in ("pd-feedforward", "hzd")
+
+
+def describe(name: str) -> str:
+    """One line for reports."""
+    return {
+        "pd": "PD law (22), the paper's: time-based references",
+        "pd-feedforward": "PD law (22) plus the planned torques (not the paper's law)",
+        "hzd": "HZD tracking: phase from the state, reset at touchdown, PD plus feedforward",
+    }[name]
