@@ -186,14 +186,22 @@ def cmd_validate(args) -> int:
 
 
 def cmd_replay(args) -> int:
-    """Simulate a gait in MuJoCo under the paper's PD law (22) and report, plot, or film it."""
+    """Simulate a gait in MuJoCo under a controller (default the paper's PD law (22)) and report,
+    plot, or film it."""
     from qdz.gait.files import load_gait
+    from qdz.sim.controllers import check_controller, describe
     from qdz.sim.plots import plot_all
     from qdz.sim.replay import JOINT_TYPES, parse_gains, replay
     from qdz.workflows.pipeline import robot_of_gait
 
     if not args.seconds > 0:
         raise InputError(None, "--seconds", args.seconds, "must be positive")
+    controller = check_controller(args.controller or "pd", "--controller")
+    if args.feedforward:  # the deprecated alias of --controller pd-feedforward
+        if args.controller not in (None, "pd-feedforward"):
+            raise InputError(None, "--feedforward", None, f"contradicts --controller {controller}")
+        print("qdz: --feedforward is deprecated: use --controller pd-feedforward", file=sys.stderr)
+        controller = "pd-feedforward"
     kp = None if args.kp is None else parse_gains("--kp", args.kp, positive=True)
     kd = None if args.kd is None else parse_gains("--kd", args.kd, positive=False)
     gait = load_gait(args.gait)
@@ -204,7 +212,7 @@ def cmd_replay(args) -> int:
         args.seconds,
         kp=kp,
         kd=kd,
-        feedforward=args.feedforward,
+        controller=controller,
         contact_timeconst=args.contact_timeconst,
         video=args.video,
     )
@@ -214,11 +222,9 @@ def cmd_replay(args) -> int:
     if args.json:
         print(json.dumps({**rep.to_dict(), "figures": figures, "video": args.video}, indent=2))
     else:
-        law = (
-            "PD law (22) plus the planned torques (not the paper's law)"
-            if rep.feedforward
-            else "PD law (22)"
-        )
+        law = describe(rep.controller)
+        if rep.controller == "hzd":
+            law += f" (phase {rep.phase}, {rep.resets} touchdowns, {rep.timeouts} timeouts)"
         gains = "k_p " + "/".join(f"{g:g}" for g in rep.kp)
         gains += ", k_d " + "/".join(f"{g:g}" for g in rep.kd)
         print(
@@ -376,6 +382,35 @@ def cmd_replay_library(args) -> int:
     return 0
 
 
+def cmd_robustness(args) -> int:
+    """Replay gaits under every controller and perturbation of a study config (pushes, model
+    error, friction, terrain, sensor noise and delay; seeded) in parallel processes, and write
+    the rollouts, the survival table, plots and report.md into a directory."""
+    from qdz.workflows.robustness import largest_push, run_study
+
+    if args.workers is not None and args.workers < 1:
+        raise InputError(None, "--workers", args.workers, "must be at least 1")
+    out = Path(args.out)
+    summary = run_study(
+        args.gaits,
+        args.config,
+        out,
+        workers=args.workers,
+        force=args.force,
+        progress=not args.no_progress,
+    )
+    pairs = sorted({(r["gait"], r["controller"]) for r in summary["table"]})
+    for g, c in pairs:
+        push = largest_push(summary["table"], g, c)
+        shown = "-" if push is None else f"{push:g} N s"
+        print(f"{Path(g).name:<14} {c:<15} largest push survived 95 %: {shown}")
+    print(
+        f"wrote      {out}/ (report.md, rollouts.json, survival.json, plots/) in "
+        f"{summary['wall_s']:.0f} s"
+    )
+    return 0
+
+
 def cmd_sensitivity(args) -> int:
     """Print (and plot) how a solved gait's cost, torques, base height, step impulse and Bezier
     coefficients change per unit change of each spec parameter: the implicit derivatives of the
@@ -460,7 +495,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser(
         "replay",
-        help="simulate a gait in MuJoCo under the PD law (22)",
+        help="simulate a gait in MuJoCo under a controller (default the PD law (22))",
         description=cmd_replay.__doc__,
     )
     p.add_argument("gait", help="gait directory (written by qdz solve)")
@@ -470,14 +505,20 @@ def build_parser() -> argparse.ArgumentParser:
         type=float,
         default=None,
         metavar="S",
-        help="contact time constant, MuJoCo's solref[0] (default: the scene's, 0.02 s); a diagnostic "
-        "of how the replay depends on the contact's softness",
+        help="contact time constant, MuJoCo's solref[0] (default: the scene's, 0.02 s); a "
+        "diagnostic of how the replay depends on the contact's softness",
+    )
+    p.add_argument(
+        "--controller",
+        default=None,
+        metavar="NAME",
+        help="pd (default: the paper's PD law (22)), pd-feedforward (plus the planned torques), or "
+        "hzd (HZD tracking: phase from the state, reset at each touchdown, with feedforward)",
     )
     p.add_argument(
         "--feedforward",
         action="store_true",
-        help="add the planned torques to the PD law: not the paper's law (22), a diagnostic of whether a "
-        "failure is the PD tracking's or the plan's",
+        help="deprecated: --controller pd-feedforward",
     )
     p.add_argument(
         "--kp",
@@ -608,6 +649,25 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true", help="replay gaits already replayed")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_replay_library)
+
+    p = sub.add_parser(
+        "robustness",
+        help="survival of gaits x controllers under seeded perturbations",
+        description=cmd_robustness.__doc__,
+    )
+    p.add_argument("gaits", nargs="+", metavar="GAIT_DIR", help="gait directories")
+    p.add_argument(
+        "--config",
+        default="configs/experiments/robustness.yaml",
+        help="study config (default configs/experiments/robustness.yaml)",
+    )
+    p.add_argument("--out", required=True, help="output directory (refused if it exists)")
+    p.add_argument("--force", action="store_true", help="replace an existing output directory")
+    p.add_argument(
+        "--workers", type=int, default=None, help="parallel processes (default: the CPU count)"
+    )
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_robustness)
 
     p = sub.add_parser(
         "sensitivity",

@@ -124,3 +124,38 @@ def plot_all(gait: Gait, rep: Replay, directory) -> dict[str, str]:
         "grf": os.fspath(plot_grf(gait, rep, directory / "grf.png")),
         "phase": os.fspath(plot_phase(gait, rep, directory / "phase.png")),
     }
+
+
+def plot_survival(rows: list[dict], directory) -> list[Path]:
+    """The robustness study's figures (:mod:`qdz.workflows.robustness`): per perturbation kind,
+    survival rate against level, one line per gait x controller (``survival_<kind>.png``); and
+    the mean |speed error| of the surviving rollouts against level (``speed_error_<kind>.png``).
+    """
+    plt = _plt()
+    kinds = sorted({r["kind"] for r in rows} - {"nominal"})
+    pairs = sorted({(r["gait"], r["controller"]) for r in rows})
+    paths = []
+    for kind in kinds:
+        for key, label, name in (
+            ("rate", "survival rate", "survival"),
+            ("speed_error", "mean |speed error| (m/s)", "speed_error"),
+        ):
+            fig, ax = plt.subplots(figsize=(6.0, 4.0))
+            for g, c in pairs:
+                pts = sorted(
+                    (r["level"], r[key])
+                    for r in rows
+                    if r["gait"] == g
+                    and r["controller"] == c
+                    and r["kind"] == kind
+                    and r[key] is not None
+                )
+                if pts:
+                    x, y = zip(*pts)
+                    ax.plot(x, y, "o-", label=f"{Path(g).name} {c}")
+            ax.set_xlabel(f"{kind} level")
+            ax.set_ylabel(label)
+            ax.grid(alpha=0.3)
+            ax.legend(fontsize=6)
+            paths.append(_save(fig, Path(directory) / f"{name}_{kind}.png"))
+    return paths

@@ -1,0 +1,29 @@
+# The default robustness study (qdz robustness GAIT_DIR... --config this file).
+# Each rollout lasts `seconds`; every level is run with seeds 0 .. seeds - 1 (qdz.sim.perturb says
+# what each kind's level is).  Sized for the paper's five gaits x three controllers on a 2-core
+# machine: 5 x 3 x (16 levels x 20 seeds + 1 nominal) = 4,815 rollouts of 3 s.
+seconds: 3.0
+seeds: 20
+controllers: [pd, pd-feedforward, hzd]
+perturbations:
+  push:                     # impulse on the trunk (N s), 50 ms, at a random phase after `start`
+    levels: [2.0, 4.0, 6.0, 8.0]
+    direction: random       # degrees from +x, or random
+    start: 1.0
+  payload:                  # kg on the trunk, centre of mass uniform in +- com_box (m)
+    levels: [5.0]
+    com_box: [0.10, 0.05, 0.05]
+  strength:                 # motor torque factor
+    levels: [0.7]
+  friction:                 # sliding friction coefficient (nominal 0.6)
+    levels: [0.4, 0.25]
+  rough:                    # RMS height of a random height field (m)
+    levels: [0.01]
+  step:                     # height of a band 0.3 m wide across the path (m; negative: a trench)
+    levels: [0.03, -0.03]
+  slope:                    # degrees, random azimuth
+    levels: [5.0]
+  noise:                    # joint-angle noise (rad; rates 20 x that per second)
+    levels: [0.01]
+  delay:                    # sensor delay (ms)
+    levels: [2.0, 5.0]
