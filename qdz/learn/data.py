@@ -1,0 +1,210 @@
+"""A gait library read into arrays, its normalisation and its PCA basis.
+
+A library (``qdz sweep``) holds, for every converged point, the gait directory's ``gait.json``
+(the spec's numbers, the robot's asset hash, the NLP's static choices) and ``z.npy`` (the NLP's
+solution vector).  :func:`read_library` turns the converged points into a :class:`Dataset`:
+spec features (n, F) from :data:`FEATURES`, solution vectors (n, size) and the grid indices.
+
+The network's outputs are coordinates in a PCA basis of the library's z (:class:`Basis`): z is
+centred on the library's mean and divided entry by entry by its spread, and the leading right
+singular vectors keep all but :data:`PCA_DROP` of the variance.  A 5 x 5 library of the 11-node
+decomposed NLP (z of 1,5xx entries) needs ~10 coordinates, so the network learns ~10 smooth
+functions, not 1,5xx.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from qdz.errors import InputError
+
+#: Spec numbers a model may take as inputs (fields of :class:`qdz.gait.spec.GaitSpec`, stance width
+#: resolved for the robot).  Those constant over the library are recorded and checked, not fed.
+FEATURES = (
+    "period_min",
+    "period_max",
+    "clearance_min",
+    "clearance_max",
+    "speed",
+    "torque_limit",
+    "friction",
+    "stance_width",
+    "torque_weight",
+)
+#: A feature varies over the library when its range exceeds this fraction of its largest |value|
+#: (float64 round-off of values written through JSON is ~1e-16 relative; 1e-9 is far above it and
+#: far below any grid step worth learning).
+CONSTANT_RTOL = 1e-9
+#: Entries of z whose spread over the library is below this are constants: the centred values are
+#: 0 there whatever the scale, so scale 1 only avoids dividing by 0.
+SPREAD_FLOOR = 1e-12
+#: Variance fraction the PCA basis may drop: 1e-10 keeps z to ~1e-5 of its spread (sqrt), below the
+#: network's own error (~1e-3 of the spread), so the basis never limits the prediction.
+PCA_DROP = 1e-10
+
+
+@dataclasses.dataclass(frozen=True)
+class Dataset:
+    """Converged library points as arrays.
+
+    Attributes:
+      features: (n, F) spec numbers, :data:`FEATURES` order.  z: (n, size) float64 solutions.
+      grid_index: (n, A) int grid indices (A axes).  shape: (A,) the grid's shape.
+      info: JSON-ready facts shared by every point: robot {name, config, asset_sha256}, nlp
+        {formulation, nodes, bezier_degree, variables}, and the library's path.
+    """
+
+    features: np.ndarray
+    z: np.ndarray
+    grid_index: np.ndarray
+    shape: tuple[int, ...]
+    info: dict
+
+
+def spec_features(spec, robot=None) -> np.ndarray:
+    """(F,) the :data:`FEATURES` of a :class:`~qdz.gait.spec.GaitSpec`."""
+    values = {f: getattr(spec, f) for f in FEATURES if f != "stance_width"}
+    values["stance_width"] = spec.resolved_stance_width(robot)
+    return np.array([float(values[f]) for f in FEATURES])
+
+
+def read_library(lib: str | Path) -> Dataset:
+    """The converged points of library ``lib``; an :class:`InputError` when it has none, or when
+    its points disagree on the robot or the NLP."""
+    from qdz.workflows.library import Z_FILE, read_manifest
+
+    lib = Path(lib)
+    man = read_manifest(lib)
+    feats, zs, idx, info = [], [], [], None
+    for p in man["points"]:
+        if p.get("status") != "SUCCESS" or not p.get("path"):
+            continue
+        gdir = lib / p["path"]
+        meta = _read_json(gdir / "gait.json")
+        try:
+            z = np.load(gdir / Z_FILE, allow_pickle=False)
+        except (OSError, ValueError) as exc:
+            raise InputError(gdir / Z_FILE, None, None, f"not readable: {exc}") from None
+        point_info = {
+            "robot": {k: meta["robot"][k] for k in ("name", "config", "asset_sha256")},
+            "nlp": {k: meta["nlp"][k] for k in ("formulation", "nodes", "bezier_degree")}
+            | {"variables": int(z.size)},
+        }
+        if info is None:
+            info = point_info
+        elif point_info != info:
+            raise InputError(gdir, "robot/nlp", point_info, f"differs from the library's {info}")
+        if z.shape != (info["nlp"]["variables"],) or not np.all(np.isfinite(z)):
+            raise InputError(gdir / Z_FILE, None, list(z.shape), "not a finite (size,) vector")
+        spec = meta["spec"]
+        feats.append([float(spec[f]) for f in FEATURES])
+        zs.append(np.asarray(z, np.float64))
+        idx.append(p["grid_index"])
+    if not zs:
+        raise InputError(lib / "manifest.json", "points", None, "no converged point to learn from")
+    shape = tuple(len(v) for v in man["axes"].values()) if isinstance(man["axes"], dict) else ()
+    info["library"] = str(lib)
+    return Dataset(np.array(feats), np.stack(zs), np.array(idx, int), shape, info)
+
+
+def _read_json(file: Path) -> dict:
+    try:
+        return json.loads(file.read_text())
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise InputError(file, None, None, f"not readable JSON: {exc}") from None
+
+
+def split_points(grid_index: np.ndarray, fraction: float, seed: int) -> np.ndarray:
+    """(n,) bool: the validation points, ``fraction`` of all drawn (seeded) among the points
+    inside the grid (no index at an axis's end), so validation measures interpolation."""
+    grid_index = np.asarray(grid_index)
+    n = len(grid_index)
+    lo, hi = grid_index.min(axis=0), grid_index.max(axis=0)
+    inner = np.flatnonzero(np.all((grid_index > lo) & (grid_index < hi), axis=1))
+    k = min(len(inner), max(1, round(fraction * n))) if n >= 4 else 0
+    val = np.zeros(n, bool)
+    val[np.random.default_rng(seed).choice(inner, size=k, replace=False)] = True
+    return val
+
+
+@dataclasses.dataclass(frozen=True)
+class Normaliser:
+    """Spec features to network inputs in [-1, 1] over the trained range.
+
+    Attributes: lo, hi: (F,) trained ranges.  varying: (F,) bool, the features fed."""
+
+    lo: np.ndarray
+    hi: np.ndarray
+    varying: np.ndarray
+
+    @classmethod
+    def fit(cls, features: np.ndarray) -> Normaliser:
+        lo, hi = features.min(axis=0), features.max(axis=0)
+        size = np.maximum(np.abs(lo), np.abs(hi))
+        return cls(lo, hi, (hi - lo) > CONSTANT_RTOL * np.maximum(size, 1e-300))
+
+    def __call__(self, features: np.ndarray) -> np.ndarray:
+        f = np.asarray(features, np.float64)[..., self.varying]
+        lo, hi = self.lo[self.varying], self.hi[self.varying]
+        return 2.0 * (f - lo) / (hi - lo) - 1.0
+
+    def outside(self, features: np.ndarray) -> list[str]:
+        """Names of the features of one spec (F,) outside the trained range."""
+        f = np.asarray(features, np.float64)
+        tol = CONSTANT_RTOL * np.maximum(np.maximum(np.abs(self.lo), np.abs(self.hi)), 1e-300)
+        bad = (f < self.lo - tol) | (f > self.hi + tol)
+        return [
+            f"{name} {v:g} (trained {a:g}..{b:g})"
+            for name, v, a, b, out in zip(FEATURES, f, self.lo, self.hi, bad)
+            if out
+        ]
+
+
+@dataclasses.dataclass(frozen=True)
+class Basis:
+    """z = mean + scale * (c @ components) with c = coords * sigma (float64 throughout).
+
+    Attributes: mean, scale: (size,).  components: (k, size) orthonormal rows.  sigma: (k,) the
+    coordinates' spreads over the library (the network predicts coords = c / sigma, each of
+    spread ~1)."""
+
+    mean: np.ndarray
+    scale: np.ndarray
+    components: np.ndarray
+    sigma: np.ndarray
+
+    @classmethod
+    def fit(cls, z: np.ndarray, drop: float = PCA_DROP) -> Basis:
+        mean = z.mean(axis=0)
+        spread = z.std(axis=0)
+        scale = np.where(spread > SPREAD_FLOOR, spread, 1.0)
+        x = (z - mean) / scale
+        _, s, vt = np.linalg.svd(x, full_matrices=False)
+        var = s**2
+        if var.sum() == 0.0:
+            k = 1
+        else:
+            kept = np.cumsum(var) / var.sum()
+            k = int(np.searchsorted(kept, 1.0 - drop) + 1)
+        k = max(1, min(k, len(s)))
+        sigma = s[:k] / math.sqrt(len(z))
+        return cls(mean, scale, vt[:k], np.where(sigma > 0, sigma, 1.0))
+
+    def coords(self, z: np.ndarray) -> np.ndarray:
+        return ((z - self.mean) / self.scale) @ self.components.T / self.sigma
+
+    def z(self, coords: np.ndarray) -> np.ndarray:
+        c = np.asarray(coords, np.float64) * self.sigma
+        return self.mean + self.scale * (c @ self.components)
+
+    @property
+    def weights(self) -> np.ndarray:
+        """(k,) each coordinate's share of the variance: the loss weighs its error by it, so the
+        loss is the mean squared error of the scaled z (as a fraction of its total variance)."""
+        v = self.sigma**2
+        return v / v.sum()

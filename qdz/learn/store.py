@@ -1,0 +1,313 @@
+"""The model directory: weights through flax's msgpack serialisation, a JSON meta file, a plot.
+
+``MODEL_DIR`` holds
+
+* ``weights.msgpack``: :func:`flax.serialization.msgpack_serialize` of {params, normaliser, basis}
+  (arrays only; no pickle: msgpack has no code objects);
+* ``model.json``: the format, the robot (name, config, asset sha256), the NLP's static choices
+  (formulation, nodes, Bezier degree, z's size), the network, the features' trained ranges, the
+  training config and history, the validation error, and the weights file's sha256;
+* ``loss.png``: the training and validation loss curves.
+
+:func:`load_model` checks every one of these; :meth:`LearnedModel.check` refuses another robot
+(asset sha256) or NLP; each failure is one :class:`~qdz.errors.InputError`.  A spec outside the
+trained range is predicted with a :class:`OutsideRangeWarning`.  Writes are atomic (a temporary
+sibling directory renamed into place).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime
+import functools
+import hashlib
+import json
+import os
+import shutil
+import tempfile
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from qdz.errors import InputError
+from qdz.learn.data import FEATURES, Basis, Normaliser, spec_features
+
+FORMAT = "qdz-learned-start"
+FORMAT_VERSION = 1
+META = "model.json"
+WEIGHTS = "weights.msgpack"
+PLOT = "loss.png"
+_META_KEYS = ("format", "version", "robot", "nlp", "network", "features", "weights")
+
+
+class OutsideRangeWarning(UserWarning):
+    """A spec outside the range a model was trained on: its prediction is an extrapolation."""
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class LearnedModel:
+    """A loaded model directory.  meta: model.json; params: the network's (float32) parameters."""
+
+    directory: Path
+    meta: dict
+    params: dict
+    normaliser: Normaliser
+    basis: Basis
+
+    def check(self, robot, nlp) -> None:
+        """Refuse (one :class:`InputError`) a robot or NLP other than the model's."""
+        file = self.directory / META
+        want = self.meta["robot"]["asset_sha256"]
+        if robot.asset_hash != want:
+            raise InputError(
+                file,
+                "robot.asset_sha256",
+                want[:16],
+                f"the model was trained for another robot asset (this one's is "
+                f"{robot.asset_hash[:16]}, {robot.config.asset})",
+            )
+        have = {
+            "formulation": nlp.formulation.name,
+            "nodes": nlp.n_nodes,
+            "bezier_degree": nlp.degree,
+            "variables": nlp.layout.size,
+        }
+        for key, value in have.items():
+            if self.meta["nlp"][key] != value:
+                raise InputError(
+                    file,
+                    f"nlp.{key}",
+                    self.meta["nlp"][key],
+                    f"the model was trained for another NLP (the spec's {key} is {value})",
+                )
+
+    def predict(self, features) -> np.ndarray:
+        """(n, size) float64 z of spec features (n, F) or (F,)."""
+        from qdz.learn.train import predict_z
+
+        return predict_z(
+            self.params, self.meta["network"]["hidden"], self.normaliser, self.basis, features
+        )
+
+    def start(self, spec, robot=None) -> np.ndarray:
+        """(size,) float64 z for ``spec``, warning when the spec is outside the trained range."""
+        f = spec_features(spec, robot)
+        outside = self.normaliser.outside(f)
+        if outside:
+            warnings.warn(
+                f"{spec.name}: outside the range of {self.directory} "
+                f"({'; '.join(outside)}): the prediction extrapolates",
+                OutsideRangeWarning,
+                stacklevel=2,
+            )
+        return self.predict(f)[0]
+
+
+def save_model(trained, directory: str | os.PathLike, *, force: bool = False) -> Path:
+    """Write a :class:`qdz.learn.train.Trained` to ``directory`` (atomic; an existing one is
+    replaced only with ``force``)."""
+    from flax import serialization
+
+    from qdz.workflows.programs import QDZ_VERSION
+
+    directory = Path(directory)
+    if directory.exists() and not force:
+        raise InputError(directory, None, None, "already exists; pass --force to replace it")
+    n, b = trained.normaliser, trained.basis
+    state = {
+        "params": trained.params,
+        "normaliser": {"lo": n.lo, "hi": n.hi, "varying": n.varying.astype(np.uint8)},
+        "basis": {"mean": b.mean, "scale": b.scale, "components": b.components, "sigma": b.sigma},
+    }
+    blob = serialization.msgpack_serialize(serialization.to_state_dict(state))
+    cfg = trained.config
+    meta = {
+        "format": FORMAT,
+        "version": FORMAT_VERSION,
+        "qdz_version": QDZ_VERSION,
+        "created": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+        "robot": trained.info["robot"],
+        "nlp": trained.info["nlp"],
+        "library": trained.info.get("library"),
+        "network": {
+            "kind": "mlp",
+            "activation": "tanh",
+            "dtype": "float32",
+            "hidden": list(cfg.hidden),
+            "inputs": int(n.varying.sum()),
+            "outputs": int(b.sigma.size),
+        },
+        "features": {
+            "names": list(FEATURES),
+            "min": n.lo.tolist(),
+            "max": n.hi.tolist(),
+            "varying": n.varying.tolist(),
+        },
+        "training": {
+            **dataclasses.asdict(cfg),
+            "points": int(trained.validation.size),
+            "validation_points": int(trained.validation.sum()),
+            "best_step": trained.best_step,
+            "train_s": trained.train_s,
+            "history": trained.history,
+        },
+        "validation": trained.metrics,
+        "weights": {"file": WEIGHTS, "sha256": hashlib.sha256(blob).hexdigest()},
+    }
+    directory.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{directory.name}.", dir=directory.parent))
+    try:
+        (tmp / WEIGHTS).write_bytes(blob)
+        text = json.dumps(meta, indent=1, allow_nan=True)
+        (tmp / META).write_text(text + "\n")
+        plot_history(trained.history, tmp / PLOT)
+        if directory.exists():
+            shutil.rmtree(directory)
+        os.rename(tmp, directory)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return directory
+
+
+def plot_history(history: dict, path: Path) -> None:
+    """The loss curves (log scale) as a PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    ax.semilogy(history["step"], history["train"], label="train")
+    if np.any(np.isfinite(history["validation"])):
+        ax.semilogy(history["step"], history["validation"], label="validation (held-out points)")
+    ax.set_xlabel("step")
+    ax.set_ylabel("MSE of scaled z / its variance")
+    ax.legend()
+    fig.savefig(path, dpi=100, bbox_inches="tight")
+    plt.close(fig)
+
+
+def load_model(directory: str | os.PathLike) -> LearnedModel:
+    """Read and check a model directory (see the module docstring); cached per process by path
+    and the files' modification times."""
+    directory = Path(directory)
+    stamps = tuple(
+        (directory / f).stat().st_mtime_ns if (directory / f).is_file() else None
+        for f in (META, WEIGHTS)
+    )
+    return _load(os.fspath(directory), stamps)
+
+
+@functools.lru_cache(maxsize=8)
+def _load(directory: str, stamps) -> LearnedModel:
+    from flax import serialization
+
+    directory = Path(directory)
+    meta_file, weights_file = directory / META, directory / WEIGHTS
+    if not directory.is_dir():
+        what = "not a model directory (qdz learn writes one)" if directory.exists() else "not found"
+        raise InputError(directory, None, None, what)
+    meta = _read_meta(meta_file)
+    if not weights_file.is_file():
+        raise InputError(weights_file, None, None, "missing: a model directory holds it")
+    blob = weights_file.read_bytes()
+    if hashlib.sha256(blob).hexdigest() != meta["weights"].get("sha256"):
+        raise InputError(weights_file, None, None, f"damaged: its sha256 is not the one in {META}")
+    try:
+        state = serialization.msgpack_restore(blob)
+        params = state["params"]
+        n, b = state["normaliser"], state["basis"]
+        normaliser = Normaliser(
+            np.asarray(n["lo"], float), np.asarray(n["hi"], float), np.asarray(n["varying"]) > 0
+        )
+        basis = Basis(*(np.asarray(b[k], float) for k in ("mean", "scale", "components", "sigma")))
+    except Exception as exc:  # noqa: BLE001  (msgpack and key errors have many types)
+        raise InputError(
+            weights_file, None, None, f"damaged ({type(exc).__name__}: {exc})"
+        ) from None
+    _check_shapes(meta_file, meta, params, normaliser, basis)
+    return LearnedModel(directory, meta, params, normaliser, basis)
+
+
+def _read_meta(file: Path) -> dict:
+    if not file.is_file():
+        raise InputError(file, None, None, "missing: a model directory holds it (qdz learn)")
+    try:
+        meta = json.loads(file.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise InputError(file, None, None, f"damaged: not valid JSON ({exc})") from None
+    if not isinstance(meta, dict):
+        raise InputError(
+            file, None, type(meta).__name__, "damaged: the top level must be an object"
+        )
+    for key in _META_KEYS:
+        if key not in meta:
+            raise InputError(file, key, None, "damaged: required key is missing")
+    if meta["format"] != FORMAT or meta["version"] != FORMAT_VERSION:
+        raise InputError(
+            file, "format", [meta["format"], meta["version"]], f"must be {FORMAT} {FORMAT_VERSION}"
+        )
+    for key in ("formulation", "nodes", "bezier_degree", "variables"):
+        if key not in meta["nlp"]:
+            raise InputError(file, f"nlp.{key}", None, "damaged: required key is missing")
+    if "asset_sha256" not in meta["robot"]:
+        raise InputError(file, "robot.asset_sha256", None, "damaged: required key is missing")
+    return meta
+
+
+def _check_shapes(file: Path, meta: dict, params, normaliser: Normaliser, basis: Basis) -> None:
+    """The arrays agree with model.json and with each other, and are finite."""
+    import jax
+
+    size, k = int(meta["nlp"]["variables"]), int(meta["network"]["outputs"])
+    F = len(FEATURES)
+    want = {
+        "lo": (normaliser.lo, (F,)),
+        "hi": (normaliser.hi, (F,)),
+        "varying": (normaliser.varying, (F,)),
+        "mean": (basis.mean, (size,)),
+        "scale": (basis.scale, (size,)),
+        "components": (basis.components, (k, size)),
+        "sigma": (basis.sigma, (k,)),
+    }
+    for name, (a, shape) in want.items():
+        if a.shape != shape:
+            raise InputError(file, name, list(a.shape), f"damaged: expected shape {shape}")
+    leaves = [np.asarray(x) for x in jax.tree.leaves(params)] + [a for a, _ in want.values()]
+    if not all(np.all(np.isfinite(x)) for x in leaves):
+        raise InputError(file, "weights", None, "damaged: non-finite values")
+    if int(normaliser.varying.sum()) != int(meta["network"]["inputs"]):
+        raise InputError(file, "network.inputs", meta["network"]["inputs"], "damaged: mismatch")
+
+
+def learned_start(model_dir, spec, nlp, robot=None) -> np.ndarray:
+    """(size,) float64 start z for ``spec`` from the model at ``model_dir``: the call for
+    ``qdz solve --init-from MODEL_DIR`` and ``warm_start: learned``.  Refuses a model of
+    another robot or NLP (:class:`InputError`); warns outside the trained range."""
+    model = load_model(model_dir)
+    model.check(nlp.robot if robot is None else robot, nlp)
+    return model.start(spec, nlp.robot if robot is None else robot)
+
+
+def learned_starts(model_dir, specs, nlp) -> np.ndarray:
+    """(B, size) float64 starts for a batch of specs (one network call): the sweep's batch."""
+    model = load_model(model_dir)
+    model.check(nlp.robot, nlp)
+    feats = np.stack([spec_features(s, nlp.robot) for s in specs])
+    for s, f in zip(specs, feats):
+        outside = model.normaliser.outside(f)
+        if outside:
+            warnings.warn(
+                f"{s.name}: outside the trained range ({'; '.join(outside)})",
+                OutsideRangeWarning,
+                stacklevel=2,
+            )
+    return model.predict(feats)
+
+
+def is_model_dir(path) -> bool:
+    """Whether ``path`` is a model directory (has model.json), not a gait directory: how
+    ``--init-from`` tells the two apart."""
+    return (Path(path) / META).is_file()
