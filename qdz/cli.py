@@ -427,6 +427,90 @@ def cmd_sensitivity(args) -> int:
     return 0 if sens.unique else 1
 
 
+def cmd_learn(args) -> int:
+    """Train a learned start (a flax MLP from spec to solution) on a gait library's converged
+    points and write its model directory (weights.msgpack, model.json, loss.png)."""
+    from qdz.learn.data import read_library
+    from qdz.learn.store import save_model
+    from qdz.learn.train import load_train_config, train
+
+    out = Path(args.out)
+    if out.exists() and not args.force:
+        raise InputError(out, None, None, "already exists; pass --force to replace it")
+    config = load_train_config(args.config, seed=args.seed)
+    data = read_library(args.lib)
+    print(
+        f"learning from {args.lib}: {len(data.z)} converged points, z of {data.z.shape[1]} "
+        f"entries ({data.info['nlp']['formulation']}, K = {data.info['nlp']['nodes']})",
+        file=sys.stderr,
+        flush=True,
+    )
+    trained = train(data, config, progress=not args.no_progress)
+    save_model(trained, out, force=args.force)
+    m = trained.metrics
+    print(
+        f"trained    {trained.history['step'][-1]} steps in {trained.train_s:.1f} s (best at "
+        f"{trained.best_step}), {trained.basis.sigma.size} PCA coordinates, hidden "
+        f"{list(config.hidden)}, seed {config.seed}"
+    )
+    if m:
+        print(
+            f"validation {m['points']} held-out points: relative RMS error of z "
+            f"{m['relative_rms']:.2e}, worst entry {m['max_scaled']:.2e} of its spread"
+        )
+    print(f"wrote      {out}/")
+    return 0
+
+
+def cmd_predict(args) -> int:
+    """Write the gait a learned model predicts for a spec, without solving, with its constraint
+    violations (the gait is the network's: check it with qdz validate)."""
+    import dataclasses
+    import warnings
+
+    from qdz.gait.spec import load_spec
+    from qdz.learn.store import load_model
+    from qdz.workflows.pipeline import nlp_for, robot_for, solution_of, write_solution
+
+    spec = load_spec(args.config)
+    out = Path(args.out)
+    if out.exists() and not args.force:
+        raise InputError(out, None, None, "already exists; pass --force to replace it")
+    model = load_model(args.model)
+    robot = robot_for(spec)
+    nlp = nlp_for(spec, robot)
+    model.check(robot, nlp)
+    t0 = time.perf_counter()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        z = model.start(spec, robot)
+    predict_s = time.perf_counter() - t0
+    for w in caught:
+        print(f"qdz: warning: {w.message}", file=sys.stderr)
+    stats = dict(
+        status="PREDICTED",
+        converged=False,
+        iterations=0,
+        max_violation=float("nan"),
+        objective=float(nlp.cost(z, spec.params())),
+        stationarity=float("nan"),
+    )
+    timings = {
+        "compile_s": 0.0,
+        "solve_s": predict_s,
+        "total_s": predict_s,
+        "program": f"learned {args.model}",
+    }
+    sol = solution_of(spec, robot, nlp, z, "learned", stats, spec.options(), timings)
+    worst = max((float(np.max(v)) for v in sol.violations.values() if np.size(v)), default=0.0)
+    sol.gait.metadata["solver"]["max_violation"] = worst
+    sol = dataclasses.replace(sol, max_violation=worst)
+    write_solution(sol, out, force=args.force)
+    print(sol.summary())
+    print(f"wrote      {out}/")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="qdz",
@@ -679,6 +763,33 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--plot", metavar="FILE", help="write a bar chart (PNG) to FILE")
     _cache_args(p)
     p.set_defaults(func=cmd_sensitivity)
+
+    p = sub.add_parser(
+        "learn",
+        help="train a learned start (spec -> solution) on a gait library",
+        description=cmd_learn.__doc__,
+    )
+    p.add_argument("lib", help="library directory (written by qdz sweep)")
+    p.add_argument("--out", required=True, help="model directory to write")
+    p.add_argument(
+        "--config", default=None, help="training config (configs/experiments/learn_*.yaml)"
+    )
+    p.add_argument("--seed", type=int, default=None, help="seed (default: the config's, else 0)")
+    p.add_argument("--force", action="store_true", help="replace an existing model directory")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_learn)
+
+    p = sub.add_parser(
+        "predict",
+        help="write the gait a learned model predicts for a spec (no solve)",
+        description=cmd_predict.__doc__,
+    )
+    p.add_argument("model", help="model directory (written by qdz learn)")
+    p.add_argument("config", help="gait spec YAML")
+    p.add_argument("--out", required=True, help="gait directory to write")
+    p.add_argument("--force", action="store_true", help="replace an existing gait directory")
+    _cache_args(p)
+    p.set_defaults(func=cmd_predict)
 
     from qdz.workflows.bench import add_arguments
 
