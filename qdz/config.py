@@ -104,7 +104,7 @@ def _join(prefix: str, key: Any) -> str:
 @dataclasses.dataclass(frozen=True)
 class LegConfig:
     """One leg of the leg map: its label in the file, its paper index, joint names (hip roll, hip
-    pitch, knee), toe site name, and end/side."""
+    pitch, knee), toe (a site or foot-sphere geom name), and end/side."""
 
     label: str
     index: int
@@ -163,7 +163,7 @@ def load_robot_config(path: str | os.PathLike) -> RobotConfig:
                 joints,
                 "must list three joint names: hip roll, hip pitch, knee",
             )
-        toe = expect(path, f"{key}.toe", entry["toe"], str, "a site name")
+        toe = expect(path, f"{key}.toe", entry["toe"], str, "a site or foot-geom name")
         end = entry["end"]
         if end not in ("front", "rear"):
             raise InputError(path, f"{key}.end", end, "must be 'front' or 'rear'")
@@ -190,7 +190,7 @@ def load_robot_config(path: str | os.PathLike) -> RobotConfig:
     for leg in legs.values():
         if toes.count(leg.toe) > 1:
             raise InputError(
-                path, f"legs.{leg.label}.toe", leg.toe, "toe site named by more than one leg"
+                path, f"legs.{leg.label}.toe", leg.toe, "toe named by more than one leg"
             )
     optional = (
         {"velocity_limits": _velocity_limits(path, data["velocity_limits"])}

@@ -100,12 +100,15 @@ def test_no_robot_names_hard_coded_in_the_package(robot):
     names = {m.joint(i).name for i in range(m.njnt)} | {m.body(i).name for i in range(1, m.nbody)}
     names |= {m.site(i).name for i in range(m.nsite)} | {m.actuator(i).name for i in range(m.nu)}
     names |= {"vision60"}
+    # The Vision 60's trunk is named "body", which is also an MJCF element kind that qdz's
+    # messages name ("body X.gravcomp"): element kinds are words of MuJoCo's, not the robot's.
+    names -= {"body", "joint", "site", "geom", "actuator"}
     pkg = Path(qdz.__file__).parent
-    for path in pkg.glob("*.py"):
+    for path in sorted(pkg.rglob("*.py")):
         code = path.read_text()
         for name in names:
             assert not re.search(rf"['\"]{re.escape(name)}['\"]", code), (
-                f"{path.name} hard-codes {name!r}"
+                f"{path.relative_to(pkg)} hard-codes {name!r}"
             )
 
 
