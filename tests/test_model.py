@@ -62,7 +62,7 @@ COULOMB_RTOL = 1e-3
 def test_scene_friction_is_isotropic_coulomb(robot):
     """A point sliding on the replay scene's floor, in its contact settings (cone, impratio,
     timestep), feels |f_t| = mu f_n against its velocity in every direction: the stance toes'
-    friction does not depend on which way they skid (the reason for the elliptic cone: scene.xml)."""
+    friction does not depend on which way they skid (docs/decisions.md#elliptic-cones)."""
     import mujoco
 
     from qdz.sim.replay import scene_model
@@ -71,9 +71,11 @@ def test_scene_friction_is_isotropic_coulomb(robot):
     mu = float(scene.geom("floor").friction[0])
     cone = mujoco.mjtCone(scene.opt.cone).name.removeprefix("mjCONE_").lower()
     xml = f"""<mujoco><option timestep="{scene.opt.timestep}" cone="{cone}"
-      impratio="{scene.opt.impratio}"/><worldbody><geom type="plane" size="0 0 1" friction="{mu} 0 0"/>
+      impratio="{scene.opt.impratio}"/><worldbody>
+      <geom type="plane" size="0 0 1" friction="{mu} 0 0"/>
       <body pos="0 0 0.02"><joint type="slide" axis="1 0 0"/><joint type="slide" axis="0 1 0"/>
-      <joint type="slide" axis="0 0 1"/><geom type="sphere" size="0.02" mass="2" friction="{mu} 0 0"/></body>
+      <joint type="slide" axis="0 0 1"/>
+      <geom type="sphere" size="0.02" mass="2" friction="{mu} 0 0"/></body>
       </worldbody></mujoco>"""
     model = mujoco.MjModel.from_xml_string(xml)
     f6 = np.zeros(6)
@@ -254,7 +256,9 @@ def _vision60_text(**replace) -> str:
         (
             _vision60_text(
                 **{
-                    "velocity_limits: {hip_roll: 8.6, hip_pitch: 30.0, knee: 30.0}": "velocity_limits: 30"
+                    "velocity_limits: {hip_roll: 8.6, hip_pitch: 30.0, knee: 30.0}": (
+                        "velocity_limits: 30"
+                    )
                 }
             ),
             "velocity_limits",
