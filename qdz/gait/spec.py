@@ -15,7 +15,8 @@ A spec (``configs/paper/*.yaml``)::
     friction: 0.6                   # friction coefficient of the pyramid; default 0.6
     stance_width: 0.14              # stance toes this far (m) from the centreline or more;
                                     # default: the robot's (below)
-    torque_weight: 1.0e-8           # cost weight of sum_j ||u_j||^2, (m/s)^2 / (N m)^2 (below)
+    torque_weight: 1.0e-6           # cost weight of sum_j ||u_j||^2, (m/s)^2 / (N m)^2;
+                                    # default 0 (below)
     # base_height: {min: 0.2, max: 0.25}  # optional bounds on the base's height at every node, m
     bezier_degree: 5                # degree M of the virtual-constraint polynomials; default 5
     standing_height: 0.65           # initial guess: toe depth below the hip, fraction of the
@@ -45,6 +46,15 @@ and the stance height decides much of how a gait behaves under the PD law (22): 
 amble stands 0.47 m tall, strikes with 0.09 N s a toe and drifts backwards at 0.26 m/s, while the
 exact ambles held at or below 0.25 m crouch at 0.21-0.22 m, strike with 0.64-0.81 N s a toe and
 walk forwards at 0.41-0.42 m/s.
+
+``torque_weight`` ((m/s)^2 per (N m)^2, default 0: eq. (21) alone) adds w sum_j ||u_j||^2 over
+the nodes to the cost.  Eq. (21) is nearly flat on the feasible set (the paper's gaits stop at
+costs of 1e-7 to 1e-6 under a stationarity tolerance of 1e-4), so a solved gait can be one point
+of a family of equally good gaits, which has no derivative with respect to the spec
+(``qdz sensitivity`` reports the reduced Hessian's smallest eigenvalue and flags a singular
+one).  A weight w > 0 makes the optimum unique; its curvature 2 w per (N m)^2 must stand above
+the solve's stationarity for the derivatives to match re-solves, so a sensitivity study tightens
+the spec's ``solver:`` tolerances with it.
 
 ``frequency`` and ``clearance`` may each be a single number (the bound is then an equality) or a
 mapping ``{min: .., max: ..}``.  Everything is checked before any compute; each failure is one
