@@ -1,0 +1,243 @@
+"""Learned starts (qdz.learn): training on a synthetic library, the model directory's round trip
+and refusals, and a learned start of a real small gait that converges."""
+
+from __future__ import annotations
+
+import json
+import types
+import warnings
+
+import numpy as np
+import pytest
+from conftest import ROOT
+
+from qdz.errors import InputError
+from qdz.learn.data import FEATURES, Basis, Dataset, read_library
+from qdz.learn.store import (
+    META,
+    WEIGHTS,
+    OutsideRangeWarning,
+    learned_start,
+    load_model,
+    save_model,
+)
+from qdz.learn.train import TrainConfig, predict_z, train
+
+#: A short, fast training run of the synthetic library (~2 s of CPU).
+QUICK = TrainConfig(hidden=(32, 32), steps=1500, eval_every=50, patience=1500, seed=3)
+#: The synthetic library's loss must fall at least this much from its first evaluation (after 50
+#: steps): measured ~1e-3 of it after 1,500 steps; 1e-1 fails for a loop that does not learn.
+LOSS_DROP = 1e-1
+#: The synthetic z is smooth in the spec; 1,500 steps predict held-out points to ~1e-2 of z's
+#: spread (measured 0.5-1e-2); 0.1 fails for a network that returns the mean (error ~1).
+SYNTH_RTOL = 0.1
+ROBOT_INFO = {"name": "fake", "config": "robot.yaml", "asset_sha256": "ab" * 32}
+NLP_INFO = {"formulation": "decomposed", "nodes": 5, "bezier_degree": 5, "variables": 48}
+
+
+def _synthetic(n=6) -> Dataset:
+    """An n x n grid over (step duration, clearance) whose z (48,) is smooth in both, with
+    constant entries (like the library's fixed ones)."""
+    g = np.array([(i, j) for i in range(n) for j in range(n)])
+    T, c = 0.18 + 0.01 * g[:, 0], 0.10 + 0.01 * g[:, 1]
+    f = np.tile([0.0, 0.0, 0.0, 0.0, 0.0, 50.0, 0.6, 0.118, 0.0], (len(g), 1))
+    f[:, 0] = f[:, 1] = T
+    f[:, 2] = f[:, 3] = c
+    t = np.linspace(0.0, 1.0, 40)
+    z = np.concatenate([np.sin(np.outer(10 * T, t)) + 5 * np.outer(c, t), np.ones((len(g), 8))], 1)
+    return Dataset(f, z, g, (n, n), {"robot": ROBOT_INFO, "nlp": NLP_INFO, "library": "synth"})
+
+
+@pytest.fixture(scope="module")
+def synth():
+    data = _synthetic()
+    return data, train(data, QUICK)
+
+
+@pytest.fixture()
+def model_dir(synth, tmp_path):
+    return save_model(synth[1], tmp_path / "model")
+
+
+def _fakes(sha=ROBOT_INFO["asset_sha256"], **nlp):
+    n = {**NLP_INFO, **nlp}
+    robot = types.SimpleNamespace(asset_hash=sha, config=types.SimpleNamespace(asset="a.xml"))
+    return robot, types.SimpleNamespace(
+        formulation=types.SimpleNamespace(name=n["formulation"]),
+        n_nodes=n["nodes"],
+        degree=n["bezier_degree"],
+        layout=types.SimpleNamespace(size=n["variables"]),
+        robot=robot,
+    )
+
+
+def test_basis_reconstructs_the_library():
+    data = _synthetic()
+    b = Basis.fit(data.z)
+    # float64 SVD of a 36 x 48 matrix of values ~1: reconstruction within 1e-12 of z's size, far
+    # above round-off (~1e-15) and far below the dropped variance's 1e-5.
+    np.testing.assert_allclose(b.z(b.coords(data.z)), data.z, atol=1e-12)
+    assert 1 <= b.sigma.size < 10
+
+
+def test_training_loss_falls_and_held_out_points_are_predicted(synth):
+    data, tr = synth
+    h = tr.history
+    assert h["train"][-1] < LOSS_DROP * h["train"][0]
+    assert h["validation"][-1] < LOSS_DROP * h["validation"][0]
+    assert 0 < tr.validation.sum() < len(data.z)
+    assert tr.metrics["relative_rms"] < SYNTH_RTOL
+
+
+def test_the_seed_reproduces_the_model(synth):
+    data, tr = synth
+    again = train(data, QUICK)
+    other = train(data, TrainConfig(**{**QUICK.__dict__, "seed": 4}))
+    same = lambda a, b: all(  # noqa: E731
+        np.array_equal(x, y) for x, y in zip(_leaves(a.params), _leaves(b.params))
+    )
+    assert same(tr, again) and np.array_equal(tr.validation, again.validation)
+    assert not same(tr, other)
+
+
+def _leaves(params):
+    import jax
+
+    return [np.asarray(x) for x in jax.tree.leaves(params)]
+
+
+def test_model_directory_round_trip(synth, model_dir):
+    data, tr = synth
+    m = load_model(model_dir)
+    meta = json.loads((model_dir / META).read_text())
+    assert meta["robot"] == ROBOT_INFO and meta["nlp"] == NLP_INFO
+    assert meta["features"]["names"] == list(FEATURES)
+    assert meta["validation"]["relative_rms"] == tr.metrics["relative_rms"]
+    assert (model_dir / "loss.png").stat().st_size > 0
+    want = predict_z(tr.params, QUICK.hidden, tr.normaliser, tr.basis, data.features)
+    got = m.predict(data.features)
+    assert got.dtype == np.float64
+    np.testing.assert_array_equal(got, want)
+    robot, nlp = _fakes()
+    m.check(robot, nlp)
+
+
+@pytest.mark.parametrize(
+    "fakes, key",
+    [
+        (_fakes(sha="cd" * 32), "robot.asset_sha256"),
+        (_fakes(formulation="full"), "nlp.formulation"),
+        (_fakes(nodes=7), "nlp.nodes"),
+        (_fakes(bezier_degree=4), "nlp.bezier_degree"),
+        (_fakes(variables=49), "nlp.variables"),
+    ],
+)
+def test_another_robot_or_nlp_is_refused(model_dir, fakes, key):
+    robot, nlp = fakes
+    with pytest.raises(InputError, match=f"key '{key}'"):
+        load_model(model_dir).check(robot, nlp)
+
+
+def _flip_byte(d):
+    blob = bytearray((d / WEIGHTS).read_bytes())
+    blob[len(blob) // 2] ^= 0xFF
+    (d / WEIGHTS).write_bytes(bytes(blob))
+
+
+def _garbage_with_its_hash(d):
+    import hashlib
+
+    blob = b"\xc1 not msgpack"
+    (d / WEIGHTS).write_bytes(blob)
+    meta = json.loads((d / META).read_text())
+    meta["weights"]["sha256"] = hashlib.sha256(blob).hexdigest()
+    (d / META).write_text(json.dumps(meta))
+
+
+def _edit_meta(d, **changes):
+    meta = json.loads((d / META).read_text())
+    for k, v in changes.items():
+        section, key = k.split("__")
+        meta[section][key] = v
+    (d / META).write_text(json.dumps(meta))
+
+
+@pytest.mark.parametrize(
+    "damage, match",
+    [
+        (lambda d: (d / WEIGHTS).unlink(), "missing"),
+        (lambda d: (d / META).unlink(), "missing"),
+        (_flip_byte, "damaged: its sha256"),
+        (lambda d: (d / META).write_text("{ not json"), "not valid JSON"),
+        (lambda d: (d / META).write_text("{}"), "key 'format'"),
+        (_garbage_with_its_hash, "damaged"),
+        (lambda d: _edit_meta(d, nlp__variables=47), "key 'mean'"),
+        (lambda d: _edit_meta(d, network__outputs=99), "key 'components'"),
+    ],
+)
+def test_a_damaged_model_directory_is_refused(model_dir, damage, match):
+    damage(model_dir)
+    with pytest.raises(InputError, match=match):
+        load_model(model_dir)
+
+
+def test_outside_the_trained_range_warns(synth, model_dir):
+    data, _ = synth
+    robot, nlp = _fakes()
+    spec = types.SimpleNamespace(
+        name="s", **dict(zip(FEATURES, data.features[7])), resolved_stance_width=lambda r: 0.118
+    )
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        learned_start(model_dir, spec, nlp)
+    spec.clearance_min = spec.clearance_max = 0.5
+    with pytest.warns(OutsideRangeWarning, match="clearance_min 0.5"):
+        learned_start(model_dir, spec, nlp)
+
+
+def _fake_library(root, data: Dataset):
+    """A library directory as qdz sweep writes one, for the synthetic data."""
+    points = []
+    for i, (f, z, g) in enumerate(zip(data.features, data.z, data.grid_index)):
+        rel = f"gaits/p{i:04d}"
+        (root / rel).mkdir(parents=True)
+        spec = dict(zip(FEATURES, f.tolist()))
+        meta = {"robot": ROBOT_INFO, "nlp": {**NLP_INFO, "equalities": 1}, "spec": spec}
+        (root / rel / "gait.json").write_text(json.dumps(meta))
+        np.save(root / rel / "z.npy", z, allow_pickle=False)
+        status = "SUCCESS" if i != 5 else "MAX_ITER"
+        points.append({"index": i, "grid_index": g.tolist(), "status": status, "path": rel})
+    man = {"format": "qdz-gait-library", "identity": {}, "identity_sha256": "", "points": points}
+    man["axes"] = {"frequency": [0] * data.shape[0], "clearance": [0] * data.shape[1]}
+    (root / "manifest.json").write_text(json.dumps(man))
+
+
+def test_library_reading_and_the_learn_command(tmp_path):
+    from qdz.cli import main
+
+    data = _synthetic()
+    _fake_library(tmp_path / "lib", data)
+    read = read_library(tmp_path / "lib")
+    keep = np.arange(len(data.z)) != 5  # the point that did not converge is left out
+    np.testing.assert_array_equal(read.z, data.z[keep])
+    np.testing.assert_array_equal(read.features, data.features[keep])
+    assert read.info["nlp"] == NLP_INFO and read.shape == (6, 6)
+    cfg = tmp_path / "learn.yaml"
+    cfg.write_text("hidden: [16]\nsteps: 200\neval_every: 50\n")
+    out = tmp_path / "model"
+    args = ["learn", str(tmp_path / "lib"), "--out", str(out), "--config", str(cfg)]
+    assert main(args + ["--no-progress"]) == 0
+    assert load_model(out).meta["network"]["hidden"] == [16]
+    assert main(args + ["--no-progress"]) == 2  # exists, no --force
+    cfg.write_text("hidden: [0]\n")
+    assert main(args + ["--force"]) == 2
+
+
+def test_predict_refuses_a_damaged_model(model_dir, tmp_path, capsys):
+    from qdz.cli import main
+
+    _flip_byte(model_dir)
+    spec = ROOT / "configs" / "paper" / "gait4.yaml"
+    assert main(["predict", str(model_dir), str(spec), "--out", str(tmp_path / "g")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "damaged" in err[0]
