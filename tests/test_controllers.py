@@ -1,0 +1,125 @@
+"""The replay controllers (qdz.sim.controllers) on short replays of a solved paper gait (gait 1,
+stepping in place), and on the hand-made gait of test_replay for what needs no plan: the
+controller names, the deprecated ``feedforward=True``, the CLI's ``--controller``."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from conftest import ROOT
+from test_replay import hand_made_gait
+
+from qdz.cli import main
+from qdz.errors import InputError
+from qdz.gait.files import load_gait, save_gait
+from qdz.sim.controllers import CONTROLLERS, DEBOUNCE_STEPS, STEP_TIMEOUT, StatePhase
+from qdz.sim.replay import replay
+
+GAIT1 = ROOT / "configs" / "paper" / "gait1.yaml"
+#: A short replay: 1 s is five steps of gait 1 (T = 0.2 s), four touchdowns of the hzd
+#: controller's phase; the PD law's backward drift (0.12 m/s) is already 0.1 m.
+SECONDS = 1.0
+
+
+@pytest.fixture(scope="module")
+def gait1(tmp_path_factory):
+    """Gait 1 solved (the JAX compilation cache makes a second solve about a minute)."""
+    out = tmp_path_factory.mktemp("controllers") / "gait1"
+    assert main(["solve", str(GAIT1), "--out", str(out)]) in (0, 1)
+    return load_gait(out), out
+
+
+@pytest.fixture(scope="module")
+def replays(gait1, robot):
+    gait, _ = gait1
+    return {c: replay(gait, robot, SECONDS, controller=c) for c in CONTROLLERS}
+
+
+def test_every_controller_replays_gait1_without_a_fall(replays):
+    for name, rep in replays.items():
+        assert not rep.fell, (name, rep.reason)
+        assert rep.controller == name
+    assert replays["pd"].phase == replays["pd-feedforward"].phase == "clock"
+    assert not replays["pd"].feedforward and replays["pd-feedforward"].feedforward
+
+
+def test_hzd_tracks_the_plan_no_worse_than_the_pd_law(replays):
+    """The hzd controller's output error y = theta - B(s) (RMS over joints and time) is no larger
+    than the PD law's theta - B(t): the feedforward carries the stance torque the PD law must make
+    from an error of torque / k_p."""
+    rms = {n: float(np.sqrt(np.mean(r.tracking_rms**2))) for n, r in replays.items()}
+    assert rms["hzd"] <= rms["pd"], rms
+
+
+def test_hzd_resets_its_phase_at_each_touchdown(replays, gait1):
+    """Gait 1 steps in place (the trunk does not travel): the phase is the time since the last
+    touchdown; each of the five steps ends by a detected touchdown, none by the timeout."""
+    gait, _ = gait1
+    rep = replays["hzd"]
+    assert rep.phase == "time"
+    planned = SECONDS / gait.period
+    assert planned - 1 <= rep.resets <= planned / (1 - 0.2) + 1, rep.resets
+    assert rep.timeouts == 0
+
+
+def test_state_phase_detects_a_debounced_touchdown_and_times_out(gait1, robot):
+    """StatePhase alone with made-up contact forces: a swing toe's load for fewer than
+    DEBOUNCE_STEPS steps is no touchdown; DEBOUNCE_STEPS steps are; a step without one ends at
+    STEP_TIMEOUT."""
+    from qdz.sim.scene import scene_of
+
+    gait, _ = gait1
+    scene = scene_of(robot)
+    dt = scene.model.opt.timestep
+    phase = StatePhase(gait, scene, weight=100.0, dt=dt)
+    swing = ~np.asarray(gait.stance)
+    loaded, free = np.zeros((4, 3)), np.zeros((4, 3))
+    loaded[swing, 2] = 50.0
+    t = 0.6 * gait.period
+    for i in range(DEBOUNCE_STEPS - 1):
+        phase.time(t + i * dt, None, loaded)
+    phase.time(t + DEBOUNCE_STEPS * dt, None, free)
+    assert phase.resets == 0
+    for i in range(DEBOUNCE_STEPS):
+        tau, _ = phase.time(t + (DEBOUNCE_STEPS + 1 + i) * dt, None, loaded)
+    assert phase.resets == 1 and phase.timeouts == 0
+    assert tau == pytest.approx(gait.period)  # step 1 at s = 0
+    t_k = phase.t_k
+    phase.time(t_k + STEP_TIMEOUT * gait.period * 0.99, None, free)
+    assert phase.resets == 1
+    phase.time(t_k + STEP_TIMEOUT * gait.period * 1.01, None, free)
+    assert phase.resets == 2 and phase.timeouts == 1
+
+
+def test_feedforward_flag_is_the_pd_feedforward_controller(robot):
+    gait = hand_made_gait(robot)
+    a = replay(gait, robot, 0.1, feedforward=True)
+    b = replay(gait, robot, 0.1, controller="pd-feedforward")
+    assert a.controller == "pd-feedforward" and a.speed == b.speed
+    assert np.array_equal(a.tracking_rms, b.tracking_rms)
+    with pytest.raises(InputError, match="controller"):
+        replay(gait, robot, 0.1, controller="lqr")
+    with pytest.raises(InputError, match="contradicts"):
+        replay(gait, robot, 0.1, controller="hzd", feedforward=True)
+
+
+def test_replay_cli_controller(robot, tmp_path, capsys):
+    """``qdz replay --controller hzd`` is ``replay(controller='hzd')``; an unknown name is one
+    line and exit 2; ``--feedforward`` still works, with a deprecation note."""
+    gait = hand_made_gait(robot)
+    out = tmp_path / "hand"
+    save_gait(out, gait)
+    args = ["replay", str(out), "--seconds", "0.1", "--json", "--no-plots"]
+    assert main(args + ["--controller", "hzd"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    rep = replay(gait, robot, 0.1, controller="hzd")
+    assert report["controller"] == "hzd" and report["speed"] == rep.speed
+    assert main(args + ["--controller", "lqr"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--controller" in err[0] and "lqr" in err[0]
+    assert main(args + ["--feedforward"]) == 0
+    captured = capsys.readouterr()
+    assert json.loads(captured.out)["controller"] == "pd-feedforward"
+    assert "deprecated" in captured.err
