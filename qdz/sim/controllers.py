@@ -59,6 +59,11 @@ STEP_TIMEOUT = 1.3
 #: The trunk's planned travel over its stance toes (m) from which the phase is ``base-x``: the
 #: paper's ambles travel 0.35 m/s x T (7 cm); the stepping gaits' trunk moves < 1 mm.
 PHASE_MIN_TRAVEL = 0.02
+#: Foot-placement gains (s), x and y: a swing toe lands 0.1 m further sideways per 1 m/s of
+#: lateral velocity error (half of Raibert's neutral stride v T / 2 at T = 0.2 s).  The x gain is
+#: 0: 0.1 s in x too made gait 1's toes land late (6 of 13 steps timed out in 3 s) and drift at
+#: +0.08 m/s; y alone drifts 0.014 m/s.
+K_PLACE = np.array([0.0, 0.1])
 #: Just below one step: tau = k T + s T with s = 1 stays in step k (Gait.reference takes
 #: floor(tau / T + 1e-12) as the step; 1e-9 of T is 0.2 ns, far below the 0.5 ms step).
 _END = 1.0 - 1e-9
@@ -89,7 +94,7 @@ class StatePhase:
         self.T, self.scene = gait.period, scene
         self.stance = (np.asarray(gait.stance, bool), ~np.asarray(gait.stance, bool))
         self.threshold = TOUCHDOWN_FORCE * weight
-        self.k, self.t_k, self.count, self.resets, self.timeouts = 0, 0.0, 0, 0, 0
+        self.k, self.t_k, self.count, self.resets, self.timeouts, self.s = 0, 0.0, 0, 0, 0, 0.0
         self.p_plus, self.p_minus = (_progress(scene, gait.q[i], gait.stance) for i in (0, -1))
         travel = self.p_minus - self.p_plus
         self.phase = "base-x" if abs(travel) >= PHASE_MIN_TRAVEL else "time"
@@ -113,10 +118,53 @@ class StatePhase:
             s, rate = (p - self.p_plus) / span, self._xdot(data) / span * self.T
         if not 0.0 <= s < _END:
             s, rate = min(max(s, 0.0), _END), 0.0
+        self.s = s
         return self.k * self.T + s * self.T, rate
 
     def _xdot(self, data) -> float:
         return float(data.qvel[self.scene.base_dof[0]])
+
+
+class FootPlacement:
+    """The ``hzd`` controller's velocity regulation: the swing legs' hip roll and hip pitch
+    references are moved so that each swing toe lands
+
+        delta = diag(K_PLACE) (v - v*)     (horizontal, world x and y; m)
+
+    further along the trunk's velocity error (Raibert's foot placement), v the trunk's velocity
+    low-passed with time constant T (its oscillation within a step averages out), v* = (planned
+    speed, 0).  The lateral term stabilizes the plan's sideways lean (under the plan's torques
+    gait 1's roll grows e-fold every ~0.6 s and falls at 3.3 s; with it, it holds).  A joint
+    offset is delta / J, J = d toe / d joint (MuJoCo's Jacobian at the plan's initial pose; hip
+    roll for y, hip pitch for x), ramped in with the phase, s delta / J, so the references stay
+    continuous at touchdown."""
+
+    def __init__(self, gait, scene, dt: float):
+        self.T, self.dt, self.scene = gait.period, dt, scene
+        self.v_star = np.array([gait.speed, 0.0])
+        self.v = self.v_star.copy()
+        model = scene.model
+        data = mujoco.MjData(model)
+        scene.set_state(data, gait.q[0], np.zeros(18))
+        mujoco.mj_kinematics(model, data)
+        mujoco.mj_comPos(model, data)
+        self.inv = np.zeros((4, 2))  # 1 / (d y / d hip roll), 1 / (d x / d hip pitch) per leg
+        jac = np.zeros((3, model.nv))
+        for leg, body in enumerate(scene.toe_bodies):
+            mujoco.mj_jacBody(model, data, jac, None, body)
+            roll, pitch = scene.joint_dof[3 * leg], scene.joint_dof[3 * leg + 1]
+            self.inv[leg] = 1.0 / jac[1, roll], 1.0 / jac[0, pitch]
+
+    def offset(self, data, swing, s: float) -> np.ndarray:
+        """(12,) reference offsets at phase ``s`` with ``swing`` (4,) the swinging legs."""
+        v = np.array([data.qvel[self.scene.base_dof[0]], data.qvel[self.scene.base_dof[1]]])
+        self.v += (v - self.v) * (self.dt / self.T)
+        delta = K_PLACE * (self.v - self.v_star)
+        out = np.zeros((4, 3))
+        out[:, 0] = delta[1] * self.inv[:, 0]
+        out[:, 1] = delta[0] * self.inv[:, 1]
+        out[~swing] = 0.0
+        return s * out.reshape(12)
 
 
 def _progress(scene, q, stance) -> float:

@@ -50,7 +50,7 @@ from qdz.config import PAPER_KD, PAPER_KP
 from qdz.errors import InputError
 from qdz.gait.files import Gait
 from qdz.robot.model import Robot
-from qdz.sim.controllers import check_controller, phase_of, uses_feedforward
+from qdz.sim.controllers import FootPlacement, check_controller, phase_of, uses_feedforward
 from qdz.sim.scene import Scene, scene_of
 
 #: The paper's gains (Sec. IV) per joint type: hip roll, hip pitch, knee; a robot config's
@@ -394,6 +394,7 @@ class _Law:
         self.dt = model.opt.timestep
         weight = float(np.sum(model.body_mass)) * float(np.linalg.norm(model.opt.gravity))
         self.phase = phase_of(name, gait, scene, weight, self.dt)
+        self.place = FootPlacement(gait, scene, self.dt) if name == "hzd" else None
         self.gear = model.actuator_gear[acts, 0]
         self.kp, self.kd = np.tile(kp, 4), np.tile(kd, 4)
         lo, hi = model.actuator_ctrlrange[acts].T
@@ -422,6 +423,9 @@ class _Law:
             ref, dref = gait.reference(tau)
             dref = dref * rate
             ff = gait.planned_torque(tau) if self.feedforward else None
+        if self.place is not None:
+            swing = ~self.phase.stance[self.phase.k % 2]
+            ref = ref + self.place.offset(data, swing, self.phase.s)
         theta, dtheta = data.qpos[self.scene.joint_qpos], data.qvel[self.scene.joint_dof]
         seen, dseen = theta, dtheta
         if self.perturbation is not None:
