@@ -27,6 +27,9 @@ and they differ in the reference time tau and the feedforward u_ff:
     over the plan's step): s = (t - t_k) / T, t_k the last detected touchdown: the clock restarted
     by every touchdown, ds/dt = 1 / T.
 
+  The swing legs' references also carry a foot-placement term (:class:`FootPlacement`):
+  B_swing(s) + s diag(J)^-1 K_PLACE (v - v*), the toe moved along the trunk's low-passed
+  velocity error, as HZD controllers of legged robots are deployed with a velocity regulator.
   s is held at 1 (the plan's pre-impact pose) until the touchdown is detected, and a step is ended
   regardless at s_clock = (t - t_k)/T = :data:`STEP_TIMEOUT` (a foot that never lands).  A
   touchdown is a swing toe's normal contact force above :data:`TOUCHDOWN_FORCE` m g for
