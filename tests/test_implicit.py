@@ -234,11 +234,11 @@ def test_gradient_of_a_function_of_the_solution(grad_mode):
 # A small gait NLP (K = GAIT_K nodes): the same code path as the paper's K = 11 gaits
 # --------------------------------------------------------------------------------------------
 GAIT_K = 5
-#: The torque regulariser of the small gaits (the spec default's order; qdz.gait.spec).
-GAIT_WEIGHT = 1e-6
-#: Tightened solves for the finite differences: violation and stationarity 1e-9.  The reduced
-#: Hessian's smallest eigenvalue on these gaits is ~GAIT_WEIGHT, so z* is within ~1e-9 / 1e-6 =
-#: 1e-3 of the exact optimum in its softest direction, and within far less in the rest.
+#: The torque regulariser of the small gaits: curvature 2e-4 per (N m)^2 in the torques, so that
+#: a solve stationary to 1e-9 is within ~1e-9 / 2e-4 = 5e-6 of the exact optimum in its softest
+#: direction, below the finite differences' resolution (1e-4 of changes ~h |dz/dp|).
+GAIT_WEIGHT = 1e-4
+#: Tightened solves for the finite differences: violation and stationarity 1e-9.
 GAIT_TIGHT = {"tol_stationarity": 1e-9, "tol_violation": 1e-9, "max_iter": 2000}
 #: Central differences of re-solves, step 1e-3 of each parameter's value (frequency 2.5 Hz,
 #: clearance 0.11 m, friction 0.6): the derivatives of z* agree to 1e-4 of their largest entry
