@@ -1,6 +1,7 @@
-# qd12 trot at 0.6 m/s: the trot of trot_03.yaml at twice the speed, its cadence raised to 3.3 Hz,
-# a step of v T = 0.6 / 6.6 = 9.1 cm (the leg's reach is 0.426 m).  Froude number v^2 / (g l) =
-# 0.086, the Vision 60's at 0.8 m/s.
+# qd12 trot at 0.6 m/s: the diagonal two-beat step of trot_03.yaml at twice the speed, lower toes
+# (5 cm) and a fixed cadence of 3.3 Hz, a step of v T = 0.6 / 6.6 = 9.1 cm (the leg's reach is
+# 0.426 m).  Froude number v^2 / (g l) = 0.086, the Vision 60's at 0.8 m/s.  Solved: SUCCESS, 768
+# iterations, 0.218 m tall; its swing toe strikes at 0.7 m/s downwards.
 description: "qd12: trot at 0.6 m/s"
 robot: ../robots/qd12.yaml
 formulation: decomposed

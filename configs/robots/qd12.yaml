@@ -14,14 +14,16 @@ legs:
 # go1_description/urdf/go1.urdf); the knee's 35.55 N m comes from the same 23.7 N m motor through a
 # further 1.5:1 reduction, so its speed limit is 30.1 / 1.5 = 20.1.
 velocity_limits: {hip_roll: 30.1, hip_pitch: 30.1, knee: 20.1}
-# Gains of the replay's PD law (22): about half the paper's 230/230/300 and 5 (the mass ratio
-# 12.0 / 26.3 kg is 0.46).  Measured, replaying each converged gait for 10 s (speed: replay / plan):
-#   k_p 230/230/300 (the paper's): trot 0.6 m/s 0.664 / 0.6, amble 0.272 / 0.31
-#   k_p 150/150/200:               trot 0.6 m/s 0.657 / 0.6, amble 0.308 / 0.31
-#   k_p 120/120/160:               trot 0.6 m/s 0.646 / 0.6, amble 0.300 / 0.31 (20 s: the same)
-#   k_p  84/ 84/110:               trot 0.6 m/s 0.614 / 0.6, amble 0.274 / 0.31
-# all with k_d 5; every one of these replays survived.  At 120/120/160 both are within 8 % of the
-# plan, the margin of `qdz reproduce` being 10 %.
+# Gains of the replay's PD law (22): about half the paper's 230/230/300 (the mass ratio 12.0 / 26.3
+# kg is 0.46), k_d the paper's 5.  Measured, replaying the converged gaits of configs/qd12 (speed in
+# m/s, replay / plan; every replay listed survived; 20 s where marked, else 10 s):
+#   k_p 230/230/300 (the paper's): trot 0.3 0.305 / 0.3, trot 0.6 0.664 / 0.6, amble 0.272 / 0.31
+#   k_p 150/150/200:               trot 0.3 0.288,       trot 0.6 0.657,       amble 0.308
+#   k_p 135/135/180 (20 s):        trot 0.3 0.282,       trot 0.6 0.653,       amble 0.306
+#   k_p 120/120/160 (20 s):        trot 0.3 0.273,       trot 0.6 0.646,       amble 0.300
+#   k_p 100/100/130:               trot 0.3 0.257,       trot 0.6 0.630,       amble 0.286
+# The paper's gains leave the amble 12 % and the 0.6 m/s trot 11 % off their plans, past the 10 %
+# that `qdz reproduce` accepts; at 135/135/180 all three are within 9 % (-6 %, +9 %, -1 %).
 replay:
-  kp: {hip_roll: 120, hip_pitch: 120, knee: 160}
+  kp: {hip_roll: 135, hip_pitch: 135, knee: 180}
   kd: {hip_roll: 5, hip_pitch: 5, knee: 5}
