@@ -14,7 +14,13 @@ from test_replay import hand_made_gait
 from qdz.cli import main
 from qdz.errors import InputError
 from qdz.gait.files import load_gait, save_gait
-from qdz.sim.controllers import CONTROLLERS, DEBOUNCE_STEPS, STEP_TIMEOUT, StatePhase
+from qdz.sim.controllers import (
+    CONTROLLERS,
+    DEBOUNCE_STEPS,
+    STEP_TIMEOUT,
+    PhaseTable,
+    StatePhase,
+)
 from qdz.sim.replay import replay
 
 GAIT1 = ROOT / "configs" / "paper" / "gait1.yaml"
@@ -123,3 +129,24 @@ def test_replay_cli_controller(robot, tmp_path, capsys):
     captured = capsys.readouterr()
     assert json.loads(captured.out)["controller"] == "pd-feedforward"
     assert "deprecated" in captured.err
+
+
+#: The phase table against Gait.reference: at the grid's phases the same Bezier evaluation on the
+#: same times (round-off, 1e-12); between them the linear interpolation's error, |B''| / (8 N^2)
+#: with N = 400 grid intervals, below 1e-5 rad for the hand-made gait's bumps (|B''| < 100 rad).
+TABLE_EXACT = 1e-12
+TABLE_BETWEEN = 1e-5
+
+
+def test_phase_table_is_the_gaits_reference(robot):
+    gait = hand_made_gait(robot)
+    table = PhaseTable(gait, 0.0005)
+    T = gait.period
+    for k in (0, 1):
+        for j in (0, 57, 399):
+            b, db, u = table.at(k, j / table.n)
+            rb, rdb = gait.reference(k * T + j / table.n * T)
+            assert np.allclose(b, rb, atol=TABLE_EXACT) and np.allclose(db, rdb, atol=TABLE_EXACT)
+            assert np.allclose(u, gait.planned_torque(k * T + j / table.n * T), atol=TABLE_EXACT)
+        b, _, _ = table.at(k, 0.3337)
+        assert np.allclose(b, gait.reference(k * T + 0.3337 * T)[0], atol=TABLE_BETWEEN)

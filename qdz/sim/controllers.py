@@ -170,6 +170,32 @@ class FootPlacement:
         return s * out.reshape(12)
 
 
+class PhaseTable:
+    """B(s), dB/dtau and the planned torque of the gait's step on a grid of N + 1 phases s_j =
+    j / N, N = round(T / dt) (the simulation's step: under the ``time`` phase tau - k T is a
+    multiple of dt, so the grid holds every reference the controller asks for, up to the sum's
+    round-off), linear in between (the ``base-x`` phase; the interpolation error is at most
+    |B''| / (8 N^2), 4e-7 rad for |B''| = 10 rad at N = 400 - Gait.reference's per-call cost,
+    ~1 ms, is most of a replay's).  Odd steps relabel like :meth:`Gait.reference`."""
+
+    def __init__(self, gait, dt: float):
+        self.T, self.n = gait.period, max(1, int(round(gait.period / dt)))
+        tau = np.linspace(0.0, self.T * _END, self.n + 1)
+        self.b, self.db = gait.reference(tau)
+        self.u = gait.planned_torque(tau)
+        self.relabel = np.asarray(gait.joint_relabel, float).T
+
+    def at(self, k: int, s: float):
+        """(B, dB/dtau, u*) (12,) each at step ``k``, phase ``s`` in [0, 1]."""
+        x = min(max(s, 0.0), 1.0) * self.n
+        j = min(int(x), self.n - 1)
+        w = x - j
+        out = [(1.0 - w) * a[j] + w * a[j + 1] for a in (self.b, self.db, self.u)]
+        if k % 2:
+            out = [v @ self.relabel for v in out]
+        return out
+
+
 def _progress(scene, q, stance) -> float:
     """p = x_trunk - mean x of the stance toes at qdz's state ``q`` (MuJoCo's kinematics)."""
     data = mujoco.MjData(scene.model)

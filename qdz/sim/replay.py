@@ -50,7 +50,13 @@ from qdz.config import PAPER_KD, PAPER_KP
 from qdz.errors import InputError
 from qdz.gait.files import Gait
 from qdz.robot.model import Robot
-from qdz.sim.controllers import FootPlacement, check_controller, phase_of, uses_feedforward
+from qdz.sim.controllers import (
+    FootPlacement,
+    PhaseTable,
+    check_controller,
+    phase_of,
+    uses_feedforward,
+)
 from qdz.sim.scene import Scene, scene_of
 
 #: The paper's gains (Sec. IV) per joint type: hip roll, hip pitch, knee; a robot config's
@@ -394,7 +400,9 @@ class _Law:
         self.dt = model.opt.timestep
         weight = float(np.sum(model.body_mass)) * float(np.linalg.norm(model.opt.gravity))
         self.phase = phase_of(name, gait, scene, weight, self.dt)
-        self.place = FootPlacement(gait, scene, self.dt) if name == "hzd" else None
+        hzd = name == "hzd"
+        self.place = FootPlacement(gait, scene, self.dt) if hzd else None
+        self.table = PhaseTable(gait, self.dt) if hzd else None
         self.gear = model.actuator_gear[acts, 0]
         self.kp, self.kd = np.tile(kp, 4), np.tile(kd, 4)
         lo, hi = model.actuator_ctrlrange[acts].T
@@ -416,7 +424,10 @@ class _Law:
             self.planned = gait.planned_torque(self.times) if self.feedforward else None
         forces = timing.forces(data) if self.name == "hzd" else None
         tau, rate = self.phase.time(t, data, forces)
-        if tau == self.times[j] and rate == 1.0:
+        if self.table is not None:
+            ref, dref, ff = self.table.at(self.phase.k, self.phase.s)
+            dref = dref * rate
+        elif tau == self.times[j] and rate == 1.0:
             ref, dref = self.refs[j], self.drefs[j]
             ff = self.planned[j] if self.feedforward else None
         else:
