@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import jax
@@ -10,12 +11,24 @@ import pytest
 
 jax.config.update("jax_enable_x64", True)
 
+ROOT = Path(__file__).resolve().parent.parent
+#: One persistent JAX compilation cache for the test runs (QDZ_TEST_JAX_CACHE overrides the
+#: directory; an empty value turns it off).  Most of the suite's time is XLA compiling, and tests
+#: build the same programs again (a new NLP object or closure traces anew but lowers to the same
+#: HLO), which the cache serves instead of XLA; a second run starts from the first's programs.
+#: Programs of 0.5 s or more are kept: the gait programs compile in 1 to 80 s, eager operations in
+#: ~0.01 s.  The cache is keyed by the HLO, the compiler options and the jax version, so it cannot
+#: serve a program other than the one asked for.
+TEST_JAX_CACHE = os.environ.get("QDZ_TEST_JAX_CACHE", str(ROOT / ".pytest_cache" / "jax"))
+if TEST_JAX_CACHE:
+    jax.config.update("jax_compilation_cache_dir", TEST_JAX_CACHE)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+
 import qdz  # noqa: E402
 from qdz.robot import decomposition as dc  # noqa: E402
 from qdz.robot import dynamics as dyn  # noqa: E402
 from qdz.robot.reference import random_states  # noqa: E402
 
-ROOT = Path(__file__).resolve().parent.parent
 VISION60 = ROOT / "configs" / "robots" / "vision60.yaml"
 #: Random states per comparison with MuJoCo C (the foundation issue asks for 20 or more).
 N_STATES = 20
