@@ -2,6 +2,7 @@
 # to qd12's leg by Froude similarity.  Lengths scale by the ratio of the legs' reach, hip-pitch
 # joint to toe: 0.426 m (0.213 + 0.213, assets/qd12/qd12.xml) over the Vision 60's 0.53 m (0.25 +
 # 0.28), 0.80; times by its square root, 0.90.  So 2.5 Hz -> 2.8 Hz and 11 cm -> 8.8 cm, here 7 cm.
+# Solved: SUCCESS, 59 iterations, 0.271 m tall; replayed 20 s, drifting at -0.04 m/s.
 description: "qd12: stepping in place (Table I, gait 1, Froude-scaled)"
 robot: ../robots/qd12.yaml
 formulation: decomposed
