@@ -12,7 +12,7 @@ import pytest
 from conftest import ROOT
 
 from qdz.errors import InputError
-from qdz.learn.data import FEATURES, Basis, Dataset, read_library
+from qdz.learn.data import FEATURES, Basis, Dataset, read_library, spec_features
 from qdz.learn.store import (
     META,
     WEIGHTS,
@@ -241,3 +241,51 @@ def test_predict_refuses_a_damaged_model(model_dir, tmp_path, capsys):
     assert main(["predict", str(model_dir), str(spec), "--out", str(tmp_path / "g")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "damaged" in err[0]
+
+
+# --------------------------------------------------------------------------------------------
+# A real learned start: the 5-node gait 1 (tests/test_implicit.py's small gait)
+# --------------------------------------------------------------------------------------------
+SMALL_K = 5
+#: The torque regulariser of the small gaits (as in tests/test_implicit.py).
+SMALL_WEIGHT = 1e-6
+#: Library clearances (m) around gait 1's 0.11, which is held out and solved from the model.
+SMALL_CLEARANCES = (0.10, 0.12)
+
+
+def test_a_learned_start_converges_in_fewer_iterations_than_the_guess(robot, tmp_path):
+    from qdz.gait.spec import load_spec
+    from qdz.workflows.pipeline import nlp_for, solve_spec
+
+    base = load_spec(ROOT / "configs" / "paper" / "gait1.yaml").replace(
+        nodes=SMALL_K, torque_weight=SMALL_WEIGHT
+    )
+    nlp = nlp_for(base, robot)
+    sols = [
+        solve_spec(base.replace(clearance_min=c, clearance_max=c), robot=robot)
+        for c in SMALL_CLEARANCES
+    ]
+    assert all(s.converged for s in sols)
+    info = {
+        "robot": {"name": robot.name, "config": "-", "asset_sha256": robot.asset_hash},
+        "nlp": {
+            "formulation": nlp.formulation.name,
+            "nodes": nlp.n_nodes,
+            "bezier_degree": nlp.degree,
+            "variables": nlp.layout.size,
+        },
+    }
+    data = Dataset(
+        np.stack([spec_features(s.spec, robot) for s in sols]),
+        np.stack([s.z for s in sols]),
+        np.array([[0], [1]]),
+        (2,),
+        info,
+    )
+    model = save_model(train(data, TrainConfig(hidden=(16,), steps=300, seed=0)), tmp_path / "m")
+    z0 = learned_start(model, base, nlp, robot)
+    assert z0.dtype == np.float64 and z0.shape == (nlp.layout.size,)
+    learned = solve_spec(base, robot=robot, z0=z0)
+    guess = solve_spec(base, robot=robot)
+    assert learned.converged and guess.converged
+    assert learned.iterations < guess.iterations, (learned.iterations, guess.iterations)
