@@ -9,8 +9,8 @@
     knee to foot centre); calf 0.131 kg, foot 0.06 kg, foot collision sphere radius 0.02;
     joint limits: abduction +-1.0472, thigh -0.6632 to 2.9671, calf -2.7227 to -0.8378 rad;
     effort limit 23.7 N m, velocity limit 30.1 rad/s; joint damping 0.01, friction 0.2.
-  * Unitree's Go1 specification: about 12 kg; knee joint torque 35.55 N m (the 23.7 N m motor
-    through a further 1.5:1 reduction; the same figure as MuJoCo Menagerie's unitree_go1/go1.xml).
+  * Unitree's Go1 specification: about 12 kg.  Knee torque 35.55 N m, MuJoCo Menagerie's
+    unitree_go1/go1.xml's knee forcerange (1.5 times the URDF's 23.7 N m).
   * MuJoCo Menagerie's unitree_go1/go1.xml for the way the model is written: a free joint on the
     trunk, default classes per joint type, foot spheres, collision and visual geom classes, a
     `home` keyframe, actuators in Unitree's order (FR, FL, RR, RL; each hip, thigh, calf), joint

@@ -11,8 +11,9 @@ legs:
   FR: {joints: [FR_hip_joint, FR_thigh_joint, FR_calf_joint], toe: FR_foot, end: front, side: right}
   RR: {joints: [RR_hip_joint, RR_thigh_joint, RR_calf_joint], toe: RR_foot, end: rear, side: right}
 # Joint speed limits (rad/s): the URDF's 30.1 for the abduction and thigh joints (unitree_ros
-# go1_description/urdf/go1.urdf); the knee's 35.55 N m comes from the same 23.7 N m motor through a
-# further 1.5:1 reduction, so its speed limit is 30.1 / 1.5 = 20.1.
+# go1_description/urdf/go1.urdf).  The knee's 35.55 N m (assets/qd12/qd12.xml) is 1.5 times the
+# 23.7 N m of the URDF's motor; taking it as that motor behind a 1.5:1 reduction, the knee's speed
+# limit is 30.1 / 1.5 = 20.1 (a derived bound, not a published one).
 velocity_limits: {hip_roll: 30.1, hip_pitch: 30.1, knee: 20.1}
 # Gains of the replay's PD law (22): about half the paper's 230/230/300 (the mass ratio 12.0 / 26.3
 # kg is 0.46), k_d the paper's 5.  Measured, replaying the converged gaits of configs/qd12 (speed in
