@@ -79,7 +79,7 @@ def test_state_phase_detects_a_debounced_touchdown_and_times_out(gait1, robot):
     gait, _ = gait1
     scene = scene_of(robot)
     dt = scene.model.opt.timestep
-    phase = StatePhase(gait, scene, weight=100.0, dt=dt)
+    phase = StatePhase(gait, scene, weight=100.0, dt=dt, offsets=robot.contact_offset)
     swing = ~np.asarray(gait.stance)
     loaded, free = np.zeros((4, 3)), np.zeros((4, 3))
     loaded[swing, 2] = 50.0

@@ -93,12 +93,14 @@ class ClockPhase:
 class StatePhase:
     """The ``hzd`` controller's reference time from the state (module docstring)."""
 
-    def __init__(self, gait, scene, weight: float, dt: float):
-        self.T, self.scene = gait.period, scene
+    def __init__(self, gait, scene, weight: float, dt: float, offsets):
+        self.T, self.scene, self.offsets = gait.period, scene, np.asarray(offsets, float)
         self.stance = (np.asarray(gait.stance, bool), ~np.asarray(gait.stance, bool))
         self.threshold = TOUCHDOWN_FORCE * weight
         self.k, self.t_k, self.count, self.resets, self.timeouts, self.s = 0, 0.0, 0, 0, 0, 0.0
-        self.p_plus, self.p_minus = (_progress(scene, gait.q[i], gait.stance) for i in (0, -1))
+        self.p_plus, self.p_minus = (
+            _progress(scene, gait.q[i], gait.stance, self.offsets) for i in (0, -1)
+        )
         travel = self.p_minus - self.p_plus
         self.phase = "base-x" if abs(travel) >= PHASE_MIN_TRAVEL else "time"
 
@@ -116,7 +118,7 @@ class StatePhase:
         if self.phase == "time":
             s, rate = clock, 1.0
         else:
-            p = _progress_data(self.scene, data, self.stance[self.k % 2])
+            p = _progress_data(self.scene, data, self.stance[self.k % 2], self.offsets)
             span = self.p_minus - self.p_plus
             s, rate = (p - self.p_plus) / span, self._xdot(data) / span * self.T
         if not 0.0 <= s < _END:
@@ -142,7 +144,7 @@ class FootPlacement:
     roll for y, hip pitch for x), ramped in with the phase, s delta / J, so the references stay
     continuous at touchdown."""
 
-    def __init__(self, gait, scene, dt: float):
+    def __init__(self, gait, scene, dt: float, offsets):
         self.T, self.dt, self.scene = gait.period, dt, scene
         self.v_star = np.array([gait.speed, 0.0])
         self.v = self.v_star.copy()
@@ -153,8 +155,8 @@ class FootPlacement:
         mujoco.mj_comPos(model, data)
         self.inv = np.zeros((4, 2))  # 1 / (d y / d hip roll), 1 / (d x / d hip pitch) per leg
         jac = np.zeros((3, model.nv))
-        for leg, body in enumerate(scene.toe_bodies):
-            mujoco.mj_jacBody(model, data, jac, None, body)
+        for leg, point in enumerate(_toe_points(scene, data, offsets)):
+            mujoco.mj_jac(model, data, jac, None, point, scene.toe_bodies[leg])
             roll, pitch = scene.joint_dof[3 * leg], scene.joint_dof[3 * leg + 1]
             self.inv[leg] = 1.0 / jac[1, roll], 1.0 / jac[0, pitch]
 
@@ -196,22 +198,29 @@ class PhaseTable:
         return out
 
 
-def _progress(scene, q, stance) -> float:
+def _toe_points(scene, data, offsets) -> np.ndarray:
+    """(4, 3) world positions of the contact points (``offsets`` (4, 3) in their bodies)."""
+    b = scene.toe_bodies
+    return data.xpos[b] + np.einsum("nij,nj->ni", data.xmat[b].reshape(-1, 3, 3), offsets)
+
+
+def _progress(scene, q, stance, offsets) -> float:
     """p = x_trunk - mean x of the stance toes at qdz's state ``q`` (MuJoCo's kinematics)."""
     data = mujoco.MjData(scene.model)
     scene.set_state(data, q, np.zeros(18))
     mujoco.mj_kinematics(scene.model, data)
-    return _progress_data(scene, data, np.asarray(stance, bool))
+    return _progress_data(scene, data, np.asarray(stance, bool), offsets)
 
 
-def _progress_data(scene, data, stance) -> float:
-    toes = data.xpos[scene.toe_bodies[stance], 0]
+def _progress_data(scene, data, stance, offsets) -> float:
+    toes = _toe_points(scene, data, offsets)[stance, 0]
     return float(data.xpos[scene.trunk, 0] - np.mean(toes))
 
 
-def phase_of(name: str, gait, scene, weight: float, dt: float):
-    """The reference-time object of controller ``name``."""
-    return StatePhase(gait, scene, weight, dt) if name == "hzd" else ClockPhase()
+def phase_of(name: str, gait, scene, weight: float, dt: float, offsets):
+    """The reference-time object of controller ``name`` (``offsets``: the robot's
+    ``contact_offset``, each contact point in its body's frame)."""
+    return StatePhase(gait, scene, weight, dt, offsets) if name == "hzd" else ClockPhase()
 
 
 def uses_feedforward(name: str) -> bool:

@@ -266,7 +266,7 @@ def replay(
     scene.set_state(data, q0, gait.dq[0])
     mujoco.mj_forward(model, data)
     n_steps = int(round(seconds / model.opt.timestep))
-    law = _Law(gait, scene, kp, kd, name, n_steps, perturbation)
+    law = _Law(gait, scene, kp, kd, name, n_steps, perturbation, robot.contact_offset)
     timing = _Touchdown(gait, scene, seconds)
     renderer = None if video is None else _renderer(model, video_size)
     try:
@@ -391,7 +391,7 @@ class _Law:
     (noise, delay) change the theta, theta' the law sees, its motor strength the torque applied;
     the statistics are of the true theta and the commanded u."""
 
-    def __init__(self, gait: Gait, scene: Scene, kp, kd, name: str, n_steps: int, perturbation):
+    def __init__(self, gait, scene, kp, kd, name: str, n_steps: int, perturbation, offsets):
         model, acts = scene.model, scene.actuators
         self.gait, self.scene, self.n_steps, self.name = gait, scene, n_steps, name
         self.feedforward = uses_feedforward(name)
@@ -399,9 +399,9 @@ class _Law:
         self.strength = 1.0 if perturbation is None else perturbation.strength
         self.dt = model.opt.timestep
         weight = float(np.sum(model.body_mass)) * float(np.linalg.norm(model.opt.gravity))
-        self.phase = phase_of(name, gait, scene, weight, self.dt)
+        self.phase = phase_of(name, gait, scene, weight, self.dt, offsets)
         hzd = name == "hzd"
-        self.place = FootPlacement(gait, scene, self.dt) if hzd else None
+        self.place = FootPlacement(gait, scene, self.dt, offsets) if hzd else None
         self.table = PhaseTable(gait, self.dt) if hzd else None
         self.gear = model.actuator_gear[acts, 0]
         self.kp, self.kd = np.tile(kp, 4), np.tile(kd, 4)
