@@ -7,9 +7,9 @@ spec features (n, F) from :data:`FEATURES`, solution vectors (n, size) and the g
 
 The network's outputs are coordinates in a PCA basis of the library's z (:class:`Basis`): z is
 centred on the library's mean and divided entry by entry by its spread, and the leading right
-singular vectors keep all but :data:`PCA_DROP` of the variance.  A 5 x 5 library of the 11-node
-decomposed NLP (z of 1,5xx entries) needs ~10 coordinates, so the network learns ~10 smooth
-functions, not 1,5xx.
+singular vectors keep all but :data:`PCA_DROP` of the variance.  z has 721 entries for the
+11-node decomposed NLP (Bezier degree 5) and a library of n points spans at most n - 1 directions
+about its mean, so the network learns a handful of smooth functions, not 721.
 """
 
 from __future__ import annotations
