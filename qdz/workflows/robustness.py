@@ -255,7 +255,7 @@ def report(rows: list[dict], meta: dict, figures) -> str:
         "## Nominal replay and the largest push survived "
         f"{100 * SURVIVAL_TARGET:.0f} % of the time",
         "",
-        "| gait | controller | nominal speed error (m/s) | largest push (N s) |",
+        "| gait | controller | nominal abs. speed error (m/s) | largest push (N s) |",
         "|---|---|---|---|",
     ]
     for g, c in pairs:
@@ -264,9 +264,10 @@ def report(rows: list[dict], meta: dict, figures) -> str:
         ]
         err = nom[0]["speed_error"] if nom and nom[0]["speed_error"] is not None else None
         push = largest_push(rows, g, c)
+        top = max((r["level"] for r in rows if r["kind"] == "push"), default=None)
+        shown = "-" if push is None else (f">= {push:g}" if push == top else f"{push:g}")
         lines.append(
-            f"| {Path(g).name} | {c} | {'fell' if err is None else f'{err:.3f}'} | "
-            f"{'-' if push is None else f'{push:g}'} |"
+            f"| {Path(g).name} | {c} | {'fell' if err is None else f'{err:.3f}'} | {shown} |"
         )
     lines += ["", "## Survival rate (%) per level", ""]
     for kind in [k for k in KINDS if any(r["kind"] == k for r in rows)]:
