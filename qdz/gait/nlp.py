@@ -74,10 +74,11 @@ nothing else.
 torque regulariser: the cost adds w sum_j ||u_j||^2 (w: the spec's ``torque_weight``, (m/s)^2 per
 (N m)^2), as the residual rows sqrt(2 w) u.  Eq. (21) alone is nearly flat on the feasible set:
 the trunk's velocity fixes few of the ~720 variables, and a solved gait is one point of a family
-of equally good gaits (the reduced Hessian of the Lagrangian on the active constraints' null space
-is singular; :mod:`qdz.solver.implicit` measures it), which has no derivative with respect to the
-spec.  The torque term makes the optimum unique where w > 0 (:mod:`qdz.gait.spec` gives the default
-and its effect on the paper's gaits).
+of equally good gaits: on gaits 1-4 (K = 11) the active rows have a 20-dimensional null space and
+the reduced Hessian of the Lagrangian on it is zero to round-off (eigenvalues within 6e-12 of
+||H_L||_F; :mod:`qdz.solver.implicit` measures it), and such a point has no derivative with
+respect to the spec.  The torque term makes the optimum unique where w > 0 (:mod:`qdz.gait.spec`
+gives the default and its effect on the paper's gaits).
 
 Jacobians are assembled node by node: ``jax.jacfwd`` of the per-node
 constraint function, vmapped over the nodes, and of the small boundary functions, scattered into

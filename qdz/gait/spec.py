@@ -54,7 +54,11 @@ of a family of equally good gaits, which has no derivative with respect to the s
 (``qdz sensitivity`` reports the reduced Hessian's smallest eigenvalue and flags a singular
 one).  A weight w > 0 makes the optimum unique; its curvature 2 w per (N m)^2 must stand above
 the solve's stationarity for the derivatives to match re-solves, so a sensitivity study tightens
-the spec's ``solver:`` tolerances with it.
+the spec's ``solver:`` tolerances with it.  The default stays 0: at w = 1e-6 gaits 1-4 converge in
+about twice the iterations (211-285 against 86-142), stand 0.51 m tall instead of 0.385 m with half
+the mean torque (2.6-2.8 against 5.5 N m), but drift backwards at 0.50-0.53 m/s in the 20 s replay
+(0.12-0.13 m/s at w = 0), and gaits 1 and 4 miss the validation's swing-height check at node 0 by
+1.1-1.7 um.
 
 ``frequency`` and ``clearance`` may each be a single number (the bound is then an equality) or a
 mapping ``{min: .., max: ..}``.  Everything is checked before any compute; each failure is one
