@@ -26,10 +26,10 @@ from qdz.learn.train import TrainConfig, predict_z, train
 #: A short, fast training run of the synthetic library (~2 s of CPU).
 QUICK = TrainConfig(hidden=(32, 32), steps=1500, eval_every=50, patience=1500, seed=3)
 #: The synthetic library's loss must fall at least this much from its first evaluation (after 50
-#: steps): measured ~1e-3 of it after 1,500 steps; 1e-1 fails for a loop that does not learn.
+#: steps): measured 1.2e-2 -> 1.0e-5 over 3,000 steps; 1e-1 fails for a loop that does not learn.
 LOSS_DROP = 1e-1
 #: The synthetic z is smooth in the spec; 1,500 steps predict held-out points to ~1e-2 of z's
-#: spread (measured 0.5-1e-2); 0.1 fails for a network that returns the mean (error ~1).
+#: spread (measured 1.1e-2); 0.1 fails for a network that returns the mean (error ~1).
 SYNTH_RTOL = 0.1
 ROBOT_INFO = {"name": "fake", "config": "robot.yaml", "asset_sha256": "ab" * 32}
 NLP_INFO = {"formulation": "decomposed", "nodes": 5, "bezier_degree": 5, "variables": 48}

@@ -44,7 +44,8 @@ CONSTANT_RTOL = 1e-9
 #: 0 there whatever the scale, so scale 1 only avoids dividing by 0.
 SPREAD_FLOOR = 1e-12
 #: Variance fraction the PCA basis may drop: 1e-10 keeps z to ~1e-5 of its spread (sqrt), below the
-#: network's own error (~1e-3 of the spread), so the basis never limits the prediction.
+#: network's own held-out error (measured 1e-2 to 0.18 of the spread), so the basis never limits
+#: the prediction.
 PCA_DROP = 1e-10
 
 

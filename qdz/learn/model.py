@@ -6,9 +6,10 @@ data.Basis`).  tanh hidden layers: z is a smooth function of the spec between gr
 smooth activation keeps the interpolant's derivatives bounded where ReLU would be piecewise linear.
 
 The network runs in float32 (parameters and activations, whatever jax_enable_x64 says): its own
-error is ~1e-3 of z's spread, four decades above float32's rounding (6e-8), and float32 halves the
-CPU's work and is the GPU's fast path.  Its outputs are cast to float64 before the basis maps them
-to z (:meth:`qdz.learn.data.Basis.z`), so everything fed to the solver is float64.
+error on held-out points is 1e-2 (a smooth synthetic library) to 0.18 (the 4 x 4 library of the
+5-node gait 1) of z's spread, five decades and more above float32's rounding (6e-8), and float32
+halves the CPU's work and is the GPU's fast path.  Its outputs are cast to float64 before the
+basis maps them to z (:meth:`qdz.learn.data.Basis.z`), so everything fed to the solver is float64.
 """
 
 from __future__ import annotations
