@@ -67,11 +67,14 @@ STEP_TIMEOUT = 1.3
 #: 0.35 over 20 s, 31 of 137 steps timed out, tracking RMS 0.063 rad; with ``time``: 0.43 m/s,
 #: none timed out, 0.019 rad.  Set a finite travel (e.g. 0.02) to use ``base-x``.
 PHASE_MIN_TRAVEL = math.inf
-#: Foot-placement gains (s), x and y: a swing toe lands 0.3 m further sideways per 1 m/s of
-#: lateral velocity error.  Gait 1 over 20 s: 0.3 s drifts 0.015 m/s, tracking RMS 0.0028 rad;
-#: 0.1 s drifts -0.048 m/s, RMS 0.054 rad.  The x gain is 0: 0.3 s in x too made gait 1's toes
-#: land late (6 of 13 steps timed out in 3 s) and drift at +0.08 m/s, 0.1 s at -0.21 m/s.
-K_PLACE = np.array([0.0, 0.3])
+#: Foot-placement gains (s), x and y.  y: a swing toe lands 0.3 m further sideways per 1 m/s of
+#: lateral velocity error; gait 1 over 20 s (x gain 0): 0.3 s drifts 0.015 m/s, tracking RMS
+#: 0.0028 rad; 0.1 s drifts -0.048 m/s, 0.054 rad.  x: negative, measured: the offset a swing
+#: leg carries to touchdown leaves the new stance leg's reference at the reset, a push against
+#: the offset, which outweighs where the toe lands.  Over 5 s, amble (planned 0.35 m/s) at
+#: x gain +0.3, 0, -0.3, -0.45, -0.6: 0.54, 0.43, 0.38, 0.358, 0.333 m/s (-0.6: 3 steps timed
+#: out); gait 1 at 0 and -0.3: 0.015 (20 s) and 0.005 m/s.
+K_PLACE = np.array([-0.45, 0.3])
 #: Just below one step: tau = k T + s T with s = 1 stays in step k (Gait.reference takes
 #: floor(tau / T + 1e-12) as the step; 1e-9 of T is 0.2 ns, far below the 0.5 ms step).
 _END = 1.0 - 1e-9
@@ -144,10 +147,11 @@ class FootPlacement:
     further along the trunk's velocity error (Raibert's foot placement), v the trunk's velocity
     low-passed with time constant T (its oscillation within a step averages out), v* = (planned
     speed, 0).  The lateral term stabilizes the plan's sideways lean (under the plan's torques
-    gait 1's roll grows e-fold every ~0.6 s and falls at 3.3 s; with it, it holds).  A joint
-    offset is delta / J, J = d toe / d joint (MuJoCo's Jacobian at the plan's initial pose; hip
-    roll for y, hip pitch for x), ramped in with the phase, s delta / J, so the references stay
-    continuous at touchdown."""
+    gait 1's roll grows e-fold every ~0.6 s and falls at 3.3 s; with it, it holds); the
+    sagittal gain is negative (:data:`K_PLACE` says why) and holds the amble near its speed.
+    A joint offset is delta / J, J = d toe / d joint (MuJoCo's Jacobian at the plan's initial
+    pose; hip roll for y, hip pitch for x), ramped in with the phase, s delta / J, so the
+    references stay continuous at touchdown."""
 
     def __init__(self, gait, scene, dt: float, offsets):
         self.T, self.dt, self.scene = gait.period, dt, scene
