@@ -118,15 +118,10 @@ def cmd_solve(args) -> int:
         raise InputError(out, None, None, "already exists; pass --force to replace it")
     if args.formulation:
         spec = spec.replace(formulation=args.formulation)
-    z0 = None
-    if args.init_from:
-        from qdz.gait.files import load_gait
-        from qdz.workflows.pipeline import full_start, nlp_for
-
-        z0 = full_start(nlp_for(spec), load_gait(args.init_from), args.init_from)
+    z0 = None if not args.init_from else _start_from(args.init_from, spec)
     print(
-        f"solving {spec.name} ({spec.formulation}) with {args.solver}; the first solve in a process compiles "
-        f"(minutes without the compilation cache) ...",
+        f"solving {spec.name} ({spec.formulation}) with {args.solver}; the first solve in a "
+        "process compiles (minutes without the compilation cache) ...",
         file=sys.stderr,
         flush=True,
     )
@@ -143,6 +138,21 @@ def cmd_solve(args) -> int:
         print(sol.summary())
         print(f"wrote      {out}/")
     return 0 if sol.converged else 1
+
+
+def _start_from(source, spec):
+    """The start z of ``qdz solve --init-from SOURCE``: a solved gait directory's trajectory, or a
+    learned model directory's prediction for ``spec`` (``qdz learn``)."""
+    from qdz.learn import is_model_dir, learned_start
+    from qdz.workflows.pipeline import nlp_for
+
+    nlp = nlp_for(spec)
+    if is_model_dir(source):
+        return learned_start(source, spec, nlp)
+    from qdz.gait.files import load_gait
+    from qdz.workflows.pipeline import full_start
+
+    return full_start(nlp, load_gait(source), source)
 
 
 def cmd_validate(args) -> int:
@@ -559,9 +569,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--init-from",
         default=None,
-        metavar="GAIT",
-        help="start a full-body solve from this gait directory (e.g. the decomposed solution) "
-        "instead of qdz's guess",
+        metavar="DIR",
+        help="start from this gait directory (e.g. the decomposed solution for a full-body "
+        "solve) or from a learned model directory (qdz learn) instead of qdz's guess",
     )
     p.add_argument("--force", action="store_true", help="replace an existing gait directory")
     p.add_argument("--json", action="store_true", help="print the solver statistics as JSON")

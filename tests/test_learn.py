@@ -243,6 +243,19 @@ def test_predict_refuses_a_damaged_model(model_dir, tmp_path, capsys):
     assert len(err) == 1 and "damaged" in err[0]
 
 
+def test_solve_init_from_a_model_directory_reads_the_model(model_dir, tmp_path, capsys):
+    """`qdz solve --init-from` takes a model directory as well as a gait directory: a damaged
+    model is refused as such (one line, exit 2) before anything is solved or written."""
+    from qdz.cli import main
+
+    _flip_byte(model_dir)
+    spec = ROOT / "configs" / "paper" / "gait4.yaml"
+    out = tmp_path / "g"
+    assert main(["solve", str(spec), "--out", str(out), "--init-from", str(model_dir)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "damaged" in err[0] and not out.exists()
+
+
 # --------------------------------------------------------------------------------------------
 # A real learned start: the 5-node gait 1 (tests/test_implicit.py's small gait)
 # --------------------------------------------------------------------------------------------
