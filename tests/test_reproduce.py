@@ -423,7 +423,7 @@ def test_second_process_reads_the_solver_program_back(tmp_path):
 
 
 def _report_row(**change):
-    """One gait's row of ``qdz reproduce``'s summary.json (gait 4's, session 19), with changes."""
+    """One gait's row of ``qdz reproduce``'s summary.json (a solved gait 4's), with changes."""
     row = {
         "name": "gait4",
         "label": "gait4",
@@ -532,6 +532,29 @@ def test_report_markdown():
     )
     assert "Contact: the robot's scene (time constant 0.02 s)." in text
     assert "[joints](gait4/replay/joints.png)" in text
+
+
+def test_report_sets_only_the_paper_robot_beside_the_paper():
+    """Another robot's gait named like a paper gait gets no paper numbers; each row shows the gains
+    it was replayed with (a robot config's own, not always the paper's)."""
+    from qdz.workflows.reproduce import report_markdown
+
+    gains = {"kp": [135.0, 135.0, 180.0], "kd": [5.0, 5.0, 5.0]}
+    rows = [
+        _report_row(name="amble", label="qd12 amble", robot="qd12", gains=gains),
+        _report_row(robot="vision60"),
+    ]
+    summary = {"date": "2026-12-21", "solver": "qdz", "seconds": 20.0, "passed": True}
+    machine = {"platform": "Linux", "processor": "x86_64", "cpu_count": 2, "python": "3.11"}
+    text = report_markdown(
+        {**summary, "machine": {**machine, "jax": "0.10.2", "backend": "cpu"}, "gaits": rows}
+    )
+    qd12 = [line for line in text.splitlines() if line.startswith("| qd12 amble |")]
+    assert len(qd12) == 3  # Tables I, validation, II
+    assert qd12[0].endswith("| - | - | - |")
+    assert "k_p 135/135/180, k_d 5/5/5" in qd12[2] and " / " not in qd12[2]
+    vision = [line for line in text.splitlines() if line.startswith("| gait4 |")]
+    assert vision[0].endswith("| 46 | 0.81 | 1.75 |") and " / 8.68 / 5.14" in vision[2]
 
 
 def test_reproduce_overlapped_equals_serial(solved, tmp_path):

@@ -46,6 +46,8 @@ TABLE_II_EXPERIMENT = {
     "amble": (7.11, 6.28, 18.36),
 }
 PAPER_ORDER = ("gait1", "gait2", "gait3", "gait4", "amble", "gait4_full")
+#: The robot of the paper's tables: only its gaits are set beside the paper's numbers.
+PAPER_ROBOT = "vision60"
 #: The amble's speed must be reproduced within this fraction (the reproduction's acceptance).
 SPEED_TOLERANCE = 0.10
 
@@ -167,7 +169,9 @@ def reproduce(
             "dir": gait_dir.name,
             "start": start,
             "baseline": baseline,
-            "frequency": spec.frequency[0],
+            "robot": robot.name,
+            # The solved gait-cycle frequency (a spec may give a range for the solver to choose).
+            "frequency": 1.0 / (2.0 * sol.gait.period),
             "period": sol.gait.period,
             "clearance": spec.clearance_min,
             "speed": spec.speed,
@@ -197,6 +201,7 @@ def reproduce(
             "replay_torque_mean": rep.torque_mean.tolist(),
             "touchdown_ms": rep.touchdown_summary()["mean_ms"],
             "contact_timeconst": rep.contact_timeconst,
+            "gains": {"kp": list(rep.kp), "kd": list(rep.kd)},
             "figures": {k: os.path.relpath(v, out) for k, v in figures.items()},
         }
 
@@ -275,6 +280,26 @@ def _paper_name(name: str) -> str:
     return name[: -len("_full")] if name.endswith("_full") else name
 
 
+def _paper(table: dict, row: dict):
+    """The paper's numbers for this row's gait, or None (another robot, or not a paper gait)."""
+    if row.get("robot", PAPER_ROBOT) != PAPER_ROBOT:
+        return None
+    return table.get(_paper_name(row["name"]))
+
+
+def _gains(row: dict) -> str:
+    """The PD gains a row was replayed with, 'k_p a/b/c, k_d d/e/f' (hip roll, hip pitch, knee)."""
+    g = row.get("gains")
+    if g is None:
+        return "-"
+    return (
+        "k_p "
+        + "/".join(f"{v:g}" for v in g["kp"])
+        + ", k_d "
+        + "/".join(f"{v:g}" for v in g["kd"])
+    )
+
+
 def _violation(row: dict) -> str:
     """A Table I cell: the largest violation and, where recorded, the tolerance it was held to."""
     tol = row.get("tol_violation")
@@ -309,7 +334,7 @@ def report_markdown(summary: dict) -> str:
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
-        p = TABLE_I.get(_paper_name(r["name"]))
+        p = _paper(TABLE_I, r)
         paper = f"{p[2]} | {p[3]:.2f} | {p[4]:.2f}" if p else "- | - | -"
         lines.append(
             f"| {r['label']} | {r['formulation']} | {r.get('start', 'guess')} | "
@@ -364,9 +389,9 @@ def report_markdown(summary: dict) -> str:
         "",
         "## Replay under the PD law (22), Table II",
         "",
-        "k_p = 230, 230, 300 and k_d = 5 (hip roll, hip pitch, knee); mean |u| in N m as qdz / "
-        "paper's "
-        "MuJoCo / paper's experiment.",
+        "Gains: each robot config's (`replay:`; the paper's k_p = 230, 230, 300 and k_d = 5 for "
+        "hip roll, hip pitch, knee where it sets none), per row below. Mean |u| in N m as qdz / "
+        "paper's MuJoCo / paper's experiment (the paper's robot only).",
         "",
         "Touchdown: the striking toes' mean touchdown time less the planned strike k T (ms; - is "
         "early; "
@@ -380,14 +405,11 @@ def report_markdown(summary: dict) -> str:
         "",
         "| gait | formulation | survived (s) | speed (m/s) | touchdown (ms) | base height (m) | "
         "roll (rad) | "
-        "pitch (rad) | HR | HP | K |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "pitch (rad) | gains | HR | HP | K |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
-        sim, exp = (
-            TABLE_II_MUJOCO.get(_paper_name(r["name"])),
-            TABLE_II_EXPERIMENT.get(_paper_name(r["name"])),
-        )
+        sim, exp = _paper(TABLE_II_MUJOCO, r), _paper(TABLE_II_EXPERIMENT, r)
         cells = []
         for k in range(3):
             ours = f"{r['replay_torque_mean'][k]:.2f}"
@@ -402,7 +424,8 @@ def report_markdown(summary: dict) -> str:
             f"| {r['label']} | {r['formulation']} | {fell} | {r['replay_speed']:+.3f} | {td} | "
             f"{r['height_band'][0]:.3f}..{r['height_band'][1]:.3f} | "
             f"{r['roll_band'][0]:+.3f}..{r['roll_band'][1]:+.3f} | "
-            f"{r['pitch_band'][0]:+.3f}..{r['pitch_band'][1]:+.3f} | {' | '.join(cells)} |"
+            f"{r['pitch_band'][0]:+.3f}..{r['pitch_band'][1]:+.3f} | {_gains(r)} | "
+            f"{' | '.join(cells)} |"
         )
     lines += ["", "## Figures", ""]
     for r in rows:
