@@ -61,7 +61,7 @@ def test_solve_writes_a_gait_and_reports_its_status(solved, capsys):
             "the solves' BLAS thread count is recorded (default 1)"
         )
     gait = load_gait(out)
-    # T is a decision variable pinned by its bounds T_min = T_max = 1 / (2 f), which the solver meets
+    # T is a decision variable pinned by its bounds T_min = T_max = 1 / (2 f), met by the solver
     # to its tol_violation (absolute, in s here).
     tol = meta["solver"]["options"]["tol_violation"]
     assert gait.period == pytest.approx(1 / (2 * 2.5), abs=tol), "Table I: 2.5 Hz, T = 1 / (2 f)"
@@ -153,7 +153,7 @@ def test_touchdown_timing_matches_the_recorded_contact_forces(solved, robot):
                 strike,
                 t[first],
             )
-    # The summary counts a strike that found no floor (NaN) as missed and leaves it out of the times.
+    # The summary counts a strike that found no floor (NaN) as missed, outside the times.
     partial = dataclasses.replace(rep, touchdown=np.array([[-0.010, np.nan], [0.002, -0.004]]))
     assert partial.touchdown_summary() == pytest.approx(
         {"strikes": 4, "missed": 1, "mean_ms": -4.0, "earliest_ms": -10.0, "latest_ms": 2.0},
@@ -357,7 +357,7 @@ def test_validate_holds_solver_bounds_to_the_gait_tolerance(solved, robot):
 #: 7e-21 (gait 1) and 7e-17 (the amble, 0.9 N s of impulse), so 1e-12 leaves room for a condition
 #: number 1e4 times worse.
 IMPACT_ROUNDOFF = 1e-12
-#: A converged gait's post-impact velocity against the map's (m/s or rad/s): the NLP holds eq. (20)'s
+#: A converged gait's post-impact velocity against the map's (m/s or rad/s): the NLP holds eq. 20's
 #: momentum rows to tol_violation = 1e-6 of m sqrt(g l) (58 N s), 5.8e-5 N s, which through the
 #: mass matrix's smallest eigenvalue (3.7e-3 kg m^2, gait 1's impact pose) is at most 1.6e-2 rad/s;
 #: gaits 1-4 measure 2e-4 to 1.5e-3.
