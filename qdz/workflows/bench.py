@@ -483,7 +483,7 @@ def bench_step(configs: Path, gait: str, sizes, repeat: int):
         t0 = time.perf_counter()
         L = jax.block_until_ready(lin_b(z0, params))
         first = {"linearize": time.perf_counter() - t0}
-        H = L["H"] + 1e-3 * jnp.eye(z0.shape[-1])
+        H = L.H + 1e-3 * jnp.eye(z0.shape[-1])
         parts = [
             ("linearize", lin_b, (z0, params)),
             (
@@ -491,7 +491,7 @@ def bench_step(configs: Path, gait: str, sizes, repeat: int):
                 jax.jit(lanes(certificate)),
                 (z0, params) + tuple(jax.block_until_ready(jax.jit(lanes(pieces))(z0, params))),
             ),
-            ("LM solve (block elimination)", jax.jit(lanes(factor)), (H, L["grad"])),
+            ("LM solve (block elimination)", jax.jit(lanes(factor)), (H, L.grad)),
             ("merit", jax.jit(lanes(merit)), (z0, params)),
         ]
         out[B] = {}
