@@ -680,8 +680,11 @@ def test_shard_equals_the_whole_sweep_and_merges_with_it(resumed, tmp_path):
         assert (p["status"], p["iterations"]) == (q["status"], q["iterations"])
         for k in ref[q["index"]]:
             np.testing.assert_array_equal(ours[p["index"]][k], ref[q["index"]][k], err_msg=k)
-    assert [b["source"] for b in merged["batches"]] == [str(shard), str(resumed["lib"])]
-    assert [p["batch"] for p in merged["points"]] == [0, 1, 0, 1]
+    # The shard's one batch, then the resumed library's two (point 1 from its first, 3 from its
+    # second), renumbered.
+    lib = str(resumed["lib"])
+    assert [b["source"] for b in merged["batches"]] == [str(shard), lib, lib]
+    assert [p["batch"] for p in merged["points"]] == [0, 1, 0, 2]
 
 
 #: A sweep process's wall time bound: a cold compile of the solver on the loaded 2-core CPU takes
