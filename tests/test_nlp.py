@@ -56,7 +56,7 @@ def _point(nlp, seed, scale=1e-2):
 
 def test_numpy_in_numpy_out_as_jax(nlps):
     """ravel, to_full and bounds compute in NumPy when given NumPy (composing a gait dispatches no
-    eager device programs; BENCHMARKS.md, session 21) and give the jax.numpy path's numbers."""
+    eager device programs: docs/decisions.md#numpy-eager) and give the jax.numpy path's numbers."""
     p = SPEC.params()
     p_np = jax.tree.map(np.asarray, p)
     for nlp in nlps.values():
