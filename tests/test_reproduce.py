@@ -42,7 +42,7 @@ def solved(tmp_path_factory):
 def test_solve_writes_a_gait_and_reports_its_status(solved, capsys):
     """The gait directory is complete and its status is the solver's; the exit status says whether
     it converged (0) or not (1: the qdz solver reaches feasibility on the paper gaits but not
-    always its stationarity tolerance within its iteration cap; see BENCHMARKS.md)."""
+    always its stationarity tolerance within its iteration cap)."""
     code, out = solved
     meta = json.loads((out / "gait.json").read_text())
     assert code == (0 if meta["solver"]["status"] == "SUCCESS" else 1)
