@@ -27,8 +27,7 @@ def main() -> None:
 
     import qdz
     from qdz.gait.guess import initial_guess
-    from qdz.solver.ipopt import solve_ipopt
-    from qdz.workflows.pipeline import nlp_for
+    from qdz.workflows.pipeline import ipopt_gait, nlp_for
 
     qdz.enable_float64()
     spec = qdz.load_spec(args.spec)
@@ -37,20 +36,13 @@ def main() -> None:
     nlp = nlp_for(spec)
     p = spec.params()
     z0 = nlp.layout.ravel(initial_guess(nlp, p))
-    lo, hi = nlp.bounds(p)
-    out = solve_ipopt(
-        None,
+    out = ipopt_gait(
+        nlp,
         z0,
-        residual=nlp.residual,
-        eq=nlp.eq,
-        ineq=nlp.ineq,
-        lower=lo,
-        upper=hi,
-        params=p,
-        options=spec.options(),
+        p,
+        spec.options(),
         max_iter=args.max_iter,
         print_level=args.print_level,
-        jac=nlp.jacobians(),
         hessian=args.hessian,
     )
     print(f"compile: {out['compile_time']:.1f} s")

@@ -146,7 +146,7 @@ def bench_solvers(configs: Path, gaits, repeat: int, ipopt: bool = True):
     import jax.numpy as jnp
 
     from qdz.gait.guess import initial_guess
-    from qdz.workflows.pipeline import nlp_for, robot_for
+    from qdz.workflows.pipeline import ipopt_gait, nlp_for, robot_for
 
     rows, data = [], []
     for name in gaits:
@@ -154,7 +154,7 @@ def bench_solvers(configs: Path, gaits, repeat: int, ipopt: bool = True):
         q_s, q_it, q_status, _ = _warm_qdz(spec, repeat)
         row = dict(gait=name, qdz_s=q_s, qdz_it=q_it, qdz_status=q_status)
         if ipopt:
-            from qdz.solver.ipopt import available, solve_ipopt
+            from qdz.solver.ipopt import available
 
             if available():
                 nlp = nlp_for(spec, robot_for(spec))
@@ -163,22 +163,9 @@ def bench_solvers(configs: Path, gaits, repeat: int, ipopt: bool = True):
                 z0 = jnp.asarray(
                     nlp.layout.ravel(initial_guess(nlp, p, spec.standing_height)), float
                 )
-                lo, hi = nlp.bounds(p)
                 times = []
                 for _ in range(repeat):
-                    out = solve_ipopt(
-                        None,
-                        z0,
-                        residual=nlp.residual,
-                        eq=nlp.eq,
-                        ineq=nlp.ineq,
-                        lower=lo,
-                        upper=hi,
-                        params=p,
-                        options=options,
-                        max_iter=options.max_iter,
-                        jac=nlp.jacobians(),
-                    )
+                    out = ipopt_gait(nlp, z0, p, options)
                     times.append(out["wall_time"])
                 row.update(
                     ipopt_s=_median(times),

@@ -279,10 +279,14 @@ def _solve_qdz(nlp: GaitNLP, z0, p, options: Options):
     return np.asarray(res.z), stats, values, timings
 
 
-def _solve_ipopt(nlp: GaitNLP, z0, p, options: Options):
-    """(z, stats, None, timings) of IPOPT with the same derivatives (:func:`solve_spec`)."""
+def ipopt_gait(nlp: GaitNLP, z0, p, options: Options, **ipopt_options) -> dict:
+    """IPOPT's raw result (:func:`qdz.solver.ipopt.solve_ipopt`) on this NLP at ``p`` from ``z0``,
+    with qdz's own node-wise derivatives and tolerances: the one place the gait NLP is handed to
+    IPOPT (``solve_spec``, ``qdz bench``, scripts/ipopt_gait.py).  ``ipopt_options`` (max_iter,
+    print_level, ...) pass through; max_iter defaults to the options'."""
     lo, hi = nlp.bounds(p)
-    out = solve_ipopt(
+    ipopt_options.setdefault("max_iter", options.max_iter)
+    return solve_ipopt(
         None,
         z0,
         residual=nlp.residual,
@@ -292,9 +296,14 @@ def _solve_ipopt(nlp: GaitNLP, z0, p, options: Options):
         upper=hi,
         params=p,
         options=options,
-        max_iter=options.max_iter,
         jac=nlp.jacobians(),
+        **ipopt_options,
     )
+
+
+def _solve_ipopt(nlp: GaitNLP, z0, p, options: Options):
+    """(z, stats, None, timings) of IPOPT with the same derivatives (:func:`solve_spec`)."""
+    out = ipopt_gait(nlp, z0, p, options)
     stats = dict(
         status=out["status"],
         converged=bool(out["converged"]),

@@ -56,6 +56,12 @@ def blas_threads(n: int | str | None = None):
     count = blas_thread_count(n)
     if count is None:
         return contextlib.nullcontext()
+    # threadpoolctl limits only the BLAS libraries already loaded when the context opens, and XLA's
+    # CPU LAPACK kernels load SciPy's OpenBLAS on first use: loaded here, the first solve of a
+    # process runs at the same thread count (and rounding) as every later one.  Without it the
+    # first sweep of a process ran OpenBLAS at 2 threads and later ones at 1 (gait 4 at 2.5 Hz,
+    # 0.12 m: 134 iterations in the first sweep, 144 in later ones and in qdz solve).
+    import scipy.linalg  # noqa: F401
     from threadpoolctl import threadpool_limits
 
     return threadpool_limits(limits=count, user_api="blas")

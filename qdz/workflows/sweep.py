@@ -95,13 +95,6 @@ from typing import Any
 
 import numpy as np
 
-# Loaded before any solve: threadpoolctl's limit (runtime.blas_threads) reaches only the BLAS
-# libraries loaded when it is entered, and XLA's CPU LAPACK kernels use SciPy's OpenBLAS, loaded
-# on first use.  Without this the first sweep of a process ran OpenBLAS at its default 2 threads
-# and later ones at 1: other rounding, another solution (gait 4 at 2.5 Hz, 0.12 m: 134 iterations
-# in the first sweep, 144 in later ones and in qdz solve).
-import scipy.linalg  # noqa: F401
-
 from qdz.config import check_keys, expect, load_yaml
 from qdz.errors import InputError
 from qdz.gait.spec import STEPS_PER_CYCLE, GaitSpec, load_spec, solver_options
