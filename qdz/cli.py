@@ -41,8 +41,9 @@ def cmd_check_model(args) -> int:
         print(f"robot      {robot.name}  ({robot.config.file})")
         print(f"asset      {robot.config.asset}  sha256 {robot.asset_hash[:16]}")
         print(
-            f"mass       {robot.mass:.4f} kg (front biped {robot.front.mj_model.body_subtreemass[0]:.4f}, "
-            f"rear biped {robot.rear.mj_model.body_subtreemass[0]:.4f})"
+            f"mass       {robot.mass:.4f} kg (front biped "
+            f"{robot.front.mj_model.body_subtreemass[0]:.4f}, rear biped "
+            f"{robot.rear.mj_model.body_subtreemass[0]:.4f})"
         )
         print(f"dof        {q.n} ({q.n_base} base + 12 joints), {len(q.inputs)} actuators")
         s = robot.mirror
@@ -54,12 +55,11 @@ def cmd_check_model(args) -> int:
                 for lo, hi in robot.joint_range[sl.start - 6 : sl.stop - 6]
             )
             print(
-                f"leg {leg.index} {LEG_NAMES[leg.index]}   '{leg.label}': joints {', '.join(leg.joints)}; "
-                f"toe {leg.toe}; limits {lims}"
+                f"leg {leg.index} {LEG_NAMES[leg.index]}   '{leg.label}': joints "
+                f"{', '.join(leg.joints)}; toe {leg.toe}; limits {lims}"
             )
-        print(
-            f"torques    |u| <= {', '.join(f'{v:g}' for v in sorted(set(robot.torque_limit)))} N m (actuator limits)"
-        )
+        limits = ", ".join(f"{v:g}" for v in sorted(set(robot.torque_limit)))
+        print(f"torques    |u| <= {limits} N m (actuator limits)")
         speeds = ", ".join(
             f"{kind.replace('_', ' ')} {v:g}"
             for kind, v in zip(LEG_JOINTS, robot.velocity_limit[:3])
@@ -100,7 +100,8 @@ def cmd_check_model(args) -> int:
         width = max(len(c.name) for c in checks)
         for c in checks:
             print(
-                f"  {'ok  ' if c.passed else 'FAIL'}  {c.name:<{width}}  {c.error:9.2e}  (tol {c.tol:.0e})"
+                f"  {'ok  ' if c.passed else 'FAIL'}  {c.name:<{width}}  {c.error:9.2e}  "
+                f"(tol {c.tol:.0e})"
             )
         print(f"{'all checks passed' if ok else 'SOME CHECKS FAILED'} in {elapsed:.1f} s")
     return 0 if ok else 1
@@ -273,7 +274,7 @@ def cmd_replay(args) -> int:
 
 
 def cmd_reproduce(args) -> int:
-    """Solve, validate and replay every gait spec in a directory and write a report (Tables I, II)."""
+    """Solve, validate and replay every gait spec in a directory; write a report (Tables I, II)."""
     from qdz.workflows.reproduce import reproduce
 
     ok = reproduce(
@@ -524,7 +525,8 @@ def cmd_predict(args) -> int:
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="qdz",
-        description="Rapid quadruped gait generation by decomposition into two bipeds (Ma & Ames, ICRA 2020).",
+        description="Rapid quadruped gait generation by decomposition into two bipeds "
+        "(Ma & Ames, ICRA 2020).",
     )
     parser.add_argument("--version", action="version", version=f"qdz {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)

@@ -1,4 +1,5 @@
-"""Proposition 1, the decomposed dynamics (3)-(7) and impact (19), Example 1, mirror and relabeling."""
+"""Proposition 1, the decomposed dynamics (3)-(7) and impact (19), Example 1, mirror and
+relabeling."""
 
 from __future__ import annotations
 
@@ -41,7 +42,8 @@ def test_biped_masses(robot):
 
 
 def test_decomposed_dynamics_equal_full_dynamics(evaluated):
-    """OL-Dyn (3)-(7) solved for both bipeds with lambda_c gives eq. (1)'s accelerations and forces."""
+    """OL-Dyn (3)-(7) solved for both bipeds with lambda_c gives eq. (1)'s accelerations and
+    forces."""
     ddq, lam = evaluated["full"]
     ddq_d, lam_d, _ = evaluated["decomposed"]
     for i in range(N_STATES):
@@ -215,7 +217,8 @@ def test_example1_half_dynamics_are_the_paper_cart_pendulum(carts):
 
 def test_example1_symmetric_pendulums_leave_the_cart_still(carts):
     """With theta_r = -theta_f the cart needs no force, and lambda_c is the closed form
-    m l cos(theta_f) theta_f'' - m l theta_f'^2 sin(theta_f) (the paper prints theta_f' unsquared)."""
+    m l cos(theta_f) theta_f'' - m l theta_f'^2 sin(theta_f) (the paper prints theta_f'
+    unsquared)."""
     full, halves = carts
     f_full = jax.jit(lambda a, b: dyn.inertia_and_bias(full, a, b))
     f_half = jax.jit(lambda a, b: dyn.inertia_and_bias(halves["front"], a, b))

@@ -184,7 +184,8 @@ def test_float64_is_required():
 
 
 def test_nonlinear_passive_terms_are_refused(robot):
-    """MJX 3.17 ignores MuJoCo 4's polynomial damping terms: such a model is refused, not mis-modelled."""
+    """MJX 3.17 ignores MuJoCo 4's polynomial damping terms: such a model is refused, not
+    mis-modelled."""
     spec = robot.spec.copy()
     spec.joint(robot.joint_names[0]).damping = [0.5, 0.2, 0.0]
     model = spec.compile()

@@ -147,7 +147,8 @@ def test_nodewise_jacobians_equal_jacfwd(nlps, formulation):
     # reference Jacobian exactly zero outside each group's columns; the blockwise Gram equals
     # the dense one to round-off (the same products summed in another order).
     st = nlp.jacobian_structure()
-    # The hooks are the keys of compiled-callback caches (IPOPT's, by equality): one structure per NLP.
+    # The hooks are the keys of compiled-callback caches (IPOPT's, by equality): one structure
+    # per NLP.
     assert nlp.jacobians() == nlp.jacobians() and nlp.jacobian_structure() is st
     w = np.random.default_rng(2).random(Jc.shape[0])
     for J, groups, ww in (
