@@ -17,6 +17,7 @@ Robot config (``configs/robots/*.yaml``)::
     replay:                         # optional: gains of the replay's PD law (22) per joint type
       kp: {hip_roll: 230, hip_pitch: 230, knee: 300}   # N m/rad; default the paper's
       kd: {hip_roll: 5, hip_pitch: 5, knee: 5}         # N m s/rad; default the paper's
+    paper: true                     # optional: the robot of the paper's Tables I and II
 
 Leg indices follow the paper, whatever the order in the file: 0 = front-left, 1 = rear-left,
 2 = front-right, 3 = rear-right.  ``joints`` lists hip roll, hip pitch and knee, in that order.
@@ -31,6 +32,9 @@ the same for all four legs; any of ``kp``, ``kd`` and of the three types may be 
 then keeps the paper's gains for the Vision 60 (:data:`PAPER_KP`, :data:`PAPER_KD`; Sec. IV).  A
 lighter robot needs lower gains: the law's torque k_p e must stay inside its motors' limits.
 ``qdz replay --kp A,B,C --kd A,B,C`` overrides them.  k_p must be positive, k_d not negative.
+
+``paper``: true for the robot of Ma & Ames's Tables I and II (the Vision 60): ``qdz reproduce``
+sets only that robot's gaits beside the paper's numbers (default false).
 """
 
 from __future__ import annotations
@@ -128,6 +132,7 @@ class RobotConfig:
     velocity_limits: tuple[float, float, float] = (math.inf,) * 3
     replay_kp: tuple[float, float, float] = PAPER_KP
     replay_kd: tuple[float, float, float] = PAPER_KD
+    paper: bool = False
 
 
 def load_robot_config(path: str | os.PathLike) -> RobotConfig:
@@ -135,7 +140,11 @@ def load_robot_config(path: str | os.PathLike) -> RobotConfig:
     path = Path(path)
     data = load_yaml(path)
     check_keys(
-        path, data, "", {"asset", "legs"}, {"name", "scene", "trunk", "velocity_limits", "replay"}
+        path,
+        data,
+        "",
+        {"asset", "legs"},
+        {"name", "scene", "trunk", "velocity_limits", "replay", "paper"},
     )
     name = expect(path, "name", data.get("name", path.stem), str, "a string")
     asset = _asset_path(path, "asset", data["asset"])
@@ -199,6 +208,8 @@ def load_robot_config(path: str | os.PathLike) -> RobotConfig:
     )
     if "replay" in data:
         optional["replay_kp"], optional["replay_kd"] = _replay_gains(path, data["replay"])
+    if "paper" in data:
+        optional["paper"] = expect(path, "paper", data["paper"], bool, "true or false")
     return RobotConfig(
         path, name, asset, scene, trunk, tuple(legs[i] for i in range(4)), **optional
     )

@@ -253,6 +253,7 @@ def _vision60_text(**replace) -> str:
         (_vision60_text(**{"knee: 30.0}": "knee: .inf}"}), "velocity_limits.knee", "finite"),
         (_vision60_text(**{"knee: 30.0}": "knee: fast}"}), "velocity_limits.knee", "a number"),
         (_vision60_text(**{"knee: 30.0}": "ankle: 30.0}"}), "velocity_limits.ankle", "unknown key"),
+        (_vision60_text(**{"paper: true": "paper: 1"}), "paper", "true or false"),
         (
             _vision60_text(
                 **{

@@ -541,8 +541,8 @@ def test_report_sets_only_the_paper_robot_beside_the_paper():
 
     gains = {"kp": [135.0, 135.0, 180.0], "kd": [5.0, 5.0, 5.0]}
     rows = [
-        _report_row(name="amble", label="qd12 amble", robot="qd12", gains=gains),
-        _report_row(robot="vision60"),
+        _report_row(name="amble", label="qd12 amble", robot="qd12", paper_robot=False, gains=gains),
+        _report_row(robot="vision60", paper_robot=True),
     ]
     summary = {"date": "2026-12-21", "solver": "qdz", "seconds": 20.0, "passed": True}
     machine = {"platform": "Linux", "processor": "x86_64", "cpu_count": 2, "python": "3.11"}

@@ -13,3 +13,5 @@ legs:
 # joint rates by them (the paper's C5, "joint feasible space"); `qdz validate` checks them
 # (docs/decisions.md#velocity-limits).
 velocity_limits: {hip_roll: 8.6, hip_pitch: 30.0, knee: 30.0}
+# The robot of the paper's Tables I and II: `qdz reproduce` sets its gaits beside the paper's numbers.
+paper: true

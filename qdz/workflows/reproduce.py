@@ -46,8 +46,6 @@ TABLE_II_EXPERIMENT = {
     "amble": (7.11, 6.28, 18.36),
 }
 PAPER_ORDER = ("gait1", "gait2", "gait3", "gait4", "amble", "gait4_full")
-#: The robot of the paper's tables: only its gaits are set beside the paper's numbers.
-PAPER_ROBOT = "vision60"
 #: The amble's speed must be reproduced within this fraction (the reproduction's acceptance).
 SPEED_TOLERANCE = 0.10
 
@@ -170,6 +168,7 @@ def reproduce(
             "start": start,
             "baseline": baseline,
             "robot": robot.name,
+            "paper_robot": robot.config.paper,
             # The solved gait-cycle frequency (a spec may give a range for the solver to choose).
             "frequency": 1.0 / (2.0 * sol.gait.period),
             "period": sol.gait.period,
@@ -281,8 +280,10 @@ def _paper_name(name: str) -> str:
 
 
 def _paper(table: dict, row: dict):
-    """The paper's numbers for this row's gait, or None (another robot, or not a paper gait)."""
-    if row.get("robot", PAPER_ROBOT) != PAPER_ROBOT:
+    """The paper's numbers for this row's gait, or None: another robot than the paper's (its robot
+    config's ``paper: true``), or not a paper gait.  Rows written before robots were recorded are
+    the paper's."""
+    if not row.get("paper_robot", True):
         return None
     return table.get(_paper_name(row["name"]))
 
