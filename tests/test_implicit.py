@@ -324,7 +324,9 @@ def test_small_gait_forward_and_reverse_mode_agree(small_gait):
         system = kkt_system(g["build"], p, z)
 
         def fwd(dp):
-            return tangent(g["build"], p, z, system, dp)[0]
+            # The linear map itself, whatever the flags say of this point (the K = 5 gait is not
+            # converged to the tight tolerance, and flagged): the identity is the map's own.
+            return tangent(g["build"], p, z, system, dp, nan_on_flag=False)[0]
 
         Ju = fwd(u)
         (JTv,) = jax.linear_transpose(fwd, u)(v)
