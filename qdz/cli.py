@@ -20,14 +20,22 @@ from qdz.errors import InputError
 
 
 def _setup(args) -> None:
-    from qdz.workflows.runtime import blas_thread_count, enable_compilation_cache, enable_float64
+    from qdz.workflows.runtime import (
+        blas_thread_count,
+        disable_program_cache,
+        enable_compilation_cache,
+        enable_float64,
+    )
 
     enable_float64()
     blas_thread_count()  # a bad QDZ_BLAS_THREADS is refused before any work
     # Only the commands that compile JAX programs have the cache options (validate, replay and the
     # library commands run MuJoCo's C engine): the others leave the cache alone.
-    if hasattr(args, "no_cache") and not args.no_cache:
-        enable_compilation_cache(getattr(args, "cache_dir", None))
+    if hasattr(args, "no_cache"):
+        if args.no_cache:
+            disable_program_cache()
+        else:
+            enable_compilation_cache(getattr(args, "cache_dir", None))
 
 
 def cmd_check_model(args) -> int:

@@ -33,7 +33,7 @@ SECONDS = 1.0
 def gait1(tmp_path_factory):
     """Gait 1 solved (the JAX compilation cache makes a second solve about a minute)."""
     out = tmp_path_factory.mktemp("controllers") / "gait1"
-    assert main(["solve", str(GAIT1), "--out", str(out)]) in (0, 1)
+    assert main(["solve", str(GAIT1), "--out", str(out), "--no-cache"]) in (0, 1)
     return load_gait(out), out
 
 

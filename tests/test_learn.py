@@ -251,7 +251,8 @@ def test_solve_init_from_a_model_directory_reads_the_model(model_dir, tmp_path, 
     _flip_byte(model_dir)
     spec = ROOT / "configs" / "paper" / "gait4.yaml"
     out = tmp_path / "g"
-    assert main(["solve", str(spec), "--out", str(out), "--init-from", str(model_dir)]) == 2
+    args = ["solve", str(spec), "--out", str(out), "--init-from", str(model_dir), "--no-cache"]
+    assert main(args) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "damaged" in err[0] and not out.exists()
 

@@ -403,7 +403,10 @@ def test_cost_is_base_velocity_about_the_gait_mean(nlps):
         assert np.all(np.asarray(nlp.residual(jnp.asarray(z_steady), p)) == 0.0), f
         still = SPEC.replace(speed=0.0).params()
         r0 = np.asarray(nlp.residual(jnp.asarray(z), still))
-        np.testing.assert_array_equal(r0, np.sqrt(2.0) * z[idx.dq[:, :6]].reshape(-1))
+        base = np.sqrt(2.0) * z[idx.dq[:, :6]].reshape(-1)
+        # The base-velocity rows, then the torque regulariser's rows, zero at torque_weight 0.
+        np.testing.assert_array_equal(r0[: base.size], base)
+        np.testing.assert_array_equal(r0[base.size :], 0.0)
         # a node-velocity profile below the mean at the nodes (x' = v (1 - e)): eq. (21) as
         # written would count 2 v sum e less than the steady base, the cost counts e^2 more
         z_dip = z_steady.copy()

@@ -126,3 +126,10 @@ def enable_compilation_cache(path: str | os.PathLike | None = None) -> Path | No
 PROGRAMS = "qdz-programs"
 #: Where exported programs are kept; None (the default, and with the cache off) keeps none.
 PROGRAM_DIR: Path | None = None
+
+
+def disable_program_cache() -> None:
+    """Keep and read no exported programs (``--no-cache``), also after an earlier
+    :func:`enable_compilation_cache` in the same process (a second ``qdz.cli.main`` call)."""
+    global PROGRAM_DIR
+    PROGRAM_DIR = None
