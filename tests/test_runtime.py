@@ -114,3 +114,16 @@ def test_cpu_compiler_options_leave_the_arithmetic_unchanged(monkeypatch):
     # refinement steps from 0 leave only float64 rounding, far below 1e-12 relative.
     expected = np.linalg.solve(np.asarray(A) @ np.asarray(A).T + 24 * np.eye(24), np.asarray(b))
     np.testing.assert_allclose(ours, expected, rtol=1e-12, atol=0)
+
+
+def test_no_cache_turns_off_the_program_cache_of_an_earlier_command(tmp_path, monkeypatch):
+    """`--no-cache` keeps no exported programs even when an earlier command in the same process
+    (a second ``qdz.cli.main`` call) turned the cache on."""
+    import argparse
+
+    from qdz import cli
+    from qdz.workflows import runtime
+
+    monkeypatch.setattr(runtime, "PROGRAM_DIR", tmp_path / runtime.PROGRAMS)
+    cli._setup(argparse.Namespace(no_cache=True))
+    assert runtime.PROGRAM_DIR is None
