@@ -17,6 +17,7 @@ Robot config (``configs/robots/*.yaml``)::
     replay:                         # optional: gains of the replay's PD law (22) per joint type
       kp: {hip_roll: 230, hip_pitch: 230, knee: 300}   # N m/rad; default the paper's
       kd: {hip_roll: 5, hip_pitch: 5, knee: 5}         # N m s/rad; default the paper's
+      placement: [-0.45, 0.3]       # s; the hzd controller's foot-placement gains (x, y)
     paper: true                     # optional: the robot of the paper's Tables I and II
 
 Leg indices follow the paper, whatever the order in the file: 0 = front-left, 1 = rear-left,
@@ -32,6 +33,10 @@ the same for all four legs; any of ``kp``, ``kd`` and of the three types may be 
 then keeps the paper's gains for the Vision 60 (:data:`PAPER_KP`, :data:`PAPER_KD`; Sec. IV).  A
 lighter robot needs lower gains: the law's torque k_p e must stay inside its motors' limits.
 ``qdz replay --kp A,B,C --kd A,B,C`` overrides them.  k_p must be positive, k_d not negative.
+``replay.placement``: the ``hzd`` controller's foot-placement gains [K_x, K_y] (s; the swing toe
+lands K (v - v*) further along the trunk's velocity error, :class:`qdz.sim.controllers.
+FootPlacement`), two finite numbers of either sign; where absent, the Vision 60's
+(:data:`qdz.sim.controllers.K_PLACE`).
 
 ``paper``: true for the robot of Ma & Ames's Tables I and II (the Vision 60): ``qdz reproduce``
 sets only that robot's gaits beside the paper's numbers (default false).
@@ -121,7 +126,9 @@ class LegConfig:
 @dataclasses.dataclass(frozen=True)
 class RobotConfig:
     """A validated robot config.  ``legs`` is in the paper's order (index 0..3); ``replay_kp`` and
-    ``replay_kd`` are the replay's PD gains per joint type (hip roll, hip pitch, knee)."""
+    ``replay_kd`` are the replay's PD gains per joint type (hip roll, hip pitch, knee);
+    ``replay_placement`` the hzd controller's foot-placement gains (K_x, K_y), None for the
+    default."""
 
     file: Path
     name: str
@@ -132,6 +139,7 @@ class RobotConfig:
     velocity_limits: tuple[float, float, float] = (math.inf,) * 3
     replay_kp: tuple[float, float, float] = PAPER_KP
     replay_kd: tuple[float, float, float] = PAPER_KD
+    replay_placement: tuple[float, float] | None = None
     paper: bool = False
 
 
@@ -208,6 +216,8 @@ def load_robot_config(path: str | os.PathLike) -> RobotConfig:
     )
     if "replay" in data:
         optional["replay_kp"], optional["replay_kd"] = _replay_gains(path, data["replay"])
+        if isinstance(data["replay"], dict) and "placement" in data["replay"]:
+            optional["replay_placement"] = _placement(path, data["replay"]["placement"])
     if "paper" in data:
         optional["paper"] = expect(path, "paper", data["paper"], bool, "true or false")
     return RobotConfig(
@@ -242,8 +252,8 @@ def _replay_gains(path: Path, value: Any) -> tuple[tuple[float, ...], tuple[floa
     """``replay``: {kp: {type: gain}, kd: {type: gain}}, each part optional; the paper's gains
     where a part or a joint type is left out."""
     if not isinstance(value, dict):
-        raise InputError(path, "replay", value, "must be a mapping with kp and/or kd")
-    check_keys(path, value, "replay", set(), {"kp", "kd"})
+        raise InputError(path, "replay", value, "must be a mapping with kp, kd and/or placement")
+    check_keys(path, value, "replay", set(), {"kp", "kd", "placement"})
     out = []
     for name, paper, positive in (("kp", PAPER_KP, True), ("kd", PAPER_KD, False)):
         gains = value.get(name, {})
@@ -260,6 +270,21 @@ def _replay_gains(path: Path, value: Any) -> tuple[tuple[float, ...], tuple[floa
                 raise InputError(path, f"{key}.{kind}", g, f"must be finite and {what}")
         out.append(tuple(float(gains.get(k, p)) for k, p in zip(JOINT_TYPES, paper)))
     return out[0], out[1]
+
+
+def _placement(path: Path, value: Any) -> tuple[float, float]:
+    """``replay.placement``: [K_x, K_y], two finite numbers (s)."""
+    ok = (
+        isinstance(value, list)
+        and len(value) == 2
+        and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)
+        and all(math.isfinite(v) for v in value)
+    )
+    if not ok:
+        raise InputError(
+            path, "replay.placement", value, "must be two finite numbers [K_x, K_y] (s)"
+        )
+    return float(value[0]), float(value[1])
 
 
 def _asset_path(config: Path, key: str, value: Any) -> Path:

@@ -104,6 +104,7 @@ class StatePhase:
     def __init__(self, gait, scene, weight: float, dt: float, offsets):
         self.T, self.scene, self.offsets = gait.period, scene, np.asarray(offsets, float)
         self.stance = (np.asarray(gait.stance, bool), ~np.asarray(gait.stance, bool))
+        self.swing = tuple(np.flatnonzero(~a) for a in self.stance)  # swing legs, step parity
         self.threshold = TOUCHDOWN_FORCE * weight
         self.k, self.t_k, self.count, self.resets, self.timeouts, self.s = 0, 0.0, 0, 0, 0, 0.0
         self.p_plus, self.p_minus = (
@@ -113,10 +114,13 @@ class StatePhase:
         self.phase = "base-x" if abs(travel) >= PHASE_MIN_TRAVEL else "time"
 
     def time(self, t: float, data, forces) -> tuple[float, float]:
+        """(tau, d tau / dt) at time ``t``; ``forces``: the (4, 3) toe contact forces, or a
+        function returning them (called only once touchdowns are armed)."""
         clock = (t - self.t_k) / self.T
-        swing = ~self.stance[self.k % 2]
-        if clock >= ARM_PHASE and np.any(forces[swing, 2] > self.threshold):
-            self.count += 1
+        if clock >= ARM_PHASE:
+            f = forces() if callable(forces) else forces
+            swing = self.swing[self.k % 2]
+            self.count = self.count + 1 if np.any(f[swing, 2] > self.threshold) else 0
         else:
             self.count = 0
         if self.count >= DEBOUNCE_STEPS or clock >= STEP_TIMEOUT:
@@ -142,19 +146,21 @@ class FootPlacement:
     """The ``hzd`` controller's velocity regulation: the swing legs' hip roll and hip pitch
     references are moved so that each swing toe lands
 
-        delta = diag(K_PLACE) (v - v*)     (horizontal, world x and y; m)
+        delta = diag(K) (v - v*)     (horizontal, world x and y; m)
 
     further along the trunk's velocity error (Raibert's foot placement), v the trunk's velocity
     low-passed with time constant T (its oscillation within a step averages out), v* = (planned
-    speed, 0).  The lateral term stabilizes the plan's sideways lean (under the plan's torques
+    speed, 0), K the robot config's ``replay.placement`` (:data:`K_PLACE` where it sets none).
+    The lateral term stabilizes the plan's sideways lean (under the plan's torques
     gait 1's roll grows e-fold every ~0.6 s and falls at 3.3 s; with it, it holds); the
     sagittal gain is negative (:data:`K_PLACE` says why) and holds the amble near its speed.
     A joint offset is delta / J, J = d toe / d joint (MuJoCo's Jacobian at the plan's initial
     pose; hip roll for y, hip pitch for x), ramped in with the phase, s delta / J, so the
     references stay continuous at touchdown."""
 
-    def __init__(self, gait, scene, dt: float, offsets):
+    def __init__(self, gait, scene, dt: float, offsets, gains=K_PLACE):
         self.T, self.dt, self.scene = gait.period, dt, scene
+        self.gains = np.asarray(gains, float)
         self.v_star = np.array([gait.speed, 0.0])
         self.v = self.v_star.copy()
         model = scene.model
@@ -168,17 +174,23 @@ class FootPlacement:
             mujoco.mj_jac(model, data, jac, None, point, scene.toe_bodies[leg])
             roll, pitch = scene.joint_dof[3 * leg], scene.joint_dof[3 * leg + 1]
             self.inv[leg] = 1.0 / jac[1, roll], 1.0 / jac[0, pitch]
+        # (12,) offsets per metre of y and of x, the swing legs' only, per step parity (the
+        # stance legs of odd steps are the gait's swing legs).
+        stance = np.asarray(gait.stance, bool)
+        self.per_y, self.per_x = [], []
+        for swing in (~stance, stance):
+            y, x = np.zeros((4, 3)), np.zeros((4, 3))
+            y[swing, 0], x[swing, 1] = self.inv[swing, 0], self.inv[swing, 1]
+            self.per_y.append(y.reshape(12))
+            self.per_x.append(x.reshape(12))
+        self.vel = np.asarray(scene.base_dof[:2])
 
-    def offset(self, data, swing, s: float) -> np.ndarray:
-        """(12,) reference offsets at phase ``s`` with ``swing`` (4,) the swinging legs."""
-        v = np.array([data.qvel[self.scene.base_dof[0]], data.qvel[self.scene.base_dof[1]]])
+    def offset(self, data, parity: int, s: float) -> np.ndarray:
+        """(12,) reference offsets at phase ``s`` of a step of ``parity`` (k mod 2)."""
+        v = data.qvel[self.vel]
         self.v += (v - self.v) * (self.dt / self.T)
-        delta = K_PLACE * (self.v - self.v_star)
-        out = np.zeros((4, 3))
-        out[:, 0] = delta[1] * self.inv[:, 0]
-        out[:, 1] = delta[0] * self.inv[:, 1]
-        out[~swing] = 0.0
-        return s * out.reshape(12)
+        delta = self.gains * (self.v - self.v_star)
+        return s * (delta[1] * self.per_y[parity] + delta[0] * self.per_x[parity])
 
 
 class PhaseTable:
@@ -195,16 +207,22 @@ class PhaseTable:
         self.b, self.db = gait.reference(tau)
         self.u = gait.planned_torque(tau)
         self.relabel = np.asarray(gait.joint_relabel, float).T
+        # (N + 1, 36) rows [B, dB/dtau, u*] per step parity, odd steps relabeled once here: the
+        # relabeling is a signed permutation, so relabeling before or after the interpolation
+        # gives the same numbers to the bit.
+        even = np.concatenate([self.b, self.db, self.u], axis=1)
+        odd = np.concatenate([a @ self.relabel for a in (self.b, self.db, self.u)], axis=1)
+        self.rows = (even, odd)
 
     def at(self, k: int, s: float):
-        """(B, dB/dtau, u*) (12,) each at step ``k``, phase ``s`` in [0, 1]."""
+        """(B, dB/dtau, u*) (12,) each at step ``k`` (only its parity matters), phase ``s`` in
+        [0, 1]."""
         x = min(max(s, 0.0), 1.0) * self.n
         j = min(int(x), self.n - 1)
         w = x - j
-        out = [(1.0 - w) * a[j] + w * a[j + 1] for a in (self.b, self.db, self.u)]
-        if k % 2:
-            out = [v @ self.relabel for v in out]
-        return out
+        rows = self.rows[k % 2]
+        out = (1.0 - w) * rows[j] + w * rows[j + 1]
+        return out[:12], out[12:24], out[24:]
 
 
 def _toe_points(scene, data, offsets) -> np.ndarray:

@@ -51,6 +51,7 @@ from qdz.errors import InputError
 from qdz.gait.files import Gait
 from qdz.robot.model import Robot
 from qdz.sim.controllers import (
+    K_PLACE,
     FootPlacement,
     PhaseTable,
     check_controller,
@@ -109,6 +110,7 @@ class Replay:
         'base', 'dbase' (S, 6) (qdz's base coordinates and their rates), 'grf' (S, 4, 3)
         (world-frame contact force on each toe).
       kp, kd: (3,) the gains used per joint type.  scene: what the scene was made from.
+      placement: (K_x, K_y) the ``hzd`` controller's foot-placement gains (s; None for the others).
     """
 
     seconds: float
@@ -135,6 +137,7 @@ class Replay:
     resets: int = 0
     timeouts: int = 0
     perturbation: dict = dataclasses.field(default_factory=dict)
+    placement: tuple | None = None
 
     def to_dict(self) -> dict:
         return {
@@ -159,6 +162,7 @@ class Replay:
             "timeouts": self.timeouts,
             "perturbation": self.perturbation,
             "gains": {"kp": list(self.kp), "kd": list(self.kd)},
+            "placement": None if self.placement is None else list(self.placement),
             "scene": self.scene,
         }
 
@@ -217,6 +221,19 @@ def _gains(name: str, value, positive: bool) -> np.ndarray:
     return g
 
 
+def _placement(value) -> np.ndarray:
+    """Foot-placement gains (K_x, K_y) checked: two finite numbers; None: :data:`K_PLACE`."""
+    if value is None:
+        return K_PLACE.copy()
+    try:
+        g = np.asarray(value, float)
+    except (TypeError, ValueError):
+        g = np.full(0, np.nan)
+    if g.shape != (2,) or not np.all(np.isfinite(g)):
+        raise InputError(None, "placement", value, "must be two finite gains (K_x, K_y) in s")
+    return g
+
+
 def replay(
     gait: Gait,
     robot: Robot,
@@ -224,6 +241,7 @@ def replay(
     *,
     kp=None,
     kd=None,
+    placement=None,
     feedforward: bool = False,
     controller: str | None = None,
     perturbation=None,
@@ -241,12 +259,14 @@ def replay(
     :class:`qdz.sim.perturb.Perturbation` (a push, model error, friction, terrain, sensor noise
     or delay), None for the nominal replay.  ``kp``, ``kd``: the gains per joint type (hip roll,
     hip pitch, knee; three numbers, or one for all three), default the robot config's
-    ``replay:`` (the paper's where it sets none).  ``contact_timeconst`` sets the time constant of
-    every contact (MuJoCo's solref[0], s; the scene's, MuJoCo's default 0.02 s, when None), at
-    least :data:`MIN_TIMECONST_STEPS` simulation steps: a diagnostic of how a replay depends on
-    the contact's softness, which the NLP's rigid contact and impact do not model.  With ``video``
-    an MP4 is written through MuJoCo's offscreen renderer (set ``MUJOCO_GL=egl`` or ``osmesa`` on
-    a headless machine), the camera following the trunk."""
+    ``replay:`` (the paper's where it sets none).  ``placement``: the ``hzd`` controller's
+    foot-placement gains (K_x, K_y) (s), default the robot config's ``replay.placement``
+    (:data:`qdz.sim.controllers.K_PLACE` where it sets none).  ``contact_timeconst`` sets the
+    time constant of every contact (MuJoCo's solref[0], s; the scene's, MuJoCo's default 0.02 s,
+    when None), at least :data:`MIN_TIMECONST_STEPS` simulation steps: a diagnostic of how a
+    replay depends on the contact's softness, which the NLP's rigid contact and impact do not
+    model.  With ``video`` an MP4 is written through MuJoCo's offscreen renderer (set
+    ``MUJOCO_GL=egl`` or ``osmesa`` on a headless machine), the camera following the trunk."""
     if not seconds > 0:
         raise InputError(None, "seconds", seconds, "must be positive")
     name = check_controller(controller or ("pd-feedforward" if feedforward else "pd"))
@@ -254,6 +274,7 @@ def replay(
         raise InputError(None, "feedforward", feedforward, f"contradicts controller '{name}'")
     kp = _gains("kp", robot.config.replay_kp if kp is None else kp, positive=True)
     kd = _gains("kd", robot.config.replay_kd if kd is None else kd, positive=False)
+    placement = _placement(robot.config.replay_placement if placement is None else placement)
     terrain = None if perturbation is None else perturbation.terrain
     scene = scene_of(robot, terrain=terrain)
     model = scene.model
@@ -266,7 +287,8 @@ def replay(
     scene.set_state(data, q0, gait.dq[0])
     mujoco.mj_forward(model, data)
     n_steps = int(round(seconds / model.opt.timestep))
-    law = _Law(gait, scene, kp, kd, name, n_steps, perturbation, robot.contact_offset)
+    offsets = robot.contact_offset
+    law = _Law(gait, scene, kp, kd, placement, name, n_steps, perturbation, offsets)
     timing = _Touchdown(gait, scene, seconds)
     renderer = None if video is None else _renderer(model, video_size)
     try:
@@ -285,18 +307,19 @@ def _run(gait, scene, data, law, timing, renderer, fps, perturbation):
     every = max(1, int(round(1.0 / (RECORD_RATE * model.opt.timestep))))
     rec = _Recorder(scene)
     nominal = float(np.mean(gait.q[:, 2]))
-    is_trunk = model.geom_bodyid == scene.trunk  # (ngeom,) masks of the trunk's and world's geoms
-    is_floor = model.geom_bodyid == 0
+    contacts = _Contacts(scene)
+    contacts.read(data)  # mj_forward's contacts of the initial state
     x0 = float(data.qpos[scene.base_qpos[0]])
     reason, next_frame = "", 0.0
+    ctrl, acts, gear, strength = data.ctrl, scene.actuators, law.gear, law.strength
     for i in range(law.n_steps):
         t = data.time
-        u, theta, dtheta, ref, dref = law.control(i, t, data, timing)
-        data.ctrl[scene.actuators] = law.strength * u / law.gear
+        u, theta, dtheta, ref, dref = law.control(i, t, data, contacts)
+        ctrl[acts] = u / gear if strength == 1.0 else strength * u / gear
         if perturbation is not None:
             perturbation.step(model, data, scene, t)
         if i % every == 0:
-            rec.record(data, t, theta, dtheta, ref, dref, u, timing.forces(data))
+            rec.record(data, t, theta, dtheta, ref, dref, u, contacts.forces())
         if renderer is not None and t >= next_frame:
             r, camera = renderer
             camera.lookat[:] = data.xpos[scene.trunk]
@@ -304,9 +327,11 @@ def _run(gait, scene, data, law, timing, renderer, fps, perturbation):
             rec.frames.append(r.render().copy())
             next_frame += 1.0 / fps
         mujoco.mj_step(model, data)
-        # The contacts in data are those of the state mj_step started from, at time t.
-        timing.update(t, data)
-        reason = _fall(scene, data, nominal, is_trunk, is_floor)
+        # The contacts in data are those of the state mj_step started from, at time t: the ones
+        # the next step's controller sees.
+        contacts.read(data)
+        timing.update(t, contacts)
+        reason = _fall(scene, data, nominal, contacts)
         if reason:
             break
     law.flush()
@@ -344,6 +369,7 @@ def _outcome(gait, scene, data, law, timing, rec, seconds, reason, x0, perturbat
         resets=int(law.phase.resets),
         timeouts=int(getattr(law.phase, "timeouts", 0)),
         perturbation={} if perturbation is None else perturbation.to_dict(),
+        placement=None if law.place is None else tuple(law.place.gains.tolist()),
     )
 
 
@@ -363,7 +389,7 @@ def _set_timeconst(model: mujoco.MjModel, contact_timeconst: float | None) -> No
     model.geom_solref[:, 0] = contact_timeconst
 
 
-def _fall(scene: Scene, data, nominal: float, is_trunk, is_floor) -> str:
+def _fall(scene: Scene, data, nominal: float, contacts) -> str:
     """Why the run falls at ``data``'s state ('' while it does not): the module docstring."""
     z, pitch, roll = scene.height_pitch_roll(data.qpos)
     if abs(z - nominal) > HEIGHT_BAND * abs(nominal):
@@ -372,11 +398,52 @@ def _fall(scene: Scene, data, nominal: float, is_trunk, is_floor) -> str:
         return (
             f"attitude |pitch| {abs(pitch):.2f}, |roll| {abs(roll):.2f} rad beyond {ATTITUDE_LIMIT}"
         )
-    if data.ncon:
-        g1, g2 = data.contact.geom1, data.contact.geom2
-        if ((is_trunk[g1] & is_floor[g2]) | (is_trunk[g2] & is_floor[g1])).any():
-            return "trunk touched the floor"
+    if contacts.trunk_on_floor():
+        return "trunk touched the floor"
     return ""
+
+
+class _Contacts:
+    """The contacts of ``data``'s last forward pass, read once per simulation step: whether the
+    trunk touches the floor, and the world-frame contact force on each toe (:meth:`forces`),
+    computed on first use and kept until the next :meth:`read` (the controller, the recorder and
+    the touchdown timing share it).  A step has 2-8 contacts, so plain Python on lists beats
+    NumPy's per-call overhead (the trunk test: 1.4 against 10 us a step; the forces: 19 against
+    37 us through ``mj_contactForce`` and 55 us as NumPy arrays; docs/decisions.md#replay-cost)."""
+
+    def __init__(self, scene: Scene):
+        model = scene.model
+        self.model = model
+        body = model.geom_bodyid
+        leg_of = np.full(model.ngeom, -1)  # toe geom -> leg, else -1
+        for leg, b in enumerate(scene.toe_bodies):
+            leg_of[body == b] = leg
+        self.leg_of = leg_of.tolist()
+        trunk, floor = np.flatnonzero(body == scene.trunk), np.flatnonzero(body == 0)
+        # geom pairs of the trunk and the world (the floor, a terrain), either order
+        self.trunk_floor = {(int(a), int(b)) for a in trunk for b in floor}
+        self.trunk_floor |= {(b, a) for a, b in self.trunk_floor}
+        self.elliptic = model.opt.cone == mujoco.mjtCone.mjCONE_ELLIPTIC
+        self.f6 = np.zeros(6)
+        self.data, self.geom, self._grf = None, [], None
+
+    def read(self, data) -> None:
+        self.data, self._grf = data, None
+        self.geom = data.contact.geom.tolist() if data.ncon else []
+
+    def trunk_on_floor(self) -> bool:
+        pairs = self.trunk_floor
+        return any((a, b) in pairs for a, b in self.geom)
+
+    def forces(self) -> np.ndarray:
+        """(4, 3) world-frame contact force on each toe."""
+        if self._grf is None:
+            self._grf = (
+                _toe_forces(self.data, self.geom, self.leg_of)
+                if self.elliptic
+                else _toe_forces_pyramid(self.model, self.data, self.geom, self.leg_of, self.f6)
+            )
+        return self._grf
 
 
 class _Law:
@@ -391,7 +458,7 @@ class _Law:
     (noise, delay) change the theta, theta' the law sees, its motor strength the torque applied;
     the statistics are of the true theta and the commanded u."""
 
-    def __init__(self, gait, scene, kp, kd, name: str, n_steps: int, perturbation, offsets):
+    def __init__(self, gait, scene, kp, kd, placement, name, n_steps: int, perturbation, offsets):
         model, acts = scene.model, scene.actuators
         self.gait, self.scene, self.n_steps, self.name = gait, scene, n_steps, name
         self.feedforward = uses_feedforward(name)
@@ -401,53 +468,61 @@ class _Law:
         weight = float(np.sum(model.body_mass)) * float(np.linalg.norm(model.opt.gravity))
         self.phase = phase_of(name, gait, scene, weight, self.dt, offsets)
         hzd = name == "hzd"
-        self.place = FootPlacement(gait, scene, self.dt, offsets) if hzd else None
+        self.place = FootPlacement(gait, scene, self.dt, offsets, placement) if hzd else None
         self.table = PhaseTable(gait, self.dt) if hzd else None
         self.gear = model.actuator_gear[acts, 0]
         self.kp, self.kd = np.tile(kp, 4), np.tile(kd, 4)
+        self.neg_kp = -self.kp
+        self.joint_qpos, self.joint_dof = scene.joint_qpos, scene.joint_dof
         lo, hi = model.actuator_ctrlrange[acts].T
         limited = model.actuator_ctrllimited[acts].astype(bool)
         lo, hi = np.where(limited, lo, -np.inf), np.where(limited, hi, np.inf)
         self.u_lo, self.u_hi = lo * self.gear, hi * self.gear
         self.buf = [np.empty((REPLAY_CHUNK, 12)) for _ in range(3)]  # theta, ref, u
+        self.theta_buf, self.ref_buf, self.u_buf = self.buf
         self.n_buf, self.n, self.u_peak = 0, 0, 0.0
         self.err2, self.u_abs = np.zeros(12), np.zeros(12)
 
-    def control(self, i: int, t: float, data, timing):
-        """(u, theta, theta', ref, ref') at step ``i``, time ``t``."""
-        gait, j = self.gait, i % REPLAY_CHUNK
+    def control(self, i: int, t: float, data, contacts):
+        """(u, theta, theta', ref, ref') at step ``i``, time ``t`` (``contacts``: a
+        :class:`_Contacts` of ``data``)."""
+        j = i % REPLAY_CHUNK
         if j == 0:
             self.flush()
-            m = min(REPLAY_CHUNK, self.n_steps - i)
-            self.times = np.add.accumulate(np.concatenate([[t], np.full(m - 1, self.dt)]))
-            self.refs, self.drefs = gait.reference(self.times)
-            self.planned = gait.planned_torque(self.times) if self.feedforward else None
-        forces = timing.forces(data) if self.name == "hzd" else None
-        tau, rate = self.phase.time(t, data, forces)
+            if self.table is None:
+                m = min(REPLAY_CHUNK, self.n_steps - i)
+                self.times = np.add.accumulate(np.concatenate([[t], np.full(m - 1, self.dt)]))
+                self.refs, self.drefs = self.gait.reference(self.times)
+                self.planned = self.gait.planned_torque(self.times) if self.feedforward else None
+        ff = None
         if self.table is not None:
-            ref, dref, ff = self.table.at(self.phase.k, self.phase.s)
+            phase = self.phase
+            _, rate = phase.time(t, data, contacts.forces)
+            parity = phase.k % 2
+            ref, dref, ff = self.table.at(parity, phase.s)
             dref = dref * rate
-        elif tau == self.times[j] and rate == 1.0:
-            ref, dref = self.refs[j], self.drefs[j]
-            ff = self.planned[j] if self.feedforward else None
+            ref = ref + self.place.offset(data, parity, phase.s)
         else:
-            ref, dref = gait.reference(tau)
-            dref = dref * rate
-            ff = gait.planned_torque(tau) if self.feedforward else None
-        if self.place is not None:
-            swing = ~self.phase.stance[self.phase.k % 2]
-            ref = ref + self.place.offset(data, swing, self.phase.s)
-        theta, dtheta = data.qpos[self.scene.joint_qpos], data.qvel[self.scene.joint_dof]
+            tau, rate = self.phase.time(t, data, None)
+            if tau == self.times[j] and rate == 1.0:
+                ref, dref = self.refs[j], self.drefs[j]
+                ff = self.planned[j] if self.feedforward else None
+            else:
+                ref, dref = self.gait.reference(tau)
+                dref = dref * rate
+                ff = self.gait.planned_torque(tau) if self.feedforward else None
+        theta, dtheta = data.qpos[self.joint_qpos], data.qvel[self.joint_dof]
         seen, dseen = theta, dtheta
         if self.perturbation is not None:
             seen, dseen = self.perturbation.sense(theta, dtheta)
-        u = -self.kp * (seen - ref) - self.kd * (dseen - dref)
-        if self.feedforward:
-            u = u + ff
-        u = np.minimum(np.maximum(u, self.u_lo), self.u_hi)
-        theta_buf, ref_buf, u_buf = self.buf
-        theta_buf[self.n_buf], ref_buf[self.n_buf], u_buf[self.n_buf] = theta, ref, u
-        self.n_buf += 1
+        u = self.neg_kp * (seen - ref) - self.kd * (dseen - dref)
+        if ff is not None:
+            u += ff
+        np.maximum(u, self.u_lo, out=u)
+        np.minimum(u, self.u_hi, out=u)
+        n = self.n_buf
+        self.theta_buf[n], self.ref_buf[n], self.u_buf[n] = theta, ref, u
+        self.n_buf = n + 1
         return u, theta, dtheta, ref, dref
 
     def flush(self) -> None:
@@ -469,26 +544,15 @@ class _Touchdown:
         model = scene.model
         self.model, self.T = model, gait.period
         self.strikers = (np.flatnonzero(~gait.stance), np.flatnonzero(gait.stance))
-        self.f6 = np.zeros(6)
         self.n_strikes = int(np.floor(seconds / self.T + 0.5))
         self.touchdown = np.full((self.n_strikes, 2), np.nan)
         self.open = [True] * self.n_strikes  # strike k's touchdowns still to be found
         self.weight = float(np.sum(model.body_mass)) * float(np.linalg.norm(model.opt.gravity))
-        self.geom_leg = {
-            g: i
-            for i, b in enumerate(scene.toe_bodies)
-            for g in range(model.ngeom)
-            if model.geom_bodyid[g] == b
-        }
-        self.f6 = np.zeros(6)
 
-    def forces(self, data) -> np.ndarray:
-        return _toe_forces(self.model, data, self.geom_leg, self.f6)
-
-    def update(self, t: float, data) -> None:
+    def update(self, t: float, contacts) -> None:
         k = math.floor(t / self.T + 0.5)  # the strike k T nearest to t
         if 1 <= k <= self.n_strikes and self.open[k - 1]:
-            normal = self.forces(data)[:, 2]  # the floor's normal is z
+            normal = contacts.forces()[:, 2]  # the floor's normal is z
             for j, leg in enumerate(self.strikers[(k - 1) % 2]):
                 if (
                     np.isnan(self.touchdown[k - 1, j])
@@ -526,19 +590,51 @@ class _Recorder:
         return out
 
 
-def _toe_forces(model, data, geom_leg: dict, f6: np.ndarray) -> np.ndarray:
-    """(4, 3) world-frame contact force on each toe at data's contacts (``geom_leg``: toe geom ->
-    leg; ``f6``: a (6,) scratch array for ``mj_contactForce``)."""
+def _toe_forces(data, geom: list, leg_of: list) -> np.ndarray:
+    """(4, 3) world-frame contact force on each toe at data's contacts (``geom``: their geom
+    pairs; ``leg_of``: geom -> leg or -1), for elliptic cones: a contact's force in its frame is
+    then efc_force[efc_address : efc_address + dim] (normal, then tangents), what
+    ``mj_contactForce`` copies; rotated to the world by the contact frame (its rows are the
+    normal and the tangents) and counted as the force of geom1 on geom2 (negated where the toe is
+    geom1)."""
+    grf = [[0.0, 0.0, 0.0] for _ in range(4)]
+    if geom:
+        con, efc = data.contact, data.efc_force
+        adr, dim, frame = con.efc_address.tolist(), con.dim.tolist(), con.frame.tolist()
+        for c, (g1, g2) in enumerate(geom):
+            l2 = leg_of[g2]
+            leg = l2 if l2 >= 0 else leg_of[g1]
+            a = adr[c]
+            if leg < 0 or a < 0:
+                continue
+            n = dim[c]
+            f0 = float(efc[a])
+            f1 = float(efc[a + 1]) if n > 1 else 0.0
+            f2 = float(efc[a + 2]) if n > 2 else 0.0
+            r = frame[c]
+            w = (
+                r[0] * f0 + r[3] * f1 + r[6] * f2,
+                r[1] * f0 + r[4] * f1 + r[7] * f2,
+                r[2] * f0 + r[5] * f1 + r[8] * f2,
+            )
+            row = grf[leg]
+            sign = 1.0 if l2 >= 0 else -1.0
+            for k in range(3):
+                row[k] += sign * w[k]
+    return np.array(grf)
+
+
+def _toe_forces_pyramid(model, data, geom: list, leg_of: list, f6: np.ndarray) -> np.ndarray:
+    """:func:`_toe_forces` for pyramidal cones, through ``mj_contactForce`` (which decodes the
+    pyramid's edge forces), one contact at a time."""
     grf = np.zeros((4, 3))
-    for c in range(data.ncon):
-        con = data.contact[c]
-        g1, g2 = con.geom1, con.geom2
-        leg = geom_leg.get(g2, geom_leg.get(g1))
-        if leg is None:
+    for c, (g1, g2) in enumerate(geom):
+        leg = leg_of[g2] if leg_of[g2] >= 0 else leg_of[g1]
+        if leg < 0:
             continue
         mujoco.mj_contactForce(model, data, c, f6)
-        fw = con.frame.reshape(3, 3).T @ f6[:3]  # force of geom1 on geom2, world frame
-        grf[leg] += fw if g2 in geom_leg else -fw
+        fw = data.contact.frame[c].reshape(3, 3).T @ f6[:3]  # geom1 on geom2, world frame
+        grf[leg] += fw if leg_of[g2] >= 0 else -fw
     return grf
 
 

@@ -32,9 +32,11 @@ at |pitch| > 0.3 rad).
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 import os
+import weakref
 from pathlib import Path
 
 import mujoco
@@ -251,9 +253,28 @@ _MIN_RELIEF = 1e-6
 _HFIELD_BASE = 0.1
 
 
+#: The flat-floor scene of each robot, compiled once per process: a Vision 60 scene takes ~20 ms to
+#: load from its MJCF and a built qd12 scene ~40 ms (unloaded), a copy of the compiled model
+#: ~0.7 ms; a study's worker replays the same robot thousands of times.  Keyed by the Robot object
+#: itself (frozen), so a robot loaded again from an edited config gets a scene of its own.
+_SCENES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
 def scene_of(robot: Robot, terrain: Terrain | None = None) -> Scene:
     """The robot's replay scene (see the module docstring): its config's ``scene:`` when it has
-    one, else one built from its MJCF; with ``terrain`` its floor plane is that height field."""
+    one, else one built from its MJCF; with ``terrain`` its floor plane is that height field.
+    Every call returns a model of its own (callers change it: a payload, friction, the contact
+    time constant); the flat-floor scene is compiled once per robot and copied
+    (:data:`_SCENES`)."""
+    if terrain is not None:
+        return _compile_scene(robot, terrain)
+    base = _SCENES.get(robot)
+    if base is None:
+        base = _SCENES[robot] = _compile_scene(robot, None)
+    return dataclasses.replace(base, model=copy.copy(base.model))
+
+
+def _compile_scene(robot: Robot, terrain: Terrain | None) -> Scene:
     if robot.config.scene is not None:
         return _config_scene(robot, terrain)
     return _built_scene(robot, terrain)
