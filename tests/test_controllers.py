@@ -150,3 +150,20 @@ def test_phase_table_is_the_gaits_reference(robot):
             assert np.allclose(u, gait.planned_torque(k * T + j / table.n * T), atol=TABLE_EXACT)
         b, _, _ = table.at(k, 0.3337)
         assert np.allclose(b, gait.reference(k * T + 0.3337 * T)[0], atol=TABLE_BETWEEN)
+
+
+def test_unrecorded_replay_is_the_recorded_one(replays, gait1, robot):
+    """``record=False`` (the robustness study's replays) leaves the simulation as it is: the same
+    survival, speed, tracking and phase resets to the bit, only no series and no touchdown
+    timing; its bands, from every step, hold the recorded ones' 500 Hz samples but the first
+    (the initial state, before any step)."""
+    gait, _ = gait1
+    for name, rec in replays.items():
+        bare = replay(gait, robot, SECONDS, controller=name, record=False)
+        assert (bare.survived, bare.speed, bare.resets) == (rec.survived, rec.speed, rec.resets)
+        assert np.array_equal(bare.tracking_rms, rec.tracking_rms)
+        assert np.array_equal(bare.torque_mean, rec.torque_mean)
+        assert bare.series["t"].size == 0 and bare.touchdown.shape == (0, 2)
+        base = rec.series["base"][1:]
+        for band, col in ((bare.height_band, 2), (bare.pitch_band, 4), (bare.roll_band, 5)):
+            assert band[0] <= base[:, col].min() and band[1] >= base[:, col].max(), name

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import re
 
 import mujoco
@@ -22,6 +23,7 @@ from qdz.config import load_robot_config
 from qdz.gait.files import Gait, save_gait
 from qdz.gait.guess import standing_pose
 from qdz.gait.nlp import leg_reach
+from qdz.sim.controllers import K_PLACE
 from qdz.sim.replay import replay
 from qdz.sim.scene import (
     FLOOR,
@@ -265,6 +267,29 @@ def test_replay_gains_from_the_robot_config_and_the_cli(robot, tmp_path, capsys)
     assert report["height_band"] == list(b.height_band)
 
 
+def test_foot_placement_gains_from_the_robot_config(robot, tmp_path):
+    """``replay.placement`` sets the hzd controller's foot-placement gains; where absent they
+    are K_PLACE; the ``placement`` argument overrides both; the other controllers have none."""
+    text = VISION60.read_text().replace("../../", f"{ROOT}/")
+    config = tmp_path / "robot.yaml"
+    config.write_text(text + "replay: {placement: [-0.2, 0.15]}\n")
+    tuned = qdz.load_robot(config)
+    assert tuned.config.replay_placement == (-0.2, 0.15) and robot.config.replay_placement is None
+    gait = hand_made_gait(robot)
+    a = replay(gait, tuned, 0.3, controller="hzd")
+    b = replay(gait, robot, 0.3, controller="hzd", placement=(-0.2, 0.15))
+    c = replay(gait, robot, 0.3, controller="hzd")
+    d = replay(gait, robot, 0.3, controller="hzd", placement=tuple(K_PLACE))
+    assert a.placement == (-0.2, 0.15) and c.placement == tuple(K_PLACE)
+    assert np.array_equal(a.series["theta"], b.series["theta"])
+    assert np.array_equal(c.series["theta"], d.series["theta"])
+    # the gains act: the swing legs' references moved (the hand-made gait's trunk sways)
+    assert np.abs(a.series["ref"] - c.series["ref"]).max() > 1e-6
+    assert replay(gait, tuned, 0.05).placement is None
+    with pytest.raises(qdz.InputError, match="placement"):
+        replay(gait, robot, 0.05, controller="hzd", placement=(0.1, math.inf))
+
+
 @pytest.mark.parametrize(
     "flag, value, words",
     [
@@ -293,6 +318,11 @@ def test_bad_gain_flags_are_one_line(robot, tmp_path, capsys, flag, value, words
         ("replay: {kp: {knee: 0}}", "replay.kp.knee", "positive"),
         ("replay: {kd: {knee: -1}}", "replay.kd.knee", "not negative"),
         ("replay: {kd: {knee: fast}}", "replay.kd.knee", "a number"),
+        ("replay: {placement: 0.3}", "replay.placement", "two finite numbers"),
+        ("replay: {placement: [0.3]}", "replay.placement", "two finite numbers"),
+        ("replay: {placement: [-0.4, .nan]}", "replay.placement", "two finite numbers"),
+        ("replay: {placement: [-0.4, wide]}", "replay.placement", "two finite numbers"),
+        ("replay: {placement: [true, 0.3]}", "replay.placement", "two finite numbers"),
     ],
 )
 def test_bad_replay_gains_in_the_robot_config(tmp_path, entry, key, words):
@@ -320,3 +350,73 @@ def test_validate_checks_each_actuators_limit(robot):
     assert "rl_hip_pitch 25" in checks["actuator_torque"].bound
     name, value, where = actuator_check(np.abs(gait.u), weak)
     assert (name, value) == ("actuator_torque", checks["actuator_torque"].value)
+
+
+#: A contact force read off efc_force and rotated by the contact frame in plain Python against
+#: mj_contactForce and NumPy's 3 x 3 product: the same products summed in another order, so float64
+#: round-off of forces of ~100 N, 1e-13 N far above it and far below any threshold (2.6 N).
+FORCE_TOL = 1e-9
+
+
+def test_contacts_forces_and_trunk_test_are_mujocos(robot, free_robot):
+    """The replay's per-step contact reading (_Contacts) against MuJoCo's own: each toe's
+    world-frame force is the sum of mj_contactForce over its contacts, with elliptic cones (the
+    scenes') and pyramidal ones; the trunk test fires when the trunk lies on the floor."""
+    from qdz.sim.replay import _Contacts
+
+    gait = hand_made_gait(robot)
+    for rob, cone in ((robot, None), (free_robot, mujoco.mjtCone.mjCONE_PYRAMIDAL)):
+        scene = scene_of(rob)
+        model = scene.model
+        if cone is not None:
+            model.opt.cone = cone
+        data = mujoco.MjData(model)
+        scene.set_state(data, gait.q[0], np.zeros(18))
+        mujoco.mj_forward(model, data)
+        contacts = _Contacts(scene)
+        for _ in range(2000):  # up to 1 s unactuated: the robot drops onto its toes
+            mujoco.mj_step(model, data)
+            want = _mujoco_toe_forces(model, data, scene.toe_bodies)
+            if want[:, 2].max() > 10.0:  # a loaded toe, not only empty rows
+                break
+        assert want[:, 2].max() > 10.0
+        contacts.read(data)
+        got = contacts.forces()
+        assert np.allclose(got, want, rtol=0, atol=FORCE_TOL), (got, want)
+        assert not contacts.trunk_on_floor()
+        z = scene.floor_height + 0.02  # the trunk laid on the floor
+        q = np.array(gait.q[0], float)
+        q[2] = z
+        scene.set_state(data, q, np.zeros(18))
+        mujoco.mj_forward(model, data)
+        contacts.read(data)
+        assert contacts.trunk_on_floor()
+
+
+def _mujoco_toe_forces(model, data, toe_bodies) -> np.ndarray:
+    """(4, 3) world-frame force on each toe body: mj_contactForce over its contacts."""
+    want = np.zeros((4, 3))
+    f6 = np.zeros(6)
+    for c in range(data.ncon):
+        con = data.contact[c]
+        b1, b2 = model.geom_bodyid[con.geom1], model.geom_bodyid[con.geom2]
+        for leg, body in enumerate(toe_bodies):
+            if body in (b1, b2):
+                mujoco.mj_contactForce(model, data, c, f6)
+                fw = con.frame.reshape(3, 3).T @ f6[:3]  # geom1 on geom2
+                want[leg] += fw if body == b2 else -fw
+    return want
+
+
+def test_scene_is_compiled_once_and_copied(robot):
+    """scene_of hands out a model of its own every call (a replay's perturbation changes it), the
+    same as a freshly compiled one."""
+    import qdz.sim.scene as sc
+
+    a, b = scene_of(robot), scene_of(robot)
+    assert a.model is not b.model and robot in sc._SCENES
+    a.model.geom_friction[:, 0] = 0.1
+    assert b.model.geom_friction[0, 0] != 0.1
+    fresh = sc._compile_scene(robot, None).model
+    for field in ("body_mass", "geom_friction", "geom_pos", "jnt_qposadr", "actuator_gear"):
+        assert np.array_equal(getattr(b.model, field), getattr(fresh, field)), field

@@ -249,6 +249,7 @@ def replay(
     video: str | os.PathLike | None = None,
     video_fps: int = 30,
     video_size: tuple[int, int] = (480, 640),
+    record: bool = True,
 ) -> Replay:
     """Simulate ``gait`` for ``seconds`` under a controller (see the module docstring).
 
@@ -266,7 +267,11 @@ def replay(
     when None), at least :data:`MIN_TIMECONST_STEPS` simulation steps: a diagnostic of how a
     replay depends on the contact's softness, which the NLP's rigid contact and impact do not
     model.  With ``video`` an MP4 is written through MuJoCo's offscreen renderer (set
-    ``MUJOCO_GL=egl`` or ``osmesa`` on a headless machine), the camera following the trunk."""
+    ``MUJOCO_GL=egl`` or ``osmesa`` on a headless machine), the camera following the trunk.
+    ``record=False`` keeps no time series and no touchdown timing (``series`` is empty,
+    ``touchdown`` has no rows) and takes the height and attitude bands from every step's fall
+    test instead of the 500 Hz samples: what the robustness study reads, for less work a step
+    (docs/decisions.md#replay-cost)."""
     if not seconds > 0:
         raise InputError(None, "seconds", seconds, "must be positive")
     name = check_controller(controller or ("pd-feedforward" if feedforward else "pd"))
@@ -292,7 +297,9 @@ def replay(
     timing = _Touchdown(gait, scene, seconds)
     renderer = None if video is None else _renderer(model, video_size)
     try:
-        reason, rec, x0 = _run(gait, scene, data, law, timing, renderer, video_fps, perturbation)
+        reason, rec, x0 = _run(
+            gait, scene, data, law, timing, renderer, video_fps, perturbation, record or video
+        )
     finally:
         if renderer is not None:
             renderer[0].close()
@@ -301,11 +308,13 @@ def replay(
     return _outcome(gait, scene, data, law, timing, rec, seconds, reason, x0, perturbation)
 
 
-def _run(gait, scene, data, law, timing, renderer, fps, perturbation):
-    """The simulation loop: (why it fell or '', the recorder, the trunk's initial x)."""
+def _run(gait, scene, data, law, timing, renderer, fps, perturbation, record: bool):
+    """The simulation loop: (why it fell or '', the recorder, the trunk's initial x).  Without
+    ``record`` the recorder keeps only the bands of the fall test's values."""
     model = scene.model
-    every = max(1, int(round(1.0 / (RECORD_RATE * model.opt.timestep))))
+    every = max(1, int(round(1.0 / (RECORD_RATE * model.opt.timestep)))) if record else 0
     rec = _Recorder(scene)
+    bands = None if record else rec.bands
     nominal = float(np.mean(gait.q[:, 2]))
     contacts = _Contacts(scene)
     contacts.read(data)  # mj_forward's contacts of the initial state
@@ -318,7 +327,7 @@ def _run(gait, scene, data, law, timing, renderer, fps, perturbation):
         ctrl[acts] = u / gear if strength == 1.0 else strength * u / gear
         if perturbation is not None:
             perturbation.step(model, data, scene, t)
-        if i % every == 0:
+        if every and i % every == 0:
             rec.record(data, t, theta, dtheta, ref, dref, u, contacts.forces())
         if renderer is not None and t >= next_frame:
             r, camera = renderer
@@ -330,8 +339,9 @@ def _run(gait, scene, data, law, timing, renderer, fps, perturbation):
         # The contacts in data are those of the state mj_step started from, at time t: the ones
         # the next step's controller sees.
         contacts.read(data)
-        timing.update(t, contacts)
-        reason = _fall(scene, data, nominal, contacts)
+        if record:
+            timing.update(t, contacts)
+        reason = _fall(scene, data, nominal, contacts, bands)
         if reason:
             break
     law.flush()
@@ -343,21 +353,26 @@ def _outcome(gait, scene, data, law, timing, rec, seconds, reason, x0, perturbat
     fell = bool(reason)
     survived = float(data.time) if fell else float(seconds)
     series = rec.series()
-    base = series["base"]
+    recorded = len(series["t"]) > 0  # every recorded run samples its first step
+    if recorded:
+        base = series["base"]
+        bands = [(float(base[:, i].min()), float(base[:, i].max())) for i in (2, 4, 5)]
+    else:
+        bands = list(zip(*rec.bands))
     return Replay(
         seconds=float(seconds),
         survived=survived,
         fell=fell,
         reason=reason,
         nominal_height=float(np.mean(gait.q[:, 2])),
-        height_band=(float(base[:, 2].min()), float(base[:, 2].max())),
-        pitch_band=(float(base[:, 4].min()), float(base[:, 4].max())),
-        roll_band=(float(base[:, 5].min()), float(base[:, 5].max())),
+        height_band=bands[0],
+        pitch_band=bands[1],
+        roll_band=bands[2],
         speed=float((data.qpos[scene.base_qpos[0]] - x0) / max(data.time, dt)),
         tracking_rms=np.sqrt(law.err2 / max(law.n, 1)),
         torque_mean=(law.u_abs / max(law.n, 1)).reshape(4, 3).mean(axis=0),
         torque_peak=law.u_peak,
-        touchdown=timing.completed(survived),
+        touchdown=timing.completed(survived) if recorded else np.zeros((0, 2)),
         contact_timeconst=float(np.max(model.geom_solref[:, 0])),
         feedforward=law.feedforward,
         series=series,
@@ -389,9 +404,14 @@ def _set_timeconst(model: mujoco.MjModel, contact_timeconst: float | None) -> No
     model.geom_solref[:, 0] = contact_timeconst
 
 
-def _fall(scene: Scene, data, nominal: float, contacts) -> str:
-    """Why the run falls at ``data``'s state ('' while it does not): the module docstring."""
+def _fall(scene: Scene, data, nominal: float, contacts, bands=None) -> str:
+    """Why the run falls at ``data``'s state ('' while it does not): the module docstring.
+    ``bands``: [lo, hi] lists of (height, pitch, roll) widened to this state's, or None."""
     z, pitch, roll = scene.height_pitch_roll(data.qpos)
+    if bands is not None:
+        lo, hi = bands
+        lo[0], lo[1], lo[2] = min(lo[0], z), min(lo[1], pitch), min(lo[2], roll)
+        hi[0], hi[1], hi[2] = max(hi[0], z), max(hi[1], pitch), max(hi[2], roll)
     if abs(z - nominal) > HEIGHT_BAND * abs(nominal):
         return f"base height {z:.3f} m outside {nominal:.3f} m +- {100 * HEIGHT_BAND:.0f} %"
     if max(abs(pitch), abs(roll)) > ATTITUDE_LIMIT:
@@ -575,6 +595,8 @@ class _Recorder:
         self.scene = scene
         self.rows = {k: [] for k in self.KEYS}
         self.frames = []
+        # lo and hi of (height, pitch, roll) over every step, kept when no series is recorded
+        self.bands = [[math.inf] * 3, [-math.inf] * 3]
 
     def record(self, data, t, theta, dtheta, ref, dref, u, grf) -> None:
         q, dq = self.scene.state(data)

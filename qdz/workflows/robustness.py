@@ -109,13 +109,16 @@ def jobs(gait_dirs, study: dict) -> list[dict]:
 
 
 def rollout(job: dict) -> dict:
-    """One rollout (in a worker process): its job and its outcome."""
+    """One rollout (in a worker process): its job and its outcome, with its CPU and wall time
+    (s).  The worker keeps each gait and robot it loads, and the robot's flat scene
+    (:func:`qdz.sim.scene.scene_of`); the replay records no time series (the study reads none).
+    """
     from qdz.gait.files import load_gait
     from qdz.sim.perturb import make
     from qdz.sim.replay import replay
     from qdz.workflows.pipeline import robot_of_gait
 
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     if job["gait"] not in _CACHE:
         gait = load_gait(job["gait"])
         _CACHE[job["gait"]] = (gait, robot_of_gait(gait, job["gait"]))
@@ -123,7 +126,9 @@ def rollout(job: dict) -> dict:
     p = None
     if job["kind"] != "nominal":
         p = make(job["kind"], job["level"], job["seed"], gait, robot, job["params"])
-    rep = replay(gait, robot, job["seconds"], controller=job["controller"], perturbation=p)
+    rep = replay(
+        gait, robot, job["seconds"], controller=job["controller"], perturbation=p, record=False
+    )
     return {
         **{k: v for k, v in job.items() if k != "params"},
         "survived": rep.survived,
@@ -135,7 +140,8 @@ def rollout(job: dict) -> dict:
         "tracking_rms": float(np.sqrt(np.mean(rep.tracking_rms**2))),
         "resets": rep.resets,
         "perturbation": rep.perturbation,
-        "cpu_s": time.perf_counter() - start,
+        "cpu_s": time.process_time() - cpu,
+        "wall_s": time.perf_counter() - start,
     }
 
 
