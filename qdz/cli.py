@@ -210,7 +210,7 @@ def cmd_replay(args) -> int:
     from qdz.gait.files import load_gait
     from qdz.sim.controllers import check_controller, describe
     from qdz.sim.plots import plot_all
-    from qdz.sim.replay import JOINT_TYPES, parse_gains, replay
+    from qdz.sim.replay import JOINT_TYPES, parse_gains, parse_placement, replay
     from qdz.workflows.pipeline import robot_of_gait
 
     if not args.seconds > 0:
@@ -223,6 +223,7 @@ def cmd_replay(args) -> int:
         controller = "pd-feedforward"
     kp = None if args.kp is None else parse_gains("--kp", args.kp, positive=True)
     kd = None if args.kd is None else parse_gains("--kd", args.kd, positive=False)
+    placement = None if args.placement is None else parse_placement("--placement", args.placement)
     gait = load_gait(args.gait)
     robot = robot_of_gait(gait, args.gait)
     rep = replay(
@@ -231,6 +232,7 @@ def cmd_replay(args) -> int:
         args.seconds,
         kp=kp,
         kd=kd,
+        placement=placement,
         controller=controller,
         contact_timeconst=args.contact_timeconst,
         video=args.video,
@@ -637,6 +639,13 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="A,B,C",
         help="PD law (22)'s k_d for hip roll, hip pitch, knee, N m s/rad (default: the robot "
         "config's replay.kd, else the paper's 5,5,5)",
+    )
+    p.add_argument(
+        "--placement",
+        default=None,
+        metavar="KX,KY",
+        help="the hzd controller's foot-placement gains, s (default: the robot config's "
+        "replay.placement, else the Vision 60's -0.45,0.3)",
     )
     p.add_argument(
         "--video", default=None, help="write an MP4 (MUJOCO_GL=osmesa or egl when headless)"

@@ -25,6 +25,18 @@ velocity_limits: {hip_roll: 30.1, hip_pitch: 30.1, knee: 20.1}
 #   k_p 100/100/130:               trot 0.3 0.257,       trot 0.6 0.630,       amble 0.286
 # The paper's gains leave the amble 12 % and the 0.6 m/s trot 11 % off their plans, past the 10 %
 # that `qdz reproduce` accepts; at 135/135/180 all three are within 9 % (-6 %, +9 %, -1 %).
+# Foot-placement gains of the hzd controller [K_x, K_y] (s; qdz.sim.controllers.FootPlacement).
+# The Vision 60's (-0.45, 0.3) topple every qd12 gait within 2.8-3.7 s.  Measured over 20 s
+# (speed error in m/s, replay - plan; TO: steps ended by the timeout, not a touchdown):
+#   K_y 0.3, K_x 0 (10 s): trot 0.3 falls at 4.7 s, trot 0.6 at 3.8 s
+#   K_y 0.1:  K_x 0      -0.1     -0.2     -0.3
+#     step           -0.012   -0.009   -0.007   -0.011 (13, 25, 28, 3 TO of ~110 steps)
+#     trot 0.3       +0.008   +0.006   -0.000   -0.005
+#     trot 0.6       +0.049   +0.036   +0.028   falls at 15.3 s
+#     amble (0.31)   +0.040   +0.027   +0.019   +0.016
+# K_x = -0.2 is the best speed on every gait that still walks all four (docs/decisions.md#
+# hzd-foot-placement-per-robot).
 replay:
   kp: {hip_roll: 135, hip_pitch: 135, knee: 180}
   kd: {hip_roll: 5, hip_pitch: 5, knee: 5}
+  placement: [-0.2, 0.1]

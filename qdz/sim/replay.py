@@ -221,6 +221,18 @@ def _gains(name: str, value, positive: bool) -> np.ndarray:
     return g
 
 
+def parse_placement(flag: str, text: str) -> tuple[float, float]:
+    """``--placement`` text 'KX,KY' -> the foot-placement gains, two finite numbers; else one
+    InputError naming ``flag``."""
+    try:
+        gains = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        gains = ()
+    if len(gains) != 2 or not all(math.isfinite(g) for g in gains):
+        raise InputError(None, flag, text, "must be two finite numbers KX,KY (s)")
+    return gains
+
+
 def _placement(value) -> np.ndarray:
     """Foot-placement gains (K_x, K_y) checked: two finite numbers; None: :data:`K_PLACE`."""
     if value is None:
