@@ -2,6 +2,9 @@
 # Each rollout lasts `seconds`; every level is run with seeds 0 .. seeds - 1 (qdz.sim.perturb says
 # what each kind's level is).  Sized for the paper's five gaits x three controllers on a 2-core
 # machine: 5 x 3 x (16 levels x 20 seeds + 1 nominal) = 4,815 rollouts of 3 s.
+# 3 s: a push comes at 1.0 s plus up to 2 T = 0.4 s of random phase, and pushed robots fell
+# 0.6-1.9 s after it; under the other kinds the falls came at 0.2-2.8 s.  A shorter rollout would
+# count those falls as survivals (docs/decisions.md#replay-cost).
 seconds: 3.0
 seeds: 20
 controllers: [pd, pd-feedforward, hzd]

@@ -28,8 +28,9 @@ and they differ in the reference time tau and the feedforward u_ff:
     t_k the last detected touchdown: the clock restarted by every touchdown, ds/dt = 1 / T.
 
   The swing legs' references also carry a foot-placement term (:class:`FootPlacement`):
-  B_swing(s) + s diag(J)^-1 K_PLACE (v - v*), the toe moved along the trunk's low-passed
-  velocity error, as HZD controllers of legged robots are deployed with a velocity regulator.
+  B_swing(s) + s diag(J)^-1 K (v - v*), the toe moved along the trunk's low-passed velocity
+  error (K the robot config's ``replay.placement``, :data:`K_PLACE` where it sets none), as HZD
+  controllers of legged robots are deployed with a velocity regulator.
   s is held at 1 (the plan's pre-impact pose) until the touchdown is detected, and a step is ended
   regardless at s_clock = (t - t_k)/T = :data:`STEP_TIMEOUT` (a foot that never lands).  A
   touchdown is a swing toe's normal contact force above :data:`TOUCHDOWN_FORCE` m g for
@@ -67,12 +68,14 @@ STEP_TIMEOUT = 1.3
 #: 0.35 over 20 s, 31 of 137 steps timed out, tracking RMS 0.063 rad; with ``time``: 0.43 m/s,
 #: none timed out, 0.019 rad.  Set a finite travel (e.g. 0.02) to use ``base-x``.
 PHASE_MIN_TRAVEL = math.inf
-#: Foot-placement gains (s), x and y.  y: a swing toe lands 0.3 m further sideways per 1 m/s of
-#: lateral velocity error; gait 1 over 20 s (x gain 0): 0.3 s drifts 0.015 m/s, tracking RMS
-#: 0.0028 rad; 0.1 s drifts -0.048 m/s, 0.054 rad.  x: negative, measured: the offset a swing
-#: leg carries to touchdown leaves the new stance leg's reference at the reset, a push against
-#: the offset, which outweighs where the toe lands.  Over 5 s, amble (planned 0.35 m/s) at
-#: x gain +0.3, 0, -0.3, -0.45, -0.6: 0.54, 0.43, 0.38, 0.358, 0.333 m/s (-0.6: 3 steps timed
+#: Foot-placement gains (s), x and y, where a robot config's ``replay.placement`` sets none: the
+#: Vision 60's (they do not carry over: on qd12 they topple every gait within 4 s, and its config
+#: sets its own, docs/decisions.md#hzd-foot-placement-per-robot).  y: a swing toe lands 0.3 m
+#: further sideways per 1 m/s of lateral velocity error; gait 1 over 20 s (x gain 0): 0.3 s drifts
+#: 0.015 m/s, tracking RMS 0.0028 rad; 0.1 s drifts -0.048 m/s, 0.054 rad.  x: negative, measured:
+#: the offset a swing leg carries to touchdown leaves the new stance leg's reference at the reset, a
+#: push against the offset, which outweighs where the toe lands.  Over 5 s, amble (planned 0.35 m/s)
+#: at x gain +0.3, 0, -0.3, -0.45, -0.6: 0.54, 0.43, 0.38, 0.358, 0.333 m/s (-0.6: 3 steps timed
 #: out); gait 1 at 0 and -0.3: 0.015 (20 s) and 0.005 m/s.
 K_PLACE = np.array([-0.45, 0.3])
 #: Just below one step: tau = k T + s T with s = 1 stays in step k (Gait.reference takes

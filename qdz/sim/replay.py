@@ -439,9 +439,10 @@ class _Contacts:
     """The contacts of ``data``'s last forward pass, read once per simulation step: whether the
     trunk touches the floor, and the world-frame contact force on each toe (:meth:`forces`),
     computed on first use and kept until the next :meth:`read` (the controller, the recorder and
-    the touchdown timing share it).  A step has 2-8 contacts, so plain Python on lists beats
-    NumPy's per-call overhead (the trunk test: 1.4 against 10 us a step; the forces: 19 against
-    37 us through ``mj_contactForce`` and 55 us as NumPy arrays; docs/decisions.md#replay-cost)."""
+    the touchdown timing share it).  A step has a handful of contacts (4 on gait 1 standing), so
+    plain Python on lists beats NumPy's per-call overhead: the trunk test 6-8 us against 38-48
+    us with NumPy arrays, the forces 48-83 us against 83-158 us one ``mj_contactForce`` at a time
+    and 234 us as NumPy arrays (2-core EPYC under a load of ~9; docs/decisions.md#replay-cost)."""
 
     def __init__(self, scene: Scene):
         model = scene.model

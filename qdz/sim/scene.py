@@ -253,10 +253,11 @@ _MIN_RELIEF = 1e-6
 _HFIELD_BASE = 0.1
 
 
-#: The flat-floor scene of each robot, compiled once per process: a Vision 60 scene takes ~20 ms to
-#: load from its MJCF and a built qd12 scene ~40 ms (unloaded), a copy of the compiled model
-#: ~0.7 ms; a study's worker replays the same robot thousands of times.  Keyed by the Robot object
-#: itself (frozen), so a robot loaded again from an edited config gets a scene of its own.
+#: The flat-floor scene of each robot, compiled once per process: loading or building a scene
+#: takes ~22 ms of CPU (the Vision 60's scene.xml and qd12's built scene alike), copying the
+#: compiled model ~3 ms (2026-12-21, 2-core EPYC under a load of ~9); a study's worker replays
+#: the same robot thousands of times.  Keyed by the Robot object itself (frozen), so a robot
+#: loaded again from an edited config gets a scene of its own.
 _SCENES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
