@@ -24,6 +24,104 @@ if TEST_JAX_CACHE:
     jax.config.update("jax_compilation_cache_dir", TEST_JAX_CACHE)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
+
+def _atomic_cache_writes() -> None:
+    """Make the persistent cache's writes atomic: the entry goes to a temporary file of this
+    process, then ``os.replace`` puts it in place.
+
+    The test run's xdist workers share the cache directory.  jax's file cache (``LRUCache.put``
+    without a size limit: no lock) writes an entry in place, so a worker reading a program the
+    other is still writing sees a truncated file; jax then warns and compiles again (a truncated
+    zlib stream fails its check, so a wrong program is never served), and two workers writing one
+    key at once can leave a mixed file for the next run.  With the replace, a reader sees either
+    no entry or a whole one.  Left as it is when jax's cache class has another shape."""
+    try:
+        from jax._src import lru_cache
+    except ImportError:
+        return
+    cls = getattr(lru_cache, "LRUCache", None)
+    suffix = getattr(lru_cache, "_CACHE_SUFFIX", None)
+    if cls is None or suffix is None or not hasattr(cls, "put"):
+        return
+    put = cls.put
+    local = getattr(lru_cache, "_is_local_filesystem", lambda path: False)
+
+    def atomic_put(self, key: str, value: bytes) -> None:
+        if getattr(self, "eviction_enabled", True) or not key or not local(str(self.path)):
+            return put(self, key, value)  # a size limit (jax locks), a remote path, an empty key
+        path = Path(str(self.path)) / f"{key}{suffix}"
+        if path.exists():
+            return
+        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+        try:
+            tmp.write_bytes(value)
+            os.replace(tmp, path)
+        finally:
+            tmp.unlink(missing_ok=True)
+
+    cls.put = atomic_put
+
+
+if TEST_JAX_CACHE:
+    _atomic_cache_writes()
+
+
+def pytest_xdist_auto_num_workers(config) -> int:
+    """``-n auto`` (pyproject's addopts): one xdist worker per CPU this process may run on, and
+    none on a machine with one (the tests then run in this process, as without xdist).  XLA
+    compiles one program on about one core, so two workers on the 2-core machines compile two
+    programs at a time."""
+    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return 0 if (cpus or 1) < 2 else cpus
+
+
+#: The xdist work units (``--dist loadgroup``), heaviest first: a unit is a test file, or one test
+#: named here that uses no module fixture of its file, so that it can run beside the rest of its
+#: file.  Collection puts the units in this order (the files not named follow in their own order)
+#: and the scheduler hands them out in it (``--no-loadscope-reorder``): the two workers start on
+#: the longest units and the short ones fill in at the end.  The order follows the cold CPU
+#: seconds of each unit (most of it compiling); it changes only how the units are spread.
+WORK_UNITS = (
+    "test_sweep.py::test_vmapped_lanes_follow_the_mapped_ones",
+    "test_sweep.py",
+    "test_implicit.py",
+    "test_nlp.py",
+    "test_reproduce.py",
+    "test_solver.py",
+    "test_hock_schittkowski.py",
+    "test_decomposition.py",
+    "test_controllers.py",
+    "test_learn.py",
+    "test_sweep.py::test_continuation_sweep_starts_each_point_from_its_parents_solution",
+    "test_reproduce.py::test_second_process_reads_the_solver_program_back",
+    "test_sweep.py::test_two_writers_and_a_hard_kill_lose_nothing",
+    "test_cli.py",
+    "test_menagerie.py",
+    "test_robustness.py",
+    "test_replay.py",
+)
+
+
+#: Files that run in another file's unit: they use the same session fixture, whose programs one
+#: worker then compiles once (``evaluated``: two programs, ~50 s).
+JOINS = {"test_dynamics.py": "test_decomposition.py"}
+
+
+def _work_unit(item) -> str:
+    test = f"{item.path.name}::{getattr(item, 'originalname', item.name)}"
+    return test if test in WORK_UNITS else JOINS.get(item.path.name, item.path.name)
+
+
+def pytest_collection_modifyitems(config, items):
+    """Orders the tests by work unit (:data:`WORK_UNITS`; a stable sort, so each unit keeps its
+    tests' order) and marks each with its unit as its xdist group."""
+    rank = {unit: i for i, unit in enumerate(WORK_UNITS)}
+    units = {id(item): _work_unit(item) for item in items}
+    items.sort(key=lambda item: rank.get(units[id(item)], len(WORK_UNITS)))
+    for item in items:
+        item.add_marker(pytest.mark.xdist_group(units[id(item)]))
+
+
 import qdz  # noqa: E402
 from qdz.robot import decomposition as dc  # noqa: E402
 from qdz.robot import dynamics as dyn  # noqa: E402
