@@ -30,6 +30,13 @@ GAIT4 = ROOT / "configs" / "paper" / "gait4.yaml"
 SMOKE = ROOT / "configs" / "sweeps" / "smoke.yaml"
 
 
+def _absolute_robot(spec_text: str) -> str:
+    """A paper gait spec's text with its robot path made absolute (for a copy elsewhere)."""
+    robot = ROOT / "configs" / "robots" / "vision60.yaml"
+    assert "robot: ../robots/vision60.yaml" in spec_text
+    return spec_text.replace("robot: ../robots/vision60.yaml", f"robot: {robot}")
+
+
 def _config(tmp_path: Path, grid: str, extra: str = "", name: str = "sweep.yaml") -> Path:
     f = tmp_path / name
     f.write_text(f"base: {GAIT4}\ngrid:\n{grid}\n{extra}")
@@ -143,7 +150,11 @@ def test_continuation_sweep_starts_each_point_from_its_parents_solution(tmp_path
     """The smoke grid by continuation: point 0 is the seed, points 1-3 its children.  The library
     equals the same compiled pool program run with point 0's solution as the children's starts
     (no parents), bit for bit; from the guess the children end elsewhere, so the warm starts
-    were used."""
+    were used.
+
+    Gait 4 on K = 5 nodes, not its 11: the parents' bookkeeping does not depend on the node
+    count, and a smaller NLP compiles faster (the single-solve program: 57 s of CPU on K = 5, 87 s
+    on K = 11)."""
     import jax
     import jax.numpy as jnp
 
@@ -152,10 +163,12 @@ def test_continuation_sweep_starts_each_point_from_its_parents_solution(tmp_path
     from qdz.workflows.pipeline import batch_program, nlp_for
     from qdz.workflows.runtime import blas_threads
 
+    base = tmp_path / "gait4_k5.yaml"
+    base.write_text(_absolute_robot(GAIT4.read_text().replace("nodes: 11", "nodes: 5")))
     f = tmp_path / "smoke.yaml"
     f.write_text(
         SMOKE.read_text()
-        .replace("base: ../paper/gait4.yaml", f"base: {GAIT4}")
+        .replace("base: ../paper/gait4.yaml", f"base: {base}")
         .replace("warm_start: none", "warm_start: continuation")
     )
     cfg = load_sweep(f)
@@ -477,7 +490,10 @@ def test_vmapped_lanes_follow_the_mapped_ones():
     holds for damped steps, and the specs' rule reaches nearly undamped Gauss-Newton steps within
     three iterations, whose ill-conditioned systems amplify the rounding past Z_TOL (6e-8 measured
     after 12 iterations) without any lane being wrong.  The step halving (``backtrack`` 3, a loop
-    that under vmap runs only on the lanes whose step is still rejected) stays on."""
+    that under vmap runs only on the lanes whose step is still rejected) stays on.
+
+    On the smoke grid's K = 11 nodes: on K = 5 the vmapped lanes part from the mapped ones by
+    9.9e-9 after the 12 iterations (measured), no margin below Z_TOL."""
     import jax
     import jax.numpy as jnp
 
