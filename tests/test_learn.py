@@ -3,6 +3,7 @@ and refusals, and a learned start of a real small gait that converges."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import types
 import warnings
@@ -12,7 +13,8 @@ import pytest
 from conftest import ROOT
 
 from qdz.errors import InputError
-from qdz.learn.data import FEATURES, Basis, Dataset, read_library, spec_features
+from qdz.learn.data import FEATURES, Basis, Dataset, read_library, spec_features, spec_matrix
+from qdz.learn.model import MLP
 from qdz.learn.store import (
     META,
     WEIGHTS,
@@ -303,3 +305,203 @@ def test_a_learned_start_converges_in_fewer_iterations_than_the_guess(robot, tmp
     guess = solve_spec(base, robot=robot)
     assert learned.converged and guess.converged
     assert learned.iterations < guess.iterations, (learned.iterations, guess.iterations)
+
+
+# --------------------------------------------------------------------------------------------
+# Batched inference: one compiled program, rows independent of the batch
+# --------------------------------------------------------------------------------------------
+#: The basis product runs in float32 (qdz.learn.model.network_z): against a float64 reference the
+#: z differs by float32 rounding of the scaled z (~6e-8 a term, ~1e-6 summed over the basis);
+#: 1e-5 of z's spread is above that and five decades below the network's own error (1e-2).
+FLOAT32_BASIS_RTOL = 1e-5
+
+
+def _spec_like(name, f):
+    return types.SimpleNamespace(name=name, **dict(zip(FEATURES, f)))
+
+
+def test_batched_starts_equal_single_starts_and_the_float64_reference(synth, model_dir):
+    data, tr = synth
+    m = load_model(model_dir)
+    specs = [_spec_like(f"s{i}", f) for i, f in enumerate(data.features)]
+    np.testing.assert_array_equal(spec_matrix(specs), np.stack([spec_features(s) for s in specs]))
+    batch = m.starts(specs)
+    assert batch.shape == data.z.shape and batch.dtype == np.float64
+    # A row's start does not depend on the batch around it (to the bit): a sweep's library is
+    # then the same whatever its batch size or shards (which are out of its identity).
+    for i in (0, 7, len(specs) - 1):
+        np.testing.assert_array_equal(m.starts([specs[i]])[0], batch[i])
+    np.testing.assert_array_equal(m.starts(specs[3:10]), batch[3:10])
+    x = tr.normaliser(data.features).astype(np.float32)
+    net = MLP(QUICK.hidden, int(tr.basis.sigma.size))
+    ref = tr.basis.z(np.asarray(net.apply(tr.params, x), np.float64))  # the basis in float64
+    spread = np.abs((data.z - tr.basis.mean) / tr.basis.scale).max()
+    assert np.max(np.abs(batch - ref) / tr.basis.scale) < FLOAT32_BASIS_RTOL * spread
+
+
+def test_a_batch_outside_the_range_warns_once(synth, model_dir):
+    data, _ = synth
+    m = load_model(model_dir)
+    specs = [_spec_like(f"s{i}", f) for i, f in enumerate(data.features)]
+    for s in specs[:5]:
+        s.clearance_min = s.clearance_max = 0.5
+    with pytest.warns(OutsideRangeWarning) as rec:
+        m.starts(specs)
+    assert len(rec) == 1
+    assert "5 of 36 specs" in str(rec[0].message) and "and 2 more" in str(rec[0].message)
+
+
+# --------------------------------------------------------------------------------------------
+# warm_start: learned in sweep configs
+# --------------------------------------------------------------------------------------------
+def _sweep_config(tmp_path, body: str, name="s.yaml", base=None):
+    base = base or (ROOT / "configs" / "paper" / "gait4.yaml")
+    f = tmp_path / name
+    f.write_text(f"base: {base}\ngrid:\n  clearance: [0.12, 0.13]\n" + body)
+    return f
+
+
+def _real_model(synth, robot, tmp_path, name="real", seed=None, nodes=11):
+    """The synthetic model relabelled for the Vision 60's asset and an NLP of ``nodes`` nodes
+    (the 11-node decomposed NLP has 721 variables: the basis is padded to them)."""
+    data = synth[0]
+    from qdz.gait.spec import load_spec
+    from qdz.workflows.pipeline import nlp_for
+
+    spec = load_spec(ROOT / "configs" / "paper" / "gait4.yaml").replace(nodes=nodes)
+    nlp = nlp_for(spec, robot)
+    size = nlp.layout.size
+    z = np.concatenate([data.z, np.zeros((len(data.z), size - data.z.shape[1]))], 1)
+    info = {
+        "robot": {"name": robot.name, "config": "-", "asset_sha256": robot.asset_hash},
+        "nlp": {
+            "formulation": nlp.formulation.name,
+            "nodes": nlp.n_nodes,
+            "bezier_degree": nlp.degree,
+            "variables": size,
+        },
+        "library": "synth",
+    }
+    cfg = QUICK if seed is None else TrainConfig(**{**QUICK.__dict__, "seed": seed})
+    d = Dataset(data.features, z, data.grid_index, data.shape, info)
+    return save_model(train(d, dataclasses.replace(cfg, steps=100, patience=100)), tmp_path / name)
+
+
+def test_a_learned_sweep_config_reads_its_model(synth, robot, tmp_path):
+    from qdz.workflows.sweep import INDEPENDENT_STARTS, load_sweep, shard_points
+
+    model = _real_model(synth, robot, tmp_path)
+    cfg = load_sweep(_sweep_config(tmp_path, "warm_start: learned\nmodel: real\n"))
+    assert cfg.model == tmp_path / "real" and "learned" in INDEPENDENT_STARTS
+    ident = cfg.identity()
+    sha = json.loads((model / META).read_text())["weights"]["sha256"]
+    assert ident["model"] == {"weights_sha256": sha}
+    # Every point's start is its own: the batch size and the shard count are not in the identity,
+    # and shards interleave as without warm starts.
+    assert "batch_size" not in ident and "shards" not in ident
+    wide = dataclasses.replace(cfg, axes=(("clearance", tuple(0.1 + 0.01 * np.arange(6))),))
+    assert shard_points(wide, (1, 3)) == {1, 4}
+
+
+@pytest.mark.parametrize(
+    "body, match",
+    [
+        ("warm_start: learned\n", "needs a model directory"),
+        ("warm_start: learned\nmodel: nowhere\n", "value 'nowhere': .*nowhere: not found"),
+        ("warm_start: learned\nmodel: [1]\n", "a path to a model directory"),
+        ("warm_start: none\nmodel: real\n", "applies only with warm_start: learned"),
+        ("warm_start: learned\nmodel: fake\n", "another robot asset"),
+        ("warm_start: learned\nmodel: nodes5\n", "key 'nlp.nodes'"),
+        ("warm_start: learned\nmodel: damaged\n", "damaged: its sha256"),
+        ("warm_start: learned\nmodel: gait\n", "gait.json|not a model directory|missing"),
+    ],
+)
+def test_a_learned_sweep_config_refuses_a_bad_model(synth, robot, tmp_path, body, match):
+    """Each refusal is one InputError on the sweep config's `model` key, before any compute."""
+    from qdz.workflows.sweep import load_sweep
+
+    save_model(synth[1], tmp_path / "fake")  # the synthetic robot's asset sha256
+    if "nodes5" in body:
+        _real_model(synth, robot, tmp_path, name="nodes5", nodes=5)
+    if "damaged" in body:
+        _flip_byte(_real_model(synth, robot, tmp_path, name="damaged"))
+    if "real" in body:
+        _real_model(synth, robot, tmp_path)
+    (tmp_path / "gait").mkdir()
+    (tmp_path / "gait" / "gait.json").write_text("{}")
+    f = _sweep_config(tmp_path, body)
+    with pytest.raises(InputError, match=match) as exc:
+        load_sweep(f)
+    assert exc.value.file == str(f) and exc.value.key == "model"
+
+
+def test_the_sweep_command_refuses_a_bad_model_and_writes_nothing(synth, tmp_path, capsys):
+    from qdz.cli import main
+
+    save_model(synth[1], tmp_path / "fake")
+    f = _sweep_config(tmp_path, "warm_start: learned\nmodel: fake\n")
+    out = tmp_path / "lib"
+    assert main(["sweep", str(f), "--out", str(out), "--no-progress", "--no-cache"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "key 'model'" in err[0] and "another robot asset" in err[0]
+    assert not out.exists()
+
+
+def test_a_library_made_with_one_model_is_not_resumed_with_another(synth, robot, tmp_path):
+    from qdz.workflows.sweep import load_sweep, open_library
+
+    _real_model(synth, robot, tmp_path, name="a")
+    _real_model(synth, robot, tmp_path, name="b", seed=4)
+    cfg_a = load_sweep(_sweep_config(tmp_path, "warm_start: learned\nmodel: a\n", "a.yaml"))
+    cfg_b = load_sweep(_sweep_config(tmp_path, "warm_start: learned\nmodel: b\n", "b.yaml"))
+    open_library(tmp_path / "lib", cfg_a)
+    open_library(tmp_path / "lib", cfg_a)  # the same model resumes
+    with pytest.raises(InputError, match="key 'model.weights_sha256'.*different sweep config"):
+        open_library(tmp_path / "lib", cfg_b)
+    # The same weights under another directory name resume: the identity is the weights' hash.
+    import shutil
+
+    shutil.copytree(tmp_path / "a", tmp_path / "a2")
+    cfg_a2 = load_sweep(_sweep_config(tmp_path, "warm_start: learned\nmodel: a2\n", "a2.yaml"))
+    open_library(tmp_path / "lib", cfg_a2)
+
+
+def test_a_learned_sweep_starts_each_point_from_the_model(robot, tmp_path):
+    """A tiny real library (the 5-node gait 1 at clearances 0.10, 0.11, 0.12, from the guess), a
+    model trained on its outer two points, and the same grid swept with warm_start: learned:
+    every point converges, the unseen 0.11 in fewer iterations than from the guess, and the
+    library records the model's weights."""
+    from qdz.learn.data import read_library
+    from qdz.workflows.sweep import load_sweep, read_manifest, run_sweep
+
+    base = tmp_path / "small.yaml"
+    base.write_text(
+        f"robot: {ROOT / 'configs' / 'robots' / 'vision60.yaml'}\nnodes: {SMALL_K}\n"
+        f"frequency: 2.5\nclearance: 0.11\ntorque_weight: {SMALL_WEIGHT}\n"
+    )
+    grid = "grid:\n  clearance: [0.10, 0.11, 0.12]\nbatch_size: 2\n"
+    guess_cfg = tmp_path / "guess.yaml"
+    guess_cfg.write_text(f"base: {base}\n{grid}warm_start: none\n")
+    run_sweep(load_sweep(guess_cfg), tmp_path / "guess", progress=False)
+    guess = read_manifest(tmp_path / "guess")["points"]
+    assert all(p["status"] == "SUCCESS" for p in guess)
+    data = read_library(tmp_path / "guess")
+    outer = data.grid_index[:, 0] != 1
+    outer_data = dataclasses.replace(
+        data,
+        features=data.features[outer],
+        z=data.z[outer],
+        grid_index=np.array([[0], [1]]),
+        shape=(2,),
+    )
+    model = save_model(train(outer_data, TrainConfig(hidden=(16,), steps=300)), tmp_path / "m")
+    learned_cfg = tmp_path / "learned.yaml"
+    learned_cfg.write_text(f"base: {base}\n{grid}warm_start: learned\nmodel: m\n")
+    run_sweep(load_sweep(learned_cfg), tmp_path / "learned", progress=False)
+    man = read_manifest(tmp_path / "learned")
+    sha = json.loads((model / META).read_text())["weights"]["sha256"]
+    assert man["identity"]["model"] == {"weights_sha256": sha}
+    learned = man["points"]
+    assert all(p["status"] == "SUCCESS" for p in learned)
+    its = [(p["iterations"], q["iterations"]) for p, q in zip(learned, guess)]
+    assert its[1][0] < its[1][1], its

@@ -17,6 +17,8 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import operator
+import weakref
 from pathlib import Path
 
 import numpy as np
@@ -70,8 +72,39 @@ class Dataset:
 def spec_features(spec, robot=None) -> np.ndarray:
     """(F,) the :data:`FEATURES` of a :class:`~qdz.gait.spec.GaitSpec`."""
     values = {f: getattr(spec, f) for f in FEATURES if f != "stance_width"}
-    values["stance_width"] = spec.resolved_stance_width(robot)
+    values["stance_width"] = _stance_width(spec, robot)
     return np.array([float(values[f]) for f in FEATURES])
+
+
+def spec_matrix(specs, robot=None) -> np.ndarray:
+    """(B, F) the :data:`FEATURES` of a sequence of specs, as :func:`spec_features` row by row:
+    one attribute getter a spec, a stance width left to ``robot`` resolved once for all."""
+    get = operator.attrgetter(*FEATURES)
+    rows = [get(s) for s in specs]
+    w = FEATURES.index("stance_width")
+    for i, r in enumerate(rows):
+        if r[w] is None:
+            rows[i] = r[:w] + (_stance_width(specs[i], robot),) + r[w + 1 :]
+    return np.array(rows, np.float64).reshape(len(rows), len(FEATURES))
+
+
+#: id(robot) -> (a weak reference to it, its default stance width): the width is computed from
+#: the robot's model (0.75 ms, :func:`qdz.gait.spec.default_stance_width`), 25 times the network's
+#: call for one spec, so once per robot object.
+_WIDTHS: dict[int, tuple[weakref.ref, float]] = {}
+
+
+def _stance_width(spec, robot) -> float:
+    """``spec.resolved_stance_width(robot)``, the robot's default cached per robot object."""
+    if spec.stance_width is not None:
+        return float(spec.stance_width)
+    if robot is None:
+        return float(spec.resolved_stance_width(robot))
+    hit = _WIDTHS.get(id(robot))
+    if hit is None or hit[0]() is not robot:
+        hit = (weakref.ref(robot), float(spec.resolved_stance_width(robot)))
+        _WIDTHS[id(robot)] = hit
+    return hit[1]
 
 
 def read_library(lib: str | Path) -> Dataset:

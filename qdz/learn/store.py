@@ -31,7 +31,14 @@ from pathlib import Path
 import numpy as np
 
 from qdz.errors import InputError
-from qdz.learn.data import FEATURES, Basis, Normaliser, spec_features
+from qdz.learn.data import (
+    CONSTANT_RTOL,
+    FEATURES,
+    Basis,
+    Normaliser,
+    spec_features,
+    spec_matrix,
+)
 
 FORMAT = "qdz-learned-start"
 FORMAT_VERSION = 1
@@ -39,6 +46,8 @@ META = "model.json"
 WEIGHTS = "weights.msgpack"
 PLOT = "loss.png"
 _META_KEYS = ("format", "version", "robot", "nlp", "network", "features", "weights")
+#: Specs outside the trained range a batch's warning names (a sweep's batch may have 1,024).
+WARN_NAMED = 3
 
 
 class OutsideRangeWarning(UserWarning):
@@ -82,26 +91,59 @@ class LearnedModel:
                     f"the model was trained for another NLP (the spec's {key} is {value})",
                 )
 
-    def predict(self, features) -> np.ndarray:
-        """(n, size) float64 z of spec features (n, F) or (F,)."""
-        from qdz.learn.train import predict_z
+    @functools.cached_property
+    def _constants(self) -> tuple:
+        from qdz.learn.train import network_constants
 
-        return predict_z(
-            self.params, self.meta["network"]["hidden"], self.normaliser, self.basis, features
+        return network_constants(self.params, self.basis)
+
+    def predict(self, features) -> np.ndarray:
+        """(n, size) float64 z of spec features (n, F) or (F,): one call of the compiled
+        :func:`qdz.learn.model.network_z` (:func:`qdz.learn.train.run_network`)."""
+        from qdz.learn.train import run_network
+
+        hidden = self.meta["network"]["hidden"]
+        return run_network(self._constants, hidden, self.normaliser, features)
+
+    def outside(self, features: np.ndarray) -> np.ndarray:
+        """(n,) bool: the rows of features (n, F) with a feature outside the trained range."""
+        f = np.atleast_2d(np.asarray(features, np.float64))
+        n = self.normaliser
+        tol = CONSTANT_RTOL * np.maximum(np.maximum(np.abs(n.lo), np.abs(n.hi)), 1e-300)
+        return np.any((f < n.lo - tol) | (f > n.hi + tol), axis=1)
+
+    def warn_outside(self, specs, features: np.ndarray, stacklevel: int = 3) -> None:
+        """One :class:`OutsideRangeWarning` for the specs (rows of ``features``) outside the
+        trained range, naming the first :data:`WARN_NAMED` of them and their features."""
+        out = np.flatnonzero(self.outside(features))
+        if out.size == 0:
+            return
+        named = [
+            f"{specs[i].name} ({'; '.join(self.normaliser.outside(features[i]))})"
+            for i in out[:WARN_NAMED]
+        ]
+        more = f", and {out.size - WARN_NAMED} more" if out.size > WARN_NAMED else ""
+        count = "" if len(specs) == 1 else f"{out.size} of {len(specs)} specs "
+        warnings.warn(
+            f"{count}outside the range of {self.directory}: {', '.join(named)}{more}:"
+            " the prediction extrapolates",
+            OutsideRangeWarning,
+            stacklevel=stacklevel,
         )
 
     def start(self, spec, robot=None) -> np.ndarray:
         """(size,) float64 z for ``spec``, warning when the spec is outside the trained range."""
-        f = spec_features(spec, robot)
-        outside = self.normaliser.outside(f)
-        if outside:
-            warnings.warn(
-                f"{spec.name}: outside the range of {self.directory} "
-                f"({'; '.join(outside)}): the prediction extrapolates",
-                OutsideRangeWarning,
-                stacklevel=2,
-            )
+        f = spec_features(spec, robot)[None]
+        self.warn_outside([spec], f)
         return self.predict(f)[0]
+
+    def starts(self, specs, robot=None) -> np.ndarray:
+        """(B, size) float64 z for a sequence of specs: one network call (:meth:`predict`), the
+        features vectorised (:func:`qdz.learn.data.spec_matrix`); one warning for the specs
+        outside the trained range."""
+        f = spec_matrix(specs, robot)
+        self.warn_outside(specs, f)
+        return self.predict(f)
 
 
 def save_model(trained, directory: str | os.PathLike, *, force: bool = False) -> Path:
@@ -292,19 +334,12 @@ def learned_start(model_dir, spec, nlp, robot=None) -> np.ndarray:
 
 
 def learned_starts(model_dir, specs, nlp) -> np.ndarray:
-    """(B, size) float64 starts for a batch of specs (one network call): the sweep's batch."""
+    """(B, size) float64 starts for a batch of specs in one network call (:meth:`LearnedModel.
+    starts`): the sweep's batch.  Refuses as :func:`learned_start` does; one warning for the
+    specs outside the trained range."""
     model = load_model(model_dir)
     model.check(nlp.robot, nlp)
-    feats = np.stack([spec_features(s, nlp.robot) for s in specs])
-    for s, f in zip(specs, feats):
-        outside = model.normaliser.outside(f)
-        if outside:
-            warnings.warn(
-                f"{s.name}: outside the trained range ({'; '.join(outside)})",
-                OutsideRangeWarning,
-                stacklevel=2,
-            )
-    return model.predict(feats)
+    return model.starts(specs, nlp.robot)
 
 
 def is_model_dir(path) -> bool:

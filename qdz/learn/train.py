@@ -34,7 +34,7 @@ import optax
 from qdz.config import check_keys, expect, load_yaml
 from qdz.errors import InputError
 from qdz.learn.data import Basis, Dataset, Normaliser, split_points
-from qdz.learn.model import DTYPE, MLP
+from qdz.learn.model import DTYPE, MLP, ROWS, network_z
 
 
 @dataclasses.dataclass(frozen=True)
@@ -159,22 +159,39 @@ def train(data: Dataset, config: TrainConfig, progress: bool = False) -> Trained
 
 
 def predict_z(params: dict, hidden, normaliser: Normaliser, basis: Basis, features) -> np.ndarray:
-    """(n, size) float64 z of spec features (n, F), through the network."""
-    net = MLP(tuple(hidden), int(basis.sigma.size))
-    x = normaliser(np.atleast_2d(features))
-    coords = np.asarray(_apply(net)(params, jnp.asarray(x, DTYPE)), np.float64)
-    return basis.z(coords)
+    """(n, size) float64 z of spec features (n, F), through :func:`qdz.learn.model.network_z`."""
+    return run_network(network_constants(params, basis), hidden, normaliser, features)
 
 
-_APPLY: dict = {}
+def run_network(constants: tuple, hidden, normaliser: Normaliser, features) -> np.ndarray:
+    """(n, size) float64 z of spec features (n, F) or (F,): normalised (numpy, float64), padded
+    with zero rows to a multiple of :data:`qdz.learn.model.ROWS`, one call of the compiled
+    :func:`qdz.learn.model.network_z`."""
+    x = _inputs(normaliser, features)
+    n = len(x)
+    pad = -n % ROWS if n else ROWS
+    if pad:
+        x = np.concatenate([x, np.zeros((pad, x.shape[1]), x.dtype)])
+    z = network_z(*constants, x, hidden=tuple(hidden))
+    return np.asarray(z, np.float64)[:n]
 
 
-def _apply(net: MLP):
-    """The jitted forward pass of ``net`` (one per architecture and process)."""
-    key = (tuple(net.hidden), net.outputs)
-    if key not in _APPLY:
-        _APPLY[key] = jax.jit(net.apply)
-    return _APPLY[key]
+def network_constants(params: dict, basis: Basis) -> tuple:
+    """The arguments of :func:`qdz.learn.model.network_z` before the inputs, on the device: the
+    parameters and the basis (sigma and components float32, mean and scale float64)."""
+    f64 = jnp.float64 if jax.config.jax_enable_x64 else DTYPE
+    return (
+        jax.tree.map(lambda a: jnp.asarray(a, DTYPE), params),
+        jnp.asarray(basis.sigma, DTYPE),
+        jnp.asarray(basis.components, DTYPE),
+        jnp.asarray(basis.mean, f64),
+        jnp.asarray(basis.scale, f64),
+    )
+
+
+def _inputs(normaliser: Normaliser, features) -> np.ndarray:
+    """The network's float32 inputs of spec features (n, F) or (F,): normalised in float64."""
+    return normaliser(np.atleast_2d(features)).astype(np.float32)
 
 
 def z_errors(trained: Trained, data: Dataset) -> dict:

@@ -9,8 +9,9 @@ A sweep config (``configs/sweeps/*.yaml``) is a base gait spec and grid axes::
       frequency: [2.5, 2.7]            # a list of values ...
       clearance: {start: 0.12, stop: 0.14, num: 2}   # ... or evenly spaced, ends included
     batch_size: 4                      # lanes per batch (one compiled call); optional, see below
-    warm_start: none                   # 'none' (default), 'neighbour' or 'continuation' (see below)
+    warm_start: none                   # 'none' (default), 'neighbour', 'continuation' or 'learned'
     seed_stride: 8                     # 'continuation': grid steps between seeds (default 8)
+    model: ../models/fc                # 'learned': a model directory (qdz learn), from this file
     solver: {retry: next-step}         # optional: qdz.solver.Options over the base spec's own
 
 Axes (:data:`AXES`): ``frequency`` (gait-cycle frequency, Hz: the step duration T = 1 / (2 f) is
@@ -58,6 +59,14 @@ its result, depends on the seeds and on which parents share its batch, but not o
 count or on timing; with several devices a parent counts only when it is in the same device's
 part of the batch.  With warm starts the batch size and the shard count are part of the
 library's identity (they decide the results).
+
+**Learned starts** (``warm_start: learned``, with ``model:``): every point starts from the
+prediction of a learned model (``qdz learn``, :mod:`qdz.learn`), one network call a batch
+(:func:`qdz.learn.learned_starts`).  A point's start depends on its spec and the model alone, not
+on the other points, so the library is solved as with ``none`` (shards interleave, batches are
+prepared and solved side by side) and the model's weights (their sha256) join the identity in
+place of the batch size.  The model is loaded and checked against the base spec's robot (asset
+sha256) and NLP when the config is read: a missing, damaged or mismatched model is refused then.
 
 **The library** (:mod:`qdz.workflows.library`): ``LIB/manifest.json`` lists every grid point
 with its status, gait directory ``LIB/gaits/pNNNN/`` and solver statistics (iterations, worst
@@ -145,7 +154,10 @@ __all__ = [
     "summary_text",
     "write_json_atomic",
 ]
-WARM_STARTS = ("none", "neighbour", "continuation")
+WARM_STARTS = ("none", "neighbour", "continuation", "learned")
+#: Warm starts whose every point starts independently of the others (qdz's guess, a learned
+#: model's prediction): their results do not depend on the batches or the shards.
+INDEPENDENT_STARTS = ("none", "learned")
 #: Solver options that change what a solve costs, not its algorithm (:class:`qdz.solver.Options`;
 #: the same iterates bit for bit on the CPU, on a GPU the two programs round differently): left
 #: out of a library's identity, so a library may be resumed with another value.
@@ -208,8 +220,9 @@ class SweepConfig:
       base: the base :class:`~qdz.gait.spec.GaitSpec`.  axes: ((axis name, (values...)), ...) in the
       file's order; the grid is their Cartesian product, the last axis fastest.
       batch_size: lanes per batch (None: :func:`default_batch_size`).  warm_start: 'none',
-      'neighbour' or 'continuation'.  seed_stride: grid steps between the seeds of a
-      continuation.  shards: how many shards the grid is solved in (``--shard I/N``).
+      'neighbour', 'continuation' or 'learned'.  seed_stride: grid steps between the seeds of
+      a continuation.  shards: how many shards the grid is solved in (``--shard I/N``).
+      model: the model directory of 'learned' (else None).
     """
 
     file: Path | None
@@ -221,6 +234,7 @@ class SweepConfig:
     description: str = ""
     seed_stride: int = DEFAULT_SEED_STRIDE
     shards: int = 1
+    model: Path | None = None
 
     @property
     def shape(self) -> tuple[int, ...]:
@@ -258,8 +272,9 @@ class SweepConfig:
 
     def identity(self) -> dict:
         """Every input that decides the library's results (JSON-ready): the base spec's numbers,
-        the robot's asset hash, the grid, the solver options.  The batch size and the shard count
-        are left out (lanes are independent) unless warm starts make results depend on them."""
+        the robot's asset hash, the grid, the solver options, a learned start's weights (sha256).
+        The batch size and the shard count are left out (lanes are independent) unless warm starts
+        make results depend on them (:data:`INDEPENDENT_STARTS` do not)."""
         spec = self.base.to_dict()
         for key in ("file", "name", "description", "robot"):
             spec.pop(key, None)
@@ -277,7 +292,11 @@ class SweepConfig:
                 if f.name not in SAME_RESULTS
             },
         }
-        if self.warm_start != "none":
+        if self.warm_start == "learned":
+            from qdz.learn import load_model
+
+            ident["model"] = {"weights_sha256": load_model(self.model).meta["weights"]["sha256"]}
+        if self.warm_start not in INDEPENDENT_STARTS:
             ident["batch_size"] = self.batch_size
             if self.shards > 1:
                 ident["shards"] = self.shards
@@ -326,7 +345,7 @@ def load_sweep(path: str | os.PathLike) -> SweepConfig:
         data,
         "",
         {"base", "grid"},
-        {"name", "description", "batch_size", "warm_start", "seed_stride", "solver"},
+        {"name", "description", "batch_size", "warm_start", "seed_stride", "solver", "model"},
     )
     name = expect(path, "name", data.get("name", path.stem), str, "a string")
     description = expect(path, "description", data.get("description", ""), str, "a string")
@@ -352,6 +371,7 @@ def load_sweep(path: str | os.PathLike) -> SweepConfig:
     stride = expect(path, "seed_stride", stride, int, "an integer")
     if stride < 1:
         raise InputError(path, "seed_stride", stride, "must be at least 1")
+    model = _model(path, base, warm, data.get("model"), "model" in data)
     axes = _grid_axes(path, base, data["grid"])
     cfg = SweepConfig(
         file=path,
@@ -362,6 +382,7 @@ def load_sweep(path: str | os.PathLike) -> SweepConfig:
         warm_start=warm,
         description=description,
         seed_stride=stride,
+        model=model,
     )
     points = cfg.points()
     for p in (
@@ -375,6 +396,31 @@ def load_sweep(path: str | os.PathLike) -> SweepConfig:
                 path, "grid", p["params"], f"gives an invalid spec: {exc.problem}"
             ) from None
     return cfg
+
+
+def _model(path: Path, base: GaitSpec, warm: str, value, given: bool) -> Path | None:
+    """The model directory of ``warm_start: learned`` (``model:``, relative to the config),
+    loaded and checked against the base spec's robot and NLP (:mod:`qdz.learn.store`); any
+    failure is one :class:`InputError` on the config's ``model`` key naming what is wrong."""
+    if warm != "learned":
+        if given:
+            raise InputError(path, "model", value, "applies only with warm_start: learned")
+        return None
+    if not given:
+        raise InputError(
+            path, "model", None, "warm_start: learned needs a model directory (qdz learn)"
+        )
+    expect(path, "model", value, str, "a path to a model directory (qdz learn)")
+    model_dir = Path(value) if os.path.isabs(value) else path.parent / value
+    from qdz.learn import load_model
+    from qdz.workflows.pipeline import nlp_for, robot_for
+
+    try:
+        robot = robot_for(base)
+        load_model(model_dir).check(robot, nlp_for(base, robot))
+    except InputError as exc:
+        raise InputError(path, "model", value, f"{exc}") from None
+    return model_dir
 
 
 def _grid_axes(path: Path, base: GaitSpec, grid) -> list[tuple[str, tuple[float, ...]]]:
@@ -489,7 +535,7 @@ def shard_points(cfg: SweepConfig, shard: tuple[int, int] | None) -> set[int]:
     if shard is None:
         return set(range(cfg.size))
     i, n = shard
-    if cfg.warm_start == "none":
+    if cfg.warm_start in INDEPENDENT_STARTS:
         return set(range(i, cfg.size, n))
     return set(range(i * cfg.size // n, (i + 1) * cfg.size // n))
 
@@ -894,6 +940,10 @@ def _starts(run: _Sweep, ctx: dict, chunk: list[dict], specs: list) -> tuple[lis
     parents = np.full((run.B, width), -1, np.int32)
     z0s = []
     with jax.default_device(ctx["host"]):
+        if run.cfg.warm_start == "learned":  # one network call for the chunk
+            from qdz.learn import learned_starts
+
+            return list(learned_starts(run.cfg.model, specs, nlp)), parents
         position = {p["index"]: b for b, p in enumerate(chunk)}
         for i, (p, s) in enumerate(zip(chunk, specs)):
             z = _neighbour_z(run.man, run.lib, p) if run.cfg.warm_start == "neighbour" else None
@@ -984,7 +1034,7 @@ def _side_by_side(run: _Sweep) -> bool:
     then overlap.  Not with warm starts: batch k+1 starts from batch k's solutions."""
     return (
         SIDE_BY_SIDE
-        and run.cfg.warm_start == "none"
+        and run.cfg.warm_start in INDEPENDENT_STARTS
         and run.n_dev == 1
         and run.platform == "cpu"
         and len(run.chunks) > 1
@@ -999,7 +1049,7 @@ def _solve_batches(run: _Sweep, ctx: dict, on_batch: Callable[[int], None] | Non
     would queue behind the solve)."""
     import jax
 
-    overlap = run.cfg.warm_start == "none"
+    overlap = run.cfg.warm_start in INDEPENDENT_STARTS
     if _side_by_side(run):
         run.runner = ThreadPoolExecutor(max_workers=2, thread_name_prefix="qdz-batch")
     n = len(run.chunks)
@@ -1187,7 +1237,7 @@ def shard_points_of(man: dict) -> set[int]:
     if not shard:
         return set(range(size))
     i, n = shard["index"], shard["count"]
-    if man["identity"].get("warm_start", "none") == "none":
+    if man["identity"].get("warm_start", "none") in INDEPENDENT_STARTS:
         return set(range(i, size, n))
     return set(range(i * size // n, (i + 1) * size // n))
 
