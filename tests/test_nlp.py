@@ -332,12 +332,17 @@ def _simulate(robot, T, n_out, substeps):
 def test_dynamically_consistent_trajectory_has_small_shrinking_residuals(robot):
     """A trajectory of eq. (1) simulated with MuJoCo C and sampled at the nodes satisfies the NLP's
     dynamics and stance constraints to round-off at every node count, and its Hermite–Simpson
-    defects shrink at the scheme's order as nodes are added."""
+    defects shrink at the scheme's order as nodes are added.
+
+    K = 3, 5 and 9 (node spacings T/2, T/4, T/8): the measured defect ratios are 15.8 and 13.9,
+    near the asymptotic 16.  K = 3 is the module's own full-body NLP, whose blocks program the
+    compilation cache then serves.  The diagnostics (node 0's stance velocity) are evaluated at
+    the first K only: node 0 holds the same simulated state at every K."""
     T = 0.1
     n_fine = 16
     q, dq, ddq, lam, u = _simulate(robot, T, n_fine, substeps=20)
     defects = []
-    for K in (5, 9, 17):
+    for K in (SMALL_K, 5, 9):
         nlp = GaitNLP.create(robot, "full", K, 5)
         every = n_fine // (K - 1)
         v = nlp.layout.unravel(jnp.zeros(nlp.layout.size)).replace(
@@ -351,8 +356,9 @@ def test_dynamically_consistent_trajectory_has_small_shrinking_residuals(robot):
         b = jax.device_get(jax.jit(nlp.eq_blocks)(nlp.layout.ravel(v), SPEC.params()))
         for name in ("dynamics", "stance_acceleration"):
             assert np.max(np.abs(b[name])) < CONSISTENT_TOL, (K, name, np.max(np.abs(b[name])))
-        diag = jax.device_get(nlp.diagnostics(nlp.layout.ravel(v), SPEC.params()))
-        assert np.max(np.abs(diag["initial_stance_velocity"])) < CONSISTENT_TOL
+        if K == SMALL_K:
+            diag = jax.device_get(nlp.diagnostics(nlp.layout.ravel(v), SPEC.params()))
+            assert np.max(np.abs(diag["initial_stance_velocity"])) < CONSISTENT_TOL
         defects.append(max(np.max(np.abs(b[k])) for k in EQ_BLOCKS if k.startswith("defect")))
     assert defects[0] / defects[1] > DEFECT_RATIO and defects[1] / defects[2] > DEFECT_RATIO, (
         defects
