@@ -644,8 +644,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--placement",
         default=None,
         metavar="KX,KY",
-        help="the hzd controller's foot-placement gains, s (default: the robot config's "
-        "replay.placement, else the Vision 60's -0.45,0.3)",
+        help="the hzd controller's foot-placement gains, s, as --placement=-0.2,0.1 (default: "
+        "the robot config's replay.placement, else the Vision 60's -0.45,0.3)",
     )
     p.add_argument(
         "--video", default=None, help="write an MP4 (MUJOCO_GL=osmesa or egl when headless)"

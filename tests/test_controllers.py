@@ -170,17 +170,18 @@ def test_unrecorded_replay_is_the_recorded_one(replays, gait1, robot):
 
 
 def test_replay_cli_placement(robot, tmp_path, capsys):
-    """``qdz replay --placement KX,KY`` is ``replay(placement=(KX, KY))``; a malformed value is
-    one line naming the flag, exit 2."""
+    """``qdz replay --placement=KX,KY`` is ``replay(placement=(KX, KY))`` (the ``=`` keeps
+    argparse from reading a leading minus as a flag); a malformed value is one line naming the
+    flag, exit 2."""
     gait = hand_made_gait(robot)
     out = tmp_path / "hand"
     save_gait(out, gait)
     args = ["replay", str(out), "--seconds", "0.1", "--json", "--no-plots", "--controller", "hzd"]
-    assert main(args + ["--placement", "-0.2,0.1"]) == 0
+    assert main(args + ["--placement=-0.2,0.1"]) == 0
     report = json.loads(capsys.readouterr().out)
     rep = replay(gait, robot, 0.1, controller="hzd", placement=(-0.2, 0.1))
     assert report["placement"] == [-0.2, 0.1] and report["speed"] == rep.speed
     for bad in ("0.1", "0.1,inf", "a,b"):
-        assert main(args + ["--placement", bad]) == 2
+        assert main(args + [f"--placement={bad}"]) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and "--placement" in err[0] and bad in err[0], err

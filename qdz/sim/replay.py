@@ -420,10 +420,13 @@ def _fall(scene: Scene, data, nominal: float, contacts, bands=None) -> str:
     """Why the run falls at ``data``'s state ('' while it does not): the module docstring.
     ``bands``: [lo, hi] lists of (height, pitch, roll) widened to this state's, or None."""
     z, pitch, roll = scene.height_pitch_roll(data.qpos)
-    if bands is not None:
+    if bands is not None:  # comparisons, not min/max calls: this runs every step
         lo, hi = bands
-        lo[0], lo[1], lo[2] = min(lo[0], z), min(lo[1], pitch), min(lo[2], roll)
-        hi[0], hi[1], hi[2] = max(hi[0], z), max(hi[1], pitch), max(hi[2], roll)
+        for k, v in enumerate((z, pitch, roll)):
+            if v < lo[k]:
+                lo[k] = v
+            if v > hi[k]:
+                hi[k] = v
     if abs(z - nominal) > HEIGHT_BAND * abs(nominal):
         return f"base height {z:.3f} m outside {nominal:.3f} m +- {100 * HEIGHT_BAND:.0f} %"
     if max(abs(pitch), abs(roll)) > ATTITUDE_LIMIT:
