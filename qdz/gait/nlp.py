@@ -71,14 +71,24 @@ IPOPT: a 0.19 m crouch), which is neither the paper's "more static torso movemen
 nor a gait that walks.  Measured from the mean, the cost is zero for a steady torso and rewards
 nothing else.
 
-torque regulariser: the cost adds w sum_j ||u_j||^2 (w: the spec's ``torque_weight``, (m/s)^2 per
-(N m)^2), as the residual rows sqrt(2 w) u.  Eq. (21) alone is nearly flat on the feasible set:
-the trunk's velocity fixes few of the ~720 variables, and a solved gait is one point of a family
-of equally good gaits: on gaits 1-4 (K = 11) the active rows have a 20-dimensional null space and
-the reduced Hessian of the Lagrangian on it is zero to round-off (eigenvalues within 6e-12 of
-||H_L||_F; :mod:`qdz.solver.implicit` measures it), and such a point has no derivative with
-respect to the spec.  The torque term makes the optimum unique where w > 0 (:mod:`qdz.gait.spec`
-gives the default and its effect on the paper's gaits).
+regularisers: the cost adds w_u sum_j ||u_j||^2 + w_s sum_j ||theta''_swing,j||^2
++ w_t sum_j ||lambda_xy,j||^2 (the spec's ``torque_weight``, ``swing_weight``,
+``tangential_weight``: the joint torques, the joint accelerations of the swing legs 0 and 3, the
+stance toes' tangential ground forces), as residual rows sqrt(2 w) times each.  Eq. (21) alone
+is flat on a family of gaits: at gait 1 (K = 11) the active rows leave a 20-dimensional null
+space and 17 of the reduced Hessian's eigenvalues are zero to round-off (within 5.3e-12 of
+||H_L||_F = 16.4; :mod:`qdz.solver.implicit` measures it), and such a point has no derivative
+with respect to the spec.  The family is (a) the internal force between the two stance toes,
+one per node: lambda_1 = -lambda_2 along the line joining the toes with the connection wrench
+carrying it between the bipeds and the stance legs' torques J^T lambda, which no trunk motion
+sees (the redundantly actuated closed chain of two stance legs); and (b) the swing legs'
+trajectory: Bezier coefficients and accelerations of the swing leg's joints with the trunk's
+motion unchanged, the stance legs' torques taking up the swing leg's reaction.  The torque term
+sees (b) only through the swing leg's small inertia (a unit null vector carries 1e-4 of its
+squared norm in u), so it needs w_u ~ 1e-4 to lift the curvature above the flag and then
+reshapes the gait (posture, trunk motion); the swing-acceleration and tangential-force terms see
+(a) and (b) directly (0.12 of a unit null vector's squared norm, the least) and leave the trunk's
+motion alone.  :mod:`qdz.gait.spec` gives the defaults and their effect on the paper's gaits.
 
 Jacobians are assembled node by node: ``jax.jacfwd`` of the per-node
 constraint function, vmapped over the nodes, and of the small boundary functions, scattered into
@@ -875,17 +885,47 @@ class GaitNLP:
         return _flat(self.ineq_blocks(z, p), INEQ_BLOCKS)
 
     def residual(self, z, p: GaitParams):
-        """Cost residual (6 K + 12 K,): sqrt(2) (q_b' - v e_x) at every node, then
-        sqrt(2 w) u at every node (w: the spec's ``torque_weight``), so 0.5 ||r||^2 =
-        sum_j ||q_b'^j - v e_x||^2 + w sum_j ||u_j||^2: eq. (21) measured from the gait's mean
-        base velocity (v = the spec's speed; identical to eq. (21) for the stepping gaits, v = 0)
-        plus the torque regulariser.  See the module docstring for why the amble needs the shift
-        and why the regulariser.  At w = 0 the torque rows are zero and their derivative with
-        respect to w is infinite (sqrt): a derivative by w needs w > 0."""
+        """Cost residual (6 K + 12 K + 6 K + 4 K,): sqrt(2) (q_b' - v e_x) at every node, then
+        sqrt(2 w_u) u, sqrt(2 w_s) theta''_swing (the joint accelerations of the swing legs 0 and
+        3, :attr:`swing_rows`) and sqrt(2 w_t) lambda_xy (the stance toes' tangential ground
+        forces) at every node (w_u, w_s, w_t: the spec's ``torque_weight``, ``swing_weight``,
+        ``tangential_weight``), so 0.5 ||r||^2 = sum_j ||q_b'^j - v e_x||^2 + w_u sum_j ||u_j||^2
+        + w_s sum_j ||theta''_swing,j||^2 + w_t sum_j ||lambda_xy,j||^2: eq. (21) measured from
+        the gait's mean base velocity (v = the spec's speed; identical to eq. (21) for the
+        stepping gaits, v = 0) plus the regularisers.  See the module docstring for why the amble
+        needs the shift and why the regularisers.  Each weight enters through :func:`_root`, whose
+        tangent at a weight 0 is 0 (the rows are 0 there for every weight tangent but the
+        weight's own, whose derivative by sqrt is infinite: a derivative by a weight needs it
+        > 0)."""
         v = self.layout.unravel(z)
         mean = jnp.zeros(6, dtype=v.dq.dtype).at[0].set(p.speed)
         base = jnp.sqrt(2.0) * (v.dq[:, :6] - mean).reshape(-1)
-        return jnp.concatenate([base, jnp.sqrt(2.0 * p.torque_weight) * v.u.reshape(-1)])
+        cols, signs = self.swing_rows
+        return jnp.concatenate(
+            [
+                base,
+                _root(p.torque_weight) * v.u.reshape(-1),
+                _root(p.swing_weight) * (v.ddq[:, cols] * signs).reshape(-1),
+                _root(p.tangential_weight) * v.lam[..., :2].reshape(-1),
+            ]
+        )
+
+    @functools.cached_property
+    def swing_rows(self) -> tuple[np.ndarray, np.ndarray]:
+        """(columns, signs), each (6,): the quadruped's swing-leg joint accelerations (legs 0 and
+        3, toes 0 and 3) as signed entries of the decision q'': (C q'')[6 + 3 leg + i] for the
+        composition C (:attr:`Formulation.compose_matrix`; the decomposed rear leg 3 is the
+        ansatz's image of the front leg 0).  Every such row of C has one entry of +-1 (tested)."""
+        C = self.formulation.compose_matrix
+        rows = [6 + 3 * leg + i for leg in SWING for i in range(3)]
+        cols, signs = [], []
+        for r in rows:
+            (nz,) = np.flatnonzero(C[r])
+            if abs(abs(C[r, nz]) - 1.0) > 0:
+                raise ValueError(f"compose_matrix row {r} is not a signed unit row")
+            cols.append(int(nz))
+            signs.append(float(C[r, nz]))
+        return np.array(cols), np.array(signs)
 
     def cost(self, z, p: GaitParams):
         """The whole cost, 0.5 ||:meth:`residual`||^2 (what the solver minimizes)."""
@@ -907,13 +947,34 @@ class GaitNLP:
         return self.constraints_jac(z, p)[3]
 
     def residual_jac(self, z, p):
-        """Jacobian of :meth:`residual` (18 K, size): constant entries sqrt(2) and sqrt(2 w)."""
+        """Jacobian of :meth:`residual`: one constant entry per row, sqrt(2), sqrt(2 w_u),
+        +-sqrt(2 w_s) and sqrt(2 w_t)."""
         lay = self.layout
-        base = self.n_nodes * 6
-        cols = np.concatenate([lay.index.dq[:, :6].reshape(-1), lay.index.u.reshape(-1)])
+        K = self.n_nodes
+        cols = self._residual_columns()
+        _, signs = self.swing_rows
+        vals = jnp.concatenate(
+            [
+                jnp.full(cols[0].size, jnp.sqrt(2.0)),
+                jnp.full(cols[1].size, _root(p.torque_weight)),
+                _root(p.swing_weight) * jnp.asarray(np.tile(signs, K)),
+                jnp.full(cols[3].size, _root(p.tangential_weight)),
+            ]
+        )
+        cols = np.concatenate(cols)
         rows = np.arange(cols.size)
-        vals = jnp.where(rows < base, jnp.sqrt(2.0), jnp.sqrt(2.0 * p.torque_weight))
-        return jnp.zeros((rows.size, lay.size)).at[rows, cols].set(vals)
+        return jnp.zeros((rows.size, lay.size), vals.dtype).at[rows, cols].set(vals)
+
+    def _residual_columns(self):
+        """The column of z each row of :meth:`residual` reads, per term (base velocity, torque,
+        swing-leg acceleration, tangential force), each (K * rows per node,) in node order."""
+        idx = self.layout.index
+        return [
+            idx.dq[:, :6].reshape(-1),
+            idx.u.reshape(-1),
+            idx.ddq[:, self.swing_rows[0]].reshape(-1),
+            idx.lam[..., :2].reshape(-1),
+        ]
 
     def constraints(self, z, p: GaitParams):
         """(eq(z), ineq(z)) from one evaluation of the node terms."""
@@ -1077,9 +1138,17 @@ class GaitNLP:
         pattern_groups.append(
             np.concatenate([cols] + [np.ravel(getattr(idx, f)[[0, K - 1]]) for f in state])
         )
-        # The cost residual sqrt(2) q_b' (6 rows per node), then sqrt(2 w) u (12 rows per node).
-        residual_groups = [(6 * k + np.arange(6), idx.dq[k, :6]) for k in range(K)]
-        residual_groups += [(6 * K + 12 * k + np.arange(12), idx.u[k]) for k in range(K)]
+        # The cost residual's terms (:meth:`residual`), each node's rows over that node's columns:
+        # sqrt(2) q_b' (6 rows), sqrt(2 w_u) u (12), sqrt(2 w_s) theta''_swing (6), sqrt(2 w_t)
+        # lambda_xy (4).
+        residual_groups, start = [], 0
+        for cols in self._residual_columns():
+            per = cols.size // K
+            residual_groups += [
+                (start + per * k + np.arange(per), np.unique(cols[per * k : per * (k + 1)]))
+                for k in range(K)
+            ]
+            start += cols.size
         return JacobianStructure.create(
             eq_groups, ineq_groups, self.layout.size, residual_groups, pattern_groups
         )
@@ -1201,6 +1270,13 @@ class GaitNLP:
         )
 
 
+def _root(w):
+    """sqrt(2 w) for a weight w >= 0, with tangent 0 at w = 0 (jnp.sqrt's is infinite there, and
+    times a zero weight tangent gives NaN in every derivative of the residual)."""
+    positive = w > 0
+    return jnp.where(positive, jnp.sqrt(2.0 * jnp.where(positive, w, 1.0)), 0.0)
+
+
 def _flat(blocks: dict, names) -> jax.Array:
     return jnp.concatenate([blocks[k].reshape(-1) for k in names])
 
@@ -1231,6 +1307,8 @@ def _params_template() -> GaitParams:
         base_height_min=z,
         base_height_max=z,
         torque_weight=z,
+        swing_weight=z,
+        tangential_weight=z,
     )
 
 

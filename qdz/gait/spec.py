@@ -17,6 +17,10 @@ A spec (``configs/paper/*.yaml``)::
                                     # default: the robot's (below)
     torque_weight: 1.0e-6           # cost weight of sum_j ||u_j||^2, (m/s)^2 / (N m)^2;
                                     # default 0 (below)
+    swing_weight: 1.0e-7            # cost weight of the swing legs' joint accelerations squared,
+                                    # (m/s)^2 / (rad/s^2)^2; default 1e-7 (below)
+    tangential_weight: 1.0e-7       # cost weight of the stance toes' tangential forces squared,
+                                    # (m/s)^2 / N^2; default 1e-7 (below)
     # base_height: {min: 0.2, max: 0.25}  # optional bounds on the base's height at every node, m
     bezier_degree: 5                # degree M of the virtual-constraint polynomials; default 5
     standing_height: 0.65           # initial guess: toe depth below the hip, fraction of the
@@ -59,6 +63,15 @@ about twice the iterations (211-285 against 86-142), stand 0.51 m tall instead o
 the mean torque (2.6-2.8 against 5.5 N m), but drift backwards at 0.50-0.53 m/s in the 20 s replay
 (0.12-0.13 m/s at w = 0), and gaits 1 and 4 miss the validation's swing-height check at node 0 by
 1.1-1.7 um.
+
+``swing_weight`` ((m/s)^2 per (rad/s^2)^2) and ``tangential_weight`` ((m/s)^2 per N^2), default
+1e-7 each, add w_s sum_j ||theta''_swing,j||^2 (the joint accelerations of the swing legs 0 and 3)
+and w_t sum_j ||lambda_xy,j||^2 (the stance toes' tangential ground forces) to the cost: they make
+the gait locally unique (:mod:`qdz.gait.nlp` names the family eq. (21) leaves free: the internal
+force between the stance toes, the swing legs' trajectory).  Their curvature on that family is at
+least 0.12 of 2 w per unit of a null vector, 1.5e-9 of ||H_L||_F at 1e-7 on gait 1, above the
+flag's 1e-10 (:data:`qdz.solver.implicit.CURVATURE_RTOL`); the default's effect on the paper's
+gaits is in docs/decisions.md#gait-uniqueness.  A spec sets them to 0 for eq. (21) alone.
 
 ``frequency`` and ``clearance`` may each be a single number (the bound is then an equality) or a
 mapping ``{min: .., max: ..}``.  Everything is checked before any compute; each failure is one
@@ -104,6 +117,8 @@ DEFAULTS = {
     "standing_height": None,
     "stance_width": None,
     "torque_weight": 0.0,
+    "swing_weight": 1.0e-7,
+    "tangential_weight": 1.0e-7,
 }
 #: The default ``stance_width`` as a fraction of the toes' lateral distance at hip roll 0
 #: (:func:`toe_width`).  The paper's stepping gaits stand at 0.79-0.81 of it unbounded (0.124-0.128
@@ -127,6 +142,8 @@ _OPTIONAL = {
     "friction",
     "stance_width",
     "torque_weight",
+    "swing_weight",
+    "tangential_weight",
     "base_height",
     "bezier_degree",
     "standing_height",
@@ -202,6 +219,10 @@ class GaitParams:
         inf when the spec sets none).
       torque_weight: () weight of the torque regulariser sum_j ||u_j||^2 in the cost
         (:mod:`qdz.gait.nlp`; (m/s)^2 per (N m)^2).
+      swing_weight: () weight of sum_j ||theta''_j||^2, the output joints' accelerations,
+        in the cost ((m/s)^2 per (rad/s^2)^2).
+      tangential_weight: () weight of sum_j ||lambda_xy,j||^2, the stance toes' tangential ground
+        forces, in the cost ((m/s)^2 per N^2).
     """
 
     period_min: Any
@@ -215,6 +236,8 @@ class GaitParams:
     base_height_min: Any
     base_height_max: Any
     torque_weight: Any
+    swing_weight: Any
+    tangential_weight: Any
 
 
 @dataclasses.dataclass(frozen=True)
@@ -241,6 +264,8 @@ class GaitSpec:
     base_height_min: float | None = None
     base_height_max: float | None = None
     torque_weight: float = DEFAULTS["torque_weight"]
+    swing_weight: float = DEFAULTS["swing_weight"]
+    tangential_weight: float = DEFAULTS["tangential_weight"]
     bezier_degree: int = DEFAULTS["bezier_degree"]
     standing_height: float | None = None
     description: str = ""
@@ -266,6 +291,8 @@ class GaitSpec:
                 _NO_HEIGHT[1] if self.base_height_max is None else self.base_height_max
             ),
             torque_weight=f(self.torque_weight),
+            swing_weight=f(self.swing_weight),
+            tangential_weight=f(self.tangential_weight),
         )
 
     def resolved_stance_width(self, robot: Robot | None = None) -> float:
@@ -434,6 +461,10 @@ def load_spec(path: str | os.PathLike) -> GaitSpec:
         data.get("torque_weight", DEFAULTS["torque_weight"]),
         nonnegative=True,
     )
+    regularisers = {
+        key: _number(path, key, data.get(key, DEFAULTS[key]), nonnegative=True)
+        for key in ("swing_weight", "tangential_weight")
+    }
     solver = solver_options(path, data.get("solver", {}))
     standing = data.get("standing_height")
     if standing is not None:
@@ -460,6 +491,7 @@ def load_spec(path: str | os.PathLike) -> GaitSpec:
         base_height_min=height[0],
         base_height_max=height[1],
         torque_weight=torque_weight,
+        **regularisers,
         bezier_degree=degree,
         standing_height=standing,
         description=description,
@@ -521,6 +553,10 @@ def _check_consistency(spec: GaitSpec) -> None:
         raise InputError(f, "torque_limit", spec.torque_limit, "must be positive")
     if not (math.isfinite(spec.torque_weight) and spec.torque_weight >= 0):
         raise InputError(f, "torque_weight", spec.torque_weight, "must be a finite weight >= 0")
+    for key in ("swing_weight", "tangential_weight"):
+        w = getattr(spec, key)
+        if not (isinstance(w, (int, float)) and math.isfinite(w) and w >= 0):
+            raise InputError(f, key, w, "must be a finite weight >= 0")
     w = spec.stance_width
     if w is not None and not (isinstance(w, (int, float)) and math.isfinite(w) and w >= 0):
         raise InputError(f, "stance_width", spec.stance_width, "must be a finite distance >= 0 (m)")

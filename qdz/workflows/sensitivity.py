@@ -5,9 +5,10 @@ The derivatives are the implicit ones of :mod:`qdz.solver.implicit` at the solut
 spec's NLP: one factorization of the KKT system at z*, then one tangent per parameter.  A
 parameter is named as in the spec YAML: ``frequency`` (a number: both period bounds move,
 T = 1 / (2 f), so dT/df = -2 T^2), ``clearance`` (a number: both bounds move), ``speed``,
-``torque_limit``, ``friction``, ``stance_width``, ``torque_weight`` (where > 0: the residual's
-sqrt(w) has no derivative at 0), and for a spec with ranges ``period.min`` / ``period.max``,
-``clearance.min`` / ``clearance.max``, ``base_height.min`` / ``base_height.max``.
+``torque_limit``, ``friction``, ``stance_width``, ``torque_weight``, ``swing_weight``,
+``tangential_weight`` (each where > 0: the residual's sqrt(w) has no derivative at 0), and for a
+spec with ranges ``period.min`` / ``period.max``, ``clearance.min`` / ``clearance.max``,
+``base_height.min`` / ``base_height.max``.
 
 The gait's z* is the one ``qdz solve`` returns for the spec (the spec recorded in gait.json,
 re-solved by :func:`qdz.workflows.pipeline.solve_spec` from the same guess), so that re-solving the
@@ -145,8 +146,9 @@ def directions(spec: GaitSpec, p: GaitParams) -> dict[str, GaitParams]:
         out["clearance.min"], out["clearance.max"] = d(clearance_min=1.0), d(clearance_max=1.0)
     for name in ("speed", "torque_limit", "friction", "stance_width"):
         out[name] = d(**{name: 1.0})
-    if float(p.torque_weight) > 0:
-        out["torque_weight"] = d(torque_weight=1.0)
+    for name in ("torque_weight", "swing_weight", "tangential_weight"):
+        if float(getattr(p, name)) > 0:
+            out[name] = d(**{name: 1.0})
     lo, hi = float(p.base_height_min), float(p.base_height_max)
     if np.isfinite(lo) and lo == hi:
         out["base_height"] = d(base_height_min=1.0, base_height_max=1.0)
