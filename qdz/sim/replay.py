@@ -489,8 +489,9 @@ class _Law:
     Under the clock (``pd``, ``pd-feedforward``) the references (and planned torques) of
     REPLAY_CHUNK steps at a time are evaluated at once at the times MuJoCo will reach (each
     mj_step adds the timestep to data.time, as np.add.accumulate does, one addition after
-    another); a step whose reference time differs (every step of ``hzd``) evaluates its own.  The
-    tracking and torque statistics are summed over each chunk's rows.  A perturbation's sensors
+    another); a step whose reference time differs evaluates its own.  ``hzd`` reads its phase
+    table (:class:`qdz.sim.controllers.PhaseTable`) instead, and no chunk is evaluated for it.
+    The tracking and torque statistics are summed over each chunk's rows.  A perturbation's sensors
     (noise, delay) change the theta, theta' the law sees, its motor strength the torque applied;
     the statistics are of the true theta and the commanded u."""
 
