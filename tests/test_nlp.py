@@ -397,8 +397,10 @@ def test_cost_is_base_velocity_about_the_gait_mean(nlps):
     (v = 0), zero for a base moving steadily at the spec's speed, and for the amble it does not
     reward the node velocities dipping below the mean (eq. (21) as written does, which drove the
     amble's optima onto the torque and friction limits: the module docstring).  Exact algebra on
-    the layout, so compared exactly."""
-    p = SPEC.params()  # the amble, v = 0.35 m/s
+    the layout, so compared exactly, with the regularisers (torque, swing accelerations, tangential
+    forces) at weight 0, where their rows are 0."""
+    unregularised = SPEC.replace(torque_weight=0.0, swing_weight=0.0, tangential_weight=0.0)
+    p = unregularised.params()  # the amble, v = 0.35 m/s
     v = float(p.speed)
     for f, nlp in nlps.items():
         z = np.asarray(_point(nlp, 5))
@@ -407,10 +409,10 @@ def test_cost_is_base_velocity_about_the_gait_mean(nlps):
         z_steady[idx.dq[:, :6]] = 0.0
         z_steady[idx.dq[:, 0]] = v
         assert np.all(np.asarray(nlp.residual(jnp.asarray(z_steady), p)) == 0.0), f
-        still = SPEC.replace(speed=0.0).params()
+        still = unregularised.replace(speed=0.0).params()
         r0 = np.asarray(nlp.residual(jnp.asarray(z), still))
         base = np.sqrt(2.0) * z[idx.dq[:, :6]].reshape(-1)
-        # The base-velocity rows, then the torque regulariser's rows, zero at torque_weight 0.
+        # The base-velocity rows, then the regularisers' rows, zero at weight 0.
         np.testing.assert_array_equal(r0[: base.size], base)
         np.testing.assert_array_equal(r0[base.size :], 0.0)
         # a node-velocity profile below the mean at the nodes (x' = v (1 - e)): eq. (21) as
