@@ -468,20 +468,20 @@ def test_a_library_made_with_one_model_is_not_resumed_with_another(synth, robot,
 
 def test_a_learned_sweep_starts_each_point_from_the_model(robot, tmp_path):
     """A tiny real library (the 5-node gait 1 at clearances 0.10, 0.11, 0.12, from the guess), a
-    model trained on its outer two points, and the same grid swept with warm_start: learned:
-    every point converges, the unseen 0.11 in fewer iterations than from the guess, and the
-    library records the model's weights."""
+    model trained on its outer two points, and the unseen 0.11 swept with warm_start: learned:
+    it converges in fewer iterations than from the guess, and the library records the model's
+    weights.  Batches of one lane: one compiled program serves both sweeps, and no lane is a
+    padding copy (four solves in all)."""
     from qdz.learn.data import read_library
     from qdz.workflows.sweep import load_sweep, read_manifest, run_sweep
 
     base = tmp_path / "small.yaml"
     base.write_text(
         f"robot: {ROOT / 'configs' / 'robots' / 'vision60.yaml'}\nnodes: {SMALL_K}\n"
-        f"frequency: 2.5\nclearance: 0.11\ntorque_weight: {SMALL_WEIGHT}\n"
+        f"frequency: 2.5\nclearance: 0.11\ntorque_weight: {SMALL_WEIGHT:.1e}\n"
     )
-    grid = "grid:\n  clearance: [0.10, 0.11, 0.12]\nbatch_size: 2\n"
     guess_cfg = tmp_path / "guess.yaml"
-    guess_cfg.write_text(f"base: {base}\n{grid}warm_start: none\n")
+    guess_cfg.write_text(f"base: {base}\ngrid:\n  clearance: [0.10, 0.11, 0.12]\nbatch_size: 1\n")
     run_sweep(load_sweep(guess_cfg), tmp_path / "guess", progress=False)
     guess = read_manifest(tmp_path / "guess")["points"]
     assert all(p["status"] == "SUCCESS" for p in guess)
@@ -496,12 +496,13 @@ def test_a_learned_sweep_starts_each_point_from_the_model(robot, tmp_path):
     )
     model = save_model(train(outer_data, TrainConfig(hidden=(16,), steps=300)), tmp_path / "m")
     learned_cfg = tmp_path / "learned.yaml"
-    learned_cfg.write_text(f"base: {base}\n{grid}warm_start: learned\nmodel: m\n")
+    learned_cfg.write_text(
+        f"base: {base}\ngrid:\n  clearance: [0.11]\nbatch_size: 1\nwarm_start: learned\nmodel: m\n"
+    )
     run_sweep(load_sweep(learned_cfg), tmp_path / "learned", progress=False)
     man = read_manifest(tmp_path / "learned")
     sha = json.loads((model / META).read_text())["weights"]["sha256"]
     assert man["identity"]["model"] == {"weights_sha256": sha}
-    learned = man["points"]
-    assert all(p["status"] == "SUCCESS" for p in learned)
-    its = [(p["iterations"], q["iterations"]) for p, q in zip(learned, guess)]
-    assert its[1][0] < its[1][1], its
+    (learned,) = man["points"]
+    assert learned["status"] == "SUCCESS"
+    assert learned["iterations"] < guess[1]["iterations"], (learned, guess[1])
