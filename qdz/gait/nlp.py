@@ -86,9 +86,11 @@ trajectory: Bezier coefficients and accelerations of the swing leg's joints with
 motion unchanged, the stance legs' torques taking up the swing leg's reaction.  The torque term
 sees (b) only through the swing leg's small inertia (a unit null vector carries 1e-4 of its
 squared norm in u), so it needs w_u ~ 1e-4 to lift the curvature above the flag and then
-reshapes the gait (posture, trunk motion); the swing-acceleration and tangential-force terms see
-(a) and (b) directly (0.12 of a unit null vector's squared norm, the least) and leave the trunk's
-motion alone.  :mod:`qdz.gait.spec` gives the defaults and their effect on the paper's gaits.
+reshapes the gait (posture, trunk motion).  The tangential-force term sees (a) fully and costs
+the gait nearly nothing (the internal force goes to 0 along the family); the swing-acceleration
+term sees (b), but the swing accelerations are large and the optimum lowers them by crouching
+(measured in docs/decisions.md#gait-uniqueness).  :mod:`qdz.gait.spec` gives the weights that
+make the paper's gaits unique (``UNIQUENESS_WEIGHTS``) and their effect.
 
 Jacobians are assembled node by node: ``jax.jacfwd`` of the per-node
 constraint function, vmapped over the nodes, and of the small boundary functions, scattered into

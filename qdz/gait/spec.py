@@ -18,9 +18,9 @@ A spec (``configs/paper/*.yaml``)::
     torque_weight: 1.0e-6           # cost weight of sum_j ||u_j||^2, (m/s)^2 / (N m)^2;
                                     # default 0 (below)
     swing_weight: 1.0e-7            # cost weight of the swing legs' joint accelerations squared,
-                                    # (m/s)^2 / (rad/s^2)^2; default 1e-7 (below)
+                                    # (m/s)^2 / (rad/s^2)^2; default 0 (below)
     tangential_weight: 1.0e-7       # cost weight of the stance toes' tangential forces squared,
-                                    # (m/s)^2 / N^2; default 1e-7 (below)
+                                    # (m/s)^2 / N^2; default 0 (below)
     # base_height: {min: 0.2, max: 0.25}  # optional bounds on the base's height at every node, m
     bezier_degree: 5                # degree M of the virtual-constraint polynomials; default 5
     standing_height: 0.65           # initial guess: toe depth below the hip, fraction of the
@@ -65,13 +65,17 @@ the mean torque (2.6-2.8 against 5.5 N m), but drift backwards at 0.50-0.53 m/s 
 1.1-1.7 um.
 
 ``swing_weight`` ((m/s)^2 per (rad/s^2)^2) and ``tangential_weight`` ((m/s)^2 per N^2), default
-1e-7 each, add w_s sum_j ||theta''_swing,j||^2 (the joint accelerations of the swing legs 0 and 3)
-and w_t sum_j ||lambda_xy,j||^2 (the stance toes' tangential ground forces) to the cost: they make
-the gait locally unique (:mod:`qdz.gait.nlp` names the family eq. (21) leaves free: the internal
-force between the stance toes, the swing legs' trajectory).  Their curvature on that family is at
-least 0.12 of 2 w per unit of a null vector, 1.5e-9 of ||H_L||_F at 1e-7 on gait 1, above the
-flag's 1e-10 (:data:`qdz.solver.implicit.CURVATURE_RTOL`); the default's effect on the paper's
-gaits is in docs/decisions.md#gait-uniqueness.  A spec sets them to 0 for eq. (21) alone.
+0, add w_s sum_j ||theta''_swing,j||^2 (the joint accelerations of the swing legs 0 and 3) and
+w_t sum_j ||lambda_xy,j||^2 (the stance toes' tangential ground forces) to the cost: together they
+make the gait locally unique (:mod:`qdz.gait.nlp` names the family eq. (21) leaves free: the
+internal force between the stance toes, the swing legs' trajectory; each term alone leaves the
+other's part singular).  At :data:`UNIQUENESS_WEIGHTS` (1e-7 each) the reduced Hessian's smallest
+eigenvalue is 7.0-7.5e-9 of ||H_L||_F on the five paper gaits, above the flag's 1e-10
+(:data:`qdz.solver.implicit.CURVATURE_RTOL`), and a spec that wants derivatives
+(``qdz sensitivity``) sets them.  They are not the default: the swing term reshapes the stepping
+gaits (0.14 m lower, eq. (21) cost 4-8e-4 instead of 1e-7 to 5e-7), gaits 1-3 converge in 3-4
+times the iterations, validate and walk 20 s, but gait 4 and the amble stop at their iteration
+caps just above the stationarity tolerance (docs/decisions.md#gait-uniqueness).
 
 ``frequency`` and ``clearance`` may each be a single number (the bound is then an equality) or a
 mapping ``{min: .., max: ..}``.  Everything is checked before any compute; each failure is one
@@ -117,9 +121,15 @@ DEFAULTS = {
     "standing_height": None,
     "stance_width": None,
     "torque_weight": 0.0,
-    "swing_weight": 1.0e-7,
-    "tangential_weight": 1.0e-7,
+    "swing_weight": 0.0,
+    "tangential_weight": 0.0,
 }
+#: ``swing_weight`` and ``tangential_weight`` that make the paper's gaits locally unique (smallest
+#: reduced eigenvalue 7.0-7.5e-9 of ||H_L||_F against CURVATURE_RTOL 1e-10 on gaits 1-4 and the
+#: amble).  Not the default: at these weights gaits 1-3 converge, validate and walk, but gait 4
+#: ends at its 1000-iteration cap and the amble at its outer-iteration cap, at stationarity
+#: 1.05e-4 and 1.26e-4 against the gait tolerance 1e-4 (docs/decisions.md#gait-uniqueness).
+UNIQUENESS_WEIGHTS = {"swing_weight": 1.0e-7, "tangential_weight": 1.0e-7}
 #: The default ``stance_width`` as a fraction of the toes' lateral distance at hip roll 0
 #: (:func:`toe_width`).  The paper's stepping gaits stand at 0.79-0.81 of it unbounded (0.124-0.128
 #: m of 0.1575 m on the Vision 60) and the walking amble at 0.89 (its spec's 0.14 m); at 1.0 (the
