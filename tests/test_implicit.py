@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from qdz.solver import Options, problem
-from qdz.solver.implicit import Flag, jacobian, solve_implicit
+from qdz.solver.implicit import Flag, jacobian, predict, solve_implicit
 
 #: The solves run to a violation of 1e-10 and a stationarity of 1e-8 (the augmented Lagrangian
 #: creeps below ~4e-9 on the circle: 60 outer iterations at 1e-9): z* is then within ~1e-8 of
@@ -336,3 +336,24 @@ def test_small_gait_forward_and_reverse_mode_agree(small_gait):
     fwd = float(v @ Ju)
     rev = sum(float(a) * float(b) for a, b in zip(jax.tree.leaves(JTv), jax.tree.leaves(u)))
     assert np.isfinite(fwd) and abs(fwd - rev) <= DOT_RTOL * max(abs(fwd), 1.0), (fwd, rev)
+
+
+def test_prediction_on_a_family_is_the_minimum_norm_tangent():
+    """:func:`qdz.solver.implicit.predict` needs no uniqueness: on the family z0 + z1 = p (every
+    such z optimal, SINGULAR) the prediction moves z by the minimum-norm tangent (1/2, 1/2) dp,
+    which stays on the family; on the regular QP it is z* + dz/dp dp, the closed form's."""
+
+    def family(z0, p):
+        return problem(lambda z, p: (z[0] + z[1] - p) ** 2, z0, params=p)
+
+    z, res, info = _solve(family, np.zeros(2), jnp.asarray(1.0))
+    z_pred, info = predict(lambda p: family(z, p), jnp.asarray(1.0), z, jnp.asarray(0.2))
+    assert info.flags & Flag.SINGULAR
+    np.testing.assert_allclose(z_pred - z, [0.1, 0.1], rtol=CLOSED_RTOL)
+    z, _, _ = _solve(_qp, np.zeros(3), QP_P)
+    dp = {"q": jnp.array([0.01, 0.0, -0.02]), "e": jnp.array([0.03])}
+    z_pred, info = predict(lambda p: _qp(z, p), QP_P, z, dp)
+    _, dz = _qp_closed(QP_P)
+    expect = z + dz["q"] @ np.asarray(dp["q"]) + dz["e"] @ np.asarray(dp["e"])
+    assert info.flags == 0
+    np.testing.assert_allclose(z_pred, expect, rtol=CLOSED_RTOL, atol=CLOSED_RTOL)

@@ -16,6 +16,7 @@ from qdz.solver import (
     Linearization,
     Options,
     Status,
+    WarmStart,
     init,
     kkt_certificate,
     problem,
@@ -741,3 +742,59 @@ def test_linearization_is_a_dataclass_with_the_documented_shapes():
     assert lin.r is None and lin.Jr is None  # a scalar objective
     with pytest.warns(DeprecationWarning, match="lin.H"):
         np.testing.assert_array_equal(lin["H"], lin.H)
+
+
+def _shifted_circle(p):
+    """min ||z - (3, 1)||^2 s.t. z0 + z1 = p, ||z||^2 <= 5 (active for p near 2.9), z1 <= 5."""
+    return dict(
+        objective=lambda z, p: jnp.sum((z - jnp.array([3.0, 1.0])) ** 2),
+        eq=lambda z, p: jnp.array([z[0] + z[1] - p]),
+        ineq=lambda z, p: jnp.array([z @ z - 5.0]),
+        upper=jnp.array([jnp.inf, 5.0]),
+        params=p,
+    )
+
+
+def _warm_solve(z0, p, warm, options=KNOWN_OPTS):
+    from qdz.solver.driver import solve_problem
+
+    kwargs = _shifted_circle(p)
+    objective = kwargs.pop("objective")
+    return solve_problem(problem(objective, z0, **kwargs), z0, options, warm)
+
+
+def test_warm_start_at_a_solution_ends_at_once_and_near_one_in_few_iterations():
+    """A start from a solution with its own multipliers and penalty
+    (:class:`qdz.solver.WarmStart`) ends at the first linearization, with no LM step and the same
+    z; from a neighbour's (p + 0.05) it converges to the new optimum, as a start from the same z
+    with zero multipliers does, in fewer iterations than the cold solve took.  The optimum is
+    closed-form: z on the circle and on the line."""
+    solve_warm = jax.jit(_warm_solve)
+    cold = jax.jit(lambda z0, p: _warm_solve(z0, p, None))(jnp.array([0.0, 0.0]), 2.9)
+    assert cold.converged
+    again = solve_warm(cold.z, 2.9, WarmStart.of(cold))
+    assert again.converged and int(again.iterations) == 0
+    np.testing.assert_array_equal(again.z, cold.z)
+    p = 2.95
+    warm = solve_warm(cold.z, p, WarmStart.of(cold))
+    from_z = jax.jit(lambda z0, p: _warm_solve(z0, p, None))(cold.z, p)
+    # z0 + z1 = p on z0^2 + z1^2 = 5, the root nearer (3, 1).
+    d = np.sqrt(10.0 - p**2)
+    z_star = np.array([(p + d) / 2, (p - d) / 2])
+    for res in (warm, from_z):
+        assert res.converged
+        np.testing.assert_allclose(res.z, z_star, atol=Z_TOL)
+    assert int(warm.iterations) < int(cold.iterations)
+
+
+def test_warm_start_multipliers_are_admissible():
+    """A warm start's inequality multipliers are clipped at 0 and zero on infinite bounds (the
+    merit masks those rows), and its penalty is kept within [mu0, mu_max]."""
+    kwargs = _shifted_circle(2.9)
+    objective = kwargs.pop("objective")
+    pr = problem(objective, jnp.zeros(2), **kwargs)
+    nu = jnp.array([-1.0, 2.0, 3.0, 4.0, 5.0])  # g: the circle, lower bounds (2), upper bounds (2)
+    s = init(pr, jnp.zeros(2), OPTS, WarmStart(jnp.ones(1), nu, jnp.asarray(1e20), 1e-3))
+    np.testing.assert_array_equal(s.nu, [0.0, 0.0, 0.0, 0.0, 5.0])
+    assert float(s.mu) == OPTS.mu_max and int(s.phase) == 1
+    assert float(s.omega) == 1e-3

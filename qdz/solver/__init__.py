@@ -165,5 +165,6 @@ from qdz.solver.types import (  # noqa: F401
     Result,
     State,
     Status,
+    WarmStart,
     status_name,
 )

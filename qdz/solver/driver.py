@@ -12,7 +12,7 @@ import jax.numpy as jnp
 
 from qdz.solver.lm import init, step, terminate
 from qdz.solver.problem import _Problem
-from qdz.solver.types import Options, Result, State, Status, status_name
+from qdz.solver.types import Options, Result, State, Status, WarmStart, status_name
 
 
 def _result(problem: _Problem, s: State, wall_time) -> Result:
@@ -157,11 +157,12 @@ def solve(
     return solve_problem(pr, z0, options or Options())
 
 
-def solve_problem(problem: _Problem, z0, options: Options) -> Result:
-    """:func:`solve` of a problem built by :func:`problem`."""
+def solve_problem(problem: _Problem, z0, options: Options, warm: WarmStart | None = None) -> Result:
+    """:func:`solve` of a problem built by :func:`problem`; ``warm``: the multipliers and penalty
+    of a solved neighbour (:class:`qdz.solver.types.WarmStart`)."""
     traced = isinstance(jnp.asarray(z0), jax.core.Tracer)
     t0 = time.perf_counter()
-    state = init(problem, z0, options)
+    state = init(problem, z0, options, warm)
     state = jax.lax.while_loop(lambda s: ~terminate(s), lambda s: step(problem, s, options), state)
     if traced:
         return _result(problem, state, jnp.nan)

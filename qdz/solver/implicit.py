@@ -185,9 +185,12 @@ def _svd(A, grad_f, rank_rtol):
 
 
 @_lanewise
-def _reduced(Vt, range_, H):
+def _reduced(Vt, range_, H, curvature_rtol):
     """The reduced Hessian N^T H N in V's coordinates (N: V's null columns): its eigenvalues
-    ascending (+inf past the null space's dimension) and its inverse (zero off the null block)."""
+    ascending (+inf past the null space's dimension) and its pseudo-inverse (zero off the null
+    block).  Eigenvalues within ``curvature_rtol`` ||H||_F of zero (a SINGULAR system's family
+    directions) are left out of the inverse: a flagged system's tangent is then the
+    minimum-norm one along the family, a usable predictor (:func:`predict`), not 1 / round-off."""
     n = H.shape[0]
     null = ~range_
     Hv = Vt @ H @ Vt.T
@@ -199,7 +202,9 @@ def _reduced(Vt, range_, H):
     M = jnp.where(both, Hv, 0.0) + jnp.diag(jnp.where(null, 0.0, big))
     evals, W = jnp.linalg.eigh(M)
     live = jnp.arange(n) < jnp.sum(null)
-    inv = jnp.where(live, 1.0 / jnp.where(live & (evals != 0), evals, 1.0), 0.0)
+    h_norm = jnp.sqrt(jnp.sum(H * H))
+    invertible = live & (jnp.abs(evals) > curvature_rtol * h_norm)
+    inv = jnp.where(invertible, 1.0 / jnp.where(invertible, evals, 1.0), 0.0)
     Minv = jnp.where(both, (W * inv[None, :]) @ W.T, 0.0)
     return jnp.where(live, evals, jnp.inf), Minv
 
@@ -233,7 +238,7 @@ def kkt_system(build: Callable, params, z, converged=True, thresholds: Threshold
     lam, nu_i, nu_b = mu[:me], jnp.where(near_i, mu[me : me + mi], 0.0), mu[me + mi :]
     H = jax.hessian(pr.f)(z) + pr.constraint_curvature(z, lam, nu_i)
     H = 0.5 * (H + H.T)
-    evals, Minv = _reduced(Vt, range_, H)
+    evals, Minv = _reduced(Vt, range_, H, thr.curvature)
     # A bound's row is +e_i: its multiplier is nu_hi for an upper bound and -nu_lo for a lower.
     use_hi = hi_near & (~lo_near | (nu_b >= 0))
     nu = jnp.concatenate(
@@ -362,6 +367,24 @@ def tangent(build: Callable, params, z, system: _System, dparams, nan_on_flag: b
     if nan_on_flag:
         dz = jnp.where(info.flags == 0, dz, jnp.nan)
     return dz, inconsistency
+
+
+def predict(
+    build: Callable, params, z, dparams, converged=True, thresholds: Thresholds | None = None
+) -> tuple[jax.Array, KKTInfo]:
+    """(z + dz, the :class:`KKTInfo` at z): the first-order prediction of the solution of
+    ``build(params + dparams)`` from a solution z of ``build(params)``, a tangent warm start.
+
+    Unlike a derivative, a prediction needs no uniqueness: on a SINGULAR system (a family of
+    equally good solutions) the tangent is the minimum-norm one along the family (the reduced
+    Hessian's pseudo-inverse, :func:`_reduced`), which keeps the predicted point on the
+    first-order continuation of the family.  With the neighbour's multipliers and penalty
+    (:class:`qdz.solver.types.WarmStart`) it starts gait 1 of the paper 5 mm of clearance away in
+    2 iterations and 20 mm away in 5, against 48 and 75 from the neighbour's z alone
+    (docs/decisions.md#tangent-warm-start)."""
+    system = kkt_system(build, params, z, converged, thresholds)
+    dz, _ = tangent(build, params, z, system, dparams, nan_on_flag=False)
+    return z + dz, system.info
 
 
 def solve_implicit(

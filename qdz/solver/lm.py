@@ -23,7 +23,7 @@ from flax import struct
 
 from qdz.solver.lanes import lane_while
 from qdz.solver.problem import _merit, _Problem, _violation
-from qdz.solver.types import Linearization, Options, State, Status
+from qdz.solver.types import Linearization, Options, State, Status, WarmStart
 
 RETRIES = ("in-step", "next-step")
 #: The values each string option of :class:`Options` may take.
@@ -101,19 +101,31 @@ class Trial:
     gi: jax.Array
 
 
-def init(problem: _Problem, z0, options: Options) -> State:
-    """The initial state at z0 (multipliers zero, penalty mu0).  Nothing is evaluated here: the
-    first :func:`step` linearizes at z0 and finds f, the violation and whether they are finite
-    there (NONFINITE), so the state's ``violation`` is +inf and its ``objective`` NaN until then.
-    That is one evaluation of the constraints fewer in the compiled program (two in a pool's): on
-    the gait NLP a fifth of the program's instructions."""
+def init(problem: _Problem, z0, options: Options, warm: WarmStart | None = None) -> State:
+    """The initial state at z0: multipliers zero and penalty mu0, or with ``warm`` the
+    neighbour's multipliers and penalty, the feasibility phase skipped and the first inner
+    tolerance ``warm.omega`` (:class:`qdz.solver.types.WarmStart`).  Nothing is evaluated here:
+    the first :func:`step` linearizes at z0 and finds f, the violation and whether they are
+    finite there (NONFINITE), so the state's ``violation`` is +inf and its ``objective`` NaN
+    until then.  That is one evaluation of the constraints fewer in the compiled program (two in
+    a pool's): on the gait NLP a fifth of the program's instructions."""
     z0 = jnp.asarray(z0, dtype=jnp.result_type(float))
     c, g = jax.eval_shape(problem.cg, z0)
     mi = g.shape[0] - 2 * z0.shape[-1]  # g holds the inequalities, then the 2 n bound rows
-    lam = jnp.zeros(c.shape, z0.dtype)
-    nu = jnp.zeros(g.shape, z0.dtype)
-    mu = jnp.asarray(options.mu0, z0.dtype)
     zero = jnp.zeros((), jnp.int32)
+    if warm is None:
+        lam = jnp.zeros(c.shape, z0.dtype)
+        nu = jnp.zeros(g.shape, z0.dtype)
+        mu = jnp.asarray(options.mu0, z0.dtype)
+        omega = jnp.asarray(options.omega0, z0.dtype)
+        phase = jnp.asarray(0 if options.feasibility_first else 1, jnp.int32)
+    else:
+        lam = jnp.broadcast_to(jnp.asarray(warm.lam, z0.dtype), c.shape)
+        # A bound's multiplier is zero where the bound is infinite (the merit masks those rows).
+        nu = jnp.where(problem.gmask(z0), jnp.maximum(jnp.asarray(warm.nu, z0.dtype), 0.0), 0.0)
+        mu = jnp.clip(jnp.asarray(warm.mu, z0.dtype), options.mu0, options.mu_max)
+        omega = jnp.maximum(jnp.asarray(warm.omega, z0.dtype), options.tol_stationarity)
+        phase = jnp.ones((), jnp.int32)
     return State(
         z=z0,
         lam=lam,
@@ -121,7 +133,7 @@ def init(problem: _Problem, z0, options: Options) -> State:
         mu=mu,
         delta=jnp.asarray(options.delta0, z0.dtype),
         delta_factor=jnp.asarray(2.0, z0.dtype),
-        omega=jnp.asarray(options.omega0, z0.dtype),
+        omega=omega,
         violation=jnp.asarray(jnp.inf, z0.dtype),
         violation_ref=jnp.asarray(jnp.inf, z0.dtype),
         objective=jnp.asarray(jnp.nan, z0.dtype),
@@ -134,7 +146,7 @@ def init(problem: _Problem, z0, options: Options) -> State:
         iterations=zero,
         factorizations=zero,
         status=jnp.asarray(Status.RUNNING, jnp.int32),
-        phase=jnp.asarray(0 if options.feasibility_first else 1, jnp.int32),
+        phase=phase,
         tries=zero,
     )
 

@@ -7,7 +7,14 @@ import enum
 import warnings
 
 import jax
+import jax.numpy as jnp
 from flax import struct
+
+#: A warm start's first inner tolerance (on the scaled stationarity): the gait specs' tolerance is
+#: 1e-4, and the neighbour's multipliers are within the step's first-order change of the new
+#: point's, so the first outer update comes as soon as the Gauss–Newton steps have absorbed the
+#: step, and each later one tightens it by 10 (:func:`qdz.solver.lm.outer_update`).
+WARM_OMEGA = 1e-3
 
 
 class Status(enum.IntEnum):
@@ -213,6 +220,40 @@ class State:
     status: jax.Array
     phase: jax.Array
     tries: jax.Array
+
+
+@struct.dataclass
+class WarmStart:
+    """A start from a solved neighbour, besides its z: the multipliers and the penalty the
+    augmented Lagrangian continues from (:func:`qdz.solver.lm.init`).
+
+    A warm-started solve skips the feasibility phase (the start is taken to be near a solution,
+    not to need one found) and keeps the neighbour's penalty, so that a start at a solution ends
+    at the first linearization and a start near one needs the few Gauss–Newton steps of the last
+    outer iterations, not the whole penalty schedule again (docs/decisions.md#warm-start-state).
+
+    Attributes:
+      lam: (m_e,) equality multipliers (:attr:`Result.multipliers_eq`).
+      nu: (m_i + 2 n,) inequality and bound multipliers (:attr:`Result.multipliers_ineq`), >= 0.
+      mu: () penalty (:attr:`Result.penalty`).
+      omega: () the first inner solve's stationarity tolerance.
+    """
+
+    lam: jax.Array
+    nu: jax.Array
+    mu: jax.Array
+    omega: jax.Array
+
+    @classmethod
+    def of(cls, result: Result, omega: float = WARM_OMEGA) -> WarmStart:
+        """The warm start a (converged) result hands its neighbours (batched or not)."""
+        mu = result.penalty
+        return cls(
+            lam=result.multipliers_eq,
+            nu=result.multipliers_ineq,
+            mu=mu,
+            omega=jnp.full(jnp.shape(mu), omega, jnp.result_type(mu)),
+        )
 
 
 @struct.dataclass
