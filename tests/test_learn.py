@@ -42,7 +42,7 @@ def _synthetic(n=6) -> Dataset:
     constant entries (like the library's fixed ones)."""
     g = np.array([(i, j) for i in range(n) for j in range(n)])
     T, c = 0.18 + 0.01 * g[:, 0], 0.10 + 0.01 * g[:, 1]
-    f = np.tile([0.0, 0.0, 0.0, 0.0, 0.0, 50.0, 0.6, 0.118, 0.0], (len(g), 1))
+    f = np.tile([0.0, 0.0, 0.0, 0.0, 0.0, 50.0, 0.6, 0.118, 0.0, 1e-7, 1e-7], (len(g), 1))
     f[:, 0] = f[:, 1] = T
     f[:, 2] = f[:, 3] = c
     t = np.linspace(0.0, 1.0, 40)
@@ -159,8 +159,11 @@ def _garbage_with_its_hash(d):
 def _edit_meta(d, **changes):
     meta = json.loads((d / META).read_text())
     for k, v in changes.items():
-        section, key = k.split("__")
-        meta[section][key] = v
+        if "__" in k:
+            section, key = k.split("__")
+            meta[section][key] = v
+        else:
+            meta[k] = v
     (d / META).write_text(json.dumps(meta))
 
 
@@ -172,6 +175,7 @@ def _edit_meta(d, **changes):
         (_flip_byte, "damaged: its sha256"),
         (lambda d: (d / META).write_text("{ not json"), "not valid JSON"),
         (lambda d: (d / META).write_text("{}"), "key 'format'"),
+        (lambda d: _edit_meta(d, version=1), "must be qdz-learned-start 2"),
         (_garbage_with_its_hash, "damaged"),
         (lambda d: _edit_meta(d, nlp__variables=47), "key 'mean'"),
         (lambda d: _edit_meta(d, network__outputs=99), "key 'components'"),
@@ -233,6 +237,23 @@ def test_library_reading_and_the_learn_command(tmp_path):
     assert main(args + ["--no-progress"]) == 2  # exists, no --force
     cfg.write_text("hidden: [0]\n")
     assert main(args + ["--force"]) == 2
+
+
+def test_a_library_without_the_swing_and_tangential_weights_reads_them_as_0(tmp_path):
+    """Libraries solved before the cost's swing and tangential terms lack them in gait.json."""
+    from qdz.learn.data import ABSENT
+
+    data = _synthetic()
+    _fake_library(tmp_path / "lib", data)
+    old = tmp_path / "lib" / "gaits" / "p0000" / "gait.json"
+    meta = json.loads(old.read_text())
+    for key in ABSENT:
+        del meta["spec"][key]
+    old.write_text(json.dumps(meta))
+    read = read_library(tmp_path / "lib")
+    cols = [FEATURES.index(k) for k in ABSENT]
+    np.testing.assert_array_equal(read.features[0, cols], [0.0, 0.0])
+    assert np.all(read.features[1:, cols] == 1e-7)  # the synthetic library's weights
 
 
 def test_predict_refuses_a_damaged_model(model_dir, tmp_path, capsys):

@@ -37,7 +37,12 @@ FEATURES = (
     "friction",
     "stance_width",
     "torque_weight",
+    "swing_weight",
+    "tangential_weight",
 )
+#: Features a library's gait.json may lack, with the value its gaits were solved with: the cost's
+#: swing and tangential terms came after the first libraries, which were solved without them.
+ABSENT = {"swing_weight": 0.0, "tangential_weight": 0.0}
 #: A feature varies over the library when its range exceeds this fraction of its largest |value|
 #: (float64 round-off of values written through JSON is ~1e-16 relative; 1e-9 is far above it and
 #: far below any grid step worth learning).
@@ -136,7 +141,7 @@ def read_library(lib: str | Path) -> Dataset:
         if z.shape != (info["nlp"]["variables"],) or not np.all(np.isfinite(z)):
             raise InputError(gdir / Z_FILE, None, list(z.shape), "not a finite (size,) vector")
         spec = meta["spec"]
-        feats.append([float(spec[f]) for f in FEATURES])
+        feats.append([float(spec[f] if f in spec else ABSENT[f]) for f in FEATURES])
         zs.append(np.asarray(z, np.float64))
         idx.append(p["grid_index"])
     if not zs:

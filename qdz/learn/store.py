@@ -41,7 +41,8 @@ from qdz.learn.data import (
 )
 
 FORMAT = "qdz-learned-start"
-FORMAT_VERSION = 1
+#: 2: the features include swing_weight and tangential_weight (version 1's models have 9).
+FORMAT_VERSION = 2
 META = "model.json"
 WEIGHTS = "weights.msgpack"
 PLOT = "loss.png"
