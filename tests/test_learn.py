@@ -73,6 +73,19 @@ def _fakes(sha=ROBOT_INFO["asset_sha256"], **nlp):
     )
 
 
+def _library_info(robot, nlp) -> dict:
+    """A dataset's robot and NLP description, as a library's manifest gives them."""
+    return {
+        "robot": {"name": robot.name, "config": "-", "asset_sha256": robot.asset_hash},
+        "nlp": {
+            "formulation": nlp.formulation.name,
+            "nodes": nlp.n_nodes,
+            "bezier_degree": nlp.degree,
+            "variables": nlp.layout.size,
+        },
+    }
+
+
 def test_basis_reconstructs_the_library():
     data = _synthetic()
     b = Basis.fit(data.z)
@@ -303,15 +316,7 @@ def test_a_learned_start_converges_in_fewer_iterations_than_the_guess(robot, tmp
         for c in SMALL_CLEARANCES
     ]
     assert all(s.converged for s in sols)
-    info = {
-        "robot": {"name": robot.name, "config": "-", "asset_sha256": robot.asset_hash},
-        "nlp": {
-            "formulation": nlp.formulation.name,
-            "nodes": nlp.n_nodes,
-            "bezier_degree": nlp.degree,
-            "variables": nlp.layout.size,
-        },
-    }
+    info = _library_info(robot, nlp)
     data = Dataset(
         np.stack([spec_features(s.spec, robot) for s in sols]),
         np.stack([s.z for s in sols]),
@@ -393,16 +398,7 @@ def _real_model(synth, robot, tmp_path, name="real", seed=None, nodes=11):
     nlp = nlp_for(spec, robot)
     size = nlp.layout.size
     z = np.concatenate([data.z, np.zeros((len(data.z), size - data.z.shape[1]))], 1)
-    info = {
-        "robot": {"name": robot.name, "config": "-", "asset_sha256": robot.asset_hash},
-        "nlp": {
-            "formulation": nlp.formulation.name,
-            "nodes": nlp.n_nodes,
-            "bezier_degree": nlp.degree,
-            "variables": size,
-        },
-        "library": "synth",
-    }
+    info = {**_library_info(robot, nlp), "library": "synth"}
     cfg = QUICK if seed is None else TrainConfig(**{**QUICK.__dict__, "seed": seed})
     d = Dataset(data.features, z, data.grid_index, data.shape, info)
     return save_model(train(d, dataclasses.replace(cfg, steps=100, patience=100)), tmp_path / name)
