@@ -88,6 +88,7 @@ WORK_UNITS = (
     "test_nlp.py",
     "test_reproduce.py",
     "test_solver.py",
+    "test_tangent_sweep.py",
     "test_hock_schittkowski.py",
     "test_decomposition.py",
     "test_controllers.py",

@@ -798,3 +798,24 @@ def test_warm_start_multipliers_are_admissible():
     np.testing.assert_array_equal(s.nu, [0.0, 0.0, 0.0, 0.0, 5.0])
     assert float(s.mu) == OPTS.mu_max and int(s.phase) == 1
     assert float(s.omega) == 1e-3
+
+
+def test_a_nan_penalty_lane_starts_cold_bit_for_bit():
+    """A :class:`qdz.solver.WarmStart` whose penalty is NaN (:meth:`WarmStart.cold`) starts cold:
+    its initial state is the cold one field for field and, vmapped beside a warm lane, its
+    solve is the cold solve's to the bit (the lanes of one program mix warm and cold starts)."""
+    kwargs = _shifted_circle(2.9)
+    objective = kwargs.pop("objective")
+    z0 = jnp.array([0.0, 0.0])
+    pr = problem(objective, z0, **kwargs)
+    cold_start = WarmStart.cold(1, 5)
+    s_cold, s_nan = init(pr, z0, OPTS), init(pr, z0, OPTS, cold_start)
+    for name in ("lam", "nu", "mu", "omega", "phase"):
+        np.testing.assert_array_equal(getattr(s_nan, name), getattr(s_cold, name), err_msg=name)
+    cold = jax.jit(lambda z0, p: _warm_solve(z0, p, None))(z0, 2.9)
+    warm = WarmStart.of(cold)
+    both = jax.tree.map(lambda a, b: jnp.stack([a, b]), warm, cold_start)
+    lanes = jax.jit(jax.vmap(_warm_solve))(jnp.stack([cold.z, z0]), jnp.array([2.95, 2.9]), both)
+    assert int(lanes.iterations[0]) < int(cold.iterations)  # the warm lane is warm
+    np.testing.assert_array_equal(lanes.z[1], cold.z)
+    assert int(lanes.iterations[1]) == int(cold.iterations)

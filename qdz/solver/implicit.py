@@ -55,6 +55,12 @@ from flax import struct
 from qdz.solver.driver import solve_problem
 from qdz.solver.types import Options, Result, Status
 
+#: The Hessian of a prediction's KKT system (:func:`predict`): the objective's alone.  On the
+#: 32 x 32 frequency x clearance map, 24 points within 2 grid steps of a seed then converge in 7
+#: iterations (median; p95 43), against 49 (p95 121) with no curvature at all, and the
+#: analysis compiles in 88 s against several minutes with the constraints' curvature, which
+#: does no better (docs/decisions.md#tangent-sweep).
+PREDICTION_CURVATURE = "objective"
 #: Singular values of the active-constraint Jacobian below RANK_RTOL times the largest count as
 #: zero (dependent rows).  The gait NLP's rows are scaled to ~1 and its exactly dependent rows give
 #: singular values at round-off, ~1e-16 of the largest; its nearly dependent impact rows give
@@ -216,9 +222,25 @@ def _rows(Jc, Jgi, near_i, bound):
     return jnp.concatenate([Jc, jnp.where(near_i[:, None], Jgi, 0.0), B])
 
 
-def kkt_system(build: Callable, params, z, converged=True, thresholds: Thresholds | None = None):
+#: The Hessians a KKT system may be built with: the Lagrangian's ('exact', derivatives), or the
+#: objective's alone ('objective', predictions: :func:`predict`).
+CURVATURES = ("exact", "objective")
+
+
+def kkt_system(
+    build: Callable,
+    params,
+    z,
+    converged=True,
+    thresholds: Thresholds | None = None,
+    curvature: str = "exact",
+):
     """The factorized KKT system at a solution z of ``build(params)`` (see the module docstring);
-    ``converged``: the solve's success (a () bool), else NOT_CONVERGED is flagged."""
+    ``converged``: the solve's success (a () bool), else NOT_CONVERGED is flagged.  ``curvature``
+    (:data:`CURVATURES`): 'exact' for derivatives; 'objective' leaves the constraints' curvature
+    out of H_L (a prediction's Hessian, :func:`predict`)."""
+    if curvature not in CURVATURES:
+        raise ValueError(f"curvature must be one of {CURVATURES}, got {curvature!r}")
     thr = thresholds or Thresholds()
     pr = build(params)
     n = z.size
@@ -236,7 +258,9 @@ def kkt_system(build: Callable, params, z, converged=True, thresholds: Threshold
     # Multipliers first (on the near set), for H_L; the bound rows do not bend (no curvature).
     U, s, Vt, range_, mu = _svd(A, grad_f, thr.rank)
     lam, nu_i, nu_b = mu[:me], jnp.where(near_i, mu[me : me + mi], 0.0), mu[me + mi :]
-    H = jax.hessian(pr.f)(z) + pr.constraint_curvature(z, lam, nu_i)
+    H = jax.hessian(pr.f)(z)
+    if curvature == "exact":
+        H = H + pr.constraint_curvature(z, lam, nu_i)
     H = 0.5 * (H + H.T)
     evals, Minv = _reduced(Vt, range_, H, thr.curvature)
     # A bound's row is +e_i: its multiplier is nu_hi for an upper bound and -nu_lo for a lower.
@@ -370,7 +394,13 @@ def tangent(build: Callable, params, z, system: _System, dparams, nan_on_flag: b
 
 
 def predict(
-    build: Callable, params, z, dparams, converged=True, thresholds: Thresholds | None = None
+    build: Callable,
+    params,
+    z,
+    dparams,
+    converged=True,
+    thresholds: Thresholds | None = None,
+    curvature: str = PREDICTION_CURVATURE,
 ) -> tuple[jax.Array, KKTInfo]:
     """(z + dz, the :class:`KKTInfo` at z): the first-order prediction of the solution of
     ``build(params + dparams)`` from a solution z of ``build(params)``, a tangent warm start.
@@ -381,8 +411,11 @@ def predict(
     first-order continuation of the family.  With the neighbour's multipliers and penalty
     (:class:`qdz.solver.types.WarmStart`) it starts gait 1 of the paper 5 mm of clearance away in
     2 iterations and 20 mm away in 5, against 48 and 75 from the neighbour's z alone
-    (docs/decisions.md#tangent-warm-start)."""
-    system = kkt_system(build, params, z, converged, thresholds)
+    (docs/decisions.md#tangent-warm-start).
+
+    ``curvature`` (:data:`CURVATURES`): the Hessian of the prediction's KKT system, by default
+    the objective's alone (:data:`PREDICTION_CURVATURE`)."""
+    system = kkt_system(build, params, z, converged, thresholds, curvature)
     dz, _ = tangent(build, params, z, system, dparams, nan_on_flag=False)
     return z + dz, system.info
 

@@ -120,12 +120,24 @@ def init(problem: _Problem, z0, options: Options, warm: WarmStart | None = None)
         omega = jnp.asarray(options.omega0, z0.dtype)
         phase = jnp.asarray(0 if options.feasibility_first else 1, jnp.int32)
     else:
-        lam = jnp.broadcast_to(jnp.asarray(warm.lam, z0.dtype), c.shape)
+        # A lane whose warm penalty is NaN starts cold (a batch of warm and cold lanes shares one
+        # program): its state is then the cold one above, value for value.
+        on = jnp.isfinite(jnp.asarray(warm.mu, z0.dtype))
+        lam = jnp.where(on, jnp.broadcast_to(jnp.asarray(warm.lam, z0.dtype), c.shape), 0.0)
         # A bound's multiplier is zero where the bound is infinite (the merit masks those rows).
-        nu = jnp.where(problem.gmask(z0), jnp.maximum(jnp.asarray(warm.nu, z0.dtype), 0.0), 0.0)
-        mu = jnp.clip(jnp.asarray(warm.mu, z0.dtype), options.mu0, options.mu_max)
-        omega = jnp.maximum(jnp.asarray(warm.omega, z0.dtype), options.tol_stationarity)
-        phase = jnp.ones((), jnp.int32)
+        nu = jnp.where(
+            on & problem.gmask(z0), jnp.maximum(jnp.asarray(warm.nu, z0.dtype), 0.0), 0.0
+        )
+        mu = jnp.where(
+            on, jnp.clip(jnp.asarray(warm.mu, z0.dtype), options.mu0, options.mu_max), options.mu0
+        )
+        omega = jnp.where(
+            on,
+            jnp.maximum(jnp.asarray(warm.omega, z0.dtype), options.tol_stationarity),
+            options.omega0,
+        ).astype(z0.dtype)
+        mu = mu.astype(z0.dtype)
+        phase = jnp.where(on, 1, 0 if options.feasibility_first else 1).astype(jnp.int32)
     return State(
         z=z0,
         lam=lam,

@@ -235,7 +235,8 @@ class WarmStart:
     Attributes:
       lam: (m_e,) equality multipliers (:attr:`Result.multipliers_eq`).
       nu: (m_i + 2 n,) inequality and bound multipliers (:attr:`Result.multipliers_ineq`), >= 0.
-      mu: () penalty (:attr:`Result.penalty`).
+      mu: () penalty (:attr:`Result.penalty`); NaN: no warm start, this problem (this lane of
+        a batch) starts cold, exactly as without ``warm`` (:meth:`cold`).
       omega: () the first inner solve's stationarity tolerance.
     """
 
@@ -254,6 +255,13 @@ class WarmStart:
             mu=mu,
             omega=jnp.full(jnp.shape(mu), omega, jnp.result_type(mu)),
         )
+
+    @classmethod
+    def cold(cls, m_eq: int, m_ineq: int, dtype=float) -> WarmStart:
+        """No warm start (NaN penalty), for the cold lanes of a batch that warm-starts others;
+        ``m_ineq`` counts the inequalities and the 2 n bound rows."""
+        nan = jnp.full((), jnp.nan, dtype)
+        return cls(lam=jnp.zeros(m_eq, dtype), nu=jnp.zeros(m_ineq, dtype), mu=nan, omega=nan)
 
 
 @struct.dataclass

@@ -59,17 +59,30 @@ def batched_solve(
     mode: str | None,
     pool_lanes: int | None = None,
     n_dev: int = 1,
+    warm: bool = False,
 ) -> Callable:
-    """The solve as a function of (z0, params, options[, parents]) -> Result: one problem
+    """The solve as a function of (z0, params, options[, parents | warm]) -> Result: one problem
     (``batched`` false), or a batch with a leading axis solved by lane mode ``mode``
     (:data:`LANE_MODES`; a pool of ``pool_lanes // n_dev`` lanes per device).  ``build``:
-    ``(z0, params) -> problem`` (:func:`qdz.solver.problem`)."""
+    ``(z0, params) -> problem`` (:func:`qdz.solver.problem`).  ``warm``: the function takes a
+    :class:`qdz.solver.WarmStart` per problem too (a NaN penalty: that problem starts cold); not
+    with a pool."""
 
-    def one(z0, p, options: Options):
-        return solve_problem(build(z0, p), z0, options)
+    def one(z0, p, options: Options, w=None):
+        return solve_problem(build(z0, p), z0, options, w)
 
     if not batched:
         return one
+    if warm and mode == "pool":
+        raise ValueError("a pool program takes parents, not warm starts")
+    if warm:
+        if mode == "vmap":
+            return jax.vmap(one, in_axes=(0, 0, None, 0))
+
+        def mapped_warm(z0, p, options, w):
+            return jax.lax.map(lambda a: one(a[0], a[1], options, a[2]), (z0, p, w))
+
+        return mapped_warm
     if mode == "pool":
 
         def pool(z0, p, options, parents):
@@ -85,12 +98,13 @@ def batched_solve(
     return mapped
 
 
-def sharded(fn: Callable, mesh, args, pool: bool):
+def sharded(fn: Callable, mesh, args):
     """(fn under ``shard_map`` over ``mesh``, the input shardings of ``args``' leaves, the output
-    sharding): the batch axis of the inputs (z0, params[, parents]) and of the result split over
-    the mesh's devices, the options (``args[2]``) replicated."""
+    sharding): the batch axis of the inputs (z0, params[, parents | warm starts]) and of the
+    result split over the mesh's devices, the options (``args[2]``) replicated."""
     lanes_sh, replicated = batch_shardings(mesh)
-    in_specs = (P("batch"), P("batch"), P()) + ((P("batch"),) if pool else ())
+    extra = args[3:]
+    in_specs = (P("batch"), P("batch"), P()) + tuple(P("batch") for _ in extra)
     fn = jax.shard_map(fn, mesh=mesh, in_specs=in_specs, out_specs=P("batch"), check_vma=False)
     z0, p, options = args[:3]
     in_sh = tuple(
@@ -100,7 +114,7 @@ def sharded(fn: Callable, mesh, args, pool: bool):
                 jax.tree.map(lambda _: lanes_sh, p),
                 jax.tree.map(lambda _: replicated, options),
             )
-            + ((lanes_sh,) if pool else ())
+            + tuple(jax.tree.map(lambda _: lanes_sh, a) for a in extra)
         )
     )
     return fn, in_sh, lanes_sh

@@ -28,7 +28,7 @@ import numpy as np
 from jax import export
 
 from qdz.gait.nlp import EQ_BLOCKS, INEQ_BLOCKS, GaitNLP
-from qdz.solver import Options, Result, problem
+from qdz.solver import Options, Result, WarmStart, problem
 from qdz.workflows import runtime
 from qdz.workflows.batching import batched_solve, lane_mode, pool_lane_count, sharded
 
@@ -80,6 +80,7 @@ def batch_program(
     lanes: str = "auto",
     pool_lanes: int | None = None,
     parent_slots: int = 1,
+    warm: WarmStart | None = None,
 ):
     """The compiled solve of a batch of problems of this NLP, (z0 (B, size), params with a leading
     batch axis B) -> a Result with a leading axis B, and the compile time it took.  ``lanes``:
@@ -94,7 +95,9 @@ def batch_program(
     and the lane mode.  ``pool_lanes``: with ``lanes='pool'``, the vmapped lanes in all (split
     over the mesh's devices; default a quarter of the batch); ``parent_slots``: the width of a
     pool program's ``parents`` argument (continuation, :func:`qdz.solver.solve_pool`; with a
-    mesh, each device's parents index its own lanes)."""
+    mesh, each device's parents index its own lanes).  ``warm``: a batch of
+    :class:`qdz.solver.WarmStart` (only its shapes are read): the program then takes each
+    problem's warm start as a fourth argument (map and vmap lanes)."""
     return _program(
         nlp,
         z0,
@@ -105,6 +108,7 @@ def batch_program(
         lanes=lanes,
         pool_lanes=pool_lanes,
         parent_slots=parent_slots,
+        warm=warm,
     )
 
 
@@ -114,19 +118,30 @@ class _Program:
     Built from a flat function of the leaves, so that it can be exported (:mod:`jax.export`) and
     read back in another process without tracing: see :func:`_program`."""
 
-    def __init__(self, compiled, in_tree, source: str, parents_shape: tuple | None = None):
+    def __init__(
+        self, compiled, in_tree, source: str, parents_shape: tuple | None = None, warm=False
+    ):
         #: 'read back' (from the program cache), 'stored' (compiled and kept there) or 'compiled'.
         self.compiled, self.in_tree, self.source = compiled, in_tree, source
         #: (B, slots) of a pool program's parents argument (:func:`qdz.solver.solve_pool`), or None.
         self.parents_shape = parents_shape
+        #: Whether the program takes a warm start per problem (:class:`qdz.solver.WarmStart`).
+        self.warm = warm
         self.out_tree = jax.tree.structure(
             Result(**{f.name: 0 for f in dataclasses.fields(Result)})
         )
 
-    def __call__(self, z0, p, options, parents=None):
+    def __call__(self, z0, p, options, parents=None, warm=None):
         """The solve from z0 at p; a pool program also takes its problems' ``parents`` ((B, slots)
-        ints, -1 padded; default none: every problem starts from its own z0)."""
+        ints, -1 padded; default none: every problem starts from its own z0), a warm program
+        its problems' warm starts."""
         args = (z0, p, options)
+        if self.warm:
+            if warm is None:
+                raise ValueError("this program takes a warm start per problem")
+            args += (warm,)
+        elif warm is not None:
+            raise ValueError("this program was compiled without warm starts")
         if self.parents_shape is not None:
             args += (np.full(self.parents_shape, -1, np.int32) if parents is None else parents,)
         elif parents is not None:
@@ -192,6 +207,7 @@ def _program(
     lanes: str = "auto",
     pool_lanes: int | None = None,
     parent_slots: int = 1,
+    warm: WarmStart | None = None,
 ):
     """The compiled solve (single or batched) and the seconds it took to get it.
 
@@ -218,21 +234,23 @@ def _program(
         tuple(z0.shape) if batched else None,
         pool_lanes,
         parents_shape,
+        None if warm is None else jax.tree.map(np.shape, warm),
         None if mesh is None else tuple(d.id for d in mesh.devices.flat),
     )
     if key in _COMPILED:
         return _COMPILED[key], 0.0
     t0 = time.perf_counter()
     args = (z0, p, options) + ((np.full(parents_shape, -1, np.int32),) if parents_shape else ())
+    args += () if warm is None else (warm,)
     leaves, in_tree = jax.tree.flatten(args)
     file = _program_file(nlp, leaves, in_tree, batched, mode, pool_lanes) if mesh is None else None
 
     def make():
         build = functools.partial(gait_problem, nlp)
-        fn = batched_solve(build, batched, mode, pool_lanes, n_dev)
+        fn = batched_solve(build, batched, mode, pool_lanes, n_dev, warm is not None)
         in_sh = out_sh = None
         if mesh is not None:
-            fn, in_sh, out_sh = sharded(fn, mesh, args, parents_shape is not None)
+            fn, in_sh, out_sh = sharded(fn, mesh, args)
 
         def flat(*leaves):
             return jax.tree.leaves(fn(*jax.tree.unflatten(in_tree, leaves)))
@@ -240,7 +258,7 @@ def _program(
         return jax.jit(flat, in_shardings=in_sh, out_shardings=out_sh)
 
     compiled, source = _compile_through_cache(file, make, leaves, "the solver program")
-    _COMPILED[key] = _Program(compiled, in_tree, source, parents_shape)
+    _COMPILED[key] = _Program(compiled, in_tree, source, parents_shape, warm is not None)
     return _COMPILED[key], time.perf_counter() - t0
 
 

@@ -9,8 +9,10 @@ A sweep config (``configs/sweeps/*.yaml``) is a base gait spec and grid axes::
       frequency: [2.5, 2.7]            # a list of values ...
       clearance: {start: 0.12, stop: 0.14, num: 2}   # ... or evenly spaced, ends included
     batch_size: 4                      # lanes per batch (one compiled call); optional, see below
-    warm_start: none                   # 'none' (default), 'neighbour', 'continuation' or 'learned'
-    seed_stride: 8                     # 'continuation': grid steps between seeds (default 8)
+    warm_start: none                   # 'none' (default), 'neighbour', 'continuation', 'learned'
+                                       # or 'tangent'
+    seed_stride: 8                     # grid steps between seeds: 'continuation' (default 8),
+                                       # 'tangent' (default 4)
     model: ../models/fc                # 'learned': a model directory (qdz learn), from this file
     solver: {retry: next-step}         # optional: qdz.solver.Options over the base spec's own
 
@@ -59,6 +61,15 @@ its result, depends on the seeds and on which parents share its batch, but not o
 count or on timing; with several devices a parent counts only when it is in the same device's
 part of the batch.  With warm starts the batch size and the shard count are part of the
 library's identity (they decide the results).
+
+**Tangent starts** (``warm_start: tangent``, map or vmap lanes): the grid is cut into blocks of
+``seed_stride`` points along each axis (default 4); each block's middle point is a *seed*,
+solved from qdz's guess in the first batches, and every other point starts from its seed's
+solution moved along the seed's tangent dz*/dp to the point's parameters, with the seed's
+multipliers and final penalty (:mod:`qdz.workflows.tangent_starts`).  A point's start depends on
+its seed alone, so the library's results depend on ``seed_stride``, not on the batch size or the
+shard count (a shard holds whole blocks); batches are prepared and solved side by side except
+where the seeds end.  What it buys: see docs/decisions.md#tangent-sweep.
 
 **Learned starts** (``warm_start: learned``, with ``model:``): every point starts from the
 prediction of a learned model (``qdz learn``, :mod:`qdz.learn`), one network call a batch
@@ -128,6 +139,7 @@ from qdz.workflows.library import (
     stale_lock_text,
     write_json_atomic,
 )
+from qdz.workflows.tangent_starts import DEFAULT_TANGENT_STRIDE, block_of, seed_of
 
 __all__ = [
     "AXES",
@@ -154,10 +166,15 @@ __all__ = [
     "summary_text",
     "write_json_atomic",
 ]
-WARM_STARTS = ("none", "neighbour", "continuation", "learned")
+WARM_STARTS = ("none", "neighbour", "continuation", "learned", "tangent")
 #: Warm starts whose every point starts independently of the others (qdz's guess, a learned
 #: model's prediction): their results do not depend on the batches or the shards.
 INDEPENDENT_STARTS = ("none", "learned")
+#: Warm starts whose results depend on the batches and the shards (which neighbours are solved
+#: first); a tangent start depends on its block's seed alone.
+BATCH_DEPENDENT_STARTS = ("neighbour", "continuation")
+#: Warm starts with seeds (``seed_stride``).
+SEEDED_STARTS = ("continuation", "tangent")
 #: Solver options that change what a solve costs, not its algorithm (:class:`qdz.solver.Options`;
 #: the same iterates bit for bit on the CPU, on a GPU the two programs round differently): left
 #: out of a library's identity, so a library may be resumed with another value.
@@ -219,9 +236,9 @@ class SweepConfig:
       file: the config file (or None).  name, description: strings.
       base: the base :class:`~qdz.gait.spec.GaitSpec`.  axes: ((axis name, (values...)), ...) in the
       file's order; the grid is their Cartesian product, the last axis fastest.
-      batch_size: lanes per batch (None: :func:`default_batch_size`).  warm_start: 'none',
-      'neighbour', 'continuation' or 'learned'.  seed_stride: grid steps between the seeds of
-      a continuation.  shards: how many shards the grid is solved in (``--shard I/N``).
+      batch_size: lanes per batch (None: :func:`default_batch_size`).  warm_start: one of
+      :data:`WARM_STARTS`.  seed_stride: grid steps between the seeds of a continuation or of
+      tangent starts.  shards: how many shards the grid is solved in (``--shard I/N``).
       model: the model directory of 'learned' (else None).
     """
 
@@ -296,11 +313,11 @@ class SweepConfig:
             from qdz.learn import load_model
 
             ident["model"] = {"weights_sha256": load_model(self.model).meta["weights"]["sha256"]}
-        if self.warm_start not in INDEPENDENT_STARTS:
+        if self.warm_start in BATCH_DEPENDENT_STARTS:
             ident["batch_size"] = self.batch_size
             if self.shards > 1:
                 ident["shards"] = self.shards
-        if self.warm_start == "continuation":
+        if self.warm_start in SEEDED_STARTS:
             ident["seed_stride"] = self.seed_stride
         return ident
 
@@ -365,9 +382,12 @@ def load_sweep(path: str | os.PathLike) -> SweepConfig:
     warm = data.get("warm_start", "none")
     if warm not in WARM_STARTS:
         raise InputError(path, "warm_start", warm, f"must be one of {', '.join(WARM_STARTS)}")
-    stride = data.get("seed_stride", DEFAULT_SEED_STRIDE)
-    if "seed_stride" in data and warm != "continuation":
-        raise InputError(path, "seed_stride", stride, "applies only with warm_start: continuation")
+    default_stride = DEFAULT_TANGENT_STRIDE if warm == "tangent" else DEFAULT_SEED_STRIDE
+    stride = data.get("seed_stride", default_stride)
+    if "seed_stride" in data and warm not in SEEDED_STARTS:
+        raise InputError(
+            path, "seed_stride", stride, "applies only with warm_start: continuation or tangent"
+        )
     stride = expect(path, "seed_stride", stride, int, "an integer")
     if stride < 1:
         raise InputError(path, "seed_stride", stride, "must be at least 1")
@@ -534,10 +554,19 @@ def shard_points(cfg: SweepConfig, shard: tuple[int, int] | None) -> set[int]:
     the grid's row-major order with them (so that a point's neighbours are mostly in its shard)."""
     if shard is None:
         return set(range(cfg.size))
-    i, n = shard
-    if cfg.warm_start in INDEPENDENT_STARTS:
-        return set(range(i, cfg.size, n))
-    return set(range(i * cfg.size // n, (i + 1) * cfg.size // n))
+    return _shard(cfg.warm_start, cfg.shape, cfg.seed_stride, *shard)
+
+
+def _shard(warm: str, shape: tuple[int, ...], stride: int, i: int, n: int) -> set[int]:
+    """The grid indices of shard (I, N) of a grid of this shape (see :func:`shard_points`);
+    with tangent starts, every N-th block of ``stride`` points along each axis from the I-th
+    (a block's points start from its seed, :mod:`qdz.workflows.tangent_starts`)."""
+    size = int(np.prod(shape))
+    if warm in INDEPENDENT_STARTS:
+        return set(range(i, size, n))
+    if warm == "tangent":
+        return set(np.flatnonzero(block_of(shape, stride) % n == i).tolist())
+    return set(range(i * size // n, (i + 1) * size // n))
 
 
 def parse_shard(text: str | None, size: int | None = None) -> tuple[int, int] | None:
@@ -774,6 +803,8 @@ class _Sweep:
     total: int = 0
     first_batch: int = 0
     grid_parents: np.ndarray | None = None
+    seed_chunks: int = 0  # tangent starts: the first seed_chunks chunks hold the seeds
+    tangent_starts: Any = None  # tangent starts: a TangentStarts of the run's NLP
     runner: ThreadPoolExecutor | None = None
     bar: Any = None
     compile_s: float = 0.0
@@ -792,6 +823,17 @@ class _Sweep:
     @property
     def continuation(self) -> bool:
         return self.cfg.warm_start == "continuation"
+
+    @property
+    def tangent(self) -> bool:
+        return self.cfg.warm_start == "tangent"
+
+    def may_prepare_early(self, k: int) -> bool:
+        """Whether chunk k's starts can be prepared before chunk k - 1 is committed: always with
+        independent starts; with tangent starts except for the first chunk after the seeds."""
+        if self.cfg.warm_start in INDEPENDENT_STARTS:
+            return True
+        return self.tangent and k != self.seed_chunks
 
     def say(self, msg: str) -> None:
         if self.progress:
@@ -829,6 +871,10 @@ def _plan(cfg, lib, batch_size, lanes, devices, pool_lanes, shard, progress) -> 
                 f"needs pool lanes (--lanes pool), not {lanes!r}",
             )
         lanes = "pool"
+    if cfg.warm_start == "tangent" and lanes == "pool":
+        raise InputError(
+            cfg.file, "warm_start", cfg.warm_start, "needs map or vmap lanes, not --lanes pool"
+        )
     mode = lane_mode(lanes, platform)
     if batch_size is not None and batch_size < 1:
         raise InputError(None, "--batch-size", batch_size, "must be at least 1")
@@ -868,6 +914,16 @@ def _open(run: _Sweep, max_batches: int | None) -> None:
     run.total = len(mine)
     run.skipped = len(mine) - len(pending)
     run.chunks = [pending[s : s + run.B] for s in range(0, len(pending), run.B)]
+    if run.tangent:  # the seeds' chunks first, then the other points by seed (one analysis each)
+        seeds = seed_of(cfg.shape, cfg.seed_stride)
+        first = [p for p in pending if seeds[p["index"]] == p["index"]]
+        rest = sorted(
+            (p for p in pending if seeds[p["index"]] != p["index"]),
+            key=lambda p: (seeds[p["index"]], p["index"]),
+        )
+        run.chunks = [first[s : s + run.B] for s in range(0, len(first), run.B)]
+        run.seed_chunks = len(run.chunks)
+        run.chunks += [rest[s : s + run.B] for s in range(0, len(rest), run.B)]
     if max_batches is not None:
         run.chunks = run.chunks[:max_batches]
     run.first_batch = len(run.man["batches"])  # the library's index of chunks[0]
@@ -911,6 +967,12 @@ def _run_sweep(
         ok, bad = run.counts()
         run.bar.set_postfix(converged=ok, failed=bad)
         _solve_batches(run, ctx, on_batch)
+        if run.tangent_starts is not None:
+            ts = run.tangent_starts
+            run.say(
+                f"tangent starts: {ts.predictions} points predicted from {ts.analyses} seed(s)'"
+                f" KKT analyses in {ts.seconds:.1f} s (compilation included)"
+            )
         run.bar.close()
     ok, bad = run.counts()
     return SweepReport(
@@ -930,7 +992,8 @@ def _run_sweep(
 
 
 def _starts(run: _Sweep, ctx: dict, chunk: list[dict], specs: list) -> tuple[list, np.ndarray]:
-    """Each point's start (warm, or qdz's guess) and its pool parents (-1 padded; continuation)."""
+    """Each point's start (warm, or qdz's guess) and its pool parents (-1 padded; continuation).
+    Tangent starts: each start is (z0, its :class:`qdz.solver.WarmStart`)."""
     import jax
 
     from qdz.gait.guess import initial_guess
@@ -944,6 +1007,8 @@ def _starts(run: _Sweep, ctx: dict, chunk: list[dict], specs: list) -> tuple[lis
             from qdz.learn import learned_starts
 
             return list(learned_starts(run.cfg.model, specs, nlp)), parents
+        if run.tangent:
+            return [_tangent_start(run, ctx, p, s) for p, s in zip(chunk, specs)], parents
         position = {p["index"]: b for b, p in enumerate(chunk)}
         for i, (p, s) in enumerate(zip(chunk, specs)):
             z = _neighbour_z(run.man, run.lib, p) if run.cfg.warm_start == "neighbour" else None
@@ -962,6 +1027,33 @@ def _starts(run: _Sweep, ctx: dict, chunk: list[dict], specs: list) -> tuple[lis
     return z0s, parents
 
 
+def _tangent_start(run: _Sweep, ctx: dict, p: dict, spec) -> tuple[np.ndarray, Any]:
+    """A point's tangent start (:mod:`qdz.workflows.tangent_starts`): (z0, warm start); qdz's
+    guess and a cold start (NaN penalty) for a seed, and for a point whose seed failed."""
+    from qdz.gait.guess import initial_guess
+    from qdz.solver import WarmStart
+    from qdz.workflows.tangent_starts import TangentStarts
+
+    nlp = ctx["nlp"]
+    j = int(seed_of(run.cfg.shape, run.cfg.seed_stride)[p["index"]])
+    seed = run.man["points"][j]
+    if j == p["index"] or seed["status"] != "SUCCESS":
+        z = np.asarray(nlp.layout.ravel(initial_guess(nlp, spec.params(), spec.standing_height)))
+        if "cold" not in ctx:  # the multipliers' sizes: equalities; inequalities and 2 n bounds
+            import jax
+
+            c, g = jax.eval_shape(
+                lambda z: (nlp.eq(z, spec.params()), nlp.ineq(z, spec.params())), z
+            )
+            ctx["cold"] = WarmStart.cold(c.shape[0], g.shape[0] + 2 * z.size)
+        return z, ctx["cold"]
+    if run.tangent_starts is None:
+        run.tangent_starts = TangentStarts(nlp)
+    z_seed = np.load(run.lib / seed["path"] / Z_FILE, allow_pickle=False)
+    p_seed = run.cfg.spec_at(seed["params"]).params()
+    return run.tangent_starts.start(j, z_seed, p_seed, seed["penalty"], spec.params())
+
+
 def _prepare(run: _Sweep, ctx: dict, k: int) -> dict:
     """Batch k's specs, starts, stacked arguments and compiled program (host work).  The last,
     short batch is padded with copies of its last point, so one program serves every batch."""
@@ -974,6 +1066,10 @@ def _prepare(run: _Sweep, ctx: dict, k: int) -> dict:
     specs = [run.cfg.spec_at(p["params"]) for p in chunk]
     z0s, parents = _starts(run, ctx, chunk, specs)
     pad = run.B - len(chunk)
+    warm = None
+    if run.tangent:
+        z0s, warms = [z for z, _ in z0s], [w for _, w in z0s]
+        warm = jax.tree.map(lambda *a: jnp.stack(list(a) + [a[-1]] * pad), *warms)
     z0 = jnp.asarray(np.stack(z0s + [z0s[-1]] * pad))
     pool_parents = jnp.asarray(parents)
     params = jax.tree.map(
@@ -985,6 +1081,7 @@ def _prepare(run: _Sweep, ctx: dict, k: int) -> dict:
         z0, params = jax.device_put(z0, lanes_sh), jax.device_put(params, lanes_sh)
         opts = jax.device_put(options, repl_sh)
         pool_parents = jax.device_put(pool_parents, lanes_sh)
+        warm = None if warm is None else jax.device_put(warm, lanes_sh)
     k_batch = run.first_batch + k
     run.say(f"batch {k_batch}: {len(chunk)} points, {run.B} lanes: guesses ready, compiling ...")
     program, compile_s = batch_program(
@@ -996,10 +1093,18 @@ def _prepare(run: _Sweep, ctx: dict, k: int) -> dict:
         lanes=run.mode,
         pool_lanes=run.pool_lanes,
         parent_slots=parents.shape[1],
+        warm=warm,
     )
     args = (z0, params, opts) + ((pool_parents,) if run.mode == "pool" else ())
+    kwargs = {} if warm is None else {"warm": warm}
     return dict(
-        chunk=chunk, specs=specs, args=args, program=program, compile_s=compile_s, k_batch=k_batch
+        chunk=chunk,
+        specs=specs,
+        args=args,
+        kwargs=kwargs,
+        program=program,
+        compile_s=compile_s,
+        k_batch=k_batch,
     )
 
 
@@ -1014,11 +1119,11 @@ def _launch(run: _Sweep, b: dict) -> dict:
     )
     b["t0"] = time.perf_counter()
     if run.runner is None:
-        b["out"] = b["program"](*b["args"])
+        b["out"] = b["program"](*b["args"], **b["kwargs"])
     else:
 
         def solve():
-            out = jax.block_until_ready(b["program"](*b["args"]))
+            out = jax.block_until_ready(b["program"](*b["args"], **b["kwargs"]))
             b["t1"] = time.perf_counter()
             return out
 
@@ -1034,7 +1139,7 @@ def _side_by_side(run: _Sweep) -> bool:
     then overlap.  Not with warm starts: batch k+1 starts from batch k's solutions."""
     return (
         SIDE_BY_SIDE
-        and run.cfg.warm_start in INDEPENDENT_STARTS
+        and run.cfg.warm_start not in BATCH_DEPENDENT_STARTS
         and run.n_dev == 1
         and run.platform == "cpu"
         and len(run.chunks) > 1
@@ -1045,18 +1150,19 @@ def _solve_batches(run: _Sweep, ctx: dict, on_batch: Callable[[int], None] | Non
     """Solve and commit the run's batches in order.  While the device solves batch k, the host
     prepares batch k+1 (guesses) and then, once k+1 is dispatched, writes batch k's gaits: on a
     GPU that host work is 20 % of the wall time when done in turn.  Warm starts need batch k's
-    solutions first, so there it stays serial.  The host work runs on the CPU device (on a GPU it
+    solutions first, so there it stays serial (tangent starts: only where the seeds end,
+    :meth:`_Sweep.may_prepare_early`).  The host work runs on the CPU device (on a GPU it
     would queue behind the solve)."""
     import jax
 
-    overlap = run.cfg.warm_start in INDEPENDENT_STARTS
     if _side_by_side(run):
         run.runner = ThreadPoolExecutor(max_workers=2, thread_name_prefix="qdz-batch")
     n = len(run.chunks)
     try:
         current = _launch(run, _prepare(run, ctx, 0)) if n else None
         for k in range(n):
-            nxt = _prepare(run, ctx, k + 1) if overlap and k + 1 < n else None
+            early = k + 1 < n and run.may_prepare_early(k + 1)
+            nxt = _prepare(run, ctx, k + 1) if early else None
             if nxt is not None and run.runner is not None:
                 nxt = _launch(run, nxt)  # solved beside batch k
             if run.runner is not None:
@@ -1094,6 +1200,7 @@ def _write_point(run: _Sweep, ctx: dict, p: dict, spec, res, i: int, timings: di
         objective=float(res.objective[i]),
         stationarity=float(res.stationarity[i]),
     )
+    penalty = float(res.penalty[i])  # the augmented Lagrangian's last: a tangent start's mu
     with jax.default_device(ctx["host"]):
         sol = solution_of(
             spec,
@@ -1118,6 +1225,7 @@ def _write_point(run: _Sweep, ctx: dict, p: dict, spec, res, i: int, timings: di
         max_violation=stats["max_violation"],
         objective=stats["objective"],
         stationarity=stats["stationarity"],
+        penalty=penalty,
         worst=_failure(sol),
         peak_torque=float(np.max(np.abs(sol.gait.u))),
         period=float(sol.gait.period),
@@ -1236,10 +1344,10 @@ def shard_points_of(man: dict) -> set[int]:
     size = len(man["points"])
     if not shard:
         return set(range(size))
-    i, n = shard["index"], shard["count"]
-    if man["identity"].get("warm_start", "none") in INDEPENDENT_STARTS:
-        return set(range(i, size, n))
-    return set(range(i * size // n, (i + 1) * size // n))
+    ident = man["identity"]
+    shape = tuple(len(v) for v in ident["grid"].values())
+    stride = ident.get("seed_stride", DEFAULT_SEED_STRIDE)
+    return _shard(ident.get("warm_start", "none"), shape, stride, shard["index"], shard["count"])
 
 
 #: Failed points listed by ``qdz library`` (all of them are in ``--json``'s failed_points).

@@ -1,0 +1,134 @@
+"""Tangent starts of a sweep (``warm_start: tangent``): a lattice of seed points solved from qdz's
+guess, every other point started from the first-order prediction of its seed's solution.
+
+The grid is cut into blocks of ``seed_stride`` points along each axis; a block's seed is its middle
+point (:func:`seed_of`), so every point is at most ``seed_stride // 2`` grid steps from its seed
+along each axis.  A point's start is the seed's z moved along the tangent dz*/dp of the seed's
+solution to the point's parameters (:func:`qdz.solver.implicit.kkt_system` and
+:func:`~qdz.solver.implicit.tangent`: the minimum-norm tangent along a family of equally good
+gaits), with the seed's multipliers (the least-squares multipliers of its KKT analysis) and its
+final penalty (:class:`qdz.solver.WarmStart`), so that the augmented Lagrangian resumes where
+the seed's ended instead of from the penalty schedule's start.  A seed's KKT analysis (one SVD and
+one eigendecomposition of the active system) serves every point of its block; a tangent along
+another parameter change costs a linearization and a few matrix products.
+
+A point's start depends on its seed's solution and its own spec alone: not on the batches, the
+lanes or the other points of the block, so that a library's results depend on ``seed_stride``, not
+on the batch size or the shard count (a shard holds whole blocks).  Why: see
+docs/decisions.md#tangent-sweep.
+"""
+
+from __future__ import annotations
+
+import collections
+import time
+from typing import Any
+
+import numpy as np
+
+#: Grid steps between tangent seeds unless the config says otherwise: every point then lies
+#: within 2 steps of its seed along each axis, where the tangent start of the 32 x 32 frequency x
+#: clearance map needs 6 to 47 iterations against 77 to 132 from the seed's z alone
+#: (docs/decisions.md#tangent-sweep).
+DEFAULT_TANGENT_STRIDE = 4
+#: Seeds whose KKT analysis is kept in memory (a few MB each at the gait NLP's size): the points
+#: of a run are ordered by seed, so one is enough; two let a batch straddle blocks.
+KEPT_ANALYSES = 2
+
+
+def _middles(n: int, stride: int) -> np.ndarray:
+    """(n,) the middle index of each point's block of ``stride`` along an axis of n points."""
+    start = (np.arange(n) // stride) * stride
+    return (start + np.minimum(start + stride, n) - 1) // 2
+
+
+def seed_of(shape: tuple[int, ...], stride: int) -> np.ndarray:
+    """(N,) the row-major index of each grid point's seed, the middle of its block (a seed is its
+    own seed)."""
+    grids = np.meshgrid(*[_middles(int(n), stride) for n in shape], indexing="ij")
+    return np.ravel_multi_index(tuple(g.ravel() for g in grids), tuple(int(n) for n in shape))
+
+
+def block_of(shape: tuple[int, ...], stride: int) -> np.ndarray:
+    """(N,) each grid point's block, numbered in row-major order over the blocks."""
+    idx = np.meshgrid(*[np.arange(int(n)) // stride for n in shape], indexing="ij")
+    blocks = tuple(-(-int(n) // stride) for n in shape)
+    return np.ravel_multi_index(tuple(i.ravel() for i in idx), blocks)
+
+
+#: The jitted analysis and tangent of each NLP seen in this process (by id, with the NLP kept
+#: alive so that its id stays its own): a second sweep, or a test beside a sweep, of the same NLP
+#: traces and compiles them once.
+_PROGRAMS: dict[int, tuple] = {}
+
+
+def _programs(nlp: Any) -> tuple[Any, Any]:
+    """(analyse (z, p) -> KKT system, tangent (z, p, system, dp) -> (dz, inconsistency)) of this
+    NLP, jitted.  (JAX is imported here, not with the module: a sweep's config is read without
+    it.)"""
+    if id(nlp) not in _PROGRAMS:
+        import jax
+
+        from qdz.solver.implicit import PREDICTION_CURVATURE, kkt_system, tangent
+        from qdz.workflows.programs import gait_problem
+
+        def build_at(z):
+            return lambda q: gait_problem(nlp, z, q)
+
+        analyse = jax.jit(
+            lambda z, p: kkt_system(build_at(z), p, z, curvature=PREDICTION_CURVATURE)
+        )
+        along = jax.jit(
+            lambda z, p, system, dp: tangent(build_at(z), p, z, system, dp, nan_on_flag=False)
+        )
+        _PROGRAMS[id(nlp)] = (nlp, analyse, along)
+    return _PROGRAMS[id(nlp)][1:]
+
+
+class TangentStarts:
+    """The tangent starts of one NLP's points: ``start(...)`` -> (z0, :class:`WarmStart`), with
+    the analyses of the last :data:`KEPT_ANALYSES` seeds kept."""
+
+    def __init__(self, nlp: Any):
+        self._analyse, self._tangent = _programs(nlp)
+        self._kept: collections.OrderedDict = collections.OrderedDict()
+        #: Seeds analysed, points predicted, and the seconds both took (compilation included).
+        self.analyses, self.predictions, self.seconds = 0, 0, 0.0
+
+    def _system(self, key, z, p):
+        if key not in self._kept:
+            self._kept[key] = self._analyse(z, p)
+            self.analyses += 1
+            while len(self._kept) > KEPT_ANALYSES:
+                self._kept.popitem(last=False)
+        return self._kept[key]
+
+    def start(self, key, z_seed, p_seed, penalty: float, p) -> tuple[np.ndarray, Any]:
+        """The start of the point at parameters ``p`` from the seed ``key`` (any hashable; its
+        analysis is kept) solved at ``p_seed`` with solution ``z_seed`` and final ``penalty``.
+        A prediction that is not finite falls back to the seed's z (with its multipliers)."""
+        import jax
+        import jax.numpy as jnp
+
+        from qdz.solver import WarmStart
+        from qdz.solver.types import WARM_OMEGA
+
+        t0 = time.perf_counter()
+        z_seed = jnp.asarray(z_seed)
+        system = self._system(key, z_seed, p_seed)
+        # Parameters at +-inf (an absent limit) do not move: their difference is 0, not NaN.
+        dp = jax.tree.map(lambda a, b: jnp.where(jnp.isfinite(b - a), b - a, 0.0), p_seed, p)
+        dz, _ = self._tangent(z_seed, p_seed, system, dp)
+        z0 = np.asarray(z_seed + dz)
+        if not np.all(np.isfinite(z0)):
+            z0 = np.asarray(z_seed)
+        info = system.info
+        warm = WarmStart(
+            lam=np.asarray(info.lam),
+            nu=np.asarray(info.nu),
+            mu=np.asarray(penalty, float),
+            omega=np.asarray(WARM_OMEGA, float),
+        )
+        self.predictions += 1
+        self.seconds += time.perf_counter() - t0
+        return z0, warm

@@ -1,0 +1,183 @@
+"""Tangent starts of a sweep (``warm_start: tangent``, :mod:`qdz.workflows.tangent_starts`): the
+seed lattice, the shards of whole blocks, the config's checks, and a 3 x 3 sweep whose seed is
+solved as from the guess and whose other points start from the seed's tangent prediction."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import qdz
+from qdz.workflows.sweep import (
+    Z_FILE,
+    load_sweep,
+    read_manifest,
+    run_sweep,
+    shard_points,
+    shard_points_of,
+)
+from qdz.workflows.tangent_starts import DEFAULT_TANGENT_STRIDE, block_of, seed_of
+
+ROOT = Path(__file__).resolve().parent.parent
+GAIT4 = ROOT / "configs" / "paper" / "gait4.yaml"
+ROBOT = ROOT / "configs" / "robots" / "vision60.yaml"
+
+
+def _gait4_k5(tmp_path: Path) -> Path:
+    """Gait 4 on K = 5 nodes (its 11 compile for twice as long; the starts' bookkeeping and the
+    tangent's algebra do not depend on the node count)."""
+    text = GAIT4.read_text()
+    assert "nodes: 11" in text and "robot: ../robots/vision60.yaml" in text
+    base = tmp_path / "gait4_k5.yaml"
+    base.write_text(
+        text.replace("nodes: 11", "nodes: 5").replace(
+            "robot: ../robots/vision60.yaml", f"robot: {ROBOT}"
+        )
+    )
+    return base
+
+
+def _config(tmp_path: Path, grid: str, extra: str, base: Path = GAIT4) -> Path:
+    f = tmp_path / "tangent.yaml"
+    f.write_text(f"base: {base}\ngrid:\n{grid}\n{extra}")
+    return f
+
+
+def test_each_point_has_the_middle_of_its_block_as_seed():
+    """Blocks of ``stride`` points along each axis, the last one shorter; the seed of a block is
+    its middle point (the lower middle of an even block), and every point is within stride // 2
+    grid steps of its seed along each axis."""
+    shape = (7, 5)
+    seeds = seed_of(shape, 3)
+    grid = np.stack(np.unravel_index(np.arange(35), shape), axis=-1)
+    rows = {0: 1, 1: 1, 2: 1, 3: 4, 4: 4, 5: 4, 6: 6}  # blocks 0-2, 3-5, 6
+    cols = {0: 1, 1: 1, 2: 1, 3: 3, 4: 3}  # blocks 0-2, 3-4 (lower middle of 3, 4)
+    for i, (r, c) in enumerate(grid):
+        assert tuple(grid[seeds[i]]) == (rows[r], cols[c]), (r, c)
+    assert np.all(np.abs(grid[seeds] - grid) <= 3 // 2)
+    assert np.all(seeds[seeds] == seeds)  # a seed is its own seed
+    blocks = block_of(shape, 3)
+    assert len(set(blocks.tolist())) == 3 * 2
+    for b in set(blocks.tolist()):  # one seed a block
+        assert len(set(seeds[blocks == b].tolist())) == 1
+
+
+def test_config_checks(tmp_path):
+    """seed_stride applies to tangent starts, defaults to DEFAULT_TANGENT_STRIDE and is part of
+    the identity; the batch size is not (a point's start depends on its seed alone); pool lanes
+    are refused before anything is written."""
+    cfg = load_sweep(_config(tmp_path, "  clearance: [0.12, 0.13]", "warm_start: tangent\n"))
+    assert cfg.seed_stride == DEFAULT_TANGENT_STRIDE
+    ident = cfg.identity()
+    assert ident["seed_stride"] == DEFAULT_TANGENT_STRIDE and "batch_size" not in ident
+    cfg = load_sweep(
+        _config(tmp_path, "  clearance: [0.12, 0.13]", "warm_start: tangent\nseed_stride: 2\n")
+    )
+    assert cfg.identity()["seed_stride"] == 2
+    with pytest.raises(qdz.InputError, match="at least 1") as exc:
+        load_sweep(
+            _config(tmp_path, "  clearance: [0.12]", "warm_start: tangent\nseed_stride: 0\n")
+        )
+    assert exc.value.key == "seed_stride"
+    with pytest.raises(qdz.InputError, match="not --lanes pool") as exc:
+        run_sweep(cfg, tmp_path / "lib", lanes="pool", progress=False)
+    assert exc.value.key == "warm_start" and not (tmp_path / "lib").exists()
+
+
+def test_shards_hold_whole_blocks(tmp_path):
+    """With tangent starts, shard I of N holds every N-th block from the I-th: the shards
+    partition the grid, and a point's seed is in its shard.  A shard library's manifest gives
+    the same points back (``qdz library merge`` reads them from it)."""
+    f = _config(
+        tmp_path,
+        "  frequency: {start: 2.0, stop: 3.0, num: 8}\n  clearance: {start: 0.08, stop: 0.16,"
+        " num: 7}",
+        "warm_start: tangent\nseed_stride: 3\n",
+    )
+    cfg = load_sweep(f)
+    seeds = seed_of(cfg.shape, 3)
+    parts = [shard_points(cfg, (i, 4)) for i in range(4)]
+    assert sorted(j for part in parts for j in part) == list(range(cfg.size))
+    for part in parts:
+        assert part and all(int(seeds[j]) in part for j in part)
+    man = {
+        "points": [None] * cfg.size,
+        "identity": cfg.identity(),
+        "shard": {"index": 2, "count": 4},
+    }
+    assert shard_points_of(man) == parts[2]
+
+
+@pytest.fixture(scope="module")
+def tangent_library(tmp_path_factory):
+    """The 3 x 3 grid around gait 4 (K = 5) with one seed, its centre, swept by tangent starts."""
+    tmp = tmp_path_factory.mktemp("tangent")
+    f = _config(
+        tmp,
+        "  frequency: [2.5, 2.6, 2.7]\n  clearance: [0.12, 0.13, 0.14]",
+        "warm_start: tangent\nseed_stride: 3\n",
+        base=_gait4_k5(tmp),
+    )
+    cfg = load_sweep(f)
+    lib = tmp / "lib"
+    report = run_sweep(cfg, lib, progress=False)
+    return cfg, lib, report
+
+
+def test_the_seed_is_solved_cold_and_the_others_start_from_its_tangent(tangent_library):
+    """The seed (the centre) is solved first, from qdz's guess and cold (a NaN-penalty warm
+    start: test_solver shows it is the cold solve to the bit).  Every other point converges
+    from the seed's tangent prediction, which lies nearer its solution than the seed's z does
+    (first order beats zeroth), and the corners take fewer iterations than from the guess (the
+    reason for tangent starts; on this grid 6-26 iterations against 70-98).  The sweep's own
+    compiled program solves the comparisons, its cold lanes from the guess."""
+    import jax
+    import jax.numpy as jnp
+
+    from qdz.gait.guess import initial_guess
+    from qdz.solver import WarmStart
+    from qdz.workflows.pipeline import batch_program, nlp_for
+    from qdz.workflows.runtime import blas_threads
+    from qdz.workflows.tangent_starts import TangentStarts
+
+    cfg, lib, report = tangent_library
+    man = read_manifest(lib)
+    assert report.converged == 9 and report.failed == 0
+    points = man["points"]
+    assert points[4]["batch"] == 0 and all(p["batch"] > 0 for i, p in enumerate(points) if i != 4)
+    specs = [cfg.spec_at(p["params"]) for p in points]
+    nlp = nlp_for(specs[0])
+    zs = [np.load(lib / p["path"] / Z_FILE, allow_pickle=False) for p in points]
+    guess = [
+        np.asarray(nlp.layout.ravel(initial_guess(nlp, s.params(), s.standing_height)))
+        for s in specs
+    ]
+    options = cfg.base.options()
+    starts = TangentStarts(nlp)
+    p_seed = specs[4].params()
+    for i in (0, 1, 2, 3, 5, 6, 7, 8):
+        z_pred, warm = starts.start(4, zs[4], p_seed, points[4]["penalty"], specs[i].params())
+        assert np.isfinite(float(warm.mu))
+        gap_pred = np.linalg.norm(z_pred - zs[i])
+        gap_seed = np.linalg.norm(zs[4] - zs[i])
+        assert gap_pred < gap_seed, (i, gap_pred, gap_seed)
+
+    def cold_solves(lanes):
+        params = jax.tree.map(lambda *a: jnp.stack(a), *[specs[i].params() for i in lanes])
+        z0 = jnp.asarray(np.stack([guess[i] for i in lanes]))
+        cold = WarmStart.cold(warm.lam.size, warm.nu.size)
+        cold = jax.tree.map(lambda a: jnp.stack([a] * len(lanes)), cold)
+        program, compile_s = batch_program(nlp, z0, params, options, lanes="map", warm=cold)
+        assert compile_s == 0.0  # the sweep's own program
+        with blas_threads():  # as run_sweep runs it: rounding depends on the thread count
+            return jax.device_get(program(z0, params, options, warm=cold))
+
+    seed = cold_solves([4, 0])
+    np.testing.assert_array_equal(zs[4], seed.z[0])
+    assert points[4]["iterations"] == int(seed.iterations[0])
+    corners = cold_solves([0, 8])
+    from_guess = int(np.sum(corners.iterations))
+    tangent = points[0]["iterations"] + points[8]["iterations"]
+    assert tangent < from_guess, (tangent, from_guess)
