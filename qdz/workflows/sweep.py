@@ -970,8 +970,8 @@ def _run_sweep(
         if run.tangent_starts is not None:
             ts = run.tangent_starts
             run.say(
-                f"tangent starts: {ts.predictions} points predicted from {ts.analyses} seed(s)'"
-                f" KKT analyses in {ts.seconds:.1f} s (compilation included)"
+                f"tangent starts: {ts.predictions} points predicted from the KKT analyses of"
+                f" {ts.analyses} seeds in {ts.seconds:.1f} s (compilation included)"
             )
         run.bar.close()
     ok, bad = run.counts()
