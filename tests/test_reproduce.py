@@ -330,6 +330,49 @@ def test_validate_checks_the_joint_speed_limits(solved, robot):
     )
 
 
+def test_validate_holds_the_liftoff_toes_as_stance_toes_and_airborne_toes_to_1e_6(solved, robot):
+    """At t = 0 the swing toes are the previous step's stance toes: 3e-6 m below the floor there
+    (the base lowered at node 0) passes ``liftoff_height`` (stance_height's 1e-3 m) and leaves
+    ``swing_height`` alone; the same 3e-6 m below the floor at node 2, in the air, fails
+    ``swing_height`` (1e-6 m) and names node 2."""
+    gait = load_gait(solved[1])
+
+    def checks(g):
+        return {c.name: c for c in validate(g, robot).checks}
+
+    before = checks(gait)
+    assert before["liftoff_height"].passed and before["liftoff_height"].tol == 1e-3
+    assert before["swing_height"].passed
+    swing = np.flatnonzero(~gait.stance)
+    q = gait.q.copy()
+    q[0, 2] -= before["liftoff_height"].value + 3e-6  # q[:, 2]: the base's height
+    low0 = checks(gait.replace(q=q))
+    assert low0["liftoff_height"].passed
+    assert low0["liftoff_height"].value == pytest.approx(
+        3e-6, abs=2 * before["liftoff_height"].value
+    )
+    assert low0["swing_height"].value == before["swing_height"].value
+    toe_z = _toe_heights(gait, robot, node=2)[swing]
+    q = gait.q.copy()
+    q[2, 2] -= float(np.min(toe_z)) + 3e-6
+    low2 = checks(gait.replace(q=q))
+    assert not low2["swing_height"].passed
+    assert low2["swing_height"].value == pytest.approx(3e-6, rel=1e-3)
+    assert low2["swing_height"].where.startswith("node 2, ")
+
+
+def _toe_heights(gait, robot, node: int) -> np.ndarray:
+    """(4,) the toes' heights at one node of a gait, from MuJoCo C's kinematics."""
+    import mujoco
+
+    quad = robot.quad
+    model = quad.mj_model
+    data = mujoco.MjData(model)
+    data.qpos[:] = quad.to_qpos(gait.q[node])
+    mujoco.mj_kinematics(model, data)
+    return np.array([data.site_xpos[quad.point_sites[i]][2] for i in range(4)])
+
+
 def test_validate_holds_solver_bounds_to_the_gait_tolerance(solved, robot):
     """The checks of rows the solver imposes to its tol_violation (``SOLVER_BOUND``) are held to
     the gait's own tolerance where it is looser than the default 1e-6 (the amble's 1e-5), never

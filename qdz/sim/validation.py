@@ -67,8 +67,14 @@ TOLERANCES = {
     "stance_height": (1e-3, "m", "stance toes on the floor at every node"),
     "stance_slip": (1e-3, "m", "stance toes' horizontal drift from node 0"),
     "stance_velocity": (1e-2, "m/s", "stance toes at rest at every node (collocation error of q')"),
-    "swing_height": (1e-6, "m", "swing toes never below the floor"),
+    "swing_height": (1e-6, "m", "swing toes never below the floor after lift-off (nodes 1..K-1)"),
     "landing_height": (1e-6, "m", "swing toes on the floor at t = T"),
+    # At t = 0 the swing toes are the previous step's stance toes (the periodicity maps toes 1, 2
+    # at T onto toes 0, 3 at 0; the NLP has no row of its own for them, which would make its rows
+    # dependent): their height drifts as the stance toes' does, so it has stance_height's bound.
+    # Held to 1e-6 m instead, a gait solved just inside tol_violation fails by ~3e-6 m
+    # (docs/decisions.md#liftoff-height).
+    "liftoff_height": (1e-3, "m", "swing toes on the floor at t = 0 (as the stance toes)"),
     # The NLP imposes the pyramid on forces (N) and impulses (N s) in those units; a ratio
     # |f_t| / (mu f_z) is no test where f_z is itself ~0 (a toe that barely strikes).
     "friction": (
@@ -282,6 +288,12 @@ def _bound(name: str, spec: dict, robot: Robot) -> str:
     return ""
 
 
+def _after_liftoff(where: str) -> str:
+    """A ``worst`` location of nodes 1..K-1 with its node counted from 0."""
+    head, _, rest = where.partition(", ")
+    return f"node {int(head.split()[1]) + 1}, {rest}"
+
+
 def validate(gait: Gait, robot: Robot) -> Validation:
     """Check ``gait`` in the full quadruped's equations with MuJoCo C (see the module docstring)."""
     from qdz.gait.nlp import leg_reach
@@ -387,7 +399,7 @@ def validate(gait: Gait, robot: Robot) -> Validation:
     sh = np.abs(toe_p[:, stance, 2])
     slip = np.linalg.norm(toe_p[:, stance, :2] - toe_p[0, stance, :2], axis=-1)
     sv = np.linalg.norm(toe_v[:, stance], axis=-1)
-    low = -toe_p[:, swing, 2]
+    low = -toe_p[1:, swing, 2]  # after lift-off; node 0 is liftoff_height
     checks = [
         ("dynamics", np.max(np.abs(dyn)), worst(np.abs(dyn), ("node", "coordinate"))),
         ("impact_momentum", np.max(np.abs(imp)) / momentum_scale, ""),
@@ -395,8 +407,9 @@ def validate(gait: Gait, robot: Robot) -> Validation:
         ("stance_height", np.max(sh), worst(sh, ("node", "stance toe"))),
         ("stance_slip", np.max(slip), worst(slip, ("node", "stance toe"))),
         ("stance_velocity", np.max(sv), worst(sv, ("node", "stance toe"))),
-        ("swing_height", max(np.max(low), 0.0), worst(low, ("node", "swing toe"))),
+        ("swing_height", max(np.max(low), 0.0), _after_liftoff(worst(low, ("node", "swing toe")))),
         ("landing_height", np.max(np.abs(toe_p[-1, swing, 2])), ""),
+        ("liftoff_height", np.max(np.abs(toe_p[0, swing, 2])), ""),
         ("friction", max(excess, 0.0), ""),
         ("friction_use", use, ""),
         ("normal_force", -np.min(fz), worst(-fz, ("node", "stance toe"))),
