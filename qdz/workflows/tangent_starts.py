@@ -7,10 +7,11 @@ along each axis.  A point's start is the seed's z moved along the tangent dz*/dp
 solution to the point's parameters (:func:`qdz.solver.implicit.kkt_system` and
 :func:`~qdz.solver.implicit.tangent`: the minimum-norm tangent along a family of equally good
 gaits), with the seed's multipliers (the least-squares multipliers of its KKT analysis) and its
-final penalty (:class:`qdz.solver.WarmStart`), so that the augmented Lagrangian resumes where
-the seed's ended instead of from the penalty schedule's start.  A seed's KKT analysis (one SVD and
-one eigendecomposition of the active system) serves every point of its block; a tangent along
-another parameter change costs a linearization and a few matrix products.
+final penalty, at least :data:`PENALTY_FLOOR` (:class:`qdz.solver.WarmStart`), so that the
+augmented Lagrangian resumes near where the seed's ended instead of from the penalty schedule's
+start.  A seed's KKT analysis (one SVD and one eigendecomposition of the active system) serves
+every point of its block; a tangent along another parameter change costs a linearization and a
+few matrix products.
 
 A point's start depends on its seed's solution and its own spec alone: not on the batches, the
 lanes or the other points of the block, so that a library's results depend on ``seed_stride``, not
@@ -31,6 +32,11 @@ import numpy as np
 #: clearance map needs 6 to 47 iterations against 77 to 132 from the seed's z alone
 #: (docs/decisions.md#tangent-sweep).
 DEFAULT_TANGENT_STRIDE = 4
+#: The least penalty a tangent start resumes with (the seed's own where it is larger).  A seed
+#: that converged at a low penalty hands its block a weak hold on the constraints: on the 32 x 32
+#: map the blocks of the 10 seeds that ended at 1e3 took median 121-229 iterations, 4 of them;
+#: from the same predictions with 1e5, 5-6 (docs/decisions.md#tangent-penalty-floor).
+PENALTY_FLOOR = 1e5
 #: Seeds whose KKT analysis is kept in memory (a few MB each at the gait NLP's size): the points
 #: of a run are ordered by seed, so one is enough; two let a batch straddle blocks.
 KEPT_ANALYSES = 2
@@ -126,7 +132,7 @@ class TangentStarts:
         warm = WarmStart(
             lam=np.asarray(info.lam),
             nu=np.asarray(info.nu),
-            mu=np.asarray(penalty, float),
+            mu=np.asarray(max(float(penalty), PENALTY_FLOOR), float),
             omega=np.asarray(WARM_OMEGA, float),
         )
         self.predictions += 1
