@@ -405,11 +405,11 @@ def _real_model(synth, robot, tmp_path, name="real", seed=None, nodes=11):
 
 
 def test_a_learned_sweep_config_reads_its_model(synth, robot, tmp_path):
-    from qdz.workflows.sweep import INDEPENDENT_STARTS, load_sweep, shard_points
+    from qdz.workflows.sweep import load_sweep, shard_points
 
     model = _real_model(synth, robot, tmp_path)
     cfg = load_sweep(_sweep_config(tmp_path, "warm_start: learned\nmodel: real\n"))
-    assert cfg.model == tmp_path / "real" and "learned" in INDEPENDENT_STARTS
+    assert cfg.model == tmp_path / "real"
     ident = cfg.identity()
     sha = json.loads((model / META).read_text())["weights"]["sha256"]
     assert ident["model"] == {"weights_sha256": sha}

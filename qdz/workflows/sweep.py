@@ -804,6 +804,7 @@ class _Sweep:
     first_batch: int = 0
     grid_parents: np.ndarray | None = None
     seed_chunks: int = 0  # tangent starts: the first seed_chunks chunks hold the seeds
+    seeds: np.ndarray | None = None  # tangent starts: each grid point's seed (seed_of)
     tangent_starts: Any = None  # tangent starts: a TangentStarts of the run's NLP
     runner: ThreadPoolExecutor | None = None
     bar: Any = None
@@ -915,7 +916,7 @@ def _open(run: _Sweep, max_batches: int | None) -> None:
     run.skipped = len(mine) - len(pending)
     run.chunks = [pending[s : s + run.B] for s in range(0, len(pending), run.B)]
     if run.tangent:  # the seeds' chunks first, then the other points by seed (one analysis each)
-        seeds = seed_of(cfg.shape, cfg.seed_stride)
+        run.seeds = seeds = seed_of(cfg.shape, cfg.seed_stride)
         first = [p for p in pending if seeds[p["index"]] == p["index"]]
         rest = sorted(
             (p for p in pending if seeds[p["index"]] != p["index"]),
@@ -1035,7 +1036,7 @@ def _tangent_start(run: _Sweep, ctx: dict, p: dict, spec) -> tuple[np.ndarray, A
     from qdz.workflows.tangent_starts import TangentStarts
 
     nlp = ctx["nlp"]
-    j = int(seed_of(run.cfg.shape, run.cfg.seed_stride)[p["index"]])
+    j = int(run.seeds[p["index"]])
     seed = run.man["points"][j]
     if j == p["index"] or seed["status"] != "SUCCESS":
         z = np.asarray(nlp.layout.ravel(initial_guess(nlp, spec.params(), spec.standing_height)))
