@@ -113,31 +113,24 @@ def init(problem: _Problem, z0, options: Options, warm: WarmStart | None = None)
     c, g = jax.eval_shape(problem.cg, z0)
     mi = g.shape[0] - 2 * z0.shape[-1]  # g holds the inequalities, then the 2 n bound rows
     zero = jnp.zeros((), jnp.int32)
-    if warm is None:
-        lam = jnp.zeros(c.shape, z0.dtype)
-        nu = jnp.zeros(g.shape, z0.dtype)
-        mu = jnp.asarray(options.mu0, z0.dtype)
-        omega = jnp.asarray(options.omega0, z0.dtype)
-        phase = jnp.asarray(0 if options.feasibility_first else 1, jnp.int32)
-    else:
-        # A lane whose warm penalty is NaN starts cold (a batch of warm and cold lanes shares one
-        # program): its state is then the cold one above, value for value.
+    lam = jnp.zeros(c.shape, z0.dtype)
+    nu = jnp.zeros(g.shape, z0.dtype)
+    mu = jnp.asarray(options.mu0, z0.dtype)
+    omega = jnp.asarray(options.omega0, z0.dtype)
+    phase = jnp.asarray(0 if options.feasibility_first else 1, jnp.int32)
+    if warm is not None:
+        # A lane whose warm penalty is NaN keeps the cold values above (a batch of warm and cold
+        # lanes shares one program).
         on = jnp.isfinite(jnp.asarray(warm.mu, z0.dtype))
-        lam = jnp.where(on, jnp.broadcast_to(jnp.asarray(warm.lam, z0.dtype), c.shape), 0.0)
+        lam = jnp.where(on, jnp.broadcast_to(jnp.asarray(warm.lam, z0.dtype), c.shape), lam)
         # A bound's multiplier is zero where the bound is infinite (the merit masks those rows).
-        nu = jnp.where(
-            on & problem.gmask(z0), jnp.maximum(jnp.asarray(warm.nu, z0.dtype), 0.0), 0.0
-        )
-        mu = jnp.where(
-            on, jnp.clip(jnp.asarray(warm.mu, z0.dtype), options.mu0, options.mu_max), options.mu0
-        )
-        omega = jnp.where(
-            on,
-            jnp.maximum(jnp.asarray(warm.omega, z0.dtype), options.tol_stationarity),
-            options.omega0,
-        ).astype(z0.dtype)
-        mu = mu.astype(z0.dtype)
-        phase = jnp.where(on, 1, 0 if options.feasibility_first else 1).astype(jnp.int32)
+        nu_warm = jnp.maximum(jnp.asarray(warm.nu, z0.dtype), 0.0)
+        nu = jnp.where(on, jnp.where(problem.gmask(z0), nu_warm, 0.0), nu)
+        mu_warm = jnp.clip(jnp.asarray(warm.mu, z0.dtype), options.mu0, options.mu_max)
+        mu = jnp.where(on, mu_warm, mu)
+        omega_warm = jnp.maximum(jnp.asarray(warm.omega, z0.dtype), options.tol_stationarity)
+        omega = jnp.where(on, omega_warm, omega)
+        phase = jnp.where(on, 1, phase).astype(jnp.int32)
     return State(
         z=z0,
         lam=lam,
