@@ -75,14 +75,6 @@ def batched_solve(
         return one
     if warm and mode == "pool":
         raise ValueError("a pool program takes parents, not warm starts")
-    if warm:
-        if mode == "vmap":
-            return jax.vmap(one, in_axes=(0, 0, None, 0))
-
-        def mapped_warm(z0, p, options, w):
-            return jax.lax.map(lambda a: one(a[0], a[1], options, a[2]), (z0, p, w))
-
-        return mapped_warm
     if mode == "pool":
 
         def pool(z0, p, options, parents):
@@ -90,10 +82,10 @@ def batched_solve(
 
         return pool
     if mode == "vmap":
-        return jax.vmap(one, in_axes=(0, 0, None))
+        return jax.vmap(one, in_axes=(0, 0, None) + ((0,) if warm else ()))
 
-    def mapped(z0, p, options):
-        return jax.lax.map(lambda zp: one(zp[0], zp[1], options), (z0, p))
+    def mapped(z0, p, options, *w):  # w: the warm starts, if any
+        return jax.lax.map(lambda a: one(a[0], a[1], options, *a[2:]), (z0, p, *w))
 
     return mapped
 
