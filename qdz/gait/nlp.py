@@ -115,6 +115,7 @@ from flax import struct
 from qdz.gait import bezier
 from qdz.gait.collocation import hermite_simpson_defects
 from qdz.gait.spec import GaitParams, GaitSpec
+from qdz.robot import params as robot_params
 from qdz.robot.decomposition import biped_eom_residual, symmetric_impact_residual_from_terms
 from qdz.robot.dynamics import (
     paired_position_terms,
@@ -324,28 +325,31 @@ class Formulation:
     def n_out(self) -> int:
         return len(self.joints)
 
-    def terms(self, q, dq):
-        """The rigid-body terms at (q, dq): :meth:`velocity` of :meth:`position`, each through one
+    def terms(self, q, dq, rp=None):
+        """The rigid-body terms at (q, dq) (``rp``: the robot's traced parameters,
+        :class:`qdz.robot.params.RobotParams`, or None for the robot's own values as constants):
+        :meth:`velocity` of :meth:`position`, each through one
         ``jax.jit`` per formulation: MJX's Python is traced once per argument shape, and every
         other use in a program (the values, their Jacobians, under vmap, inside ``eval_shape``)
         transforms those jaxprs instead of tracing MJX again.  The gait solve uses the terms at
         six places, whose tracing, repeated, would be three quarters of the solver program's."""
         if getattr(_SHAPES_ONLY, "formulation", None) is self:
             return jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), self._terms_shape())
-        return self._terms_jit(q, dq)
+        return self._terms_jit(q, dq, rp)
 
     @functools.cached_property
     def _terms_jit(self):
-        return jax.jit(lambda q, dq: self.velocity(self.position(q), dq))
+        return jax.jit(lambda q, dq, rp: self.velocity(self.position(q, rp), dq, rp))
 
-    def position(self, q):
+    def position(self, q, rp=None):
         """The terms' q-dependent half at q (:func:`qdz.robot.dynamics.position_terms`; a pytree
         that :meth:`velocity` takes), through one ``jax.jit``."""
-        return self._position_jit(q)
+        return self._position_jit(q, rp)
 
-    def velocity(self, a, dq):
-        """The terms at (q, dq) from :meth:`position`'s ``a`` at q, through one ``jax.jit``."""
-        return self._velocity_jit(a, dq)
+    def velocity(self, a, dq, rp=None):
+        """The terms at (q, dq) from :meth:`position`'s ``a`` at q (the same ``rp``), through one
+        ``jax.jit``."""
+        return self._velocity_jit(a, dq, rp)
 
     @functools.cached_property
     def _position_jit(self):
@@ -368,10 +372,10 @@ class Formulation:
         finally:
             _SHAPES_ONLY.formulation = before
 
-    def _position(self, q):
+    def _position(self, q, rp):
         raise NotImplementedError
 
-    def _velocity(self, a, dq):
+    def _velocity(self, a, dq, rp):
         raise NotImplementedError
 
     def _terms_shape(self):
@@ -421,11 +425,13 @@ class Full(Formulation):
         self.impact_rows = 24
         self.impact_momentum = np.arange(24) < 18
 
-    def _position(self, q):
-        return position_terms(self.robot.quad, q)
+    def _position(self, q, rp):
+        quad = self.robot.quad
+        return position_terms(quad, q, robot_params.model_of(quad, quad, rp))
 
-    def _velocity(self, a, dq):
-        return velocity_terms(self.robot.quad, a, dq)
+    def _velocity(self, a, dq, rp):
+        quad = self.robot.quad
+        return velocity_terms(quad, a, dq, robot_params.model_of(quad, quad, rp))
 
     def _terms_shape(self):
         return terms_shape(self.robot.quad)
@@ -483,14 +489,23 @@ class Decomposed(Formulation):
     def _terms_shape(self):
         return terms_shape(self.robot.front), terms_shape(self.robot.rear)
 
-    def _position(self, q):
+    def _position(self, q, rp):
         # Both bipeds in one batched MJX pass (they differ only in where the hips sit).
-        return paired_position_terms(self.robot.front, self.robot.rear, q, jnp.asarray(self.A) @ q)
+        r = self.robot
+        Aq = jnp.asarray(self.A) @ q
+        return paired_position_terms(r.front, r.rear, q, Aq, self._fields(rp))
 
-    def _velocity(self, a, dq):
-        return paired_velocity_terms(
-            self.robot.front, self.robot.rear, a, dq, jnp.asarray(self.A) @ dq
-        )
+    def _velocity(self, a, dq, rp):
+        r = self.robot
+        Adq = jnp.asarray(self.A) @ dq
+        return paired_velocity_terms(r.front, r.rear, a, dq, Adq, self._fields(rp))
+
+    def _fields(self, rp):
+        """The two bipeds' MJX fields at the quadruped's parameters rp (None: their own)."""
+        if rp is None:
+            return None
+        r = self.robot
+        return tuple(robot_params.fields_of(r.quad, m, rp) for m in (r.front, r.rear))
 
     def algebra(self, t, q, dq, ddq, u, lam, lam_c, dq_plus, Lambda, Lambda_c):
         A = jnp.asarray(self.A)
@@ -670,7 +685,7 @@ class GaitNLP:
 
         def one(nv, sk):
             return self._node(
-                self.formulation.terms(nv.q, nv.dq), nv, shared_vars(v), sk, p.friction
+                self.formulation.terms(nv.q, nv.dq, p.robot), nv, shared_vars(v), sk, p.friction
             )
 
         return jax.vmap(one)(node_vars(v), s)
@@ -686,13 +701,15 @@ class GaitNLP:
 
         def one(nv, sk):
             def through_state(a, q, dq):
-                t = f.velocity(a, dq)
+                t = f.velocity(a, dq, p.robot)
                 return self._node(t, nv.replace(q=q, dq=dq), sh, sk, p.friction), t
 
             # Forward mode over (q, q'), as jax.jacfwd, but MJX's q-dependent half (kinematics,
             # mass matrix, contact Jacobians) sees only q's n tangents: q' does not reach it, and
             # jacfwd would push 2 n tangents through it, n of them zero.
-            Js, out, t = _state_jacobian(f.position, through_state, nv.q, nv.dq)
+            Js, out, t = _state_jacobian(
+                lambda q: f.position(q, p.robot), through_state, nv.q, nv.dq
+            )
 
             def rest(ddq, u, lam, lam_c, shared):
                 return self._node(
@@ -791,11 +808,11 @@ class GaitNLP:
                 return sum(jnp.vdot(Wk[k], out[k]) for k in out)
 
             def ell(xs, xr):
-                return ell_t(self.formulation.terms(xs[:n], xs[n:]), xs, xr)
+                return ell_t(self.formulation.terms(xs[:n], xs[n:], p.robot), xs, xr)
 
             H_ss = jax.jacfwd(jax.grad(ell, 0), 0)(xs, xr)
             H_rs = jax.jacfwd(jax.grad(ell, 1), 0)(xs, xr)
-            t = self.formulation.terms(xs[:n], xs[n:])
+            t = self.formulation.terms(xs[:n], xs[n:], p.robot)
             H_rr = jax.hessian(lambda xr: ell_t(t, xs, xr))(xr)
             return jnp.block([[H_ss, H_rs.T], [H_rs, H_rr]])
 

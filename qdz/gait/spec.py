@@ -102,6 +102,7 @@ from flax import struct
 
 from qdz.config import check_keys, expect, load_yaml
 from qdz.errors import InputError
+from qdz.robot import params as robot_params
 from qdz.robot.model import Robot, load_robot
 from qdz.solver import CHOICES, Options
 
@@ -233,6 +234,10 @@ class GaitParams:
         in the cost ((m/s)^2 per (rad/s^2)^2).
       tangential_weight: () weight of sum_j ||lambda_xy,j||^2, the stance toes' tangential ground
         forces, in the cost ((m/s)^2 per N^2).
+      robot: None (the robot's own inertias and geometry, constants of the programs), or a
+        :class:`qdz.robot.params.RobotParams`: the robot's masses, centres of mass, inertias,
+        body and contact-point positions as traced inputs (:meth:`GaitSpec.params`
+        ``traced_robot``).
     """
 
     period_min: Any
@@ -248,6 +253,7 @@ class GaitParams:
     torque_weight: Any
     swing_weight: Any
     tangential_weight: Any
+    robot: Any = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -281,10 +287,14 @@ class GaitSpec:
     description: str = ""
     solver: tuple[tuple[str, Any], ...] = ()
 
-    def params(self, robot: Robot | None = None) -> GaitParams:
+    def params(self, robot: Robot | None = None, traced_robot: bool = False) -> GaitParams:
         """The traced numbers; a ``stance_width`` left to the robot is resolved for ``robot``
-        (default: the spec's own robot config, loaded once per process)."""
+        (default: the spec's own robot config, loaded once per process).  ``traced_robot``: the
+        robot's own parameters (:func:`qdz.robot.params.nominal`) as traced inputs too, so that
+        derivatives reach them (needs ``robot``)."""
         f = lambda v: jnp.asarray(v, dtype=jnp.result_type(float))  # noqa: E731
+        if traced_robot and robot is None:
+            raise ValueError("traced_robot needs the robot")
         return GaitParams(
             period_min=f(self.period_min),
             period_max=f(self.period_max),
@@ -303,6 +313,7 @@ class GaitSpec:
             torque_weight=f(self.torque_weight),
             swing_weight=f(self.swing_weight),
             tangential_weight=f(self.tangential_weight),
+            robot=robot_params.nominal(robot) if traced_robot else None,
         )
 
     def resolved_stance_width(self, robot: Robot | None = None) -> float:

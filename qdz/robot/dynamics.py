@@ -198,39 +198,58 @@ def pairable(a: Mechanism, b: Mechanism) -> bool:
 _PAIRABLE: dict = {}
 
 
-def paired_terms(a: Mechanism, b: Mechanism, qa, dqa, qb, dqb) -> tuple[Terms, Terms]:
+def paired_terms(a: Mechanism, b: Mechanism, qa, dqa, qb, dqb, fields=None) -> tuple[Terms, Terms]:
     """(terms(a, qa, dqa), terms(b, qb, dqb)), as one MJX evaluation vmapped over the two when
     :func:`pairable` (the same numbers to round-off, with half the operations in the program:
     on the CPU, where a gait iteration is bounded by the count of small operations rather than
-    by arithmetic, that is most of the two calls' cost), else as two calls."""
-    return paired_velocity_terms(a, b, paired_position_terms(a, b, qa, qb), dqa, dqb)
+    by arithmetic, that is most of the two calls' cost), else as two calls.  ``fields``: None,
+    or (a's, b's) MJX model fields to use instead of the mechanisms' own (traced robot
+    parameters, :func:`qdz.robot.params.fields_of`)."""
+    pts = paired_position_terms(a, b, qa, qb, fields)
+    return paired_velocity_terms(a, b, pts, dqa, dqb, fields)
 
 
-def paired_position_terms(a: Mechanism, b: Mechanism, qa, qb):
+def paired_position_terms(a: Mechanism, b: Mechanism, qa, qb, fields=None):
     """(position_terms(a, qa), position_terms(b, qb)), batched over the two when :func:`pairable`
     (then one :class:`PositionTerms` with a leading axis of 2), else a tuple."""
     if not pairable(a, b):
-        return position_terms(a, qa), position_terms(b, qb)
+        ma, mb = _models(a, b, fields)
+        return position_terms(a, qa, ma), position_terms(b, qb, mb)
     m = a.mjx
-    return jax.vmap(lambda p, q: position_terms(a, q, m.replace(body_pos=p)))(
-        _paired_body_pos(a, b), jnp.stack([qa, qb])
+    return jax.vmap(lambda f, q: position_terms(a, q, m.replace(**f)))(
+        _paired_fields(a, b, fields), jnp.stack([qa, qb])
     )
 
 
-def paired_velocity_terms(a: Mechanism, b: Mechanism, pts, dqa, dqb) -> tuple[Terms, Terms]:
-    """(terms(a, qa, dqa), terms(b, qb, dqb)) from :func:`paired_position_terms` ``pts``."""
+def paired_velocity_terms(
+    a: Mechanism, b: Mechanism, pts, dqa, dqb, fields=None
+) -> tuple[Terms, Terms]:
+    """(terms(a, qa, dqa), terms(b, qb, dqb)) from :func:`paired_position_terms` ``pts`` (the
+    same ``fields``)."""
     if not pairable(a, b):
-        return velocity_terms(a, pts[0], dqa), velocity_terms(b, pts[1], dqb)
+        ma, mb = _models(a, b, fields)
+        return velocity_terms(a, pts[0], dqa, ma), velocity_terms(b, pts[1], dqb, mb)
     m = a.mjx
-    t = jax.vmap(lambda p, pt, dq: velocity_terms(a, pt, dq, m.replace(body_pos=p)))(
-        _paired_body_pos(a, b), pts, jnp.stack([dqa, dqb])
+    t = jax.vmap(lambda f, pt, dq: velocity_terms(a, pt, dq, m.replace(**f)))(
+        _paired_fields(a, b, fields), pts, jnp.stack([dqa, dqb])
     )
     return jax.tree.map(lambda x: x[0], t), jax.tree.map(lambda x: x[1], t)
 
 
-def _paired_body_pos(a: Mechanism, b: Mechanism):
-    """(2, nbody, 3): the two mechanisms' ``body_pos``, the one field in which they differ."""
-    return jnp.stack([jnp.asarray(a.mjx.body_pos), jnp.asarray(b.mjx.body_pos)])
+def _models(a: Mechanism, b: Mechanism, fields):
+    """The two mechanisms' MJX models, with ``fields`` (see :func:`paired_terms`) if given."""
+    if fields is None:
+        return None, None
+    return a.mjx.replace(**fields[0]), b.mjx.replace(**fields[1])
+
+
+def _paired_fields(a: Mechanism, b: Mechanism, fields) -> dict:
+    """The fields in which the two mechanisms' models differ, each stacked (2, ...): their
+    ``body_pos`` (the one such field of the mechanisms themselves), or every field of
+    ``fields``."""
+    if fields is None:
+        fields = ({"body_pos": a.mjx.body_pos}, {"body_pos": b.mjx.body_pos})
+    return {k: jnp.stack([jnp.asarray(fields[0][k]), jnp.asarray(fields[1][k])]) for k in fields[0]}
 
 
 def _dof_support(mech: Mechanism) -> np.ndarray:
