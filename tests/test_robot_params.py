@@ -113,7 +113,10 @@ def _foot_body_robot(tmp_path):
     layout where lower_leg_length moves a body instead of a site."""
     asset = (ROOT / "assets" / "qd12" / "qd12.xml").read_text()
     for leg in ("FR", "FL", "RR", "RL"):
-        old = f'<geom name="{leg}" class="foot"/>\n            <site name="{leg}_foot" class="foot_site"/>'
+        old = (
+            f'<geom name="{leg}" class="foot"/>\n'
+            f'            <site name="{leg}_foot" class="foot_site"/>'
+        )
         new = (
             f'<body name="{leg}_foot_body" pos="0 0 -0.1"><geom name="{leg}" class="foot"'
             f' pos="0 0 -0.113"/><site name="{leg}_foot" class="foot_site" pos="0 0 -0.113"/>'
