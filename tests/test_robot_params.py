@@ -36,15 +36,21 @@ FD_STEP, FD_RTOL = 1e-6, 1e-7
 Z_NOISE = 0.05
 
 
-def moved(robot) -> rp.RobotParams:
-    """The robot's parameters moved by every kind of change at once (TRUNK_MASS ... HIP)."""
+def moved(robot, lateral: bool = True) -> rp.RobotParams:
+    """The robot's parameters moved by every kind of change at once (TRUNK_MASS ... HIP; the
+    trunk's lateral centre of mass and the hip, which break the robot's left/right symmetry, only
+    with ``lateral``)."""
     m = robot.quad.mj_model
     p = rp.nominal(robot)
     d = lambda name: rp.parameter_direction(robot, name)  # noqa: E731
+    trunk = robot.config.trunk
     steps = [(d("trunk_mass"), TRUNK_MASS), (d("lower_leg_length"), LEG)]
-    steps += [(d(f"trunk_com_{a}"), x) for a, x in zip("xyz", TRUNK_COM)]
-    hip = m.body(int(m.jnt_bodyid[m.joint(robot.joint_names[0]).id])).name
-    steps.append((d(f"pos_x[{hip}]"), HIP))
+    steps += [(d(f"com_{a}[{trunk}]"), x) for a, x in zip("xyz", TRUNK_COM)]
+    if lateral:
+        hip = m.body(int(m.jnt_bodyid[m.joint(robot.joint_names[0]).id])).name
+        steps.append((d(f"pos_x[{hip}]"), HIP))
+    else:
+        steps[-2] = (steps[-2][0], 0.0)  # com_y
     for direction, x in steps:
         p = jax.tree.map(lambda a, b, x=x: a + x * b, p, direction)
     return p.replace(body_inertia=p.body_inertia * INERTIA_SCALE)
@@ -100,7 +106,9 @@ def test_named_parameters_move_what_they_name(robot):
     trunk = m.body(robot.config.trunk).id
     d = rp.parameter_direction(robot, "trunk_mass")
     assert float(d.body_mass[trunk]) == 1.0 and float(jnp.sum(jnp.abs(d.body_mass))) == 1.0
-    d = rp.parameter_direction(robot, "trunk_com_y")
+    d = rp.parameter_direction(robot, "trunk_com_z")
+    np.testing.assert_array_equal(d.body_ipos[trunk], [0.0, 0.0, 1.0])
+    d = rp.parameter_direction(robot, f"com_y[{robot.config.trunk}]")
     np.testing.assert_array_equal(d.body_ipos[trunk], [0.0, 1.0, 0.0])
     with pytest.raises(qdz.InputError, match="not a robot parameter"):
         rp.parameter_direction(robot, "wing_span")
@@ -190,3 +198,23 @@ def test_gait_nlp_with_the_robot_traced(robot, small_nlp):
         err = float(jnp.max(jnp.abs(jvp - fd))) / scale
         assert err <= FD_RTOL, (name, err, scale)
     assert len(traces) == 2, "the derivatives and the differences reuse the one program"
+
+
+#: A robot written at moved parameters and loaded back: MjSpec.to_xml prints 6 significant digits,
+#: so a field comes back within half a unit of its 6th digit, 5e-6 of its size (measured 3.3e-6
+#: on an inertia); a field written to the wrong body or frame is off by its change, 1e-2 or more.
+WRITTEN_RTOL = 5e-6
+
+
+def test_a_robot_written_at_moved_parameters_loads_back_with_them(robot, tmp_path):
+    p = moved(robot, lateral=False)  # a robot config must stay left/right symmetric
+    cfg = rp.write_robot(robot, p, tmp_path, name="vision60_moved")
+    back = qdz.load_robot(cfg)
+    for field in rp.FIELDS:
+        got, want = getattr(rp.nominal(back), field), getattr(p, field)
+        np.testing.assert_allclose(got, want, rtol=WRITTEN_RTOL, atol=1e-15, err_msg=field)
+    np.testing.assert_allclose(
+        rp.lower_leg_length(back), rp.lower_leg_length(robot) + LEG, rtol=WRITTEN_RTOL
+    )
+    with pytest.raises(qdz.InputError, match="exists"):
+        rp.write_robot(robot, p, tmp_path, name="vision60_moved")

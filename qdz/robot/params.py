@@ -17,13 +17,17 @@ the rigid-body terms qdz evaluates do not read them.
 
 Named parameters (:func:`parameter_direction`), in the robot config's vocabulary:
 
-* ``trunk_mass`` (kg); ``trunk_com_x``, ``trunk_com_y``, ``trunk_com_z`` (m, the trunk's centre of
-  mass in the trunk's frame): the config's ``trunk`` body;
+* ``trunk_mass`` (kg); ``trunk_com_x``, ``trunk_com_z`` (m, the trunk's centre of mass in the
+  trunk's frame, forward and up): the config's ``trunk`` body;
 * ``lower_leg_length`` (m): every leg's contact point moved along the line from its knee axis to
   the contact point (the lower leg's inertial unchanged);
 * ``mass[BODY]``, ``com_x[BODY]`` .. ``com_z[BODY]``, ``inertia_x[BODY]`` .. ``inertia_z[BODY]``,
   ``pos_x[BODY]`` .. ``pos_z[BODY]`` (a body's position in its parent's frame): any body of the
   MJCF by name.
+
+The named parameters keep the robot left/right symmetric, as the gaits' relabeling and a robot
+config require (:func:`qdz.robot.model.derive_mirror`); a lateral move (``com_y[...]``, one leg's
+``pos_y[...]``) has derivatives, but the symmetric gait NLP is then no longer the robot's.
 """
 
 from __future__ import annotations
@@ -42,7 +46,7 @@ from qdz.errors import InputError
 #: The MJX model fields a :class:`RobotParams` carries, in its field order.
 FIELDS = ("body_mass", "body_ipos", "body_inertia", "body_pos", "site_pos")
 #: The named parameters of the trunk and the legs (module docstring), in table order.
-NAMED = ("trunk_mass", "trunk_com_x", "trunk_com_y", "trunk_com_z", "lower_leg_length")
+NAMED = ("trunk_mass", "trunk_com_x", "trunk_com_z", "lower_leg_length")
 #: Per-body parameters: name -> (field, component or None).
 _PER_BODY = {
     "mass": ("body_mass", None),
@@ -130,7 +134,7 @@ def parameter_direction(robot, name: str, file=None, key: str = "parameters") ->
     d = {f: np.zeros(np.shape(getattr(m, f))) for f in FIELDS}
     trunk = robot.config.trunk
     per_body = {"trunk_mass": ("mass", trunk)}
-    per_body.update({f"trunk_com_{a}": (f"com_{a}", trunk) for a in "xyz"})
+    per_body.update({f"trunk_com_{a}": (f"com_{a}", trunk) for a in "xz"})
     match = _BODY_PARAMETER.match(name)
     if name in per_body or (match and match.group(1) in _PER_BODY):
         kind, body = per_body[name] if name in per_body else match.groups()
@@ -214,3 +218,75 @@ def c_model(mech, fields: dict) -> mujoco.MjModel:
     m.body_sameframe[:] = 0
     m.site_sameframe[:] = 0
     return m
+
+
+def write_robot(robot, rp: RobotParams, directory, name: str | None = None):
+    """Write the robot at the parameters ``rp`` as a robot config and its MJCF into ``directory``
+    (created; an existing file is refused): the user's MJCF with each changed body's inertial
+    written explicitly (mass, centre of mass, principal inertia), each moved body's ``pos`` and
+    each moved contact point's site and foot sphere shifted by the change, and the robot config
+    with ``asset:`` pointing at it (no ``scene:``: the replay builds one on the new MJCF, and
+    ``paper:`` is dropped).  Returns the config's path.  Meshes and textures stay where the
+    original MJCF's directories are.  ``MjSpec.to_xml`` prints 6 significant digits, so the
+    written robot has ``rp``'s values to 5e-6 of each (load it back for its exact ones)."""
+    from pathlib import Path
+
+    import yaml
+
+    name = name or f"{robot.name}_moved"
+    out = Path(directory)
+    cfg_path, xml_path = out / f"{name}.yaml", out / f"{name}.xml"
+    for f in (cfg_path, xml_path):
+        if f.exists():
+            raise InputError(f, None, None, "exists: give another directory or name")
+    asset = Path(robot.config.asset)
+    spec = mujoco.MjSpec.from_file(str(asset))
+    for attr in ("meshdir", "texturedir"):
+        setattr(spec.compiler, attr, str(asset.parent / (getattr(spec.compiler, attr) or "")))
+    _write_bodies(robot, spec, rp)
+    _write_contacts(robot, spec, rp)
+    data = yaml.safe_load(Path(robot.config.file).read_text())
+    data.update(name=name, asset=xml_path.name)
+    for key in ("scene", "paper"):
+        data.pop(key, None)
+    out.mkdir(parents=True, exist_ok=True)
+    xml_path.write_text(spec.to_xml())
+    cfg_path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return cfg_path
+
+
+def _write_bodies(robot, spec, rp: RobotParams) -> None:
+    """The inertials and positions of the bodies ``rp`` changes, into the user's ``spec``."""
+    m, p0 = robot.quad.mj_model, nominal(robot)
+    new = {f: np.asarray(getattr(rp, f)) for f in FIELDS}
+    old = {f: np.asarray(getattr(p0, f)) for f in FIELDS}
+    for b in range(1, m.nbody):
+        body = spec.body(m.body(b).name)
+        inertial = ("body_mass", "body_ipos", "body_inertia")
+        if any(not np.array_equal(new[f][b], old[f][b]) for f in inertial):
+            body.explicitinertial = True
+            body.mass = float(new["body_mass"][b])
+            body.ipos = new["body_ipos"][b].copy()
+            body.iquat = m.body_iquat[b].copy()
+            body.inertia = new["body_inertia"][b].copy()
+            body.fullinertia = [np.nan] * 6
+        moved = new["body_pos"][b] - old["body_pos"][b]
+        if np.any(moved):
+            body.pos = np.asarray(body.pos) + moved
+
+
+def _write_contacts(robot, spec, rp: RobotParams) -> None:
+    """Each moved contact point's site (and its foot sphere, which the point is the centre of)
+    shifted by the change, in the user's ``spec``."""
+    m = robot.quad.mj_model
+    moved = np.asarray(rp.site_pos) - np.asarray(nominal(robot).site_pos)
+    for leg in range(4):
+        s = int(robot.quad.point_sites[leg])
+        if not np.any(moved[s]):
+            continue
+        site = spec.site(m.site(s).name)
+        if site is not None:
+            site.pos = np.asarray(site.pos) + moved[s]
+        if robot.contact_geom[leg] is not None:
+            geom = spec.geom(robot.contact_geom[leg])
+            geom.pos = np.asarray(geom.pos) + moved[s]
