@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from qdz.solver import Options, problem
-from qdz.solver.implicit import Flag, solve_implicit
+from qdz.solver.implicit import Flag, least_squares_multipliers, solve_implicit
 from qdz.solver.value import solve_value, value_derivative, value_gradient
 
 #: Solves to a violation of 1e-10 and a stationarity of 1e-8, as in test_implicit.py.
@@ -99,16 +99,14 @@ def test_active_inequality_and_bound_enter_with_their_multipliers():
 
     ref = _closed_gradient(closed, np.asarray(p))
     d = np.eye(3)
-    for k in range(3):
-        got = value_derivative(
-            lambda q: build(res.z, q),
-            p,
-            res.z,
-            res.multipliers_eq,
-            res.multipliers_ineq,
-            jnp.asarray(d[k]),
-        )
-        np.testing.assert_allclose(got, ref[k], rtol=0, atol=CLOSED_ATOL)
+    # The solver's multipliers, and the least-squares ones at its z (what co-design uses).
+    for lam, nu in [
+        (res.multipliers_eq, res.multipliers_ineq),
+        least_squares_multipliers(build(res.z, p), res.z),
+    ]:
+        for k in range(3):
+            got = value_derivative(lambda q: build(res.z, q), p, res.z, lam, nu, jnp.asarray(d[k]))
+            np.testing.assert_allclose(got, ref[k], rtol=0, atol=CLOSED_ATOL)
 
 
 def test_a_family_of_solutions_has_a_value_derivative():

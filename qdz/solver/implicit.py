@@ -243,26 +243,66 @@ def kkt_system(
         raise ValueError(f"curvature must be one of {CURVATURES}, got {curvature!r}")
     thr = thresholds or Thresholds()
     pr = build(params)
+    rows = _near_rows(pr, z, thr)
+    U, s, Vt, range_, mu = rows.svd
+    # The bound rows do not bend (no curvature).
+    H = jax.hessian(pr.f)(z)
+    if curvature == "exact":
+        H = H + pr.constraint_curvature(z, rows.lam, rows.nu[: rows.mi])
+    H = 0.5 * (H + H.T)
+    evals, Minv = _reduced(Vt, range_, H, thr.curvature)
+    return _analyse(
+        pr,
+        z,
+        thr,
+        rows.grad_f,
+        rows.A,
+        mu,
+        rows.lam,
+        rows.nu,
+        evals,
+        H,
+        converged,
+        rows.near,
+        rows.use_hi,
+        rows.mi,
+        (U, s, Vt, range_, Minv),
+    )
+
+
+@struct.dataclass
+class _NearRows:
+    """The rows of a KKT analysis at z: A (the equalities, the near inequalities and a unit row
+    per near bound), grad f, A's SVD with the least-squares multipliers mu of A^T mu = -grad f
+    (``svd``: U, s, Vt, range, mu), and mu in the solver's layout: ``lam`` (m_e,), ``nu``
+    (m_i + 2 n,: the inequalities, the lower and the upper bounds).  ``near`` (m_i + 2 n,) the
+    near set, ``use_hi`` (n,) a near bound's side, ``mi`` the inequality count."""
+
+    A: jax.Array
+    grad_f: jax.Array
+    svd: tuple
+    lam: jax.Array
+    nu: jax.Array
+    near: jax.Array
+    use_hi: jax.Array
+    mi: int = struct.field(pytree_node=False)
+
+
+def _near_rows(pr, z, thr: Thresholds) -> _NearRows:
     n = z.size
     c, gi, Jc, Jgi = pr.linear_constraints(z)
     g = jnp.concatenate([gi, pr.bound_g(z)])
     me = c.shape[0]
-    mask = pr.gmask(z)
     mi = g.shape[0] - 2 * n
-    near = mask & (g >= -thr.active)
+    near = pr.gmask(z) & (g >= -thr.active)
     near_i = near[:mi]
     lo_near, hi_near = near[mi : mi + n], near[mi + n :]
     bound = lo_near | hi_near
     grad_f = jax.grad(pr.f)(z)
     A = _rows(Jc, Jgi, near_i, bound)
-    # Multipliers first (on the near set), for H_L; the bound rows do not bend (no curvature).
-    U, s, Vt, range_, mu = _svd(A, grad_f, thr.rank)
+    svd = _svd(A, grad_f, thr.rank)
+    mu = svd[4]
     lam, nu_i, nu_b = mu[:me], jnp.where(near_i, mu[me : me + mi], 0.0), mu[me + mi :]
-    H = jax.hessian(pr.f)(z)
-    if curvature == "exact":
-        H = H + pr.constraint_curvature(z, lam, nu_i)
-    H = 0.5 * (H + H.T)
-    evals, Minv = _reduced(Vt, range_, H, thr.curvature)
     # A bound's row is +e_i: its multiplier is nu_hi for an upper bound and -nu_lo for a lower.
     use_hi = hi_near & (~lo_near | (nu_b >= 0))
     nu = jnp.concatenate(
@@ -272,23 +312,17 @@ def kkt_system(
             jnp.where(bound & use_hi, nu_b, 0.0),
         ]
     )
-    return _analyse(
-        pr,
-        z,
-        thr,
-        grad_f,
-        A,
-        mu,
-        lam,
-        nu,
-        evals,
-        H,
-        converged,
-        near,
-        use_hi,
-        mi,
-        (U, s, Vt, range_, Minv),
-    )
+    return _NearRows(A=A, grad_f=grad_f, svd=svd, lam=lam, nu=nu, near=near, use_hi=use_hi, mi=mi)
+
+
+def least_squares_multipliers(problem, z, thresholds: Thresholds | None = None):
+    """(lam (m_e,), nu (m_i + 2 n,)): the multipliers that best satisfy stationarity at z on its
+    near set (least squares, minimum norm; the ones :class:`KKTInfo` reports), in the solver's
+    layout.  At a solve's z they are the KKT point's to the primal accuracy, where the solver's
+    own (its last augmented-Lagrangian update) carry its stationarity tolerance: what an envelope
+    derivative (:mod:`qdz.solver.value`) is taken with.  One SVD; no Hessian."""
+    rows = _near_rows(problem, z, thresholds or Thresholds())
+    return rows.lam, rows.nu
 
 
 def _pairs(Ji, near_i):
