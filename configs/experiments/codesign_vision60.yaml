@@ -12,5 +12,5 @@ parameters:                # the change allowed from the robot's own value
   lower_leg_length: [-0.04, 0.04]   # m (the Vision 60's: 0.28 m from the knee axis)
   trunk_com_x: [-0.03, 0.03]        # m, forward of the trunk frame's origin
 optimizer: {learning_rate: 0.1, steps: 12}   # optax adam, on changes in half-range units
-check: {step: 0.05}        # the final gradient against central differences of this step
+check: {step: 0.05, tol_stationarity: 1.0e-6}   # the final gradient against central differences (tightened solves)
 seconds: 20                # the final robot's replays

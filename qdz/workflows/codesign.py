@@ -34,8 +34,12 @@ KEYS = {"gaits", "parameters"}
 OPTIONAL = {"description", "torque_weight", "optimizer", "check", "seconds"}
 #: Defaults: optax's adam with a step of 0.1 of each parameter's half-range, 12 steps.
 DEFAULT_OPTIMIZER = {"learning_rate": 0.1, "steps": 12}
-#: The finite-difference check's step, in units of each parameter's half-range.
-DEFAULT_CHECK = {"step": 0.05}
+#: The finite-difference check: its step, in units of each parameter's half-range, and the
+#: stationarity tolerance its solves (the final point's and the differences') are tightened to.
+#: At the gait specs' 1e-4 the re-solves stop anywhere on the flat valley of near-optimal gaits
+#: within that tolerance: central differences of 0.002 m in the leg length then disagreed with
+#: the gradient in sign (docs/decisions.md#codesign-metric).
+DEFAULT_CHECK = {"step": 0.05, "tol_stationarity": 1e-6}
 #: The penalty a warm-started re-solve resumes with at least (as tangent starts do:
 #: qdz.workflows.tangent_starts.PENALTY_FLOOR).
 WARM_PENALTY_FLOOR = 1e5
@@ -50,7 +54,8 @@ class CodesignConfig:
       gaits: the gait spec files (resolved).  torque_weight: set on every gait (None: the specs').
       names: the robot parameters (qdz.robot.params names).  lower, upper: (P,) bounds on each
         one's change from the robot's own value.
-      learning_rate, steps: the optimiser's.  check_step: the check's step (half-range units).
+      learning_rate, steps: the optimiser's.  check_step: the check's step (half-range units);
+        check_tol: its solves' stationarity tolerance.
       seconds: the final robot's replays.
     """
 
@@ -64,6 +69,7 @@ class CodesignConfig:
     learning_rate: float
     steps: int
     check_step: float
+    check_tol: float
     seconds: float
 
 
@@ -125,6 +131,7 @@ def load_codesign(path) -> CodesignConfig:
         learning_rate=_positive(path, "optimizer.learning_rate", opt["learning_rate"]),
         steps=int(_positive(path, "optimizer.steps", opt["steps"])),
         check_step=_positive(path, "check.step", check["step"]),
+        check_tol=_positive(path, "check.tol_stationarity", check["tol_stationarity"]),
         seconds=_positive(path, "seconds", data.get("seconds", 20.0)),
     )
 
@@ -187,21 +194,22 @@ class _Problem:
             out = jax.tree.map(lambda a, b, x=x: a + x * b, out, d)
         return out
 
-    def solve(self, g: _Gait, theta, z0=None, warm=None):
-        """Gait g at theta from (z0, warm), default its last solution, multipliers and penalty."""
+    def solve(self, g: _Gait, theta, tol: float | None = None):
+        """Gait g at theta from its last solution, multipliers and penalty (qdz's guess the first
+        time), to its spec's tolerances or to stationarity ``tol``."""
         from qdz.gait.guess import initial_guess
         from qdz.solver import WarmStart, solve_problem
         from qdz.workflows.pipeline import gait_problem
 
         jax, jnp = self.jax, self.jnp
-        opt = g.spec.options()
+        opt = g.spec.options(**({} if tol is None else {"tol_stationarity": tol}))
         key = (id(g.nlp), opt)
         if key not in self._solves:
             self._solves[key] = jax.jit(
                 lambda z0, p, w, nlp=g.nlp: solve_problem(gait_problem(nlp, z0, p), z0, opt, w)
             )
         p = g.p.replace(robot=self.robot_at(theta))
-        if z0 is None and g.z is None:  # qdz's guess, cold
+        if g.z is None:  # qdz's guess, cold
             z0 = jnp.asarray(
                 g.nlp.layout.ravel(
                     initial_guess(g.nlp, g.spec.params(self.robot), g.spec.standing_height)
@@ -209,7 +217,7 @@ class _Problem:
             )
             c, gi = jax.eval_shape(lambda z: (g.nlp.eq(z, p), g.nlp.ineq(z, p)), z0)
             warm = WarmStart.cold(c.shape[0], gi.shape[0] + 2 * z0.size)
-        elif z0 is None:
+        else:
             z0, warm = g.z, g.warm
         res = self._solves[key](z0, p, warm)
         return res, p
@@ -250,15 +258,16 @@ class _Problem:
         g.z, g.warm = res.z, w.replace(mu=self.jnp.maximum(w.mu, WARM_PENALTY_FLOOR))
 
 
-def _evaluate(prob: _Problem, theta, first: bool = False) -> dict:
+def _evaluate(prob: _Problem, theta, first: bool = False, tol: float | None = None) -> dict:
     """Every gait solved at theta (warm from its last solution; from the guess with ``first``):
     the objective (mean of f*_g / f*_g(0)), its gradient in theta, and each gait's figures.
-    ``converged`` is False if any gait did not converge (then the objective is not defined)."""
+    ``converged`` is False if any gait did not converge (then the objective is not defined);
+    ``tol``: the solves' stationarity tolerance (default the specs')."""
     out = {"theta": np.asarray(theta, float).tolist(), "gaits": {}, "converged": True}
     grads, ratios = [], []
     for g in prob.gaits:
         t0 = time.perf_counter()
-        res, p = prob.solve(g, theta)
+        res, p = prob.solve(g, theta, tol)
         ok = bool(res.converged)
         f, grad = prob.value_and_gradient(g, res, p)
         if first:
@@ -347,16 +356,23 @@ def _check(prob: _Problem, cfg: CodesignConfig, best: dict) -> dict:
     """The objective's gradient at the final point against central differences of re-solves
     (each gait warm from the final point's solution), one parameter at a time."""
     theta = np.asarray(best["theta"])
-    at = _evaluate(prob, theta)  # the final point's own solutions for the starts
+    at = _evaluate(prob, theta, tol=cfg.check_tol)  # the final point, tightened: the starts
     starts = [(g.z, g.warm) for g in prob.gaits]
-    out = {"theta": theta.tolist(), "gradient": at["gradient"], "parameters": {}}
+    out = {
+        "theta": theta.tolist(),
+        "tol_stationarity": cfg.check_tol,
+        "gradient": at["gradient"],
+        "converged": at["converged"],
+        "gaits": at["gaits"],
+        "parameters": {},
+    }
     for i, name in enumerate(cfg.names):
         h = cfg.check_step * prob.scale[i]
         values = []
         for sign in (1.0, -1.0):
             for g, (z, w) in zip(prob.gaits, starts):
                 g.z, g.warm = z, w
-            e = _evaluate(prob, theta + sign * h * np.eye(len(theta))[i])
+            e = _evaluate(prob, theta + sign * h * np.eye(len(theta))[i], tol=cfg.check_tol)
             values.append((e["objective"], e["converged"]))
         fd = (values[0][0] - values[1][0]) / (2 * h)
         g_i = at["gradient"][i]
