@@ -434,11 +434,12 @@ def cmd_robustness(args) -> int:
 
 def cmd_sensitivity(args) -> int:
     """Print (and plot) how a solved gait's cost, torques, base height, step impulse and Bezier
-    coefficients change per unit change of each spec parameter: the implicit derivatives of the
-    spec's solution (its spec, from gait.json, solved again as ``qdz solve`` solves it)."""
+    coefficients change per unit change of each spec parameter (and, with --robot, of the robot's
+    named parameters: trunk mass and centre of mass, lower-leg length): the implicit derivatives
+    of the spec's solution (its spec, from gait.json, solved again as ``qdz solve`` solves it)."""
     from qdz.workflows.sensitivity import bar_chart, gait_sensitivities, write_json
 
-    sens, diff = gait_sensitivities(args.gait)
+    sens, diff = gait_sensitivities(args.gait, robot_parameters=args.robot)
     print(sens.table())
     print(f"re-solved gait against the file: max |q difference| {diff:.2e}")
     if args.json:
@@ -790,6 +791,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("gait", help="gait directory (written by qdz solve)")
     p.add_argument("--json", metavar="FILE", help="write every derivative as JSON to FILE")
     p.add_argument("--plot", metavar="FILE", help="write a bar chart (PNG) to FILE")
+    p.add_argument(
+        "--robot",
+        action="store_true",
+        help="also by the robot's parameters (trunk_mass, trunk_com_x, trunk_com_z, "
+        "lower_leg_length; the robot traced: one more compile)",
+    )
     _cache_args(p)
     p.set_defaults(func=cmd_sensitivity)
 

@@ -218,3 +218,23 @@ def test_a_robot_written_at_moved_parameters_loads_back_with_them(robot, tmp_pat
     )
     with pytest.raises(qdz.InputError, match="exists"):
         rp.write_robot(robot, p, tmp_path, name="vision60_moved")
+
+
+def test_sensitivity_directions_include_the_robot_when_it_is_traced(robot):
+    """``qdz sensitivity --robot``: the spec's directions and the robot's named ones, each a
+    GaitParams of the traced parameters' structure (so that they stack into one program's
+    argument); without the robot traced, the spec's alone."""
+    from qdz.gait.spec import load_spec
+    from qdz.workflows.sensitivity import directions
+
+    spec = load_spec(ROOT / "configs" / "paper" / "gait4.yaml")
+    plain = directions(spec, spec.params(robot), robot)
+    assert not set(rp.NAMED) & set(plain)
+    p = spec.params(robot, traced_robot=True)
+    dirs = directions(spec, p, robot)
+    assert set(dirs) == set(plain) | set(rp.NAMED)
+    tree = jax.tree.structure(p)
+    assert all(jax.tree.structure(d) == tree for d in dirs.values())
+    leg = dirs["lower_leg_length"]
+    assert float(leg.clearance_min) == 0.0 and float(jnp.sum(jnp.abs(leg.robot.site_pos))) > 0
+    assert float(jnp.sum(jnp.abs(dirs["clearance"].robot.site_pos))) == 0.0

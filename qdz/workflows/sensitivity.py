@@ -124,10 +124,15 @@ class Sensitivity:
         }
 
 
-def directions(spec: GaitSpec, p: GaitParams) -> dict[str, GaitParams]:
+def directions(spec: GaitSpec, p: GaitParams, robot=None) -> dict[str, GaitParams]:
     """YAML parameter name -> the tangent of :class:`GaitParams` that a unit change of it makes
-    (module docstring)."""
+    (module docstring); with the robot traced (``p.robot``), also the robot's named parameters
+    (:data:`qdz.robot.params.NAMED`, of ``robot``)."""
+    import jax
+    import jax.numpy as jnp
+
     zero = {f.name: 0.0 for f in dataclasses.fields(GaitParams)}
+    zero["robot"] = None if p.robot is None else jax.tree.map(jnp.zeros_like, p.robot)
 
     def d(**fields):
         return GaitParams(**{**zero, **fields})
@@ -157,6 +162,11 @@ def directions(spec: GaitSpec, p: GaitParams) -> dict[str, GaitParams]:
             out["base_height.min"] = d(base_height_min=1.0)
         if np.isfinite(hi):
             out["base_height.max"] = d(base_height_max=1.0)
+    if p.robot is not None:
+        from qdz.robot import params as robot_params
+
+        for name in robot_params.NAMED:
+            out[name] = d(robot=robot_params.parameter_direction(robot, name))
     return out
 
 
@@ -208,8 +218,17 @@ def derivative_program(nlp, thresholds=None):
 _PROGRAMS: dict[Any, Any] = {}
 
 
-def sensitivities(spec: GaitSpec, z, robot=None, solve_s: float = float("nan"), status="?"):
-    """The :class:`Sensitivity` of the gait z (the spec's NLP variables) of ``spec``."""
+def sensitivities(
+    spec: GaitSpec,
+    z,
+    robot=None,
+    solve_s: float = float("nan"),
+    status="?",
+    robot_parameters: bool = False,
+):
+    """The :class:`Sensitivity` of the gait z (the spec's NLP variables) of ``spec``; with
+    ``robot_parameters``, by the robot's named parameters too (:mod:`qdz.robot.params`: the
+    robot traced, one more program)."""
     import jax
     import jax.numpy as jnp
 
@@ -218,11 +237,11 @@ def sensitivities(spec: GaitSpec, z, robot=None, solve_s: float = float("nan"), 
 
     robot = robot or robot_for(spec)
     nlp = nlp_for(spec, robot)
-    p = spec.params(robot)
-    dirs = directions(spec, p)
+    p = spec.params(robot, traced_robot=robot_parameters)
+    dirs = directions(spec, p, robot)
     names = tuple(dirs)
     stacked = jax.tree.map(lambda *a: jnp.asarray(a, float), *dirs.values())
-    key = id(nlp)
+    key = (id(nlp), robot_parameters)
     t0 = time.perf_counter()
     if key not in _PROGRAMS:
         _PROGRAMS[key] = derivative_program(nlp).lower(jnp.asarray(z, float), p, stacked).compile()
@@ -268,7 +287,9 @@ def spec_of_gait(gait, gait_dir=None) -> GaitSpec:
         raise InputError(file, "spec", rec.get("name"), f"is not a spec record ({e})") from e
 
 
-def gait_sensitivities(gait_dir: str | os.PathLike) -> tuple[Sensitivity, float]:
+def gait_sensitivities(
+    gait_dir: str | os.PathLike, robot_parameters: bool = False
+) -> tuple[Sensitivity, float]:
     """The :class:`Sensitivity` of the gait in ``gait_dir``: its spec (gait.json) solved as ``qdz
     solve`` solves it, then differentiated.  Also returns the largest difference between the
     re-solved gait's q and the file's (0 where the solve reproduces the file)."""
@@ -282,7 +303,7 @@ def gait_sensitivities(gait_dir: str | os.PathLike) -> tuple[Sensitivity, float]
     diff = (
         float(np.max(np.abs(sol.gait.q - gait.q))) if sol.gait.q.shape == gait.q.shape else np.inf
     )
-    sens = sensitivities(spec, sol.z, robot, sol.timings["solve_s"], sol.status)
+    sens = sensitivities(spec, sol.z, robot, sol.timings["solve_s"], sol.status, robot_parameters)
     return sens, diff
 
 
