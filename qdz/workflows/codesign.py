@@ -336,7 +336,7 @@ def codesign(cfg: CodesignConfig, out, *, progress: bool = True, reproduce_final
         "steps": len(history) - 1,
         "optimise_s": time.perf_counter() - t_start,
     }
-    summary["check"] = _check(prob, cfg, best)
+    summary["check"] = _check(prob, cfg, best, progress)
     (out / "check.json").write_text(json.dumps(summary["check"], indent=1))
     summary["robot"] = str(_write_final(prob, cfg, best["theta"], out))
     if reproduce_final:
@@ -352,11 +352,15 @@ def codesign(cfg: CodesignConfig, out, *, progress: bool = True, reproduce_final
     return summary
 
 
-def _check(prob: _Problem, cfg: CodesignConfig, best: dict) -> dict:
+def _check(prob: _Problem, cfg: CodesignConfig, best: dict, progress: bool = True) -> dict:
     """The objective's gradient at the final point against central differences of re-solves
     (each gait warm from the final point's solution), one parameter at a time."""
+    from tqdm.auto import tqdm
+
     theta = np.asarray(best["theta"])
+    bar = tqdm(total=1 + 2 * len(theta), desc="gradient check", unit="point", disable=not progress)
     at = _evaluate(prob, theta, tol=cfg.check_tol)  # the final point, tightened: the starts
+    bar.update(1)
     starts = [(g.z, g.warm) for g in prob.gaits]
     out = {
         "theta": theta.tolist(),
@@ -374,6 +378,7 @@ def _check(prob: _Problem, cfg: CodesignConfig, best: dict) -> dict:
                 g.z, g.warm = z, w
             e = _evaluate(prob, theta + sign * h * np.eye(len(theta))[i], tol=cfg.check_tol)
             values.append((e["objective"], e["converged"]))
+            bar.update(1)
         fd = (values[0][0] - values[1][0]) / (2 * h)
         g_i = at["gradient"][i]
         out["parameters"][name] = {
@@ -385,6 +390,7 @@ def _check(prob: _Problem, cfg: CodesignConfig, best: dict) -> dict:
         }
     for g, (z, w) in zip(prob.gaits, starts):
         g.z, g.warm = z, w
+    bar.close()
     return out
 
 
