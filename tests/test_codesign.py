@@ -7,22 +7,40 @@ from __future__ import annotations
 import subprocess
 import sys
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
+import yaml
 from conftest import ROOT
 
 import qdz
+from qdz.robot import params as rp
 from qdz.workflows.codesign import codesign, load_codesign
 
 SHIPPED = ROOT / "configs" / "experiments" / "codesign_vision60.yaml"
 
 
-def test_the_shipped_experiment_loads():
+def test_the_shipped_experiment_loads(robot):
+    """The shipped config read by the loader: gait paths resolved against the config's folder to
+    existing specs, bounds and optimiser settings as the YAML gives them (defaults where it gives
+    none), every parameter a direction of the robot's."""
+    raw = yaml.safe_load(SHIPPED.read_text())
     cfg = load_codesign(SHIPPED)
-    assert [g.stem for g in cfg.gaits] == ["gait1", "gait2", "gait3", "gait4", "amble"]
-    assert cfg.names == ("lower_leg_length", "trunk_com_x")
-    np.testing.assert_array_equal(cfg.lower, [-0.04, -0.03])
-    assert cfg.torque_weight == 1e-6 and cfg.steps == 12
+    assert cfg.gaits == tuple((SHIPPED.parent / g).resolve() for g in raw["gaits"])
+    assert all(g.is_file() for g in cfg.gaits)
+    assert cfg.names == tuple(raw["parameters"])
+    np.testing.assert_array_equal(
+        np.stack([cfg.lower, cfg.upper], 1), list(raw["parameters"].values())
+    )
+    assert cfg.torque_weight == raw["torque_weight"]
+    assert (cfg.learning_rate, cfg.steps) == (
+        raw["optimizer"]["learning_rate"],
+        raw["optimizer"]["steps"],
+    )
+    for name in cfg.names:  # a robot parameter (else InputError) that moves something
+        d = rp.parameter_direction(robot, name, cfg.file)
+        assert any(float(jnp.max(jnp.abs(x))) > 0 for x in jax.tree.leaves(d)), name
 
 
 def _config(tmp_path, text: str):
