@@ -125,7 +125,7 @@ from qdz.robot.dynamics import (
     velocity_terms,
 )
 from qdz.robot.model import FRONT_LEGS, REAR_LEGS, Robot
-from qdz.solver import JacobianStructure
+from qdz.solver import JacobianStructure, WarmStart
 
 #: Toes in stance during the step, and the toes that swing and strike at t = T.
 STANCE = (1, 2)
@@ -651,6 +651,13 @@ class GaitNLP:
     @property
     def ineq_shapes(self) -> dict[str, tuple[int, ...]]:
         return self._block_shapes[1]
+
+    def cold_warm_start(self) -> WarmStart:
+        """The :class:`qdz.solver.WarmStart` of a lane that starts cold (NaN penalty), sized from
+        the blocks' shapes: m_e equalities, m_i inequalities and 2 n bounds, without tracing MJX."""
+        m_e = sum(int(np.prod(self.eq_shapes[k])) for k in EQ_BLOCKS)
+        m_i = sum(int(np.prod(self.ineq_shapes[k])) for k in INEQ_BLOCKS)
+        return WarmStart.cold(m_e, m_i + 2 * self.layout.size)
 
     # ---- one node ----------------------------------------------------------------------------
     def _node(self, t, nv: NodeVars, sh: Shared, s, mu) -> dict[str, jax.Array]:

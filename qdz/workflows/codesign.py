@@ -198,7 +198,7 @@ class _Problem:
         """Gait g at theta from its last solution, multipliers and penalty (qdz's guess the first
         time), to its spec's tolerances or to stationarity ``tol``."""
         from qdz.gait.guess import initial_guess
-        from qdz.solver import WarmStart, solve_problem
+        from qdz.solver import solve_problem
         from qdz.workflows.pipeline import gait_problem
 
         jax, jnp = self.jax, self.jnp
@@ -215,8 +215,7 @@ class _Problem:
                     initial_guess(g.nlp, g.spec.params(self.robot), g.spec.standing_height)
                 )
             )
-            c, gi = jax.eval_shape(lambda z: (g.nlp.eq(z, p), g.nlp.ineq(z, p)), z0)
-            warm = WarmStart.cold(c.shape[0], gi.shape[0] + 2 * z0.size)
+            warm = g.nlp.cold_warm_start()
         else:
             z0, warm = g.z, g.warm
         res = self._solves[key](z0, p, warm)

@@ -1032,7 +1032,6 @@ def _tangent_start(run: _Sweep, ctx: dict, p: dict, spec) -> tuple[np.ndarray, A
     """A point's tangent start (:mod:`qdz.workflows.tangent_starts`): (z0, warm start); qdz's
     guess and a cold start (NaN penalty) for a seed, and for a point whose seed failed."""
     from qdz.gait.guess import initial_guess
-    from qdz.solver import WarmStart
     from qdz.workflows.tangent_starts import TangentStarts
 
     nlp = ctx["nlp"]
@@ -1040,14 +1039,7 @@ def _tangent_start(run: _Sweep, ctx: dict, p: dict, spec) -> tuple[np.ndarray, A
     seed = run.man["points"][j]
     if j == p["index"] or seed["status"] != "SUCCESS":
         z = np.asarray(nlp.layout.ravel(initial_guess(nlp, spec.params(), spec.standing_height)))
-        if "cold" not in ctx:  # the multipliers' sizes: equalities; inequalities and 2 n bounds
-            import jax
-
-            c, g = jax.eval_shape(
-                lambda z: (nlp.eq(z, spec.params()), nlp.ineq(z, spec.params())), z
-            )
-            ctx["cold"] = WarmStart.cold(c.shape[0], g.shape[0] + 2 * z.size)
-        return z, ctx["cold"]
+        return z, nlp.cold_warm_start()
     if run.tangent_starts is None:
         run.tangent_starts = TangentStarts(nlp)
     z_seed = np.load(run.lib / seed["path"] / Z_FILE, allow_pickle=False)
