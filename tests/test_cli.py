@@ -28,6 +28,31 @@ def test_bench_refuses_an_unknown_section(capsys):
     assert "--sections" in err and "warp" in err
 
 
+def test_bench_batch_stops_at_a_size_past_the_device_memory(monkeypatch, capsys):
+    """A batch size whose program does not fit ends the batch curve with one line naming the
+    size (an H100 at 4,096 lanes); any other runtime error is raised as it is."""
+    import jax
+
+    from qdz.workflows import bench
+
+    def no_memory(*args, **kwargs):
+        raise jax.errors.JaxRuntimeError("RESOURCE_EXHAUSTED: Out of memory allocating 43.59GiB")
+
+    monkeypatch.setattr(bench, "batch_problem", lambda spec, lanes: (None, None, None))
+    monkeypatch.setattr("qdz.workflows.pipeline.batch_program", no_memory)
+    out, table = bench.bench_batch(ROOT / "configs" / "paper", "gait4", [4096, 1024], repeat=1)
+    assert out == {} and "lanes" in table
+    err = capsys.readouterr().err
+    assert "batch 1024: out of device memory" in err and "4096" not in err
+
+    def broken(*args, **kwargs):
+        raise jax.errors.JaxRuntimeError("INTERNAL: something else")
+
+    monkeypatch.setattr("qdz.workflows.pipeline.batch_program", broken)
+    with pytest.raises(jax.errors.JaxRuntimeError, match="INTERNAL"):
+        bench.bench_batch(ROOT / "configs" / "paper", "gait4", [1], repeat=1)
+
+
 def test_check_model_passes_on_vision60(capsys):
     assert main(["check-model", str(VISION60), "--states", "2", "--json", "--no-cache"]) == 0
     report = json.loads(capsys.readouterr().out)

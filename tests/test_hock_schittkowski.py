@@ -109,8 +109,11 @@ QDZ_EXCEPTIONS = {
         "f has poles at x = 0 (50000 / x1, ...) and the bounds x >= 1e-5 are penalties, not kept: "
         "from the standard start an iterate crosses x2 = 0 and f -> -1e106, NONFINITE after 361 "
         "iterations (the perturbed start succeeds).  IPOPT's iterates stay inside the bounds.  "
-        "Fix: keep z within [lower, upper] (project each trial step onto the box in lm.py's step) "
-        "so that functions defined only there are never evaluated outside it.",
+        "Fix: keep z within [lower, upper] so that functions defined only there are never "
+        "evaluated outside it, by a step that holds the variables at an active bound fixed "
+        "(gradient projection): projecting each trial point of the LM step onto the box alone "
+        "(measured 2026-12-21) makes six problems that pass today (HS32, 36, 44, 65, 73, 76) "
+        "end MAX_ITERATIONS or STALLED, the steps zigzagging against the bounds.",
     ),
     33: (
         (0,),

@@ -331,6 +331,8 @@ def bench_batch(configs: Path, gait: str, sizes, repeat: int, max_iter: int | No
     (each time is compared with the smallest batch's, and the runtime's peak memory, which never
     goes down in a process, is then the peak of the largest program so far); ``max_iter`` caps
     the iterations (the per-iteration cost of a batch without solving it to the end)."""
+    import jax
+
     from qdz.workflows.pipeline import batch_program
 
     spec = _spec(configs, gait)
@@ -342,8 +344,20 @@ def bench_batch(configs: Path, gait: str, sizes, repeat: int, max_iter: int | No
     base = None
     for B in sizes:
         nlp, z0, params = batch_problem(spec, B)
-        program, compile_s = batch_program(nlp, z0, params, options, lanes="vmap")
-        times, res = _timed(lambda: program(z0, params, options), repeat)
+        try:
+            program, compile_s = batch_program(nlp, z0, params, options, lanes="vmap")
+            times, res = _timed(lambda: program(z0, params, options), repeat)
+        except jax.errors.JaxRuntimeError as e:
+            if "RESOURCE_EXHAUSTED" not in str(e):
+                raise
+            # A size past the device's memory ends the curve; the smaller sizes' rows stand.
+            print(
+                f"  batch {B}: out of device memory ({str(e).splitlines()[0][:160]}); "
+                "the curve stops here",
+                file=sys.stderr,
+                flush=True,
+            )
+            break
         peak = _peak_bytes()
         need = _program_bytes(program)
         t = _median(times)
