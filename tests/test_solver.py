@@ -10,7 +10,6 @@ import pytest
 from qdz.gait.spec import GAIT_SOLVER_DEFAULTS
 from qdz.solver import (
     GEODESIC_PROBE,
-    LS_REFINE,
     LS_RIDGES,
     JacobianStructure,
     Linearization,
@@ -605,16 +604,16 @@ def test_kkt_certificate_on_dependent_rows_pairs_and_bounds():
     )
 
 
-def test_kkt_certificate_resolves_nearly_dependent_rows():
+def test_kkt_certificate_resolves_nearly_dependent_rows(monkeypatch):
     """Rows with singular values 1, 1e-6 and 1e-7 (the gait NLP's impact rows are nearly
     dependent like this: docs/decisions.md#solver-certificate-refinement) and a gradient along
     the smallest singular direction: multipliers exist (of size 1e7) and cancel it.  The smallest
     ridge (1e-16 of the largest row norm) leaves a fraction eps / (sigma^2 + eps) = 1e-2 of that
     component, and each refinement step (LS_REFINE) multiplies it by 1e-2 again: ~1e-2, 1e-4,
     1e-6 after 0, 1, 2 steps (measured 6e-3, 6e-5, 5e-7; the rounding floor is ~5e-9).  The
-    bound 1e-5 holds with two steps and fails with fewer."""
+    bound 1e-5 holds with two steps and fails with fewer (checked with one)."""
+    from qdz.solver import certificate
 
-    assert LS_REFINE >= 2
     rng = np.random.default_rng(1)
     n = 6
     u, _ = np.linalg.qr(rng.normal(size=(3, 3)))
@@ -625,6 +624,9 @@ def test_kkt_certificate_resolves_nearly_dependent_rows():
     w = jnp.asarray(v[:, 2])  # grad f along the smallest singular direction: multipliers ~1e7
     cert = float(kkt_certificate(w, Jc, Jg, jnp.zeros(0), z, -inf, inf, 1e-8))
     assert cert <= 1e-5
+    monkeypatch.setattr(certificate, "LS_REFINE", 1)
+    fewer = float(kkt_certificate(w, Jc, Jg, jnp.zeros(0), z, -inf, inf, 1e-8))
+    assert fewer > 1e-5, fewer
 
 
 def test_stuck_near_feasibility_is_stalled_not_infeasible():
