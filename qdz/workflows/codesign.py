@@ -24,10 +24,23 @@ import json
 import time
 from pathlib import Path
 
+import jax
+import jax.numpy as jnp
 import numpy as np
+import optax
+import yaml
+from tqdm.auto import tqdm
 
 from qdz.config import check_keys, expect, load_yaml
 from qdz.errors import InputError
+from qdz.gait.guess import initial_guess
+from qdz.gait.spec import load_spec
+from qdz.robot import params as rp
+from qdz.solver import WarmStart, solve_problem
+from qdz.solver.implicit import least_squares_multipliers
+from qdz.solver.value import value_gradient
+from qdz.workflows.pipeline import gait_problem, nlp_for, robot_for
+from qdz.workflows.reproduce import reproduce
 
 #: The keys of an experiment config.
 KEYS = {"gaits", "parameters"}
@@ -161,12 +174,6 @@ class _Problem:
     robot traced, one value-and-gradient program; the parameters' directions."""
 
     def __init__(self, cfg: CodesignConfig):
-        import jax
-        import jax.numpy as jnp
-
-        from qdz.gait.spec import load_spec
-        from qdz.robot import params as rp
-        from qdz.workflows.pipeline import nlp_for, robot_for
 
         specs = [load_spec(f) for f in cfg.gaits]
         if cfg.torque_weight is not None:
@@ -184,11 +191,9 @@ class _Problem:
             _Gait(s.name, s, nlp_for(s, robot), s.params(robot, traced_robot=True)) for s in specs
         ]
         self._solves, self._values = {}, {}
-        self.jax, self.jnp = jax, jnp
 
     def robot_at(self, theta):
         """The RobotParams at the parameters' changes theta (P,)."""
-        jax = self.jax
         out = self.nominal
         for d, x in zip(self.directions, np.asarray(theta, float)):
             out = jax.tree.map(lambda a, b, x=x: a + x * b, out, d)
@@ -197,11 +202,6 @@ class _Problem:
     def solve(self, g: _Gait, theta, tol: float | None = None):
         """Gait g at theta from its last solution, multipliers and penalty (qdz's guess the first
         time), to its spec's tolerances or to stationarity ``tol``."""
-        from qdz.gait.guess import initial_guess
-        from qdz.solver import solve_problem
-        from qdz.workflows.pipeline import gait_problem
-
-        jax, jnp = self.jax, self.jnp
         opt = g.spec.options(**({} if tol is None else {"tol_stationarity": tol}))
         key = (id(g.nlp), opt)
         if key not in self._solves:
@@ -223,18 +223,14 @@ class _Problem:
 
     def value_and_gradient(self, g: _Gait, res, p) -> tuple[float, np.ndarray]:
         """(f*, d f* / d theta (P,)) at a solve's KKT point (the envelope theorem)."""
-        from qdz.solver.implicit import least_squares_multipliers
-        from qdz.solver.value import value_gradient
-        from qdz.workflows.pipeline import gait_problem
-
-        jax, jnp = self.jax, self.jnp
         if id(g.nlp) not in self._values:
 
             def program(z, p, nlp=g.nlp):
                 # The least-squares multipliers at z*, not the solver's last update: those carry
                 # the solve's stationarity tolerance into the gradient (docs/decisions.md#
                 # codesign-metric).
-                lam, nu = least_squares_multipliers(gait_problem(nlp, z, p), z)
+                pr = gait_problem(nlp, z, p)
+                lam, nu = least_squares_multipliers(pr, z)
                 grad = value_gradient(lambda q: gait_problem(nlp, z, q), p, z, lam, nu)
                 along = [
                     sum(
@@ -243,7 +239,7 @@ class _Problem:
                     )
                     for d in self.directions
                 ]
-                return gait_problem(nlp, z, p).f(z), jnp.stack(along)
+                return pr.f(z), jnp.stack(along)
 
             self._values[id(g.nlp)] = jax.jit(program)
         f, grad = self._values[id(g.nlp)](res.z, p)
@@ -251,10 +247,8 @@ class _Problem:
 
     def keep(self, g: _Gait, res) -> None:
         """Gait g's next start: this solve's z, multipliers and penalty (at least the floor)."""
-        from qdz.solver import WarmStart
-
         w = WarmStart.of(res)
-        g.z, g.warm = res.z, w.replace(mu=self.jnp.maximum(w.mu, WARM_PENALTY_FLOOR))
+        g.z, g.warm = res.z, w.replace(mu=jnp.maximum(w.mu, WARM_PENALTY_FLOOR))
 
 
 def _evaluate(prob: _Problem, theta, first: bool = False, tol: float | None = None) -> dict:
@@ -294,9 +288,6 @@ def codesign(cfg: CodesignConfig, out, *, progress: bool = True, reproduce_final
     central differences at the final point), ``robot/`` (the final robot's config and MJCF),
     ``specs/`` (the gaits on it) and, with ``reproduce_final``, ``reproduce/`` (``qdz reproduce``
     of those specs).  Returns the summary dict (also ``summary.json``)."""
-    import optax
-    from tqdm.auto import tqdm
-
     out = Path(out)
     if out.exists() and any(out.iterdir()):
         raise InputError(out, None, None, "exists and is not empty: results are not overwritten")
@@ -339,8 +330,6 @@ def codesign(cfg: CodesignConfig, out, *, progress: bool = True, reproduce_final
     (out / "check.json").write_text(json.dumps(summary["check"], indent=1))
     summary["robot"] = str(_write_final(prob, cfg, best["theta"], out))
     if reproduce_final:
-        from qdz.workflows.reproduce import reproduce
-
         summary["reproduced"] = bool(
             reproduce(
                 out / "specs", out / "reproduce", seconds=cfg.seconds, formulations=["decomposed"]
@@ -354,8 +343,6 @@ def codesign(cfg: CodesignConfig, out, *, progress: bool = True, reproduce_final
 def _check(prob: _Problem, cfg: CodesignConfig, best: dict, progress: bool = True) -> dict:
     """The objective's gradient at the final point against central differences of re-solves
     (each gait warm from the final point's solution), one parameter at a time."""
-    from tqdm.auto import tqdm
-
     theta = np.asarray(best["theta"])
     bar = tqdm(total=1 + 2 * len(theta), desc="gradient check", unit="point", disable=not progress)
     at = _evaluate(prob, theta, tol=cfg.check_tol)  # the final point, tightened: the starts
@@ -396,11 +383,7 @@ def _check(prob: _Problem, cfg: CodesignConfig, best: dict, progress: bool = Tru
 def _write_final(prob: _Problem, cfg: CodesignConfig, theta, out: Path) -> Path:
     """The final robot (``robot/``) and the gait specs on it (``specs/``, the experiment's
     torque weight in each); returns the robot config's path."""
-    import yaml
-
-    from qdz.robot.params import write_robot
-
-    config = write_robot(
+    config = rp.write_robot(
         prob.robot, prob.robot_at(theta), out / "robot", name=f"{prob.robot.name}_codesign"
     )
     (out / "specs").mkdir()
