@@ -21,6 +21,7 @@ from qdz.solver import (
     problem,
     solve,
     solve_pool,
+    solve_problem,
     solve_with_history,
     status_name,
     step,
@@ -294,6 +295,64 @@ def test_pool_continuation_starts_each_problem_from_its_first_converged_parent()
     _assert_lanes_are_pairs(
         pool, [pool.z[start[i]] if i in start else z0[i] for i in range(7)], z0, targets
     )
+
+
+def test_pool_warm_starts_each_problem_with_its_own_and_nan_means_cold():
+    """Warm starts in a pool (``warm``): each problem's result is :func:`solve_problem`'s alone
+    from its own z0 with its own warm start (the multipliers and penalty of a neighbour's
+    solution; problem 2's NaN penalty: cold), for one lane (the single solve's step: to the bit)
+    and three (vmapped: z to BATCH_ATOL, the same iterations and status); an all-NaN batch of
+    warm starts is the pool without any, to the bit; and the warm starts save iterations (the
+    reason for them)."""
+    neighbours = jnp.array([[2.0, 1.0], [0.3, 0.1], [-1.0, 0.5], [0.0, 3.0], [0.9, 0.2]])
+    targets = neighbours + jnp.array([0.05, -0.03])
+    solved = jax.jit(
+        jax.vmap(lambda z, t: solve_problem(problem(_pool_f, z, **_pool_kwargs(t)), z, Options()))
+    )(jnp.tile(jnp.array([0.5, 0.5]), (5, 1)), neighbours)
+    assert bool(jnp.all(solved.converged))
+    z0 = solved.z  # each problem starts at its neighbour's solution, with its multipliers
+    warm = WarmStart.of(solved)
+    warm = warm.replace(mu=warm.mu.at[2].set(jnp.nan))
+
+    alone = jax.jit(
+        lambda z, t, w: solve_problem(problem(_pool_f, z, **_pool_kwargs(t)), z, Options(), w)
+    )
+
+    def pool(lanes, w):
+        return jax.jit(
+            lambda z, t, w: solve_pool(
+                lambda z, p: problem(_pool_f, z, **_pool_kwargs(p)), z, t, Options(), lanes, warm=w
+            )
+        )(z0, targets, w)
+
+    for lanes in (1, 3):
+        res = pool(lanes, warm)
+        for i in range(5):
+            ref = alone(z0[i], targets[i], jax.tree.map(lambda a: a[i], warm))
+            assert int(res.status[i]) == int(ref.status) == Status.SUCCESS, (lanes, i)
+            assert int(res.iterations[i]) == int(ref.iterations), (lanes, i)
+            atol = 0.0 if lanes == 1 else BATCH_ATOL  # one lane: the single solve's step
+            np.testing.assert_allclose(res.z[i], ref.z, rtol=0, atol=atol, err_msg=f"{i}")
+    cold = pool(3, warm.replace(mu=jnp.full(5, jnp.nan)))
+    plain = jax.jit(
+        lambda z, t: solve_pool(
+            lambda z, p: problem(_pool_f, z, **_pool_kwargs(p)), z, t, Options(), 3
+        )
+    )(z0, targets)
+    for a, b in zip(jax.tree.leaves(cold), jax.tree.leaves(plain)):
+        np.testing.assert_array_equal(a, b)
+    warm_its = np.delete(np.asarray(res.iterations), 2)
+    assert np.sum(warm_its) < np.sum(np.delete(np.asarray(cold.iterations), 2))
+
+
+def test_pool_never_starts_a_problem_that_is_its_own_parent():
+    """A problem in a parent cycle (here its own parent: how a sweep leaves out a batch's
+    padding) is never started: its result keeps status RUNNING, and the others are solved."""
+    targets = jnp.array([[2.0, 1.0], [0.3, 0.1], [0.9, 0.2]])
+    z0 = jnp.tile(jnp.array([0.5, 0.5]), (3, 1))
+    pool = _pool(z0, targets, parents=jnp.array([[-1], [1], [-1]]))
+    assert status_name(pool.status[1]) == "RUNNING" and int(pool.iterations[1]) == 0
+    assert bool(pool.converged[0]) and bool(pool.converged[2])
 
 
 def test_rejected_step_is_halved_and_keeps_the_damping():

@@ -12,6 +12,7 @@ import pytest
 import qdz
 from qdz.workflows.sweep import (
     Z_FILE,
+    _plan,
     load_sweep,
     read_manifest,
     run_sweep,
@@ -67,7 +68,7 @@ def test_each_point_has_the_middle_of_its_block_as_seed():
 def test_config_checks(tmp_path):
     """seed_stride applies to tangent starts, defaults to DEFAULT_TANGENT_STRIDE and is part of
     the identity; the batch size is not (a point's start depends on its seed alone); pool lanes
-    are refused before anything is written."""
+    are planned (each lane starts from its point's own warm start, qdz.solver.solve_pool)."""
     cfg = load_sweep(_config(tmp_path, "  clearance: [0.12, 0.13]", "warm_start: tangent\n"))
     assert cfg.seed_stride == DEFAULT_TANGENT_STRIDE
     ident = cfg.identity()
@@ -81,9 +82,9 @@ def test_config_checks(tmp_path):
             _config(tmp_path, "  clearance: [0.12]", "warm_start: tangent\nseed_stride: 0\n")
         )
     assert exc.value.key == "seed_stride"
-    with pytest.raises(qdz.InputError, match="not --lanes pool") as exc:
-        run_sweep(cfg, tmp_path / "lib", lanes="pool", progress=False)
-    assert exc.value.key == "warm_start" and not (tmp_path / "lib").exists()
+    run = _plan(cfg, tmp_path / "lib", 4, "pool", 1, None, None, False)
+    assert (run.mode, run.B, run.pool_lanes) == ("pool", 4, 1)
+    assert not (tmp_path / "lib").exists()
 
 
 def test_shards_hold_whole_blocks(tmp_path):

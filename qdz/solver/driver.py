@@ -170,7 +170,15 @@ def solve_problem(problem: _Problem, z0, options: Options, warm: WarmStart | Non
     return _result(problem, state, time.perf_counter() - t0)
 
 
-def solve_pool(build: Callable, z0s, params, options: Options, lanes: int, parents=None) -> Result:
+def solve_pool(
+    build: Callable,
+    z0s,
+    params,
+    options: Options,
+    lanes: int,
+    parents=None,
+    warm: WarmStart | None = None,
+) -> Result:
     """Solve N problems on ``lanes`` vmapped lanes, each lane taking the next unsolved problem as
     soon as its own is done (a work pool), instead of all lanes running until the slowest is done.
 
@@ -191,7 +199,17 @@ def solve_pool(build: Callable, z0s, params, options: Options, lanes: int, paren
     lane finishes first.  The parent graph must be acyclic (a parent's index need not be lower):
     a cycle would leave its problems unsolved forever, so
     :func:`qdz.workflows.sweep.continuation_parents` builds it from a grid's distances to its
-    seed points.  Without ``parents`` every problem starts from its own z0, in index order.
+    seed points.  Without ``parents`` every problem starts from its own z0, in index order.  A
+    problem in a cycle (one that lists itself, say) is never started: its result keeps status
+    RUNNING and zeros elsewhere, and the pool ends without it (how a sweep leaves out a batch's
+    padding).
+
+    **Warm starts** (``warm``): problem i starts with its own multipliers and penalty,
+    ``init(problem, z0s[i], options, warm_i)`` (:class:`qdz.solver.types.WarmStart`; a NaN
+    penalty: that problem starts cold), so its result is :func:`solve_problem`'s with
+    ``warm=warm_i`` (to the rounding of a vmapped batch when lanes > 1).  A problem that starts
+    from a converged parent's solution starts cold there, as without ``warm`` (its own warm start
+    belongs to its own z0, not to the parent's solution).
 
     Args:
       build: ``(z0 (n,), params) -> problem`` for one problem (see :func:`problem`), called with
@@ -200,11 +218,12 @@ def solve_pool(build: Callable, z0s, params, options: Options, lanes: int, paren
       z0s: (N, n) starting points.  params: a pytree with a leading axis N.
       options: :class:`Options` (shared).  lanes: static lane count (at most N are used).
       parents: optional (N, P) int array of parent indices, -1 padded.
+      warm: optional :class:`qdz.solver.types.WarmStart` with a leading axis N.
 
     Returns:
       :class:`Result` with a leading axis N; ``wall_time`` is NaN.
     """
-    return _Pool(build, z0s, params, options, lanes, parents).run()
+    return _Pool(build, z0s, params, options, lanes, parents, warm).run()
 
 
 class _PoolCarry(NamedTuple):
@@ -219,11 +238,12 @@ class _PoolCarry(NamedTuple):
 
 
 class _Pool:
-    """The static parts of :func:`solve_pool` (the problems' data, the lane count and the parent
-    graph) and the pieces of its loop."""
+    """The static parts of :func:`solve_pool` (the problems' data, the warm starts, the lane count
+    and the parent graph) and the pieces of its loop."""
 
-    def __init__(self, build, z0s, params, options, lanes, parents):
+    def __init__(self, build, z0s, params, options, lanes, parents, warm=None):
         self.build, self.z0s, self.params, self.options = build, z0s, params, options
+        self.warm = warm
         self.n = n_problems = z0s.shape[0]
         self.lanes = max(1, min(int(lanes), n_problems))
         if parents is None:
@@ -232,22 +252,31 @@ class _Pool:
         self.has_parent = parents >= 0
         self.safe_parents = jnp.where(self.has_parent, parents, 0)
 
-    def start(self, points, z_start):
+    def start(self, points, z_start, from_parent):
         """The lanes' problems, built from where each starts (as :func:`solve` does), and their
-        initial states.  A lane past the end holds the last problem, frozen."""
+        initial states: with warm starts, each problem's own, except that a lane starting from a
+        parent's solution (``from_parent``) starts cold.  A lane past the end holds the last
+        problem, frozen."""
         at = jnp.minimum(points, self.n - 1)
         params = jax.tree.map(lambda a: a[at], self.params)
         lane_problems = jax.vmap(self.build)(z_start, params)
-        return lane_problems, jax.vmap(lambda pr, z: init(pr, z, self.options))(
-            lane_problems, z_start
+        if self.warm is None:
+            states = jax.vmap(lambda pr, z: init(pr, z, self.options))(lane_problems, z_start)
+            return lane_problems, states
+        warm = jax.tree.map(lambda a: a[at], self.warm)
+        warm = warm.replace(mu=jnp.where(from_parent, jnp.nan, warm.mu))  # NaN: cold
+        states = jax.vmap(lambda pr, z, w: init(pr, z, self.options, w))(
+            lane_problems, z_start, warm
         )
+        return lane_problems, states
 
     @staticmethod
     def result_of(lane_problems, states) -> Result:
         return jax.vmap(lambda pr, s: _result(pr, s, jnp.nan))(lane_problems, states)
 
     def assign(self, free, points, finished, results):
-        """The problems the free lanes take (N for none) and where each starts."""
+        """The problems the free lanes take (N for none), where each starts and whether that
+        is a converged parent's solution."""
         n, lanes, has_parent, safe_parents = self.n, self.lanes, self.has_parent, self.safe_parents
         conv = finished & results.converged
         parent_conv = has_parent & conv[safe_parents]
@@ -259,9 +288,11 @@ class _Pool:
         points = jnp.where(free, ready[jnp.clip(rank, 0, lanes - 1)], n)
         row = jnp.minimum(points, n - 1)
         first = jnp.argmax(parent_conv[row], axis=1)  # the first converged parent, if any
-        warm = jnp.any(parent_conv[row], axis=1)
-        z_start = jnp.where(warm[:, None], results.z[safe_parents[row, first]], self.z0s[row])
-        return points, z_start
+        from_parent = jnp.any(parent_conv[row], axis=1)
+        z_start = jnp.where(
+            from_parent[:, None], results.z[safe_parents[row, first]], self.z0s[row]
+        )
+        return points, z_start, from_parent
 
     def steps(self, lane_problems, states):
         """One :func:`step` on every lane."""
@@ -277,13 +308,13 @@ class _Pool:
         results = jax.tree.map(lambda r, o: r.at[where].set(o, mode="drop"), c.results, out)
         finished = c.finished.at[where].set(True, mode="drop")
         free = done | (c.points >= self.n)
-        new_points, z_start = self.assign(free, c.points, finished, results)
+        new_points, z_start, from_parent = self.assign(free, c.points, finished, results)
         refill = free & (new_points < self.n)
 
         def refilled(fresh, old):
             return jnp.where(refill.reshape((-1,) + (1,) * (fresh.ndim - 1)), fresh, old)
 
-        fresh_problems, fresh_states = self.start(new_points, z_start)
+        fresh_problems, fresh_states = self.start(new_points, z_start, from_parent)
         states = jax.tree.map(refilled, fresh_states, c.states)
         # Leaf by leaf: a build may return new (equivalent) function objects, the problem's
         # static part, which therefore stays the first build's.
@@ -307,12 +338,20 @@ class _Pool:
         n, lanes = self.n, self.lanes
         template = jax.eval_shape(
             lambda pz: self.result_of(*self.start(*pz)),
-            (jnp.zeros(lanes, jnp.int32), jnp.zeros((lanes,) + self.z0s.shape[1:], self.z0s.dtype)),
+            (
+                jnp.zeros(lanes, jnp.int32),
+                jnp.zeros((lanes,) + self.z0s.shape[1:], self.z0s.dtype),
+                jnp.zeros(lanes, bool),
+            ),
         )
         results = jax.tree.map(lambda a: jnp.zeros((n,) + a.shape[1:], a.dtype), template)
+        # A problem never started (a parent cycle) keeps RUNNING.
+        results = results.replace(status=jnp.full(n, Status.RUNNING, results.status.dtype))
         finished = jnp.zeros(n, bool)
-        points, z_start = self.assign(jnp.ones(lanes, bool), jnp.full(lanes, n), finished, results)
-        lane_problems, states = self.start(points, z_start)
+        points, z_start, from_parent = self.assign(
+            jnp.ones(lanes, bool), jnp.full(lanes, n), finished, results
+        )
+        lane_problems, states = self.start(points, z_start, from_parent)
         carry = _PoolCarry(lane_problems, states, points, finished, results)
         carry = jax.lax.while_loop(lambda c: jnp.any(c.points < n), self.body, carry)
         return carry.results

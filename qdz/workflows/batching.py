@@ -61,24 +61,22 @@ def batched_solve(
     n_dev: int = 1,
     warm: bool = False,
 ) -> Callable:
-    """The solve as a function of (z0, params, options[, parents | warm]) -> Result: one problem
+    """The solve as a function of (z0, params, options[, parents][, warm]) -> Result: one problem
     (``batched`` false), or a batch with a leading axis solved by lane mode ``mode``
-    (:data:`LANE_MODES`; a pool of ``pool_lanes // n_dev`` lanes per device).  ``build``:
-    ``(z0, params) -> problem`` (:func:`qdz.solver.problem`).  ``warm``: the function takes a
-    :class:`qdz.solver.WarmStart` per problem too (a NaN penalty: that problem starts cold); not
-    with a pool."""
+    (:data:`LANE_MODES`; a pool of ``pool_lanes // n_dev`` lanes per device, which takes the
+    problems' ``parents``).  ``build``: ``(z0, params) -> problem`` (:func:`qdz.solver.problem`).
+    ``warm``: the function takes a :class:`qdz.solver.WarmStart` per problem too, last (a NaN
+    penalty: that problem starts cold; in a pool, see :func:`qdz.solver.solve_pool`)."""
 
     def one(z0, p, options: Options, w=None):
         return solve_problem(build(z0, p), z0, options, w)
 
     if not batched:
         return one
-    if warm and mode == "pool":
-        raise ValueError("a pool program takes parents, not warm starts")
     if mode == "pool":
 
-        def pool(z0, p, options, parents):
-            return solve_pool(build, z0, p, options, pool_lanes // n_dev, parents)
+        def pool(z0, p, options, parents, w=None):
+            return solve_pool(build, z0, p, options, pool_lanes // n_dev, parents, w)
 
         return pool
     if mode == "vmap":
@@ -92,8 +90,9 @@ def batched_solve(
 
 def sharded(fn: Callable, mesh, args):
     """(fn under ``shard_map`` over ``mesh``, the input shardings of ``args``' leaves, the output
-    sharding): the batch axis of the inputs (z0, params[, parents | warm starts]) and of the
-    result split over the mesh's devices, the options (``args[2]``) replicated."""
+    sharding): the batch axis of the inputs (z0, params and every argument after the options: a
+    pool's parents, warm starts) and of the result split over the mesh's devices, the options
+    (``args[2]``) replicated."""
     lanes_sh, replicated = batch_shardings(mesh)
     extra = args[3:]
     in_specs = (P("batch"), P("batch"), P()) + tuple(P("batch") for _ in extra)

@@ -97,7 +97,7 @@ def batch_program(
     pool program's ``parents`` argument (continuation, :func:`qdz.solver.solve_pool`; with a
     mesh, each device's parents index its own lanes).  ``warm``: a batch of
     :class:`qdz.solver.WarmStart` (only its shapes are read): the program then takes each
-    problem's warm start as a fourth argument (map and vmap lanes)."""
+    problem's warm start as its last argument (after a pool's parents)."""
     return _program(
         nlp,
         z0,
@@ -134,18 +134,19 @@ class _Program:
     def __call__(self, z0, p, options, parents=None, warm=None):
         """The solve from z0 at p; a pool program also takes its problems' ``parents`` ((B, slots)
         ints, -1 padded; default none: every problem starts from its own z0), a warm program
-        its problems' warm starts."""
+        its problems' warm starts (the program's arguments in that order, as
+        :func:`qdz.workflows.batching.batched_solve` takes them)."""
         args = (z0, p, options)
+        if self.parents_shape is not None:
+            args += (np.full(self.parents_shape, -1, np.int32) if parents is None else parents,)
+        elif parents is not None:
+            raise ValueError("only a pool program (lanes='pool') takes parents")
         if self.warm:
             if warm is None:
                 raise ValueError("this program takes a warm start per problem")
             args += (warm,)
         elif warm is not None:
             raise ValueError("this program was compiled without warm starts")
-        if self.parents_shape is not None:
-            args += (np.full(self.parents_shape, -1, np.int32) if parents is None else parents,)
-        elif parents is not None:
-            raise ValueError("only a pool program (lanes='pool') takes parents")
         leaves, tree = jax.tree.flatten(args)
         if tree != self.in_tree:
             raise ValueError("arguments do not match the compiled program's structure")

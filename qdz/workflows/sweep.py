@@ -30,7 +30,8 @@ device's lanes (GPUs: the lanes run in lockstep until the slowest is done; a fin
 frozen) or, on the CPU, mapped over them one by one (``lax.map``: each lane stops at its own
 iteration count and is bit for bit its single solve; :func:`qdz.workflows.pipeline.lane_mode` says
 why).  The batch size is rounded up to a multiple of the device count, and the last, short batch
-is padded with copies of its last point (discarded), so one program serves all batches.
+is padded with copies of its last point (discarded; a pool never starts them), so one program
+serves all batches.
 
 **Batch size.**  ``--batch-size`` if given, else the config's ``batch_size``, else
 :func:`default_batch_size`: 2 lanes per device on the CPU (a CPU maps its lanes one by one, so
@@ -62,14 +63,17 @@ count or on timing; with several devices a parent counts only when it is in the 
 part of the batch.  With warm starts the batch size and the shard count are part of the
 library's identity (they decide the results).
 
-**Tangent starts** (``warm_start: tangent``, map or vmap lanes): the grid is cut into blocks of
+**Tangent starts** (``warm_start: tangent``, any lanes): the grid is cut into blocks of
 ``seed_stride`` points along each axis (default 4); each block's middle point is a *seed*,
 solved from qdz's guess in the first batches, and every other point starts from its seed's
 solution moved along the seed's tangent dz*/dp to the point's parameters, with the seed's
 multipliers and final penalty (:mod:`qdz.workflows.tangent_starts`).  A point's start depends on
 its seed alone, so the library's results depend on ``seed_stride``, not on the batch size or the
 shard count (a shard holds whole blocks); batches are prepared and solved side by side except
-where the seeds end.  What it buys: see docs/decisions.md#tangent-sweep.
+where the seeds end.  With pool lanes (``--lanes pool``) each point's lane starts from its own
+start and warm start (:func:`qdz.solver.solve_pool`), so a batch costs about its points' summed
+iterations / the lanes, not the lanes x its slowest point's.  What it buys: see
+docs/decisions.md#tangent-sweep.
 
 **Learned starts** (``warm_start: learned``, with ``model:``): every point starts from the
 prediction of a learned model (``qdz learn``, :mod:`qdz.learn`), one network call a batch
@@ -872,10 +876,6 @@ def _plan(cfg, lib, batch_size, lanes, devices, pool_lanes, shard, progress) -> 
                 f"needs pool lanes (--lanes pool), not {lanes!r}",
             )
         lanes = "pool"
-    if cfg.warm_start == "tangent" and lanes == "pool":
-        raise InputError(
-            cfg.file, "warm_start", cfg.warm_start, "needs map or vmap lanes, not --lanes pool"
-        )
     mode = lane_mode(lanes, platform)
     if batch_size is not None and batch_size < 1:
         raise InputError(None, "--batch-size", batch_size, "must be at least 1")
@@ -1049,7 +1049,8 @@ def _tangent_start(run: _Sweep, ctx: dict, p: dict, spec) -> tuple[np.ndarray, A
 
 def _prepare(run: _Sweep, ctx: dict, k: int) -> dict:
     """Batch k's specs, starts, stacked arguments and compiled program (host work).  The last,
-    short batch is padded with copies of its last point, so one program serves every batch."""
+    short batch is padded with copies of its last point, so one program serves every batch (a
+    pool program never starts them: each is its own parent, :func:`qdz.solver.solve_pool`)."""
     import jax
     import jax.numpy as jnp
 
@@ -1059,6 +1060,10 @@ def _prepare(run: _Sweep, ctx: dict, k: int) -> dict:
     specs = [run.cfg.spec_at(p["params"]) for p in chunk]
     z0s, parents = _starts(run, ctx, chunk, specs)
     pad = run.B - len(chunk)
+    if run.mode == "pool" and pad:  # the padding, each its own parent: never started in the pool
+        per_device = run.B // run.n_dev  # a pool's parents index its own device's lanes
+        parents[len(chunk) :] = -1
+        parents[len(chunk) :, 0] = np.arange(len(chunk), run.B) % per_device
     warm = None
     if run.tangent:
         z0s, warms = [z for z, _ in z0s], [w for _, w in z0s]
@@ -1229,10 +1234,11 @@ def _write_point(run: _Sweep, ctx: dict, p: dict, spec, res, i: int, timings: di
 def _commit(run: _Sweep, ctx: dict, b: dict, res, solve_s: float) -> None:
     """Write batch b's gaits, then commit the batch: one atomic rewrite of the manifest."""
     chunk, compile_s = b["chunk"], b["compile_s"]
+    n = len(chunk)  # the rest is padding (in a pool, never solved)
     run.say(
-        f"batch {b['k_batch']}: solved in {solve_s:.1f} s (slowest lane"
-        f" {int(np.max(res.iterations))} iterations, {int(np.sum(res.converged))}/{run.B} lanes"
-        " converged); writing gaits ..."
+        f"batch {b['k_batch']}: solved in {solve_s:.1f} s (slowest point"
+        f" {int(np.max(res.iterations[:n]))} iterations, {int(np.sum(res.converged[:n]))}/{n}"
+        f" points converged, {run.B} lanes); writing gaits ..."
     )
     run.compile_s += compile_s
     run.solve_s += solve_s
