@@ -127,14 +127,16 @@ def cmd_solve(args) -> int:
         raise InputError(out, None, None, "already exists; pass --force to replace it")
     if args.formulation:
         spec = spec.replace(formulation=args.formulation)
-    z0 = None if not args.init_from else _start_from(args.init_from, spec)
+    z0, warm = (None, None) if not args.init_from else _start_from(args.init_from, spec)
     print(
         f"solving {spec.name} ({spec.formulation}) with {args.solver}; the first solve in a "
         "process compiles (minutes without the compilation cache) ...",
         file=sys.stderr,
         flush=True,
     )
-    sol = solve_spec(spec, solver=args.solver, z0=z0)
+    if warm is not None and args.solver != "qdz":
+        warm = None  # IPOPT takes the learned z alone
+    sol = solve_spec(spec, solver=args.solver, z0=z0, warm=warm)
     write_solution(sol, out, force=args.force)
     if args.json:
         meta = json.loads((out / JSON).read_text())
@@ -150,18 +152,23 @@ def cmd_solve(args) -> int:
 
 
 def _start_from(source, spec):
-    """The start z of ``qdz solve --init-from SOURCE``: a solved gait directory's trajectory, or a
-    learned model directory's prediction for ``spec`` (``qdz learn``)."""
-    from qdz.learn import is_model_dir, learned_start
+    """(z0, warm start or None) of ``qdz solve --init-from SOURCE``: a solved gait directory's
+    trajectory, or a learned model directory's prediction for ``spec`` (``qdz learn``), with its
+    multipliers and penalty when the model predicts them (as ``warm_start: learned`` gives a
+    sweep's points)."""
+    import jax
+
+    from qdz.learn import is_model_dir, learned_warm_starts
     from qdz.workflows.pipeline import nlp_for
 
     nlp = nlp_for(spec)
     if is_model_dir(source):
-        return learned_start(source, spec, nlp)
+        z, warm = learned_warm_starts(source, [spec], nlp)
+        return z[0], None if warm is None else jax.tree.map(lambda a: a[0], warm)
     from qdz.gait.files import load_gait
     from qdz.workflows.pipeline import full_start
 
-    return full_start(nlp, load_gait(source), source)
+    return full_start(nlp, load_gait(source), source), None
 
 
 def cmd_validate(args) -> int:
@@ -463,7 +470,12 @@ def cmd_learn(args) -> int:
     data = read_library(args.lib)
     print(
         f"learning from {args.lib}: {len(data.z)} converged points, z of {data.z.shape[1]} "
-        f"entries ({data.info['nlp']['formulation']}, K = {data.info['nlp']['nodes']})",
+        f"entries ({data.info['nlp']['formulation']}, K = {data.info['nlp']['nodes']})"
+        + (
+            ""
+            if data.multipliers is None
+            else f" and their {data.multipliers.shape[1]} multipliers (a warm start)"
+        ),
         file=sys.stderr,
         flush=True,
     )
@@ -479,6 +491,11 @@ def cmd_learn(args) -> int:
         print(
             f"validation {m['points']} held-out points: relative RMS error of z "
             f"{m['relative_rms']:.2e}, worst entry {m['max_scaled']:.2e} of its spread"
+            + (
+                f"; of the multipliers {m['multipliers_relative_rms']:.2e}"
+                if "multipliers_relative_rms" in m
+                else ""
+            )
         )
     print(f"wrote      {out}/")
     return 0

@@ -24,6 +24,7 @@ from qdz.learn.store import (
     save_model,
 )
 from qdz.learn.train import TrainConfig, predict_z, train
+from qdz.workflows.library import MULTIPLIERS_FILE
 
 #: A short, fast training run of the synthetic library (~2 s of CPU).
 QUICK = TrainConfig(hidden=(32, 32), steps=1500, eval_every=50, patience=1500, seed=3)
@@ -188,7 +189,9 @@ def _edit_meta(d, **changes):
         (_flip_byte, "damaged: its sha256"),
         (lambda d: (d / META).write_text("{ not json"), "not valid JSON"),
         (lambda d: (d / META).write_text("{}"), "key 'format'"),
-        (lambda d: _edit_meta(d, version=1), "must be qdz-learned-start 2"),
+        (lambda d: _edit_meta(d, version=1), "must be qdz-learned-start 2 or 3"),
+        (lambda d: _edit_meta(d, nlp__multipliers=[3]), "key 'nlp.multipliers'"),
+        (lambda d: _edit_meta(d, nlp__multipliers=[3, 4]), "key 'mean'"),
         (_garbage_with_its_hash, "damaged"),
         (lambda d: _edit_meta(d, nlp__variables=47), "key 'mean'"),
         (lambda d: _edit_meta(d, network__outputs=99), "key 'components'"),
@@ -214,8 +217,9 @@ def test_outside_the_trained_range_warns(synth, model_dir):
         learned_start(model_dir, spec, nlp)
 
 
-def _fake_library(root, data: Dataset):
-    """A library directory as qdz sweep writes one, for the synthetic data."""
+def _fake_library(root, data: Dataset, multipliers: bool = False):
+    """A library directory as qdz sweep writes one, for the synthetic data (with
+    ``multipliers``, each point's multipliers.npz and final penalty too)."""
     points = []
     for i, (f, z, g) in enumerate(zip(data.features, data.z, data.grid_index)):
         rel = f"gaits/p{i:04d}"
@@ -225,7 +229,12 @@ def _fake_library(root, data: Dataset):
         (root / rel / "gait.json").write_text(json.dumps(meta))
         np.save(root / rel / "z.npy", z, allow_pickle=False)
         status = "SUCCESS" if i != 5 else "MAX_ITER"
-        points.append({"index": i, "grid_index": g.tolist(), "status": status, "path": rel})
+        point = {"index": i, "grid_index": g.tolist(), "status": status, "path": rel}
+        if multipliers:
+            eq, ineq = _synthetic_multipliers(f)
+            np.savez(root / rel / MULTIPLIERS_FILE, eq=eq, ineq=ineq)
+            point["penalty"] = 10.0 ** (3 + i % 3)  # 1e3, 1e4, 1e5: the median is 1e4
+        points.append(point)
     man = {"format": "qdz-gait-library", "identity": {}, "identity_sha256": "", "points": points}
     man["axes"] = {"frequency": [0] * data.shape[0], "clearance": [0] * data.shape[1]}
     (root / "manifest.json").write_text(json.dumps(man))
@@ -250,6 +259,95 @@ def test_library_reading_and_the_learn_command(tmp_path):
     assert main(args + ["--no-progress"]) == 2  # exists, no --force
     cfg.write_text("hidden: [0]\n")
     assert main(args + ["--force"]) == 2
+
+
+#: The synthetic multipliers' sizes: m_e equalities, m_i + 2 n inequalities and bounds.
+SYNTH_MULTIPLIERS = (6, 10)
+
+
+def _synthetic_multipliers(f) -> tuple[np.ndarray, np.ndarray]:
+    """(eq (6,), ineq (10,)) smooth in the step duration f[0] and clearance f[2]; the
+    inequality ones >= 0 like a solver's, four of them always 0 (inactive rows)."""
+    T, c = f[0], f[2]
+    eq = np.array([np.sin(20 * T + k) + 10 * c * k for k in range(SYNTH_MULTIPLIERS[0])])
+    ineq = np.concatenate([np.exp(5 * T + c * np.arange(6)), np.zeros(4)])
+    return eq, ineq
+
+
+def test_multipliers_are_read_learned_and_given_as_a_warm_start(tmp_path):
+    """A library with multipliers: read with them, a model trained on z and multipliers alike
+    (each block's error below SYNTH_RTOL), written as format 3, and its warm start: the predicted
+    multipliers (the inequality ones >= 0), the library's median penalty raised to the floor,
+    the warm first inner tolerance; ``start`` still gives z alone."""
+    from qdz.solver.types import WARM_OMEGA
+    from qdz.workflows.tangent_starts import PENALTY_FLOOR
+
+    data = _synthetic()
+    _fake_library(tmp_path / "lib", data, multipliers=True)
+    lib = read_library(tmp_path / "lib")
+    n = len(data.z) - 1  # point 5 did not converge
+    m_e, m_i = SYNTH_MULTIPLIERS
+    assert lib.multipliers.shape == (n, m_e + m_i) and lib.blocks == (48, m_e + m_i)
+    assert lib.info["nlp"]["multipliers"] == [m_e, m_i]
+    np.testing.assert_array_equal(
+        lib.multipliers[0], np.concatenate(_synthetic_multipliers(lib.features[0]))
+    )
+    tr = train(lib, QUICK)
+    assert tr.metrics["relative_rms"] < SYNTH_RTOL
+    assert tr.metrics["multipliers_relative_rms"] < SYNTH_RTOL
+    model = load_model(save_model(tr, tmp_path / "m"))
+    assert model.meta["version"] == 3 and model.multiplier_sizes == (m_e, m_i)
+    assert model.meta["training"]["penalty"] == 1e4
+    specs = [_spec_like(f"s{i}", lib.features[i]) for i in range(3)]
+    z, warm = model.warm_starts(specs)
+    assert z.shape == (3, 48) and warm.lam.shape == (3, m_e) and warm.nu.shape == (3, m_i)
+    assert np.all(warm.nu >= 0.0)
+    np.testing.assert_array_equal(warm.mu, [max(1e4, PENALTY_FLOOR)] * 3)
+    np.testing.assert_array_equal(warm.omega, [WARM_OMEGA] * 3)
+    np.testing.assert_array_equal(model.starts(specs), z)
+    assert model.start(specs[0]).shape == (48,)
+
+
+def test_a_library_with_a_point_without_multipliers_learns_z_alone(tmp_path):
+    data = _synthetic()
+    _fake_library(tmp_path / "lib", data, multipliers=True)
+    (tmp_path / "lib" / "gaits" / "p0003" / MULTIPLIERS_FILE).unlink()
+    lib = read_library(tmp_path / "lib")
+    assert lib.multipliers is None and "multipliers" not in lib.info["nlp"]
+    assert lib.blocks == (48,)
+
+
+def test_a_damaged_multipliers_file_is_refused(tmp_path):
+    data = _synthetic()
+    _fake_library(tmp_path / "lib", data, multipliers=True)
+    bad = tmp_path / "lib" / "gaits" / "p0002" / MULTIPLIERS_FILE
+    np.savez(bad, eq=np.array([np.nan]), ineq=np.zeros(2))
+    with pytest.raises(InputError, match="p0002.*not two finite vectors"):
+        read_library(tmp_path / "lib")
+    bad.write_bytes(b"not an npz")
+    with pytest.raises(InputError, match="p0002.*not readable"):
+        read_library(tmp_path / "lib")
+
+
+def test_a_format_2_model_still_loads_and_starts_cold(synth, model_dir):
+    """Models written before the multipliers (format 2: z alone) load and give no warm start."""
+    data, _ = synth
+    _edit_meta(model_dir, version=2)
+    model = load_model(model_dir)
+    z, warm = model.warm_starts([_spec_like("s", data.features[0])])
+    assert warm is None and z.shape == (1, 48)
+
+
+def test_blocks_carry_equal_variance_in_the_basis():
+    """With two blocks of 40 and 400 varying entries, each carries half of the scaled variance
+    (the loss weighs z and its multipliers alike); the basis still reconstructs exactly (1e-12:
+    float64 SVD round-off, as in test_basis_reconstructs_the_library)."""
+    rng = np.random.default_rng(0)
+    y = rng.normal(size=(30, 3)) @ rng.normal(size=(3, 440))
+    b = Basis.fit(y, blocks=(40, 400))
+    x = (y - b.mean) / b.scale
+    np.testing.assert_allclose([np.sum(x[:, :40] ** 2), np.sum(x[:, 40:] ** 2)], [30.0, 30.0])
+    np.testing.assert_allclose(b.z(b.coords(y)), y, atol=1e-12)
 
 
 def test_a_library_without_the_swing_and_tangential_weights_reads_them_as_0(tmp_path):
@@ -487,8 +585,12 @@ def test_a_learned_sweep_starts_each_point_from_the_model(robot, tmp_path):
     """A tiny real library (the 5-node gait 1 at clearances 0.10, 0.11, 0.12, from the guess), a
     model trained on its outer two points, and the unseen 0.11 swept with warm_start: learned:
     it converges in fewer iterations than from the guess, and the library records the model's
-    weights.  Batches of one lane: one compiled program serves both sweeps, and no lane is a
-    padding copy (four solves in all)."""
+    weights.  The guess library stores each point's multipliers, so the model predicts them too
+    and the learned point starts warm (docs/decisions.md#learned-multipliers); ``qdz solve
+    --init-from`` the model starts the same solve (a mapped lane is the single solve, bit for
+    bit), so it takes the same iterations.  Batches of one lane: one compiled program serves both
+    sweeps, and no lane is a padding copy."""
+    from qdz.cli import main
     from qdz.learn.data import read_library
     from qdz.workflows.sweep import load_sweep, read_manifest, run_sweep
 
@@ -510,6 +612,8 @@ def test_a_learned_sweep_starts_each_point_from_the_model(robot, tmp_path):
         z=data.z[outer],
         grid_index=np.array([[0], [1]]),
         shape=(2,),
+        multipliers=data.multipliers[outer],
+        penalty=data.penalty[outer],
     )
     model = save_model(train(outer_data, TrainConfig(hidden=(16,), steps=300)), tmp_path / "m")
     learned_cfg = tmp_path / "learned.yaml"
@@ -520,6 +624,13 @@ def test_a_learned_sweep_starts_each_point_from_the_model(robot, tmp_path):
     man = read_manifest(tmp_path / "learned")
     sha = json.loads((model / META).read_text())["weights"]["sha256"]
     assert man["identity"]["model"] == {"weights_sha256": sha}
+    assert load_model(model).multiplier_sizes == tuple(data.info["nlp"]["multipliers"])
     (learned,) = man["points"]
     assert learned["status"] == "SUCCESS"
     assert learned["iterations"] < guess[1]["iterations"], (learned, guess[1])
+    out = tmp_path / "solved"
+    args = ["solve", str(base), "--out", str(out), "--init-from", str(model), "--no-cache"]
+    assert main(args) == 0
+    assert (
+        json.loads((out / "gait.json").read_text())["solver"]["iterations"] == learned["iterations"]
+    )

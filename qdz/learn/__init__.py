@@ -12,6 +12,7 @@ from qdz.learn.store import (
     is_model_dir,
     learned_start,
     learned_starts,
+    learned_warm_starts,
     load_model,
     save_model,
 )
@@ -22,6 +23,7 @@ __all__ = [
     "is_model_dir",
     "learned_start",
     "learned_starts",
+    "learned_warm_starts",
     "load_model",
     "save_model",
 ]

@@ -64,7 +64,11 @@ class Dataset:
       features: (n, F) spec numbers, :data:`FEATURES` order.  z: (n, size) float64 solutions.
       grid_index: (n, A) int grid indices (A axes).  shape: (A,) the grid's shape.
       info: JSON-ready facts shared by every point: robot {name, config, asset_sha256}, nlp
-        {formulation, nodes, bezier_degree, variables}, and the library's path.
+        {formulation, nodes, bezier_degree, variables, and with multipliers ``multipliers``:
+        [m_e, m_i + 2 n]}, and the library's path.
+      multipliers: (n, m_e + m_i + 2 n) float64, each point's equality then inequality-and-bound
+        multipliers (the library's ``multipliers.npz``), or None when a point lacks them.
+      penalty: (n,) each point's final penalty (the manifest's), or None.
     """
 
     features: np.ndarray
@@ -72,6 +76,32 @@ class Dataset:
     grid_index: np.ndarray
     shape: tuple[int, ...]
     info: dict
+    multipliers: np.ndarray | None = None
+    penalty: np.ndarray | None = None
+
+    def __post_init__(self):
+        n = len(self.z)
+        rows = {"features": len(self.features), "grid_index": len(self.grid_index)}
+        rows |= {
+            k: len(getattr(self, k))
+            for k in ("multipliers", "penalty")
+            if getattr(self, k) is not None
+        }
+        if any(r != n for r in rows.values()):
+            raise ValueError(f"a Dataset's arrays must have z's {n} rows; got {rows}")
+
+    @property
+    def targets(self) -> np.ndarray:
+        """(n, size [+ m]) what a model learns: z, then the multipliers when there are any."""
+        if self.multipliers is None:
+            return self.z
+        return np.concatenate([self.z, self.multipliers], axis=1)
+
+    @property
+    def blocks(self) -> tuple[int, ...]:
+        """The sizes of the targets' blocks: (size,) or (size, m)."""
+        size = self.z.shape[1]
+        return (size,) if self.multipliers is None else (size, self.multipliers.shape[1])
 
 
 def spec_features(spec, robot=None) -> np.ndarray:
@@ -119,7 +149,7 @@ def read_library(lib: str | Path) -> Dataset:
 
     lib = Path(lib)
     man = read_manifest(lib)
-    feats, zs, idx, info = [], [], [], None
+    feats, zs, idx, info, mults, penalties = [], [], [], None, [], []
     for p in man["points"]:
         if p.get("status") != "SUCCESS" or not p.get("path"):
             continue
@@ -129,6 +159,8 @@ def read_library(lib: str | Path) -> Dataset:
             z = np.load(gdir / Z_FILE, allow_pickle=False)
         except (OSError, ValueError) as exc:
             raise InputError(gdir / Z_FILE, None, None, f"not readable: {exc}") from None
+        mults.append(_read_multipliers(gdir))
+        penalties.append(float(p.get("penalty", math.nan)))
         point_info = {
             "robot": {k: meta["robot"][k] for k in ("name", "config", "asset_sha256")},
             "nlp": {k: meta["nlp"][k] for k in ("formulation", "nodes", "bezier_degree")}
@@ -148,7 +180,44 @@ def read_library(lib: str | Path) -> Dataset:
         raise InputError(lib / "manifest.json", "points", None, "no converged point to learn from")
     shape = tuple(len(v) for v in man["axes"].values()) if isinstance(man["axes"], dict) else ()
     info["library"] = str(lib)
-    return Dataset(np.array(feats), np.stack(zs), np.array(idx, int), shape, info)
+    multipliers = None
+    # Multipliers are learned only when every point has them, all of one size (a library
+    # solved before they were stored has none).
+    if all(m is not None for m in mults) and len({(a.size, b.size) for a, b in mults}) == 1:
+        multipliers = np.stack([np.concatenate(m) for m in mults])
+        info["nlp"]["multipliers"] = [int(mults[0][0].size), int(mults[0][1].size)]
+    penalty = np.array(penalties)
+    return Dataset(
+        np.array(feats),
+        np.stack(zs),
+        np.array(idx, int),
+        shape,
+        info,
+        multipliers,
+        None if np.all(np.isnan(penalty)) else penalty,
+    )
+
+
+def _read_multipliers(gdir: Path) -> tuple[np.ndarray, np.ndarray] | None:
+    """(eq, ineq) of a point's ``multipliers.npz``, or None without one; a damaged or non-finite
+    file is an :class:`InputError`."""
+    from qdz.workflows.library import MULTIPLIERS_FILE
+
+    file = gdir / MULTIPLIERS_FILE
+    if not file.is_file():
+        return None
+    try:
+        with np.load(file, allow_pickle=False) as npz:
+            eq, ineq = (np.asarray(npz[k], np.float64) for k in ("eq", "ineq"))
+    except (OSError, ValueError, KeyError) as exc:
+        raise InputError(file, None, None, f"not readable: {exc}") from None
+    if (
+        eq.ndim != 1
+        or ineq.ndim != 1
+        or not (np.all(np.isfinite(eq)) and np.all(np.isfinite(ineq)))
+    ):
+        raise InputError(file, None, None, "not two finite vectors eq and ineq")
+    return eq, ineq
 
 
 def _read_json(file: Path) -> dict:
@@ -218,10 +287,18 @@ class Basis:
     sigma: np.ndarray
 
     @classmethod
-    def fit(cls, z: np.ndarray, drop: float = PCA_DROP) -> Basis:
+    def fit(cls, z: np.ndarray, drop: float = PCA_DROP, blocks: tuple[int, ...] = ()) -> Basis:
+        """The basis of the rows of z (n, size).  ``blocks``: the sizes of z's blocks (z, then
+        the multipliers); with more than one, each block's scale is multiplied by the square root
+        of its varying entries, so that every block carries the same total variance and the loss
+        (:attr:`weights`) weighs the solution and its multipliers alike, whatever their sizes
+        (721 and ~2,900 entries at K = 11)."""
         mean = z.mean(axis=0)
         spread = z.std(axis=0)
         scale = np.where(spread > SPREAD_FLOOR, spread, 1.0)
+        if len(blocks) > 1:
+            for part in np.split(np.arange(z.shape[1]), np.cumsum(blocks)[:-1]):
+                scale[part] *= math.sqrt(max(1, int(np.sum(spread[part] > SPREAD_FLOOR))))
         x = (z - mean) / scale
         _, s, vt = np.linalg.svd(x, full_matrices=False)
         var = s**2

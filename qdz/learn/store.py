@@ -42,7 +42,10 @@ from qdz.learn.data import (
 
 FORMAT = "qdz-learned-start"
 #: 2: the features include swing_weight and tangential_weight (version 1's models have 9).
-FORMAT_VERSION = 2
+#: 3: the network may predict the multipliers too (``nlp.multipliers``, ``training.penalty``).
+FORMAT_VERSION = 3
+#: The versions :func:`load_model` reads: a version 2 model predicts z alone.
+READ_VERSIONS = (2, 3)
 META = "model.json"
 WEIGHTS = "weights.msgpack"
 PLOT = "loss.png"
@@ -83,6 +86,9 @@ class LearnedModel:
             "bezier_degree": nlp.degree,
             "variables": nlp.layout.size,
         }
+        if self.multiplier_sizes is not None and hasattr(nlp, "cold_warm_start"):
+            cold = nlp.cold_warm_start()
+            have["multipliers"] = [int(cold.lam.shape[-1]), int(cold.nu.shape[-1])]
         for key, value in have.items():
             if self.meta["nlp"][key] != value:
                 raise InputError(
@@ -98,13 +104,47 @@ class LearnedModel:
 
         return network_constants(self.params, self.basis)
 
+    @property
+    def multiplier_sizes(self) -> tuple[int, int] | None:
+        """(m_e, m_i + 2 n) of the multipliers the model predicts besides z, or None."""
+        sizes = self.meta["nlp"].get("multipliers")
+        return None if sizes is None else (int(sizes[0]), int(sizes[1]))
+
     def predict(self, features) -> np.ndarray:
-        """(n, size) float64 z of spec features (n, F) or (F,): one call of the compiled
+        """(n, size [+ m]) float64 outputs of spec features (n, F) or (F,): z, then the
+        multipliers if the model has them; one call of the compiled
         :func:`qdz.learn.model.network_z` (:func:`qdz.learn.train.run_network`)."""
         from qdz.learn.train import run_network
 
         hidden = self.meta["network"]["hidden"]
         return run_network(self._constants, hidden, self.normaliser, features)
+
+    def warm_starts(self, specs, robot=None):
+        """(z (B, size), :class:`qdz.solver.WarmStart` with a leading axis B, or None) for a
+        sequence of specs: the predicted multipliers (inequality ones clipped at 0), the
+        penalty the library's solves ended with (:data:`qdz.workflows.tangent_starts.
+        PENALTY_FLOOR` at least) and the warm first inner tolerance; None for a model without
+        multipliers.  One network call, one warning for the specs outside the trained range."""
+        from qdz.solver import WarmStart
+        from qdz.solver.types import WARM_OMEGA
+        from qdz.workflows.tangent_starts import PENALTY_FLOOR
+
+        f = spec_matrix(specs, robot)
+        self.warn_outside(specs, f)
+        out = self.predict(f)
+        size = int(self.meta["nlp"]["variables"])
+        if self.multiplier_sizes is None:
+            return out, None
+        m_e, _ = self.multiplier_sizes
+        b = len(out)
+        mu = max(float(self.meta["training"].get("penalty") or 0.0), PENALTY_FLOOR)
+        warm = WarmStart(
+            lam=out[:, size : size + m_e],
+            nu=np.maximum(out[:, size + m_e :], 0.0),
+            mu=np.full(b, mu),
+            omega=np.full(b, WARM_OMEGA),
+        )
+        return out[:, :size], warm
 
     def outside(self, features: np.ndarray) -> np.ndarray:
         """(n,) bool: the rows of features (n, F) with a feature outside the trained range."""
@@ -136,7 +176,7 @@ class LearnedModel:
         """(size,) float64 z for ``spec``, warning when the spec is outside the trained range."""
         f = spec_features(spec, robot)[None]
         self.warn_outside([spec], f)
-        return self.predict(f)[0]
+        return self.predict(f)[0, : int(self.meta["nlp"]["variables"])]
 
     def starts(self, specs, robot=None) -> np.ndarray:
         """(B, size) float64 z for a sequence of specs: one network call (:meth:`predict`), the
@@ -144,7 +184,7 @@ class LearnedModel:
         outside the trained range."""
         f = spec_matrix(specs, robot)
         self.warn_outside(specs, f)
-        return self.predict(f)
+        return self.predict(f)[:, : int(self.meta["nlp"]["variables"])]
 
 
 def save_model(trained, directory: str | os.PathLike, *, force: bool = False) -> Path:
@@ -190,6 +230,7 @@ def save_model(trained, directory: str | os.PathLike, *, force: bool = False) ->
         "training": {
             **dataclasses.asdict(cfg),
             "points": int(trained.validation.size),
+            "penalty": trained.info.get("penalty"),
             "validation_points": int(trained.validation.sum()),
             "best_step": trained.best_step,
             "train_s": trained.train_s,
@@ -288,9 +329,12 @@ def _read_meta(file: Path) -> dict:
     for key in _META_KEYS:
         if key not in meta:
             raise InputError(file, key, None, "damaged: required key is missing")
-    if meta["format"] != FORMAT or meta["version"] != FORMAT_VERSION:
+    if meta["format"] != FORMAT or meta["version"] not in READ_VERSIONS:
         raise InputError(
-            file, "format", [meta["format"], meta["version"]], f"must be {FORMAT} {FORMAT_VERSION}"
+            file,
+            "format",
+            [meta["format"], meta["version"]],
+            f"must be {FORMAT} {' or '.join(map(str, READ_VERSIONS))}",
         )
     for key in ("formulation", "nodes", "bezier_degree", "variables"):
         if key not in meta["nlp"]:
@@ -305,6 +349,13 @@ def _check_shapes(file: Path, meta: dict, params, normaliser: Normaliser, basis:
     import jax
 
     size, k = int(meta["nlp"]["variables"]), int(meta["network"]["outputs"])
+    mult = meta["nlp"].get("multipliers")
+    if mult is not None:
+        if not (
+            isinstance(mult, list) and len(mult) == 2 and all(isinstance(m, int) for m in mult)
+        ):
+            raise InputError(file, "nlp.multipliers", mult, "damaged: expected [m_e, m_i]")
+        size += sum(mult)
     F = len(FEATURES)
     want = {
         "lo": (normaliser.lo, (F,)),
@@ -341,6 +392,15 @@ def learned_starts(model_dir, specs, nlp) -> np.ndarray:
     model = load_model(model_dir)
     model.check(nlp.robot, nlp)
     return model.starts(specs, nlp.robot)
+
+
+def learned_warm_starts(model_dir, specs, nlp):
+    """(z (B, size), :class:`qdz.solver.WarmStart` batch or None) for a batch of specs
+    (:meth:`LearnedModel.warm_starts`): the sweep's batch and ``qdz solve --init-from``.
+    Refuses as :func:`learned_start` does."""
+    model = load_model(model_dir)
+    model.check(nlp.robot, nlp)
+    return model.warm_starts(specs, nlp.robot)
 
 
 def is_model_dir(path) -> bool:

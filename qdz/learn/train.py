@@ -33,7 +33,7 @@ import optax
 
 from qdz.config import check_keys, expect, load_yaml
 from qdz.errors import InputError
-from qdz.learn.data import Basis, Dataset, Normaliser, split_points
+from qdz.learn.data import SPREAD_FLOOR, Basis, Dataset, Normaliser, split_points
 from qdz.learn.model import DTYPE, MLP, ROWS, network_z
 
 
@@ -108,9 +108,10 @@ def train(data: Dataset, config: TrainConfig, progress: bool = False) -> Trained
     val = split_points(data.grid_index, config.validation, config.seed)
     tr = ~val
     normaliser = Normaliser.fit(data.features[tr])
-    basis = Basis.fit(data.z[tr])
+    targets = data.targets
+    basis = Basis.fit(targets[tr], blocks=data.blocks)
     x = jnp.asarray(normaliser(data.features), DTYPE)
-    y = jnp.asarray(basis.coords(data.z), DTYPE)
+    y = jnp.asarray(basis.coords(targets), DTYPE)
     w = jnp.asarray(basis.weights, DTYPE)
     net = MLP(tuple(config.hidden), int(basis.sigma.size))
     params = net.init(jax.random.PRNGKey(config.seed), x[:1])
@@ -151,9 +152,10 @@ def train(data: Dataset, config: TrainConfig, progress: bool = False) -> Trained
             bar.set_postfix(train=f"{lt:.2e}", val=f"{lv:.2e}", refresh=False)
             bar.update(config.eval_every)
     params = jax.device_get(best_params)
-    trained = Trained(
-        config, params, normaliser, basis, val, history, best_step, 0.0, data.info, {}
-    )
+    info = dict(data.info)
+    if data.penalty is not None and np.any(np.isfinite(data.penalty[tr])):
+        info["penalty"] = float(np.nanmedian(data.penalty[tr]))  # a learned warm start's mu
+    trained = Trained(config, params, normaliser, basis, val, history, best_step, 0.0, info, {})
     metrics = z_errors(trained, data) if val.any() else {}
     return dataclasses.replace(trained, train_s=time.perf_counter() - t0, metrics=metrics)
 
@@ -195,20 +197,30 @@ def _inputs(normaliser: Normaliser, features) -> np.ndarray:
 
 
 def z_errors(trained: Trained, data: Dataset) -> dict:
-    """Errors of the predicted z on the held-out points: the relative RMS of the scaled z (the
-    loss's square root) and the largest error of any entry in units of its spread."""
+    """Errors of the prediction on the held-out points: the relative RMS of the scaled z (its
+    error over its spread about the library's mean) and the largest error of any entry of z in
+    units of its spread; with multipliers, their relative RMS too (``multipliers_relative_rms``)."""
     val = trained.validation
-    z = predict_z(
+    pred = predict_z(
         trained.params,
         trained.config.hidden,
         trained.normaliser,
         trained.basis,
         data.features[val],
     )
-    scaled = (z - data.z[val]) / trained.basis.scale
-    spread = np.sqrt(np.sum(((data.z[~val] - trained.basis.mean) / trained.basis.scale) ** 2, 1))
-    return {
-        "points": int(val.sum()),
-        "relative_rms": float(np.sqrt(np.mean(np.sum(scaled**2, 1))) / np.sqrt(np.mean(spread**2))),
-        "max_scaled": float(np.max(np.abs(scaled))),
-    }
+    size = data.z.shape[1]
+    out = {"points": int(val.sum())}
+    for name, part in (("", slice(0, size)), ("multipliers_", slice(size, None))):
+        truth = data.targets[:, part]
+        if truth.shape[1] == 0:
+            continue
+        scale, mean = trained.basis.scale[part], trained.basis.mean[part]
+        scaled = (pred[:, part] - truth[val]) / scale
+        spread = np.sqrt(np.sum(((truth[~val] - mean) / scale) ** 2, 1))
+        rms = np.sqrt(np.mean(np.sum(scaled**2, 1))) / np.sqrt(np.mean(spread**2))
+        out[f"{name}relative_rms"] = float(rms)
+        if not name:  # in units of each entry's own spread over the trained points
+            own = truth[~val].std(axis=0)
+            own = np.where(own > SPREAD_FLOOR, own, 1.0)
+            out["max_scaled"] = float(np.max(np.abs(pred[:, part] - truth[val]) / own))
+    return out

@@ -36,6 +36,11 @@ from typing import Any
 MANIFEST = "manifest.json"
 GAITS = "gaits"
 Z_FILE = "z.npy"
+#: A converged point's multipliers, besides its z: ``eq`` (m_e,) and ``ineq`` (m_i + 2 n,), the
+#: solver's final :attr:`~qdz.solver.Result.multipliers_eq` and ``multipliers_ineq`` (an ``.npz``
+#: read with ``allow_pickle=False``).  A learned model trained on them gives a start its
+#: multipliers too (:mod:`qdz.learn`, docs/decisions.md#learned-multipliers).
+MULTIPLIERS_FILE = "multipliers.npz"
 LOCK = ".lock"
 FORMAT = "qdz-gait-library"
 FORMAT_VERSION = 1

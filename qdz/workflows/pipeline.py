@@ -39,7 +39,7 @@ from qdz.gait.guess import initial_guess
 from qdz.gait.nlp import STANCE, SWING, GaitNLP, Variables
 from qdz.gait.spec import GaitSpec
 from qdz.robot.model import Robot, load_robot
-from qdz.solver import Options, status_name
+from qdz.solver import Options, WarmStart, status_name
 from qdz.solver.ipopt import solve_ipopt
 from qdz.workflows.batching import (  # noqa: F401  (re-exported: the names of this module)
     LANE_MODES,
@@ -236,14 +236,19 @@ def solve_spec(
     options: Options | None = None,
     robot: Robot | None = None,
     z0=None,
+    warm: WarmStart | None = None,
 ) -> GaitSolution:
     """Solve the gait NLP of ``spec`` from qdz's initial guess (or ``z0``) and compose the gait.
 
     ``options`` defaults to ``spec.options()`` (the spec's ``solver:`` section over the defaults);
     IPOPT gets the same tolerances (``tol`` = tol_stationarity, ``constr_viol_tol`` =
-    tol_violation) and the same exact derivatives."""
+    tol_violation) and the same exact derivatives.  ``warm``: the multipliers and penalty to start
+    qdz's solver from besides ``z0`` (:class:`qdz.solver.WarmStart`; a learned model's, for
+    example); IPOPT takes none."""
     if solver not in SOLVERS:
         raise InputError(None, "solver", solver, f"must be one of {', '.join(SOLVERS)}")
+    if warm is not None and solver != "qdz":
+        raise InputError(None, "solver", solver, "only qdz's solver takes a warm start")
     t_start = time.perf_counter()
     robot = robot or robot_for(spec)
     nlp = nlp_for(spec, robot)
@@ -252,19 +257,21 @@ def solve_spec(
     if z0 is None:
         z0 = nlp.layout.ravel(initial_guess(nlp, p, spec.standing_height))
     z0 = jnp.asarray(z0, float)
-    run = _solve_qdz if solver == "qdz" else _solve_ipopt
-    z, stats, values, timings = run(nlp, z0, p, options)
+    if solver == "qdz":
+        z, stats, values, timings = _solve_qdz(nlp, z0, p, options, warm)
+    else:
+        z, stats, values, timings = _solve_ipopt(nlp, z0, p, options)
     timings["total_s"] = time.perf_counter() - t_start
     timings["program"] = timings.pop("program")  # gait.json's order: compile, solve, total, program
     return solution_of(spec, robot, nlp, z, solver, stats, options, timings, values)
 
 
-def _solve_qdz(nlp: GaitNLP, z0, p, options: Options):
+def _solve_qdz(nlp: GaitNLP, z0, p, options: Options, warm: WarmStart | None = None):
     """(z, stats, (c, g) at z, timings) of qdz's solver (:func:`solve_spec`)."""
-    program, compile_s = _qdz_program(nlp, z0, p, options)
+    program, compile_s = _qdz_program(nlp, z0, p, options, warm)
     with blas_threads():
         t0 = time.perf_counter()
-        res = jax.block_until_ready(program(z0, p, options))
+        res = jax.block_until_ready(program(z0, p, options, warm=warm))
         solve_s = time.perf_counter() - t0
     stats = dict(
         status=status_name(res.status),

@@ -66,9 +66,11 @@ def gait_problem(nlp: GaitNLP, z0, p):
     )
 
 
-def _qdz_program(nlp: GaitNLP, z0, p, options: Options):
-    """The compiled solve for this NLP and these static options, and the compile time it took."""
-    return _program(nlp, z0, p, options, batched=False)
+def _qdz_program(nlp: GaitNLP, z0, p, options: Options, warm: WarmStart | None = None):
+    """The compiled solve for this NLP and these static options (taking a warm start as its
+    fourth argument when ``warm`` is given: only its shapes are read), and the compile time it
+    took."""
+    return _program(nlp, z0, p, options, batched=False, warm=warm)
 
 
 def batch_program(

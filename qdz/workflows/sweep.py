@@ -128,6 +128,7 @@ from qdz.workflows.library import (
     GAITS,
     LOCK,
     MANIFEST,
+    MULTIPLIERS_FILE,
     PENDING,
     Z_FILE,
     _digest,
@@ -833,6 +834,16 @@ class _Sweep:
     def tangent(self) -> bool:
         return self.cfg.warm_start == "tangent"
 
+    @property
+    def warm(self) -> bool:
+        """Whether each point starts with a :class:`qdz.solver.WarmStart` besides its z: tangent
+        starts, and learned starts of a model that predicts the multipliers."""
+        if self.cfg.warm_start == "learned":
+            from qdz.learn import load_model
+
+            return load_model(self.cfg.model).multiplier_sizes is not None
+        return self.tangent
+
     def may_prepare_early(self, k: int) -> bool:
         """Whether chunk k's starts can be prepared before chunk k - 1 is committed: always with
         independent starts; with tangent starts except for the first chunk after the seeds."""
@@ -994,7 +1005,8 @@ def _run_sweep(
 
 def _starts(run: _Sweep, ctx: dict, chunk: list[dict], specs: list) -> tuple[list, np.ndarray]:
     """Each point's start (warm, or qdz's guess) and its pool parents (-1 padded; continuation).
-    Tangent starts: each start is (z0, its :class:`qdz.solver.WarmStart`)."""
+    Tangent starts, and learned starts with multipliers (``run.warm``): each start is (z0, its
+    :class:`qdz.solver.WarmStart`)."""
     import jax
 
     from qdz.gait.guess import initial_guess
@@ -1005,9 +1017,12 @@ def _starts(run: _Sweep, ctx: dict, chunk: list[dict], specs: list) -> tuple[lis
     z0s = []
     with jax.default_device(ctx["host"]):
         if run.cfg.warm_start == "learned":  # one network call for the chunk
-            from qdz.learn import learned_starts
+            from qdz.learn import learned_warm_starts
 
-            return list(learned_starts(run.cfg.model, specs, nlp)), parents
+            z, warm = learned_warm_starts(run.cfg.model, specs, nlp)
+            if warm is None:
+                return list(z), parents
+            return [(z[i], jax.tree.map(lambda a: a[i], warm)) for i in range(len(z))], parents
         if run.tangent:
             return [_tangent_start(run, ctx, p, s) for p, s in zip(chunk, specs)], parents
         position = {p["index"]: b for b, p in enumerate(chunk)}
@@ -1065,7 +1080,7 @@ def _prepare(run: _Sweep, ctx: dict, k: int) -> dict:
         parents[len(chunk) :] = -1
         parents[len(chunk) :, 0] = np.arange(len(chunk), run.B) % per_device
     warm = None
-    if run.tangent:
+    if run.warm:
         z0s, warms = [z for z, _ in z0s], [w for _, w in z0s]
         warm = jax.tree.map(lambda *a: jnp.stack(list(a) + [a[-1]] * pad), *warms)
     z0 = jnp.asarray(np.stack(z0s + [z0s[-1]] * pad))
@@ -1212,10 +1227,12 @@ def _write_point(run: _Sweep, ctx: dict, p: dict, spec, res, i: int, timings: di
             values=(res.eq_values[i], res.ineq_values[i]),
         )
     rel = point_dir(p["index"], len(run.man["points"]))
-    buf = io.BytesIO()
+    buf, mult = io.BytesIO(), io.BytesIO()
     np.save(buf, np.asarray(res.z[i]), allow_pickle=False)
+    np.savez(mult, eq=np.asarray(res.multipliers_eq[i]), ineq=np.asarray(res.multipliers_ineq[i]))
+    files = {Z_FILE: buf.getvalue(), MULTIPLIERS_FILE: mult.getvalue()}
     # A directory here is a killed batch's (the manifest does not list it): replaced.
-    write_solution(sol, run.lib / rel, force=True, extra_files={Z_FILE: buf.getvalue()})
+    write_solution(sol, run.lib / rel, force=True, extra_files=files)
     p.update(
         status=stats["status"],
         path=rel,
