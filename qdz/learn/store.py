@@ -99,10 +99,25 @@ class LearnedModel:
                 )
 
     @functools.cached_property
-    def _constants(self) -> tuple:
+    def _parts(self) -> dict[str, tuple]:
+        """The arguments of :func:`qdz.learn.model.network_z` for z's columns of the basis and,
+        with multipliers, for theirs: two programs of fixed column counts, so that z is the same
+        to the bit whether or not the multipliers are wanted (XLA's float32 product rounds a
+        column by the product's width: 1e-4 apart, measured), and a start or a predicted gait
+        pays for z's 721 columns alone, not for 2,990 (1,024 specs: ~2 ms against ~11 ms at
+        K = 11; BENCHMARKS.md section 10)."""
         from qdz.learn.train import network_constants
 
-        return network_constants(self.params, self.basis)
+        size, b = int(self.meta["nlp"]["variables"]), self.basis
+        cuts = {"z": slice(0, size)}
+        if self.multiplier_sizes is not None:
+            cuts["multipliers"] = slice(size, None)
+        return {
+            name: network_constants(
+                self.params, Basis(b.mean[c], b.scale[c], b.components[:, c], b.sigma)
+            )
+            for name, c in cuts.items()
+        }
 
     @property
     def multiplier_sizes(self) -> tuple[int, int] | None:
@@ -110,14 +125,14 @@ class LearnedModel:
         sizes = self.meta["nlp"].get("multipliers")
         return None if sizes is None else (int(sizes[0]), int(sizes[1]))
 
-    def predict(self, features) -> np.ndarray:
-        """(n, size [+ m]) float64 outputs of spec features (n, F) or (F,): z, then the
-        multipliers if the model has them; one call of the compiled
+    def predict(self, features, part: str = "z") -> np.ndarray:
+        """(n, size) float64 z of spec features (n, F) or (F,) (``part='multipliers'``: the
+        (n, m_e + m_i + 2 n) multipliers of a model that has them); one call of the compiled
         :func:`qdz.learn.model.network_z` (:func:`qdz.learn.train.run_network`)."""
         from qdz.learn.train import run_network
 
         hidden = self.meta["network"]["hidden"]
-        return run_network(self._constants, hidden, self.normaliser, features)
+        return run_network(self._parts[part], hidden, self.normaliser, features)
 
     def warm_starts(self, specs, robot=None):
         """(z (B, size), :class:`qdz.solver.WarmStart` with a leading axis B, or None) for a
@@ -131,20 +146,19 @@ class LearnedModel:
 
         f = spec_matrix(specs, robot)
         self.warn_outside(specs, f)
-        out = self.predict(f)
-        size = int(self.meta["nlp"]["variables"])
+        z = self.predict(f)
         if self.multiplier_sizes is None:
-            return out, None
+            return z, None
         m_e, _ = self.multiplier_sizes
-        b = len(out)
+        m = self.predict(f, "multipliers")
         mu = max(float(self.meta["training"].get("penalty") or 0.0), PENALTY_FLOOR)
         warm = WarmStart(
-            lam=out[:, size : size + m_e],
-            nu=np.maximum(out[:, size + m_e :], 0.0),
-            mu=np.full(b, mu),
-            omega=np.full(b, WARM_OMEGA),
+            lam=m[:, :m_e],
+            nu=np.maximum(m[:, m_e:], 0.0),
+            mu=np.full(len(z), mu),
+            omega=np.full(len(z), WARM_OMEGA),
         )
-        return out[:, :size], warm
+        return z, warm
 
     def outside(self, features: np.ndarray) -> np.ndarray:
         """(n,) bool: the rows of features (n, F) with a feature outside the trained range."""
@@ -176,7 +190,7 @@ class LearnedModel:
         """(size,) float64 z for ``spec``, warning when the spec is outside the trained range."""
         f = spec_features(spec, robot)[None]
         self.warn_outside([spec], f)
-        return self.predict(f)[0, : int(self.meta["nlp"]["variables"])]
+        return self.predict(f)[0]
 
     def starts(self, specs, robot=None) -> np.ndarray:
         """(B, size) float64 z for a sequence of specs: one network call (:meth:`predict`), the
@@ -184,7 +198,7 @@ class LearnedModel:
         outside the trained range."""
         f = spec_matrix(specs, robot)
         self.warn_outside(specs, f)
-        return self.predict(f)[:, : int(self.meta["nlp"]["variables"])]
+        return self.predict(f)
 
 
 def save_model(trained, directory: str | os.PathLike, *, force: bool = False) -> Path:

@@ -200,27 +200,25 @@ def z_errors(trained: Trained, data: Dataset) -> dict:
     """Errors of the prediction on the held-out points: the relative RMS of the scaled z (its
     error over its spread about the library's mean) and the largest error of any entry of z in
     units of its spread; with multipliers, their relative RMS too (``multipliers_relative_rms``)."""
-    val = trained.validation
-    pred = predict_z(
-        trained.params,
-        trained.config.hidden,
-        trained.normaliser,
-        trained.basis,
-        data.features[val],
-    )
+    val, b = trained.validation, trained.basis
     size = data.z.shape[1]
     out = {"points": int(val.sum())}
     for name, part in (("", slice(0, size)), ("multipliers_", slice(size, None))):
         truth = data.targets[:, part]
         if truth.shape[1] == 0:
             continue
-        scale, mean = trained.basis.scale[part], trained.basis.mean[part]
-        scaled = (pred[:, part] - truth[val]) / scale
+        scale, mean = b.scale[part], b.mean[part]
+        # Each block through its own columns of the basis, as a loaded model predicts it.
+        cut = Basis(mean, scale, b.components[:, part], b.sigma)
+        pred = predict_z(
+            trained.params, trained.config.hidden, trained.normaliser, cut, data.features[val]
+        )
+        scaled = (pred - truth[val]) / scale
         spread = np.sqrt(np.sum(((truth[~val] - mean) / scale) ** 2, 1))
         rms = np.sqrt(np.mean(np.sum(scaled**2, 1))) / np.sqrt(np.mean(spread**2))
         out[f"{name}relative_rms"] = float(rms)
         if not name:  # in units of each entry's own spread over the trained points
             own = truth[~val].std(axis=0)
             own = np.where(own > SPREAD_FLOOR, own, 1.0)
-            out["max_scaled"] = float(np.max(np.abs(pred[:, part] - truth[val]) / own))
+            out["max_scaled"] = float(np.max(np.abs(pred - truth[val]) / own))
     return out
