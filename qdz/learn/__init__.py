@@ -2,8 +2,9 @@
 
 ``qdz learn LIB --out MODEL_DIR`` trains it (:mod:`qdz.learn.train`) on the library's converged
 points (:mod:`qdz.learn.data`) and writes a model directory (:mod:`qdz.learn.store`);
-:func:`learned_start` gives the start z of a spec for a solve, ``qdz predict`` the predicted gait
-itself.  Importing this package imports flax and optax; ``import qdz`` does not import it.
+:func:`learned_start` gives the start z of a spec for a solve, :func:`learned_warm_starts` z with
+the predicted multipliers and penalty (a warm start, where the library stored multipliers),
+``qdz predict`` the predicted gait itself.  Importing this package imports flax and optax; ``import qdz`` does not import it.
 """
 
 from qdz.learn.store import (

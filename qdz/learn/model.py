@@ -1,8 +1,8 @@
 """The network: an MLP (flax.linen) from normalised spec features to PCA coordinates of z.
 
 Inputs are the library's varying spec features scaled to [-1, 1] (:class:`qdz.learn.data.
-Normaliser`), outputs the whitened PCA coordinates of the NLP's solution vector (:class:`qdz.learn.
-data.Basis`).  tanh hidden layers: z is a smooth function of the spec between grid points, and a
+Normaliser`), outputs the whitened PCA coordinates of the NLP's solution vector, and of its
+multipliers where the library has them (:class:`qdz.learn.data.Basis`).  tanh hidden layers: z is a smooth function of the spec between grid points, and a
 smooth activation keeps the interpolant's derivatives bounded where ReLU would be piecewise linear.
 
 The network runs in float32 (parameters and activations, whatever jax_enable_x64 says): its own

@@ -5,8 +5,10 @@
 * ``weights.msgpack``: :func:`flax.serialization.msgpack_serialize` of {params, normaliser, basis}
   (arrays only; no pickle: msgpack has no code objects);
 * ``model.json``: the format, the robot (name, config, asset sha256), the NLP's static choices
-  (formulation, nodes, Bezier degree, z's size), the network, the features' trained ranges, the
-  training config and history, the validation error, and the weights file's sha256;
+  (formulation, nodes, Bezier degree, z's size, and the multipliers' sizes when the model
+  predicts them), the network, the features' trained ranges, the training config and history
+  (with the library's median final penalty, a warm start's), the validation error, and the
+  weights file's sha256;
 * ``loss.png``: the training and validation loss curves.
 
 :func:`load_model` checks every one of these; :meth:`LearnedModel.check` refuses another robot
@@ -139,7 +141,8 @@ class LearnedModel:
         sequence of specs: the predicted multipliers (inequality ones clipped at 0), the
         penalty the library's solves ended with (:data:`qdz.workflows.tangent_starts.
         PENALTY_FLOOR` at least) and the warm first inner tolerance; None for a model without
-        multipliers.  One network call, one warning for the specs outside the trained range."""
+        multipliers.  Two network calls (z, then the multipliers: :attr:`_parts`), one warning
+        for the specs outside the trained range."""
         from qdz.solver import WarmStart
         from qdz.solver.types import WARM_OMEGA
         from qdz.workflows.tangent_starts import PENALTY_FLOOR
