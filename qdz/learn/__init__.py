@@ -4,7 +4,8 @@
 points (:mod:`qdz.learn.data`) and writes a model directory (:mod:`qdz.learn.store`);
 :func:`learned_start` gives the start z of a spec for a solve, :func:`learned_warm_starts` z with
 the predicted multipliers and penalty (a warm start, where the library stored multipliers),
-``qdz predict`` the predicted gait itself.  Importing this package imports flax and optax; ``import qdz`` does not import it.
+``qdz predict`` the predicted gait itself.  Importing this package imports flax and optax;
+``import qdz`` does not import it.
 """
 
 from qdz.learn.store import (

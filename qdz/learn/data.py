@@ -1,9 +1,9 @@
 """A gait library read into arrays, its normalisation and its PCA basis.
 
-A library (``qdz sweep``) holds, for every converged point, the gait directory's ``gait.json``
-(the spec's numbers, the robot's asset hash, the NLP's static choices), ``z.npy`` (the NLP's
-solution vector) and ``multipliers.npz`` (the solver's final multipliers; learned too when every
-point has them, for a warm start).  :func:`read_library` turns the converged points into a :class:`Dataset`:
+A library (``qdz sweep``) holds, for every converged point, the gait directory's ``gait.json`` (the
+spec's numbers, the robot's asset hash, the NLP's static choices), ``z.npy`` (the NLP's solution
+vector) and ``multipliers.npz`` (the solver's final multipliers; learned too when every point has
+them, for a warm start). :func:`read_library` turns the converged points into a :class:`Dataset`:
 spec features (n, F) from :data:`FEATURES`, solution vectors (n, size) and the grid indices.
 
 The network's outputs are coordinates in a PCA basis of the library's z (:class:`Basis`): z is

@@ -2,8 +2,9 @@
 
 Inputs are the library's varying spec features scaled to [-1, 1] (:class:`qdz.learn.data.
 Normaliser`), outputs the whitened PCA coordinates of the NLP's solution vector, and of its
-multipliers where the library has them (:class:`qdz.learn.data.Basis`).  tanh hidden layers: z is a smooth function of the spec between grid points, and a
-smooth activation keeps the interpolant's derivatives bounded where ReLU would be piecewise linear.
+multipliers where the library has them (:class:`qdz.learn.data.Basis`). tanh hidden layers: z is a
+smooth function of the spec between grid points, and a smooth activation keeps the interpolant's
+derivatives bounded where ReLU would be piecewise linear.
 
 The network runs in float32 (parameters and activations, whatever jax_enable_x64 says): its own
 error on held-out points is 1e-2 (a smooth synthetic library) to 0.18 (the 4 x 4 library of the
