@@ -880,3 +880,44 @@ def test_a_nan_penalty_lane_starts_cold_bit_for_bit():
     assert int(lanes.iterations[0]) < int(cold.iterations)  # the warm lane is warm
     np.testing.assert_array_equal(lanes.z[1], cold.z)
     assert int(lanes.iterations[1]) == int(cold.iterations)
+
+
+#: The cold restart runs the cold solve's arithmetic in another loop (the warm loop's selects
+#: around it), so XLA may fuse its kernels otherwise: z within 1e-12 (float64 round-off on this
+#: unit-scale problem is ~1e-16, a wrong restart point or multiplier state differs by > 1e-3).
+RESTART_ATOL = 1e-12
+
+
+def test_a_warm_start_that_does_not_converge_in_its_budget_restarts_cold(monkeypatch):
+    """A warm start still running after WARM_BUDGET iterations (patched to 2) restarts cold
+    from its z0: the result is the cold solve's, with the 2 warm iterations added; a warm start
+    that converges within the budget keeps its own result (the solution's own multipliers:
+    done at once); a NaN penalty is the cold solve itself."""
+    import qdz.solver.driver as driver
+
+    monkeypatch.setattr(driver, "WARM_BUDGET", 2)
+    z0, target = jnp.array([0.5, 0.5]), jnp.array([2.0, 1.0])
+
+    def run(w=None):
+        return jax.jit(
+            lambda z, t, w: solve_problem(problem(_pool_f, z, **_pool_kwargs(t)), z, Options(), w)
+        )(z0, target, w)
+
+    cold = run()
+    assert bool(cold.converged) and int(cold.iterations) > 2
+    wrong = WarmStart(
+        lam=jnp.array([50.0]), nu=jnp.full(4, 5.0), mu=jnp.asarray(1e5), omega=jnp.asarray(1e-3)
+    )
+    res = run(wrong)
+    assert bool(res.converged)
+    assert int(res.iterations) == int(cold.iterations) + 2
+    np.testing.assert_allclose(res.z, cold.z, rtol=0, atol=RESTART_ATOL)
+    at_solution = jax.jit(
+        lambda w: solve_problem(
+            problem(_pool_f, cold.z, **_pool_kwargs(target)), cold.z, Options(), w
+        )
+    )(WarmStart.of(cold))
+    assert bool(at_solution.converged) and int(at_solution.iterations) < 2
+    nan = run(wrong.replace(mu=jnp.asarray(jnp.nan)))
+    assert int(nan.iterations) == int(cold.iterations)
+    np.testing.assert_allclose(nan.z, cold.z, rtol=0, atol=RESTART_ATOL)

@@ -157,17 +157,57 @@ def solve(
     return solve_problem(pr, z0, options or Options())
 
 
+#: Iterations a warm start (:class:`WarmStart`) is given before its problem restarts cold from
+#: the same z0 (:func:`solve_problem`).  The slowest warm starts that converge on the maps
+#: measured take 233 iterations (the 32 x 32 map's tangent starts on the CPU) and 207 (learned
+#: starts); a learned warm start of qd12 that ends MAX_ITERATIONS at 1,000 converges cold in 9
+#: (docs/decisions.md#warm-fallback).
+WARM_BUDGET = 300
+
+
 def solve_problem(problem: _Problem, z0, options: Options, warm: WarmStart | None = None) -> Result:
     """:func:`solve` of a problem built by :func:`problem`; ``warm``: the multipliers and penalty
-    of a solved neighbour (:class:`qdz.solver.types.WarmStart`)."""
+    of a solved neighbour (:class:`qdz.solver.types.WarmStart`).
+
+    A warm start that ends without SUCCESS, or is still running after :data:`WARM_BUDGET`
+    iterations, restarts cold from the same z0 (:func:`init` without ``warm``), its iterations
+    counted on (``options.max_iter`` caps both together): a warm start is a guess about the
+    multipliers and the penalty, and a wrong one must not cost the solve.  The cold restart's
+    arithmetic is the cold solve's, so its result is the cold solve's with the warm iterations
+    added.  A warm start that converges within the budget is unchanged."""
     traced = isinstance(jnp.asarray(z0), jax.core.Tracer)
     t0 = time.perf_counter()
     state = init(problem, z0, options, warm)
-    state = jax.lax.while_loop(lambda s: ~terminate(s), lambda s: step(problem, s, options), state)
+    if warm is None:
+        state = jax.lax.while_loop(
+            lambda s: ~terminate(s), lambda s: step(problem, s, options), state
+        )
+    else:
+        state = _warm_loop(problem, z0, options, warm, state)
     if traced:
         return _result(problem, state, jnp.nan)
     jax.block_until_ready(state)
     return _result(problem, state, time.perf_counter() - t0)
+
+
+def _warm_loop(problem: _Problem, z0, options: Options, warm: WarmStart, state: State) -> State:
+    """The loop of a warm-started :func:`solve_problem`, with its fallback to a cold start: one
+    step function in the loop (a second loop would trace and compile the step twice)."""
+    cold = init(problem, z0, options)
+    # A lane whose warm penalty is NaN starts cold already: it has nothing to fall back to.
+    may_fall_back = jnp.isfinite(jnp.asarray(warm.mu))
+
+    def body(carry):
+        s, may = carry
+        s = step(problem, s, options)
+        ended = terminate(s) | (s.iterations >= WARM_BUDGET)
+        back = may & ended & (s.status != Status.SUCCESS) & (s.iterations < options.max_iter)
+        restart = cold.replace(iterations=s.iterations, factorizations=s.factorizations)
+        s = jax.tree.map(lambda r, a: jnp.where(back, r, a), restart, s)
+        return s, may & ~back
+
+    state, _ = jax.lax.while_loop(lambda c: ~terminate(c[0]), body, (state, may_fall_back))
+    return state
 
 
 def solve_pool(

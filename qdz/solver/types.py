@@ -231,6 +231,8 @@ class WarmStart:
     not to need one found) and keeps the neighbour's penalty, so that a start at a solution ends
     at the first linearization and a start near one needs the few Gauss–Newton steps of the last
     outer iterations, not the whole penalty schedule again (docs/decisions.md#warm-start-state).
+    :func:`qdz.solver.solve_problem` restarts one that fails cold from the same z0
+    (:data:`qdz.solver.driver.WARM_BUDGET`).
 
     Attributes:
       lam: (m_e,) equality multipliers (:attr:`Result.multipliers_eq`).
