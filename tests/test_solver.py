@@ -345,6 +345,70 @@ def test_pool_warm_starts_each_problem_with_its_own_and_nan_means_cold():
     assert np.sum(warm_its) < np.sum(np.delete(np.asarray(cold.iterations), 2))
 
 
+def test_pool_warm_max_iter_caps_warm_lanes_only():
+    """``warm_max_iter``: a warm-started lane still running at the cap ends there MAX_ITERATIONS
+    (not converged), exactly as its single solve with ``max_iter`` = the cap ends; a warm one done
+    before keeps SUCCESS; a cold problem (NaN penalty) and a child started from its converged
+    parent's solution (cold) run past the cap to convergence; a cap at ``max_iter`` is the pool
+    without a cap, to the bit, and ``warm_max_iter=None`` is the same program as none."""
+    cap = 8
+    neighbours = jnp.array(
+        [[2.0, 1.0], [0.3, 0.1], [-1.0, 0.5], [0.0, 3.0], [0.9, 0.2], [0.0, 3.0]]
+    )
+    targets = (neighbours + jnp.array([0.05, -0.03])).at[5].set(jnp.array([-2.0, 0.5]))
+    solved = jax.jit(
+        jax.vmap(lambda z, t: solve_problem(problem(_pool_f, z, **_pool_kwargs(t)), z, Options()))
+    )(jnp.tile(jnp.array([0.5, 0.5]), (6, 1)), neighbours)
+    z0 = solved.z.at[2].set(jnp.array([0.5, 0.5]))  # problem 2: from afar, cold
+    warm = WarmStart.of(solved)
+    warm = warm.replace(mu=warm.mu.at[2].set(jnp.nan))
+    parents = jnp.array([[-1], [-1], [-1], [-1], [-1], [0]])  # 5 starts from 0's solution
+
+    def pool(run=True, **kw):  # (the results, the program's text)
+        fn = jax.jit(
+            lambda z, t, w: solve_pool(
+                lambda z, p: problem(_pool_f, z, **_pool_kwargs(p)),
+                z,
+                t,
+                Options(),
+                2,
+                parents,
+                w,
+                **kw,
+            )
+        )
+        return fn(z0, targets, warm) if run else None, fn.lower(z0, targets, warm).as_text()
+
+    free, free_text = pool()
+    capped, _ = pool(warm_max_iter=cap)
+    alone = jax.jit(
+        lambda z, t, w: solve_problem(
+            problem(_pool_f, z, **_pool_kwargs(t)), z, Options(max_iter=cap), w
+        )
+    )
+    its = np.asarray(free.iterations)
+    assert its[0] < cap and np.all(its[[1, 3, 2, 5]] > cap)  # the cases the test is about
+    for i in (0, 1, 3, 4):  # warm: the single solve with max_iter = cap
+        ref = alone(z0[i], targets[i], jax.tree.map(lambda a: a[i], warm))
+        assert int(capped.status[i]) == int(ref.status), i
+        assert int(capped.iterations[i]) == int(ref.iterations) == min(int(its[i]), cap), i
+        assert bool(capped.converged[i]) == (int(ref.status) == Status.SUCCESS), i
+        np.testing.assert_allclose(capped.z[i], ref.z, rtol=0, atol=BATCH_ATOL, err_msg=f"{i}")
+    assert status_name(capped.status[0]) == "SUCCESS"
+    for i in (1, 3):
+        assert status_name(capped.status[i]) == "MAX_ITERATIONS" and not bool(capped.converged[i])
+    for i in (2, 5):  # cold: not capped, the uncapped pool's result
+        assert status_name(capped.status[i]) == "SUCCESS", i
+        assert int(capped.iterations[i]) == int(its[i]), i
+        np.testing.assert_allclose(capped.z[i], free.z[i], rtol=0, atol=BATCH_ATOL)
+    at_max, _ = pool(warm_max_iter=Options().max_iter)
+    for a, b in zip(jax.tree.leaves(at_max), jax.tree.leaves(free)):
+        np.testing.assert_array_equal(a, b)
+    assert pool(run=False, warm_max_iter=None)[1] == free_text
+    with pytest.raises(ValueError, match="warm_max_iter must be a positive int"):
+        pool(run=False, warm_max_iter=0)
+
+
 def test_pool_never_starts_a_problem_that_is_its_own_parent():
     """A problem in a parent cycle (here its own parent: how a sweep leaves out a batch's
     padding) is never started: its result keeps status RUNNING, and the others are solved."""

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 import qdz
+from qdz.workflows.batching import batched_solve
 from qdz.workflows.sweep import (
     Z_FILE,
     _plan,
@@ -85,6 +86,49 @@ def test_config_checks(tmp_path):
     run = _plan(cfg, tmp_path / "lib", 4, "pool", 1, None, None, False)
     assert (run.mode, run.B, run.pool_lanes) == ("pool", 4, 1)
     assert not (tmp_path / "lib").exists()
+
+
+def test_warm_max_iter_checks(tmp_path):
+    """warm_max_iter: a positive int, only with tangent starts, in the identity when given (not
+    without: older libraries stay valid), and planned with pool lanes only; every refusal is one
+    InputError naming the config file, the key and the value."""
+    grid = "  clearance: [0.12, 0.13]"
+    cfg = load_sweep(_config(tmp_path, grid, "warm_start: tangent\nwarm_max_iter: 200\n"))
+    assert cfg.warm_max_iter == 200 and cfg.identity()["warm_max_iter"] == 200
+    plain = load_sweep(_config(tmp_path, grid, "warm_start: tangent\n"))
+    assert plain.warm_max_iter is None and "warm_max_iter" not in plain.identity()
+    cfg_file = tmp_path / "tangent.yaml"
+    for extra, value, problem in (
+        ("warm_start: tangent\nwarm_max_iter: 0\n", 0, "at least 1"),
+        ("warm_start: tangent\nwarm_max_iter: -3\n", -3, "at least 1"),
+        ("warm_start: tangent\nwarm_max_iter: 2.5\n", 2.5, "an integer"),
+        ("warm_start: tangent\nwarm_max_iter: true\n", True, "an integer"),
+        ("warm_start: tangent\nwarm_max_iter: many\n", "many", "an integer"),
+        ("warm_start: continuation\nwarm_max_iter: 200\n", 200, "only with warm_start: tangent"),
+        ("warm_max_iter: 200\n", 200, "only with warm_start: tangent"),
+    ):
+        with pytest.raises(qdz.InputError, match=problem) as exc:
+            load_sweep(_config(tmp_path, grid, extra))
+        assert (exc.value.file, exc.value.key, exc.value.value) == (
+            str(cfg_file),
+            "warm_max_iter",
+            value,
+        ), extra
+    cfg = load_sweep(_config(tmp_path, grid, "warm_start: tangent\nwarm_max_iter: 200\n"))
+    run = _plan(cfg, tmp_path / "lib", 4, "pool", 1, None, None, False)
+    assert (run.mode, run.cfg.warm_max_iter) == ("pool", 200)
+    for lanes in ("vmap", "map"):
+        with pytest.raises(qdz.InputError, match="only to pool lanes") as exc:
+            _plan(cfg, tmp_path / "lib", 4, lanes, 1, None, None, False)
+        assert (exc.value.file, exc.value.key, exc.value.value) == (
+            str(cfg_file),
+            "warm_max_iter",
+            200,
+        )
+    assert not (tmp_path / "lib").exists()
+    for mode in ("vmap", "map"):  # the library's batched solve refuses it too
+        with pytest.raises(ValueError, match="only to pool lanes"):
+            batched_solve(None, True, mode, warm=True, warm_max_iter=200)
 
 
 def test_shards_hold_whole_blocks(tmp_path):

@@ -218,6 +218,7 @@ def solve_pool(
     lanes: int,
     parents=None,
     warm: WarmStart | None = None,
+    warm_max_iter: int | None = None,
 ) -> Result:
     """Solve N problems on ``lanes`` vmapped lanes, each lane taking the next unsolved problem as
     soon as its own is done (a work pool), instead of all lanes running until the slowest is done.
@@ -251,6 +252,18 @@ def solve_pool(
     from a converged parent's solution starts cold there, as without ``warm`` (its own warm start
     belongs to its own z0, not to the parent's solution).
 
+    **A cap for warm starts** (``warm_max_iter``, static): a lane that started from its problem's
+    own warm start (a finite penalty; not a cold start, not a parent's solution) is done when its
+    state's ``iterations`` reach ``warm_max_iter``, still running: its result is then that
+    state's with status MAX_ITERATIONS (converged False), as a solve with
+    ``options.max_iter = warm_max_iter`` ends (:func:`qdz.solver.lm.merge`: the outer update that
+    would find the point converged does not count as an iteration, so it is not taken).  A lane
+    that is done before (SUCCESS or another status) keeps its own result.  A warm start still
+    running after that many iterations is a bad start: without the cap one such lane holds the
+    whole pool to its end (``options.max_iter``).  Cold lanes keep ``options.max_iter``, and a cap
+    at or above it changes nothing.  None (the default), or no ``warm``: no cap, the same program
+    as without it.
+
     Args:
       build: ``(z0 (n,), params) -> problem`` for one problem (see :func:`problem`), called with
         the point each lane starts from; its functions (the problem's static part) must not
@@ -259,31 +272,38 @@ def solve_pool(
       options: :class:`Options` (shared).  lanes: static lane count (at most N are used).
       parents: optional (N, P) int array of parent indices, -1 padded.
       warm: optional :class:`qdz.solver.types.WarmStart` with a leading axis N.
+      warm_max_iter: optional static int >= 1, the warm-started lanes' iteration cap (see above).
 
     Returns:
       :class:`Result` with a leading axis N; ``wall_time`` is NaN.
     """
-    return _Pool(build, z0s, params, options, lanes, parents, warm).run()
+    if warm_max_iter is not None and (isinstance(warm_max_iter, bool) or int(warm_max_iter) < 1):
+        raise ValueError(f"warm_max_iter must be a positive int or None, not {warm_max_iter!r}")
+    return _Pool(build, z0s, params, options, lanes, parents, warm, warm_max_iter).run()
 
 
 class _PoolCarry(NamedTuple):
     """The pool loop's carry: each lane's problem and state and the problem index it holds
-    (N: none), and per problem whether it is done and its :class:`Result`."""
+    (N: none), per problem whether it is done and its :class:`Result`, and with a warm cap
+    whether each lane started warm (else None: no leaves, the program without a cap)."""
 
     lane_problems: Any
     states: State
     points: jax.Array
     finished: jax.Array
     results: Result
+    capped: jax.Array | None = None
 
 
 class _Pool:
     """The static parts of :func:`solve_pool` (the problems' data, the warm starts, the lane count
     and the parent graph) and the pieces of its loop."""
 
-    def __init__(self, build, z0s, params, options, lanes, parents, warm=None):
+    def __init__(self, build, z0s, params, options, lanes, parents, warm=None, warm_max_iter=None):
         self.build, self.z0s, self.params, self.options = build, z0s, params, options
         self.warm = warm
+        # The warm lanes' cap; without warm starts there is no warm lane to cap.
+        self.warm_max_iter = None if warm is None or warm_max_iter is None else int(warm_max_iter)
         self.n = n_problems = z0s.shape[0]
         self.lanes = max(1, min(int(lanes), n_problems))
         if parents is None:
@@ -309,6 +329,23 @@ class _Pool:
             lane_problems, z_start, warm
         )
         return lane_problems, states
+
+    def capped_lanes(self, points, from_parent):
+        """Whether each lane's start is its problem's own warm start (a finite penalty, not a
+        parent's solution): the lanes under the warm cap; None without a cap."""
+        if self.warm_max_iter is None:
+            return None
+        return jnp.isfinite(self.warm.mu[jnp.minimum(points, self.n - 1)]) & ~from_parent
+
+    def cap(self, capped, states: State) -> State:
+        """The states with the warm cap: a capped lane still running at ``warm_max_iter``
+        iterations ends MAX_ITERATIONS (a converged one keeps SUCCESS)."""
+        if capped is None:
+            return states
+        stop = capped & (states.iterations >= self.warm_max_iter) & ~terminate(states)
+        return states.replace(
+            status=jnp.where(stop, Status.MAX_ITERATIONS, states.status).astype(states.status.dtype)
+        )
 
     @staticmethod
     def result_of(lane_problems, states) -> Result:
@@ -366,10 +403,12 @@ class _Pool:
             ],
         )
         points = jnp.where(free, new_points, c.points)
-        return _PoolCarry(lane_problems, states, points, finished, results)
+        capped = self.capped_lanes(new_points, from_parent)
+        capped = None if capped is None else refilled(capped, c.capped)
+        return _PoolCarry(lane_problems, states, points, finished, results, capped)
 
     def body(self, c: _PoolCarry) -> _PoolCarry:
-        states = self.steps(c.lane_problems, c.states)
+        states = self.cap(c.capped, self.steps(c.lane_problems, c.states))
         done = terminate(states) & (c.points < self.n)
         c = c._replace(states=states)
         return jax.lax.cond(jnp.any(done), functools.partial(self.harvest, done), lambda c: c, c)
@@ -392,7 +431,8 @@ class _Pool:
             jnp.ones(lanes, bool), jnp.full(lanes, n), finished, results
         )
         lane_problems, states = self.start(points, z_start, from_parent)
-        carry = _PoolCarry(lane_problems, states, points, finished, results)
+        capped = self.capped_lanes(points, from_parent)
+        carry = _PoolCarry(lane_problems, states, points, finished, results, capped)
         carry = jax.lax.while_loop(lambda c: jnp.any(c.points < n), self.body, carry)
         return carry.results
 

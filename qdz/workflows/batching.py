@@ -60,13 +60,20 @@ def batched_solve(
     pool_lanes: int | None = None,
     n_dev: int = 1,
     warm: bool = False,
+    warm_max_iter: int | None = None,
 ) -> Callable:
     """The solve as a function of (z0, params, options[, parents][, warm]) -> Result: one problem
     (``batched`` false), or a batch with a leading axis solved by lane mode ``mode``
     (:data:`LANE_MODES`; a pool of ``pool_lanes // n_dev`` lanes per device, which takes the
     problems' ``parents``).  ``build``: ``(z0, params) -> problem`` (:func:`qdz.solver.problem`).
     ``warm``: the function takes a :class:`qdz.solver.WarmStart` per problem too, last (a NaN
-    penalty: that problem starts cold; in a pool, see :func:`qdz.solver.solve_pool`)."""
+    penalty: that problem starts cold; in a pool, see :func:`qdz.solver.solve_pool`).
+    ``warm_max_iter``: a pool's iteration cap for its warm-started lanes
+    (:func:`qdz.solver.solve_pool`); pool lanes only (a ValueError in any other mode: a vmapped
+    batch runs until its slowest lane is done whatever one lane's cap, and a capped single solve
+    is a smaller ``max_iter``)."""
+    if warm_max_iter is not None and not (batched and mode == "pool"):
+        raise ValueError(f"warm_max_iter applies only to pool lanes, not {mode or 'one problem'!r}")
 
     def one(z0, p, options: Options, w=None):
         return solve_problem(build(z0, p), z0, options, w)
@@ -76,7 +83,7 @@ def batched_solve(
     if mode == "pool":
 
         def pool(z0, p, options, parents, w=None):
-            return solve_pool(build, z0, p, options, pool_lanes // n_dev, parents, w)
+            return solve_pool(build, z0, p, options, pool_lanes // n_dev, parents, w, warm_max_iter)
 
         return pool
     if mode == "vmap":

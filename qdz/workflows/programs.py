@@ -83,6 +83,7 @@ def batch_program(
     pool_lanes: int | None = None,
     parent_slots: int = 1,
     warm: WarmStart | None = None,
+    warm_max_iter: int | None = None,
 ):
     """The compiled solve of a batch of problems of this NLP, (z0 (B, size), params with a leading
     batch axis B) -> a Result with a leading axis B, and the compile time it took.  ``lanes``:
@@ -99,7 +100,10 @@ def batch_program(
     pool program's ``parents`` argument (continuation, :func:`qdz.solver.solve_pool`; with a
     mesh, each device's parents index its own lanes).  ``warm``: a batch of
     :class:`qdz.solver.WarmStart` (only its shapes are read): the program then takes each
-    problem's warm start as its last argument (after a pool's parents)."""
+    problem's warm start as its last argument (after a pool's parents).  ``warm_max_iter``: with
+    ``lanes='pool'`` and ``warm``, the iteration cap of the warm-started lanes
+    (:func:`qdz.solver.solve_pool`; static, part of the cache key); any other lane mode refuses
+    it (ValueError)."""
     return _program(
         nlp,
         z0,
@@ -111,6 +115,7 @@ def batch_program(
         pool_lanes=pool_lanes,
         parent_slots=parent_slots,
         warm=warm,
+        warm_max_iter=warm_max_iter,
     )
 
 
@@ -170,7 +175,9 @@ def _source_hash() -> str:
     return _SOURCE_HASH
 
 
-def _program_file(nlp: GaitNLP, leaves, in_tree, batched, mode, pool_lanes=None) -> Path | None:
+def _program_file(
+    nlp: GaitNLP, leaves, in_tree, batched, mode, pool_lanes=None, warm_max_iter=None
+) -> Path | None:
     """Where the exported program of this NLP and these arguments is kept, or None (no cache)."""
     if runtime.PROGRAM_DIR is None:
         return None
@@ -192,6 +199,7 @@ def _program_file(nlp: GaitNLP, leaves, in_tree, batched, mode, pool_lanes=None)
             "batched": batched,
             "lanes": mode,
             "pool_lanes": pool_lanes,
+            "warm_max_iter": warm_max_iter,
             "in_tree": str(in_tree),
             "args": [[list(np.shape(x)), str(np.asarray(x).dtype)] for x in leaves],
         },
@@ -211,6 +219,7 @@ def _program(
     pool_lanes: int | None = None,
     parent_slots: int = 1,
     warm: WarmStart | None = None,
+    warm_max_iter: int | None = None,
 ):
     """The compiled solve (single or batched) and the seconds it took to get it.
 
@@ -225,6 +234,8 @@ def _program(
     n_dev = 1 if mesh is None else mesh.devices.size
     pool_lanes = pool_lane_count(pool_lanes, z0.shape[0], n_dev) if mode == "pool" else None
     parents_shape = (z0.shape[0], int(parent_slots)) if mode == "pool" else None
+    if warm_max_iter is not None and mode != "pool":
+        raise ValueError(f"warm_max_iter applies only to pool lanes, not {mode or 'one problem'!r}")
     # The static options (iteration caps, curvature, phases) are the options' tree structure.
     key = (
         batched,
@@ -238,6 +249,7 @@ def _program(
         pool_lanes,
         parents_shape,
         None if warm is None else jax.tree.map(np.shape, warm),
+        warm_max_iter,
         None if mesh is None else tuple(d.id for d in mesh.devices.flat),
     )
     if key in _COMPILED:
@@ -246,11 +258,15 @@ def _program(
     args = (z0, p, options) + ((np.full(parents_shape, -1, np.int32),) if parents_shape else ())
     args += () if warm is None else (warm,)
     leaves, in_tree = jax.tree.flatten(args)
-    file = _program_file(nlp, leaves, in_tree, batched, mode, pool_lanes) if mesh is None else None
+    file = (
+        _program_file(nlp, leaves, in_tree, batched, mode, pool_lanes, warm_max_iter)
+        if mesh is None
+        else None
+    )
 
     def make():
         build = functools.partial(gait_problem, nlp)
-        fn = batched_solve(build, batched, mode, pool_lanes, n_dev, warm is not None)
+        fn = batched_solve(build, batched, mode, pool_lanes, n_dev, warm is not None, warm_max_iter)
         in_sh = out_sh = None
         if mesh is not None:
             fn, in_sh, out_sh = sharded(fn, mesh, args)

@@ -13,6 +13,7 @@ A sweep config (``configs/sweeps/*.yaml``) is a base gait spec and grid axes::
                                        # or 'tangent'
     seed_stride: 8                     # grid steps between seeds: 'continuation' (default 8),
                                        # 'tangent' (default 4)
+    warm_max_iter: 200                 # 'tangent', pool lanes: a warm start's iteration cap
     model: ../models/fc                # 'learned': a model directory (qdz learn), from this file
     solver: {retry: next-step}         # optional: qdz.solver.Options over the base spec's own
 
@@ -73,7 +74,11 @@ shard count (a shard holds whole blocks); batches are prepared and solved side b
 where the seeds end.  With pool lanes (``--lanes pool``) each point's lane starts from its own
 start and warm start (:func:`qdz.solver.solve_pool`), so a batch costs about its points' summed
 iterations / the lanes, not the lanes x its slowest point's.  What it buys: see
-docs/decisions.md#tangent-sweep.
+docs/decisions.md#tangent-sweep.  ``warm_max_iter: N`` (pool lanes only; other lane modes are
+refused) caps each warm-started point at N iterations: a warm start still running at N ends
+MAX_ITERATIONS there (:func:`qdz.solver.solve_pool`) instead of holding the whole pool until
+its own ``max_iter``; the seeds, and points whose seed failed (cold starts), keep ``max_iter``.
+The cap changes results, so it is part of the library's identity.
 
 **Learned starts** (``warm_start: learned``, with ``model:``): every point starts from the
 prediction of a learned model (``qdz learn``, :mod:`qdz.learn`), one network call a batch
@@ -245,6 +250,8 @@ class SweepConfig:
       :data:`WARM_STARTS`.  seed_stride: grid steps between the seeds of a continuation or of
       tangent starts.  shards: how many shards the grid is solved in (``--shard I/N``).
       model: the model directory of 'learned' (else None).
+      warm_max_iter: with 'tangent' and pool lanes, the warm-started points' iteration cap
+      (:func:`qdz.solver.solve_pool`), or None (no cap).
     """
 
     file: Path | None
@@ -257,6 +264,7 @@ class SweepConfig:
     seed_stride: int = DEFAULT_SEED_STRIDE
     shards: int = 1
     model: Path | None = None
+    warm_max_iter: int | None = None
 
     @property
     def shape(self) -> tuple[int, ...]:
@@ -324,6 +332,8 @@ class SweepConfig:
                 ident["shards"] = self.shards
         if self.warm_start in SEEDED_STARTS:
             ident["seed_stride"] = self.seed_stride
+        if self.warm_max_iter is not None:  # absent without a cap: older libraries stay valid
+            ident["warm_max_iter"] = self.warm_max_iter
         return ident
 
 
@@ -367,7 +377,16 @@ def load_sweep(path: str | os.PathLike) -> SweepConfig:
         data,
         "",
         {"base", "grid"},
-        {"name", "description", "batch_size", "warm_start", "seed_stride", "solver", "model"},
+        {
+            "name",
+            "description",
+            "batch_size",
+            "warm_start",
+            "seed_stride",
+            "warm_max_iter",
+            "solver",
+            "model",
+        },
     )
     name = expect(path, "name", data.get("name", path.stem), str, "a string")
     description = expect(path, "description", data.get("description", ""), str, "a string")
@@ -396,6 +415,15 @@ def load_sweep(path: str | os.PathLike) -> SweepConfig:
     stride = expect(path, "seed_stride", stride, int, "an integer")
     if stride < 1:
         raise InputError(path, "seed_stride", stride, "must be at least 1")
+    warm_max_iter = data.get("warm_max_iter")
+    if "warm_max_iter" in data:
+        if warm != "tangent":
+            raise InputError(
+                path, "warm_max_iter", warm_max_iter, "applies only with warm_start: tangent"
+            )
+        expect(path, "warm_max_iter", warm_max_iter, int, "an integer")
+        if warm_max_iter < 1:
+            raise InputError(path, "warm_max_iter", warm_max_iter, "must be at least 1")
     model = _model(path, base, warm, data.get("model"), "model" in data)
     axes = _grid_axes(path, base, data["grid"])
     cfg = SweepConfig(
@@ -408,6 +436,7 @@ def load_sweep(path: str | os.PathLike) -> SweepConfig:
         description=description,
         seed_stride=stride,
         model=model,
+        warm_max_iter=warm_max_iter,
     )
     points = cfg.points()
     for p in (
@@ -888,6 +917,13 @@ def _plan(cfg, lib, batch_size, lanes, devices, pool_lanes, shard, progress) -> 
             )
         lanes = "pool"
     mode = lane_mode(lanes, platform)
+    if cfg.warm_max_iter is not None and mode != "pool":  # a lockstep batch waits for its slowest
+        raise InputError(
+            cfg.file,
+            "warm_max_iter",
+            cfg.warm_max_iter,
+            f"applies only to pool lanes (--lanes pool), not {mode!r}",
+        )
     if batch_size is not None and batch_size < 1:
         raise InputError(None, "--batch-size", batch_size, "must be at least 1")
     asked = batch_size or cfg.batch_size or default_batch_size(platform, n_dev, cfg.size)
@@ -1107,6 +1143,7 @@ def _prepare(run: _Sweep, ctx: dict, k: int) -> dict:
         pool_lanes=run.pool_lanes,
         parent_slots=parents.shape[1],
         warm=warm,
+        warm_max_iter=run.cfg.warm_max_iter,
     )
     args = (z0, params, opts) + ((pool_parents,) if run.mode == "pool" else ())
     kwargs = {} if warm is None else {"warm": warm}
