@@ -507,8 +507,8 @@ def test_vmapped_lanes_follow_the_mapped_ones():
     nlp = nlp_for(specs[0])
     z0 = jnp.stack([jnp.asarray(nlp.layout.ravel(initial_guess(nlp, s.params()))) for s in specs])
     params = jax.tree.map(lambda *a: jnp.stack(a), *[s.params() for s in specs])
-    options = specs[0].options(max_iter=ITERATIONS, delta_shrink=1.0 / 3.0)
-    assert options.backtrack > 0
+    # The gait specs' own step halving, set here so that the test keeps it whatever the default.
+    options = specs[0].options(max_iter=ITERATIONS, delta_shrink=1.0 / 3.0, backtrack=3)
     out = {}
     # pool: both points through one vmapped lane, the second started when the first is done.
     for mode in ("vmap", "map", "pool"):

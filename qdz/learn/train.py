@@ -200,11 +200,11 @@ def z_errors(trained: Trained, data: Dataset) -> dict:
     """Errors of the prediction on the held-out points: the relative RMS of the scaled z (its
     error over its spread about the library's mean) and the largest error of any entry of z in
     units of its spread; with multipliers, their relative RMS too (``multipliers_relative_rms``)."""
-    val, b = trained.validation, trained.basis
+    val, b, targets = trained.validation, trained.basis, data.targets
     size = data.z.shape[1]
     out = {"points": int(val.sum())}
     for name, part in (("", slice(0, size)), ("multipliers_", slice(size, None))):
-        truth = data.targets[:, part]
+        truth = targets[:, part]
         if truth.shape[1] == 0:
             continue
         scale, mean = b.scale[part], b.mean[part]

@@ -174,7 +174,6 @@ class _Problem:
     robot traced, one value-and-gradient program; the parameters' directions."""
 
     def __init__(self, cfg: CodesignConfig):
-
         specs = [load_spec(f) for f in cfg.gaits]
         if cfg.torque_weight is not None:
             specs = [s.replace(torque_weight=cfg.torque_weight) for s in specs]
