@@ -4,6 +4,7 @@ solved as from the guess and whose other points start from the seed's tangent pr
 
 from __future__ import annotations
 
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -20,7 +21,7 @@ from qdz.workflows.sweep import (
     shard_points,
     shard_points_of,
 )
-from qdz.workflows.tangent_starts import DEFAULT_TANGENT_STRIDE, block_of, seed_of
+from qdz.workflows.tangent_starts import DEFAULT_TANGENT_STRIDE, TangentStarts, block_of, seed_of
 
 ROOT = Path(__file__).resolve().parent.parent
 GAIT4 = ROOT / "configs" / "paper" / "gait4.yaml"
@@ -167,8 +168,32 @@ def tangent_library(tmp_path_factory):
     )
     cfg = load_sweep(f)
     lib = tmp / "lib"
-    report = run_sweep(cfg, lib, progress=False)
-    return cfg, lib, report
+    compiled_on = []  # the threads TangentStarts.compile ran on (recorded, not changed)
+    compile_programs = TangentStarts.compile
+
+    def recorded(self, z, p):
+        compiled_on.append(threading.current_thread().name)
+        return compile_programs(self, z, p)
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(TangentStarts, "compile", recorded)
+        report = run_sweep(cfg, lib, progress=False)
+    return cfg, lib, report, compiled_on
+
+
+def test_the_tangent_programs_are_compiled_once_beside_the_seed(tangent_library):
+    """The sweep compiles the KKT analysis and the tangent on a thread of its own while the seed
+    solves (:meth:`TangentStarts.compile`, at the first other point's guess); the starts then
+    find both compiled: each program holds one compiled version, where a start that missed the
+    thread's (another device, dtype or weak type) would have compiled a second."""
+    from qdz.workflows.pipeline import nlp_for
+    from qdz.workflows.tangent_starts import _PROGRAMS
+
+    cfg, _, report, compiled_on = tangent_library
+    assert report.converged == 9
+    assert len(compiled_on) == 1 and compiled_on[0].startswith("qdz-tangent"), compiled_on
+    _, analyse, along = _PROGRAMS[id(nlp_for(cfg.base))]
+    assert (analyse._cache_size(), along._cache_size()) == (1, 1)
 
 
 def test_the_seed_is_solved_cold_and_the_others_start_from_its_tangent(tangent_library):
@@ -187,7 +212,7 @@ def test_the_seed_is_solved_cold_and_the_others_start_from_its_tangent(tangent_l
     from qdz.workflows.runtime import blas_threads
     from qdz.workflows.tangent_starts import TangentStarts
 
-    cfg, lib, report = tangent_library
+    cfg, lib, report, _ = tangent_library
     man = read_manifest(lib)
     assert report.converged == 9 and report.failed == 0
     points = man["points"]

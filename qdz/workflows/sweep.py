@@ -840,6 +840,7 @@ class _Sweep:
     seed_chunks: int = 0  # tangent starts: the first seed_chunks chunks hold the seeds
     seeds: np.ndarray | None = None  # tangent starts: each grid point's seed (seed_of)
     tangent_starts: Any = None  # tangent starts: a TangentStarts of the run's NLP
+    tangent_compile: Any = None  # tangent starts: the Future of its programs' compilation
     runner: ThreadPoolExecutor | None = None
     bar: Any = None
     compile_s: float = 0.0
@@ -1093,6 +1094,9 @@ def _tangent_start(run: _Sweep, ctx: dict, p: dict, spec) -> tuple[np.ndarray, A
         return z, nlp.cold_warm_start()
     if run.tangent_starts is None:
         run.tangent_starts = TangentStarts(nlp)
+    if run.tangent_compile is not None:  # compiled beside the seeds (_compile_tangent_starts)
+        run.tangent_compile.result()
+        run.tangent_compile = None
     z_seed = np.load(run.lib / seed["path"] / Z_FILE, allow_pickle=False)
     p_seed = run.cfg.spec_at(seed["params"]).params()
     return run.tangent_starts.start(j, z_seed, p_seed, seed["penalty"], spec.params())
@@ -1186,7 +1190,9 @@ def _side_by_side(run: _Sweep) -> bool:
     on the calling thread, so on a one-device CPU two calls on two threads use two cores: 1.3 to
     1.6 times the throughput of one batch after the other on the 2-core CPU, every lane's
     arithmetic the same (two dispatches from one thread would run in turn).  Their solve times
-    then overlap.  Not with warm starts: batch k+1 starts from batch k's solutions."""
+    then overlap.  Not with the starts that depend on the batches
+    (:data:`BATCH_DEPENDENT_STARTS`: batch k+1 starts from batch k's solutions); tangent starts
+    wait only where the seeds end (:meth:`_Sweep.may_prepare_early`)."""
     return (
         SIDE_BY_SIDE
         and run.cfg.warm_start not in BATCH_DEPENDENT_STARTS
@@ -1208,6 +1214,7 @@ def _solve_batches(run: _Sweep, ctx: dict, on_batch: Callable[[int], None] | Non
     if _side_by_side(run):
         run.runner = ThreadPoolExecutor(max_workers=2, thread_name_prefix="qdz-batch")
     n = len(run.chunks)
+    compiler = _compile_tangent_starts(run, ctx)
     try:
         current = _launch(run, _prepare(run, ctx, 0)) if n else None
         for k in range(n):
@@ -1233,6 +1240,36 @@ def _solve_batches(run: _Sweep, ctx: dict, on_batch: Callable[[int], None] | Non
         if run.runner is not None:
             run.runner.shutdown(wait=True, cancel_futures=True)
             run.runner = None
+        if compiler is not None:
+            compiler.shutdown(wait=True)
+            run.tangent_compile = None
+
+
+def _compile_tangent_starts(run: _Sweep, ctx: dict) -> ThreadPoolExecutor | None:
+    """With tangent starts whose run solves seeds and then other points: a thread that compiles
+    the tangent programs (:meth:`TangentStarts.compile`, at the first other point's guess) while
+    the seeds solve, its Future in ``run.tangent_compile`` (the first start waits for it).  The
+    seeds' solve runs mostly on the dispatching thread (see :func:`_side_by_side`), so on a
+    2-core CPU the compilation takes the other core.  None when there is nothing to compile."""
+    if not run.tangent or not 0 < run.seed_chunks < len(run.chunks):
+        return None
+    import jax
+
+    from qdz.gait.guess import initial_guess
+    from qdz.workflows.tangent_starts import TangentStarts
+
+    nlp = ctx["nlp"]
+    run.tangent_starts = run.tangent_starts or TangentStarts(nlp)
+    spec = run.cfg.spec_at(run.chunks[run.seed_chunks][0]["params"])
+
+    def compile_programs():
+        with jax.default_device(ctx["host"]):
+            z = nlp.layout.ravel(initial_guess(nlp, spec.params(), spec.standing_height))
+            return run.tangent_starts.compile(np.asarray(z, float), spec.params())
+
+    compiler = ThreadPoolExecutor(max_workers=1, thread_name_prefix="qdz-tangent")
+    run.tangent_compile = compiler.submit(compile_programs)
+    return compiler
 
 
 def _write_point(run: _Sweep, ctx: dict, p: dict, spec, res, i: int, timings: dict) -> None:

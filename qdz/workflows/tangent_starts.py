@@ -101,6 +101,22 @@ class TangentStarts:
         #: Seeds analysed, points predicted, and the seconds both took (compilation included).
         self.analyses, self.predictions, self.seconds = 0, 0, 0.0
 
+    def compile(self, z, p) -> float:
+        """Compile the analysis and the tangent for this NLP's shapes by running both once at
+        (z, p) (any point of the layout: qdz's guess will do); returns the seconds taken.  A
+        sweep runs it on a thread of its own while its seeds solve: on the 2-core EPYC the two
+        programs take ~34 s to compile from empty caches, which the first batch after the seeds
+        would otherwise wait for with the device idle.  The counts are left alone."""
+        import jax
+        import jax.numpy as jnp
+
+        t0 = time.perf_counter()
+        z = jnp.asarray(z)
+        system = self._analyse(z, p)
+        zero = jax.tree.map(jnp.zeros_like, p)
+        jax.block_until_ready(self._tangent(z, p, system, zero))
+        return time.perf_counter() - t0
+
     def _system(self, key, z, p):
         if key not in self._kept:
             self._kept[key] = self._analyse(z, p)
