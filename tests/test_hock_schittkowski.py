@@ -214,17 +214,7 @@ DEGENERATE = {
 ALL = PROBLEMS + [p for p, _ in DEGENERATE.values()]
 #: Degenerate problems that end with a status other than the right one (never SUCCESS): the status
 #: they end with, why, and the solver change that would fix it.
-DEGENERATE_EXCEPTIONS = {
-    "inconsistent nonlinear equality": (
-        "STALLED",
-        "c = x1^2 + x2^2 + 1 >= 1: the least violation, 1, is at x = 0, where J_c = 2 x = 0, so "
-        "no step decreases the merit there and the damping reaches delta_max (75 iterations): "
-        "STALLED, the status of a failed inner solve, while the penalty is below mu_max, where "
-        "INFEASIBLE is declared.  Fix (lm.py, outer_update): a lane whose inner solve fails at a "
-        "stationary point of the violation (||J_c^T c + J_A^T g_+|| ~ 0 relative to ||c||, "
-        "violation > tol_infeasible) is INFEASIBLE (IPOPT's 'local infeasibility').",
-    ),
-}
+DEGENERATE_EXCEPTIONS: dict[str, tuple[str, str]] = {}
 
 
 def _sizes(p):

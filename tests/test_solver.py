@@ -765,6 +765,21 @@ def test_stuck_near_feasibility_is_stalled_not_infeasible():
     assert status_name(fn(jnp.zeros(1), Options(tol_infeasible=1e-8)).status) == "INFEASIBLE"
 
 
+def test_a_stationary_point_of_the_violation_is_infeasible():
+    """c = x1^2 + x2^2 + 1 >= 1 has its least violation at x = 0, where J_c = 0: the inner solve
+    finds no step there, and since ||J_c^T c|| ~ 0 against ||c|| = 1 (local infeasibility) the
+    lane ends INFEASIBLE, within the iteration cap, not STALLED (the status of a stall at a point
+    the violation could still leave)."""
+    res = jax.jit(
+        lambda z: solve(
+            lambda z, p: z[0] + z[1], z, eq=lambda z, p: jnp.array([z @ z + 1.0]), options=Options()
+        )
+    )(jnp.ones(2))
+    assert status_name(res.status) == "INFEASIBLE", status_name(res.status)
+    assert float(res.max_violation) >= 1.0 - 1e-6  # the least violation is 1
+    assert int(res.iterations) < Options().max_iter
+
+
 def test_lane_cond_and_lane_while_equal_cond_and_while_lane_by_lane():
     """qdz.solver.lanes under vmap: each lane's result is lax.cond's or lax.while_loop's to the
     last bit (the same arithmetic on the same lane), for batches smaller than, equal to and not

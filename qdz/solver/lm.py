@@ -34,6 +34,13 @@ CHOICES = {
 }
 #: A step accepted by the ratio test: rho, actual over predicted decrease of the merit, above it.
 ACCEPT_RATIO = 1e-4
+#: A lane whose inner solve finds no step where ||J^T r||_inf <= LOCAL_INFEASIBILITY_RTOL ||r||_inf
+#: (r the violated rows) is at a stationary point of its violation: INFEASIBLE
+#: (:func:`locally_infeasible`).  With rows of unit scale a unit step then lowers the violation by
+#: at most 1e-6 of itself to first order.  Not ``tol_stationarity``: the AL stops short of the
+#: violation's own stationary point by the multipliers' lag, and c = x^2 + 1 ends at
+#: x = -5.4e-8 (||J^T r|| = 1.1e-7 of ||r||) under the textbook suite's tol_stationarity 1e-7.
+LOCAL_INFEASIBILITY_RTOL = 1e-6
 #: A step no larger than TINY_STEP (1 + ||z||_inf) in every coordinate ends the inner solve.
 TINY_STEP = 1e-15
 
@@ -397,21 +404,48 @@ def trial(it: Iterate, v, a, model, factor_ok, t):
     return rho, ok, f_t, _violation(c_t, g_t, mask), c_t, g_t[: lin.act_i.shape[0]]
 
 
+def violation_gradient(lin: Linearization) -> jax.Array:
+    """(n,) the gradient of half the squared violation, J_c^T c + J_g^T max(g, 0), at the
+    linearization's z (a bound's row is -e_i for the lower, +e_i for the upper; an infinite
+    bound's g is -1, so it adds nothing)."""
+    n = lin.grad.shape[0]
+    mi = lin.Jgi.shape[0]
+    gp = jnp.maximum(lin.g, 0.0)
+    return lin.Jc.T @ lin.c + lin.Jgi.T @ gp[:mi] - gp[mi : mi + n] + gp[mi + n :]
+
+
+def locally_infeasible(lin: Linearization, options: Options) -> jax.Array:
+    """Whether z is a stationary point of the violation that does not satisfy the constraints:
+    the violation above ``tol_infeasible`` and ||J^T r||_inf at most
+    :data:`LOCAL_INFEASIBILITY_RTOL` times ||r||_inf (r: the equalities and the violated
+    inequalities and bounds), so that no step reduces the violation to first order.  IPOPT's
+    "local infeasibility"; where the inner solve then finds no step, the lane ends INFEASIBLE
+    rather than STALLED (c = x^2 + 1 near x = 0: the least violation, where J_c -> 0)."""
+    r = jnp.concatenate([lin.c, jnp.maximum(lin.g, 0.0)])
+    r_norm = jnp.max(jnp.abs(r), initial=0.0)
+    grad = jnp.max(jnp.abs(violation_gradient(lin)), initial=0.0)
+    return (lin.viol > options.tol_infeasible) & (grad <= LOCAL_INFEASIBILITY_RTOL * r_norm)
+
+
 def outer_update(s: State, lin: Linearization, options: Options) -> tuple[State, jax.Array]:
     """(the state after an outer update, converged).  lambda += mu c, nu = max(0, nu + mu g); mu
     grows by ``mu_growth`` (to ``mu_max``) while the violation is above tolerance and fell below
     ``eta`` times the last one; omega tightens by 10.  The status: SUCCESS at a KKT point,
     INFEASIBLE or STALLED when stuck at the penalty cap (STALLED at a violation at most
-    ``tol_infeasible``), STALLED when the inner solve found no acceptable step."""
+    ``tol_infeasible``); when the inner solve found no acceptable step, INFEASIBLE at a
+    stationary point of the violation (:func:`locally_infeasible`), else STALLED."""
     viol = lin.viol
     converged = (viol <= options.tol_violation) & (lin.stationarity <= options.tol_stationarity)
     at_cap = s.mu >= options.mu_max
     stagnant = viol > (1.0 - options.infeasible_progress) * s.violation_ref
     stuck = at_cap & stagnant & (viol > options.tol_violation)
+    no_step = (s.delta >= options.delta_max) & ~s.accepted & ~converged
     # Stuck at a violation this small is ill-conditioning near a feasible point, not evidence of
     # infeasibility: it ends STALLED, not INFEASIBLE.
-    infeasible = stuck & (viol > options.tol_infeasible)
-    stalled = ((s.delta >= options.delta_max) & ~s.accepted & ~converged) | (stuck & ~infeasible)
+    infeasible = (stuck & (viol > options.tol_infeasible)) | (
+        no_step & locally_infeasible(lin, options)
+    )
+    stalled = (no_step | stuck) & ~infeasible
     # The penalty grows only while the iterate is infeasible: once the violation is within
     # tolerance, a larger mu buys nothing and makes the inner problem and the multiplier estimate
     # lambda + mu c ill-conditioned (the outer updates then refine the multipliers at fixed mu).
