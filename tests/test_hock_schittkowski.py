@@ -67,53 +67,25 @@ N_VAR, N_EQ, N_INEQ = 16, 6, 8
 #: and the solver change that would fix it.  test_known_optimum requires that those lanes still
 #: fail and the others succeed (remove an entry when the solver is fixed).  Measured with OPTS.
 QDZ_EXCEPTIONS = {
-    39: (
-        (1,),
-        "f = -x1 is linear, so all of the problem's curvature is the constraints' (x3, x4 enter "
-        "them only squared), and the default Gauss-Newton curvature leaves it out: the x3, x4 "
-        "block "
-        "of H is mu J^T J with J's x3, x4 columns -> 0 at x*.  The standard start takes 781 "
-        "iterations; the perturbed one ends MAX_ITERATIONS at violation 2e-2.  With "
-        "Options(curvature='exact') both lanes reach x* (141 and 130 iterations).  Fix: add the "
-        "constraints' curvature (lm.py, the 'exact' term) by default, at least where grad^2 f is "
-        "singular on the null space of J_c.",
-    ),
     47: (
         (0, 1),
         "both lanes end SUCCESS at another KKT point, x = (0.677, 0.726, 1.215, 1.751, 1.477), "
         "f = -0.0267 < f* = 0 (the (x2 - x3)^3 term lets f fall below the published local "
         "optimum): an honest SUCCESS (feasible, stationary), but not the published x*, which "
         "IPOPT reaches.  The feasibility phase (feasibility_first: least squares on the "
-        "constraints alone) lands in that basin: with Options(feasibility_first=False) both lanes "
-        "reach f* = 0 in 23 iterations.  Fix: end the feasibility phase at a loose violation "
-        "(or regularize it toward x0, or run it only when the augmented Lagrangian stalls) so "
-        "that the objective steers the approach to the feasible set.",
+        "constraints alone) lands in that basin, within its default cap of 5 iterations as "
+        "with 100: with Options(feasibility_first=False) both lanes reach f* = 0 in 23 "
+        "iterations.  Fix: regularize the phase toward x0, or run it only when the augmented "
+        "Lagrangian stalls, so that the objective steers the approach to the feasible set.",
     ),
     56: (
         (0, 1),
         "f = -x1 x2 x3 on equalities in sin^2 of the angles x4..x7: the curvature along the angles "
         "is the constraints' alone, which Gauss-Newton leaves out; MAX_ITERATIONS at "
         "stationarity 6e-2, f = -3.4256 (f* = -3.456).  With Options(curvature='exact') both "
-        "lanes reach x* (108 and 112 iterations).  Fix as HS39.",
-    ),
-    61: (
-        (1,),
-        "from the perturbed start (1 % of the way to x*) it ends SUCCESS at another KKT point, "
-        "x = (4.291, 1.714, 2.483), f = -81.92 (x2 of the other sign; c1 = 3 x1 - 2 x2^2 - 7 is "
-        "even in x2), where IPOPT reaches x* from the same start.  As HS47, the feasibility "
-        "phase chooses the basin: with Options(feasibility_first=False) both lanes reach x* (28 "
-        "and 27 iterations).  Fix as HS47.",
-    ),
-    64: (
-        (0,),
-        "f has poles at x = 0 (50000 / x1, ...) and the bounds x >= 1e-5 are penalties, not kept: "
-        "from the standard start an iterate crosses x2 = 0 and f -> -1e106, NONFINITE after 361 "
-        "iterations (the perturbed start succeeds).  IPOPT's iterates stay inside the bounds.  "
-        "Fix: keep z within [lower, upper] so that functions defined only there are never "
-        "evaluated outside it, by a step that holds the variables at an active bound fixed "
-        "(gradient projection): projecting each trial point of the LM step onto the box alone "
-        "(measured 2026-12-21) makes six problems that pass today (HS32, 36, 44, 65, 73, 76) "
-        "end MAX_ITERATIONS or STALLED, the steps zigzagging against the bounds.",
+        "lanes reach x* (108 and 112 iterations).  Fix: add the constraints' curvature (lm.py, the "
+        "'exact' term) by default, at least where grad^2 f is singular on the null space of "
+        "J_c.",
     ),
     33: (
         (0,),

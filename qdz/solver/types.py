@@ -17,6 +17,15 @@ from flax import struct
 WARM_OMEGA = 1e-3
 
 
+#: The feasibility phase's default cap (``Options.max_feasibility``): least squares on the
+#: constraints alone, ignoring the objective, decides the basin the longer it runs.  On the
+#: textbook suite (67 Hock-Schittkowski problems, two starts each) a cap of 5 solves 64 from both
+#: starts against 61 with 100 (HS39, HS61 and HS64 besides), in 7,596 iterations against 8,084;
+#: 3 loses HS20, 10 and 20 lose a start of HS64 (docs/decisions.md#feasibility-phase).  The gait
+#: specs set their own (10).
+MAX_FEASIBILITY = 5
+
+
 class Status(enum.IntEnum):
     """Per-lane solver status (the ``status`` field of :class:`Result`)."""
 
@@ -94,7 +103,7 @@ class Options:
     delta_shrink: float = 1.0 / 3.0
     max_iter: int = struct.field(pytree_node=False, default=1000)
     max_inner: int = struct.field(pytree_node=False, default=100)
-    max_feasibility: int = struct.field(pytree_node=False, default=100)
+    max_feasibility: int = struct.field(pytree_node=False, default=MAX_FEASIBILITY)
     max_outer: int = struct.field(pytree_node=False, default=40)
     max_tries: int = struct.field(pytree_node=False, default=8)
     retry: str = struct.field(pytree_node=False, default="in-step")
