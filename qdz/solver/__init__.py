@@ -82,9 +82,10 @@ Algorithm (Powell–Hestenes–Rockafellar augmented Lagrangian around Levenberg
   INFEASIBLE when mu is at its
   cap and an outer iteration reduced the violation by less than ``infeasible_progress`` (1 %),
   with the violation above ``tol_infeasible``, or when an outer iteration's inner solve found
-  no acceptable step at a stationary point of the violation (||J^T r|| <= ``tol_stationarity``
-  ||r||, the violation above ``tol_infeasible``: local infeasibility); STALLED when the same
-  happens at a smaller violation, or when the inner solve found no step elsewhere;
+  no acceptable step at a stationary point of the violation (||J^T r|| <= 1e-6 ||r||,
+  ``LOCAL_INFEASIBILITY_RTOL``, the violation above ``tol_infeasible``: local infeasibility);
+  STALLED when the same happens at a smaller violation, or when the inner solve found no step
+  elsewhere;
   NONFINITE when f, c, g or a Jacobian is not finite at the current iterate; MAX_ITERATIONS
   after ``max_iter`` LM iterations or ``max_outer`` outer iterations.
 

@@ -1248,9 +1248,11 @@ def _solve_batches(run: _Sweep, ctx: dict, on_batch: Callable[[int], None] | Non
 def _compile_tangent_starts(run: _Sweep, ctx: dict) -> ThreadPoolExecutor | None:
     """With tangent starts whose run solves seeds and then other points: a thread that compiles
     the tangent programs (:meth:`TangentStarts.compile`, at the first other point's guess) while
-    the seeds solve, its Future in ``run.tangent_compile`` (the first start waits for it).  The
-    seeds' solve runs mostly on the dispatching thread (see :func:`_side_by_side`), so on a
-    2-core CPU the compilation takes the other core.  None when there is nothing to compile."""
+    the seeds solve, its Future in ``run.tangent_compile`` (the first start waits for it).  It
+    starts before the sweep's own program compiles, so on a 2-core CPU it runs mostly beside that
+    compilation (on the 32 x 32 map the seeds' span stayed 74-77 s and the other points' fell
+    from 234 s to 211 s, docs/decisions.md#tangent-sweep).  None when there is nothing to
+    compile."""
     if not run.tangent or not 0 < run.seed_chunks < len(run.chunks):
         return None
     import jax
