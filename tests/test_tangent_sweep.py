@@ -210,7 +210,6 @@ def test_the_seed_is_solved_cold_and_the_others_start_from_its_tangent(tangent_l
     from qdz.solver import WarmStart
     from qdz.workflows.pipeline import batch_program, nlp_for
     from qdz.workflows.runtime import blas_threads
-    from qdz.workflows.tangent_starts import TangentStarts
 
     cfg, lib, report, _ = tangent_library
     man = read_manifest(lib)
