@@ -53,6 +53,7 @@ def _spec(tmp_path, extra="", base=BASE):
 
 def test_defaults_and_ranges(tmp_path):
     spec = load_spec(_spec(tmp_path))
+    plain = spec.options()  # the gait defaults, no solver: section
     assert (spec.nodes, spec.speed, spec.torque_limit, spec.friction, spec.bezier_degree) == (
         11,
         0.0,
@@ -78,8 +79,9 @@ def test_defaults_and_ranges(tmp_path):
         0.05,
         0.2,
     )
-    assert spec.options().max_iter == 50 and spec.options().tol_violation == 1e-9
-    assert spec.options().tol_stationarity == 1e-4  # the gait default under the file's overrides
+    # The file's solver keys override those two fields; every other field keeps the gait default.
+    assert spec.options() == plain.replace(max_iter=50, tol_violation=1e-9)
+    assert plain.max_iter != 50 and plain.tol_violation != 1e-9  # so the overrides are seen
     assert not spec.options().geodesic
     assert load_spec(_spec(tmp_path, "solver: {geodesic: true}\n")).options().geodesic
     assert load_spec(_spec(tmp_path, "solver: {retry: next-step}\n")).options().retry == "next-step"
