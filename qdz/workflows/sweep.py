@@ -110,6 +110,7 @@ A sweep itself runs in one process over that host's devices: one started under
 from __future__ import annotations
 
 import dataclasses
+import functools
 import io
 import itertools
 import json
@@ -864,10 +865,11 @@ class _Sweep:
     def tangent(self) -> bool:
         return self.cfg.warm_start == "tangent"
 
-    @property
+    @functools.cached_property
     def warm(self) -> bool:
         """Whether each point starts with a :class:`qdz.solver.WarmStart` besides its z: tangent
-        starts, and learned starts of a model that predicts the multipliers."""
+        starts, and learned starts of a model that predicts the multipliers (the model is read
+        once a run, not at every batch)."""
         if self.cfg.warm_start == "learned":
             from qdz.learn import load_model
 
