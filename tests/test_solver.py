@@ -940,6 +940,40 @@ def test_warm_start_multipliers_are_admissible():
     assert float(s.omega) == 1e-3
 
 
+def test_a_warm_starts_inner_solves_end_at_the_warm_cap_a_cold_ones_at_max_inner():
+    """An inner solve ends after ``max_inner`` LM iterations, a warm start's after
+    WARM_MAX_INNER (it is crawling near a solution: the outer update ends it), a NaN-penalty
+    lane's after ``max_inner`` (it is cold); a cap above max_inner is max_inner.  Checked on the
+    rule itself (:func:`qdz.solver.lm.ends_inner_solve`) at a linearization far from stationary,
+    one iteration before and at each cap."""
+    from types import SimpleNamespace
+
+    from qdz.solver.lm import ends_inner_solve
+    from qdz.solver.types import WARM_MAX_INNER
+
+    kwargs = _shifted_circle(2.9)
+    objective = kwargs.pop("objective")
+    z0 = jnp.array([0.0, 0.0])
+    pr = problem(objective, z0, **kwargs)
+    warm = WarmStart(jnp.ones(1), jnp.zeros(5), jnp.asarray(1e3), jnp.asarray(1e-3))
+    lin = SimpleNamespace(stationarity=jnp.asarray(1.0))  # above every omega: not converged
+
+    def ends_after(options, start):
+        s = init(pr, z0, options, start).replace(phase=jnp.asarray(1, jnp.int32))
+        ends = [
+            bool(ends_inner_solve(s.replace(inner=jnp.asarray(k)), lin, False, options))
+            for k in range(options.max_inner + 1)
+        ]
+        return ends.index(True)
+
+    wide = Options(max_inner=3 * WARM_MAX_INNER)
+    assert ends_after(wide, None) == wide.max_inner
+    assert ends_after(wide, warm) == WARM_MAX_INNER
+    assert ends_after(wide, WarmStart.cold(1, 5)) == wide.max_inner
+    narrow = Options(max_inner=WARM_MAX_INNER // 2)
+    assert ends_after(narrow, warm) == narrow.max_inner
+
+
 def test_a_nan_penalty_lane_starts_cold_bit_for_bit():
     """A :class:`qdz.solver.WarmStart` whose penalty is NaN (:meth:`WarmStart.cold`) starts cold:
     its initial state is the cold one field for field and, vmapped beside a warm lane, its
@@ -950,7 +984,7 @@ def test_a_nan_penalty_lane_starts_cold_bit_for_bit():
     pr = problem(objective, z0, **kwargs)
     cold_start = WarmStart.cold(1, 5)
     s_cold, s_nan = init(pr, z0, OPTS), init(pr, z0, OPTS, cold_start)
-    for name in ("lam", "nu", "mu", "omega", "phase"):
+    for name in ("lam", "nu", "mu", "omega", "phase", "inner_cap"):
         np.testing.assert_array_equal(getattr(s_nan, name), getattr(s_cold, name), err_msg=name)
     cold = jax.jit(lambda z0, p: _warm_solve(z0, p, None))(z0, 2.9)
     warm = WarmStart.of(cold)

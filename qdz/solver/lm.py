@@ -23,7 +23,7 @@ from flax import struct
 
 from qdz.solver.lanes import lane_while
 from qdz.solver.problem import _merit, _Problem, _violation
-from qdz.solver.types import Linearization, Options, State, Status, WarmStart
+from qdz.solver.types import WARM_MAX_INNER, Linearization, Options, State, Status, WarmStart
 
 RETRIES = ("in-step", "next-step")
 #: The values each string option of :class:`Options` may take.
@@ -110,8 +110,9 @@ class Trial:
 
 def init(problem: _Problem, z0, options: Options, warm: WarmStart | None = None) -> State:
     """The initial state at z0: multipliers zero and penalty mu0, or with ``warm`` the
-    neighbour's multipliers and penalty, the feasibility phase skipped and the first inner
-    tolerance ``warm.omega`` (:class:`qdz.solver.types.WarmStart`).  Nothing is evaluated here:
+    neighbour's multipliers and penalty, the feasibility phase skipped, the first inner
+    tolerance ``warm.omega`` (:class:`qdz.solver.types.WarmStart`) and every inner solve capped
+    at :data:`~qdz.solver.types.WARM_MAX_INNER` iterations.  Nothing is evaluated here:
     the first :func:`step` linearizes at z0 and finds f, the violation and whether they are
     finite there (NONFINITE), so the state's ``violation`` is +inf and its ``objective`` NaN
     until then.  That is one evaluation of the constraints fewer in the compiled program (two in
@@ -125,6 +126,7 @@ def init(problem: _Problem, z0, options: Options, warm: WarmStart | None = None)
     mu = jnp.asarray(options.mu0, z0.dtype)
     omega = jnp.asarray(options.omega0, z0.dtype)
     phase = jnp.asarray(0 if options.feasibility_first else 1, jnp.int32)
+    inner_cap = jnp.asarray(options.max_inner, jnp.int32)
     if warm is not None:
         # A lane whose warm penalty is NaN keeps the cold values above (a batch of warm and cold
         # lanes shares one program).
@@ -138,6 +140,7 @@ def init(problem: _Problem, z0, options: Options, warm: WarmStart | None = None)
         omega_warm = jnp.maximum(jnp.asarray(warm.omega, z0.dtype), options.tol_stationarity)
         omega = jnp.where(on, omega_warm, omega)
         phase = jnp.where(on, 1, phase).astype(jnp.int32)
+        inner_cap = jnp.where(on, min(WARM_MAX_INNER, options.max_inner), inner_cap)
     return State(
         z=z0,
         lam=lam,
@@ -160,6 +163,7 @@ def init(problem: _Problem, z0, options: Options, warm: WarmStart | None = None)
         status=jnp.asarray(Status.RUNNING, jnp.int32),
         phase=phase,
         tries=zero,
+        inner_cap=inner_cap.astype(jnp.int32),
     )
 
 
@@ -228,7 +232,8 @@ def ends_inner_solve(s: State, lin: Linearization, feasible, options: Options) -
     """Whether this iteration ends the inner solve, known from the linearization alone: then it
     makes an outer update instead of a step, and no LM system is solved for it.  In the
     feasibility phase (phase 0) at a feasible point or after ``max_feasibility`` iterations, then
-    at stationarity ``omega``; always after ``max_inner`` iterations or at ``delta_max``.  With
+    at stationarity ``omega``; always after ``s.inner_cap`` iterations (``max_inner``, a warm
+    start's :data:`~qdz.solver.types.WARM_MAX_INNER`) or at ``delta_max``.  With
     ``retry='next-step'`` it is decided at the iteration's first call, with its damping (a later
     call's ``s.delta`` is a retry's)."""
     ends = (
@@ -237,7 +242,7 @@ def ends_inner_solve(s: State, lin: Linearization, feasible, options: Options) -
             feasible | (s.inner >= options.max_feasibility),
             lin.stationarity <= s.omega,
         )
-        | (s.inner >= options.max_inner)
+        | (s.inner >= s.inner_cap)
         | (s.delta >= options.delta_max)
     )
     if options.retry == "next-step":

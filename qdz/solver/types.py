@@ -15,6 +15,14 @@ from flax import struct
 #: point's, so the first outer update comes as soon as the Gauss–Newton steps have absorbed the
 #: step, and each later one tightens it by 10 (:func:`qdz.solver.lm.outer_update`).
 WARM_OMEGA = 1e-3
+#: The LM iterations after which a warm start's inner solve ends (a cold one's: ``max_inner``,
+#: 100).  Near a solution an inner solve that has not met its tolerance in a few dozen steps is
+#: crawling on the penalty's ill-conditioning (a violation just above tolerance while the flat
+#: cost falls), and the outer update's multipliers end it: on the 32 x 32 map's 960
+#: tangent-started points, 25 turns the 16 that ran to exactly 101 iterations into 26-27 and
+#: takes the 960 from 11,661 to 10,230 iterations (p95 36 -> 27, max 121 -> 97), none failing
+#: (docs/decisions.md#warm-max-inner).
+WARM_MAX_INNER = 25
 
 
 #: The feasibility phase's default cap (``Options.max_feasibility``): least squares on the
@@ -206,6 +214,8 @@ class State:
         between iterations, and always with ``retry='in-step'``).
       status: () int, a :class:`Status` code (RUNNING until done).
       phase: () int, 0 while finding a feasible point (objective left out), 1 after.
+      inner_cap: () int, the LM iterations after which an inner solve ends: ``max_inner``, a
+        warm start's at most :data:`WARM_MAX_INNER`.
     """
 
     z: jax.Array
@@ -229,6 +239,7 @@ class State:
     status: jax.Array
     phase: jax.Array
     tries: jax.Array
+    inner_cap: jax.Array
 
 
 @struct.dataclass
