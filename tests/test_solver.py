@@ -940,23 +940,26 @@ def test_warm_start_multipliers_are_admissible():
     assert float(s.omega) == 1e-3
 
 
-def test_a_warm_starts_inner_solves_end_at_the_warm_cap_a_cold_ones_at_max_inner():
-    """An inner solve ends after ``max_inner`` LM iterations, a warm start's after
-    WARM_MAX_INNER (it is crawling near a solution: the outer update ends it), a NaN-penalty
-    lane's after ``max_inner`` (it is cold); a cap above max_inner is max_inner.  Checked on the
-    rule itself (:func:`qdz.solver.lm.ends_inner_solve`) at a linearization far from stationary,
-    one iteration before and at each cap."""
+def test_a_warm_starts_inner_solves_end_at_its_own_cap_a_cold_ones_at_max_inner():
+    """An inner solve ends after ``max_inner`` LM iterations, a warm start's after its own
+    ``max_inner`` where that is smaller (a start very near its solution: the outer update ends a
+    crawl), after ``Options.max_inner`` where it is larger or not set (NO_INNER_CAP, the
+    default and WarmStart.of's), and a NaN-penalty lane's after ``Options.max_inner`` (it is
+    cold).  Checked on the rule itself (:func:`qdz.solver.lm.ends_inner_solve`) at a
+    linearization far from stationary, one iteration before and at each cap."""
     from types import SimpleNamespace
 
     from qdz.solver.lm import ends_inner_solve
-    from qdz.solver.types import WARM_MAX_INNER
 
     kwargs = _shifted_circle(2.9)
     objective = kwargs.pop("objective")
     z0 = jnp.array([0.0, 0.0])
     pr = problem(objective, z0, **kwargs)
-    warm = WarmStart(jnp.ones(1), jnp.zeros(5), jnp.asarray(1e3), jnp.asarray(1e-3))
     lin = SimpleNamespace(stationarity=jnp.asarray(1.0))  # above every omega: not converged
+
+    def warm(cap=None):
+        w = WarmStart(jnp.ones(1), jnp.zeros(5), jnp.asarray(1e3), jnp.asarray(1e-3))
+        return w if cap is None else w.replace(max_inner=jnp.asarray(cap, jnp.int32))
 
     def ends_after(options, start):
         s = init(pr, z0, options, start).replace(phase=jnp.asarray(1, jnp.int32))
@@ -966,12 +969,13 @@ def test_a_warm_starts_inner_solves_end_at_the_warm_cap_a_cold_ones_at_max_inner
         ]
         return ends.index(True)
 
-    wide = Options(max_inner=3 * WARM_MAX_INNER)
-    assert ends_after(wide, None) == wide.max_inner
-    assert ends_after(wide, warm) == WARM_MAX_INNER
-    assert ends_after(wide, WarmStart.cold(1, 5)) == wide.max_inner
-    narrow = Options(max_inner=WARM_MAX_INNER // 2)
-    assert ends_after(narrow, warm) == narrow.max_inner
+    opts = Options(max_inner=60)
+    assert ends_after(opts, None) == 60
+    assert ends_after(opts, warm(25)) == 25
+    assert ends_after(opts, warm(80)) == 60
+    assert ends_after(opts, warm()) == 60
+    assert ends_after(opts, WarmStart.cold(1, 5)) == 60
+    assert ends_after(opts, WarmStart.cold(1, 5).replace(max_inner=jnp.asarray(25))) == 60
 
 
 def test_a_nan_penalty_lane_starts_cold_bit_for_bit():

@@ -144,7 +144,7 @@ class LearnedModel:
         multipliers.  Two network calls (z, then the multipliers: :attr:`_parts`), one warning
         for the specs outside the trained range."""
         from qdz.solver import WarmStart
-        from qdz.solver.types import WARM_OMEGA
+        from qdz.solver.types import NO_INNER_CAP, WARM_OMEGA
         from qdz.workflows.tangent_starts import PENALTY_FLOOR
 
         f = spec_matrix(specs, robot)
@@ -160,6 +160,7 @@ class LearnedModel:
             nu=np.maximum(m[:, m_e:], 0.0),
             mu=np.full(len(z), mu),
             omega=np.full(len(z), WARM_OMEGA),
+            max_inner=np.full(len(z), NO_INNER_CAP, np.int32),
         )
         return z, warm
 

@@ -23,7 +23,7 @@ from flax import struct
 
 from qdz.solver.lanes import lane_while
 from qdz.solver.problem import _merit, _Problem, _violation
-from qdz.solver.types import WARM_MAX_INNER, Linearization, Options, State, Status, WarmStart
+from qdz.solver.types import Linearization, Options, State, Status, WarmStart
 
 RETRIES = ("in-step", "next-step")
 #: The values each string option of :class:`Options` may take.
@@ -112,7 +112,7 @@ def init(problem: _Problem, z0, options: Options, warm: WarmStart | None = None)
     """The initial state at z0: multipliers zero and penalty mu0, or with ``warm`` the
     neighbour's multipliers and penalty, the feasibility phase skipped, the first inner
     tolerance ``warm.omega`` (:class:`qdz.solver.types.WarmStart`) and every inner solve capped
-    at :data:`~qdz.solver.types.WARM_MAX_INNER` iterations.  Nothing is evaluated here:
+    at ``warm.max_inner`` iterations (at most ``max_inner``).  Nothing is evaluated here:
     the first :func:`step` linearizes at z0 and finds f, the violation and whether they are
     finite there (NONFINITE), so the state's ``violation`` is +inf and its ``objective`` NaN
     until then.  That is one evaluation of the constraints fewer in the compiled program (two in
@@ -140,7 +140,8 @@ def init(problem: _Problem, z0, options: Options, warm: WarmStart | None = None)
         omega_warm = jnp.maximum(jnp.asarray(warm.omega, z0.dtype), options.tol_stationarity)
         omega = jnp.where(on, omega_warm, omega)
         phase = jnp.where(on, 1, phase).astype(jnp.int32)
-        inner_cap = jnp.where(on, min(WARM_MAX_INNER, options.max_inner), inner_cap)
+        cap = jnp.minimum(jnp.asarray(warm.max_inner, jnp.int32), options.max_inner)
+        inner_cap = jnp.where(on, cap, inner_cap)
     return State(
         z=z0,
         lam=lam,
@@ -232,8 +233,8 @@ def ends_inner_solve(s: State, lin: Linearization, feasible, options: Options) -
     """Whether this iteration ends the inner solve, known from the linearization alone: then it
     makes an outer update instead of a step, and no LM system is solved for it.  In the
     feasibility phase (phase 0) at a feasible point or after ``max_feasibility`` iterations, then
-    at stationarity ``omega``; always after ``s.inner_cap`` iterations (``max_inner``, a warm
-    start's :data:`~qdz.solver.types.WARM_MAX_INNER`) or at ``delta_max``.  With
+    at stationarity ``omega``; always after ``s.inner_cap`` iterations (``max_inner``, or a warm
+    start's own :attr:`~qdz.solver.types.WarmStart.max_inner`) or at ``delta_max``.  With
     ``retry='next-step'`` it is decided at the iteration's first call, with its damping (a later
     call's ``s.delta`` is a retry's)."""
     ends = (

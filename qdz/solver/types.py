@@ -15,14 +15,9 @@ from flax import struct
 #: point's, so the first outer update comes as soon as the Gauss–Newton steps have absorbed the
 #: step, and each later one tightens it by 10 (:func:`qdz.solver.lm.outer_update`).
 WARM_OMEGA = 1e-3
-#: The LM iterations after which a warm start's inner solve ends (a cold one's: ``max_inner``,
-#: 100).  Near a solution an inner solve that has not met its tolerance in a few dozen steps is
-#: crawling on the penalty's ill-conditioning (a violation just above tolerance while the flat
-#: cost falls), and the outer update's multipliers end it: on the 32 x 32 map's 960
-#: tangent-started points, 25 turns the 16 that ran to exactly 101 iterations into 26-27 and
-#: takes the 960 from 11,661 to 10,230 iterations (p95 36 -> 27, max 121 -> 97), none failing
-#: (docs/decisions.md#warm-max-inner).
-WARM_MAX_INNER = 25
+#: A :class:`WarmStart`'s ``max_inner`` that caps nothing: its inner solves end after
+#: ``Options.max_inner`` iterations, as a cold start's.
+NO_INNER_CAP = 2**31 - 1
 
 
 #: The feasibility phase's default cap (``Options.max_feasibility``): least squares on the
@@ -214,8 +209,8 @@ class State:
         between iterations, and always with ``retry='in-step'``).
       status: () int, a :class:`Status` code (RUNNING until done).
       phase: () int, 0 while finding a feasible point (objective left out), 1 after.
-      inner_cap: () int, the LM iterations after which an inner solve ends: ``max_inner``, a
-        warm start's at most :data:`WARM_MAX_INNER`.
+      inner_cap: () int, the LM iterations after which an inner solve ends: ``max_inner``, for
+        a warm start the smaller of it and :attr:`WarmStart.max_inner`.
     """
 
     z: jax.Array
@@ -260,15 +255,24 @@ class WarmStart:
       mu: () penalty (:attr:`Result.penalty`); NaN: no warm start, this problem (this lane of
         a batch) starts cold, exactly as without ``warm`` (:meth:`cold`).
       omega: () the first inner solve's stationarity tolerance.
+      max_inner: () int, the LM iterations after which each of its inner solves ends (at most
+        ``Options.max_inner``; :data:`NO_INNER_CAP`, the default: ``max_inner`` itself).  A
+        start very near its solution sets fewer: an inner solve still running after a few dozen
+        steps there is crawling, and the outer update ends it (tangent starts,
+        :data:`qdz.workflows.tangent_starts.TANGENT_MAX_INNER`).  After a cold fallback the cold
+        start's ``max_inner`` holds.
     """
 
     lam: jax.Array
     nu: jax.Array
     mu: jax.Array
     omega: jax.Array
+    max_inner: jax.Array | int = NO_INNER_CAP
 
     @classmethod
-    def of(cls, result: Result, omega: float = WARM_OMEGA) -> WarmStart:
+    def of(
+        cls, result: Result, omega: float = WARM_OMEGA, max_inner: int = NO_INNER_CAP
+    ) -> WarmStart:
         """The warm start a (converged) result hands its neighbours (batched or not)."""
         mu = result.penalty
         return cls(
@@ -276,6 +280,7 @@ class WarmStart:
             nu=result.multipliers_ineq,
             mu=mu,
             omega=jnp.full(jnp.shape(mu), omega, jnp.result_type(mu)),
+            max_inner=jnp.full(jnp.shape(mu), max_inner, jnp.int32),
         )
 
     @classmethod
@@ -283,7 +288,13 @@ class WarmStart:
         """No warm start (NaN penalty), for the cold lanes of a batch that warm-starts others;
         ``m_ineq`` counts the inequalities and the 2 n bound rows."""
         nan = jnp.full((), jnp.nan, dtype)
-        return cls(lam=jnp.zeros(m_eq, dtype), nu=jnp.zeros(m_ineq, dtype), mu=nan, omega=nan)
+        return cls(
+            lam=jnp.zeros(m_eq, dtype),
+            nu=jnp.zeros(m_ineq, dtype),
+            mu=nan,
+            omega=nan,
+            max_inner=jnp.full((), NO_INNER_CAP, jnp.int32),
+        )
 
 
 @struct.dataclass

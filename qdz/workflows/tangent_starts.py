@@ -37,6 +37,16 @@ DEFAULT_TANGENT_STRIDE = 4
 #: map the blocks of the 10 seeds that ended at 1e3 took median 121-229 iterations, 4 of them;
 #: from the same predictions with 1e5, 5-6 (docs/decisions.md#tangent-penalty-floor).
 PENALTY_FLOOR = 1e5
+#: The LM iterations after which a tangent start's inner solves end (a cold start's: the
+#: solver's ``max_inner``, 100; :attr:`qdz.solver.WarmStart.max_inner`).  So near its solution
+#: an inner solve that has not met its tolerance in a few dozen steps is crawling on the
+#: penalty's ill-conditioning (a violation just above tolerance while the flat cost falls), and
+#: the outer update's multipliers end it: on the 32 x 32 map's 960 tangent-started points, 25
+#: turns the 16 that ran to exactly 101 iterations into 26-27 and takes the 960 from 11,661 to
+#: 10,230 iterations (p95 36 -> 27, max 121 -> 97), none failing.  Learned starts, further from
+#: their solutions, keep ``max_inner``: capped at 25 they took 4,031 iterations on 49 held-out
+#: points against 2,506 (median 52 against 36; docs/decisions.md#warm-max-inner).
+TANGENT_MAX_INNER = 25
 #: Seeds whose KKT analysis is kept in memory (a few MB each at the gait NLP's size): the points
 #: of a run are ordered by seed, so one is enough; two let a batch straddle blocks.
 KEPT_ANALYSES = 2
@@ -150,6 +160,7 @@ class TangentStarts:
             nu=np.asarray(info.nu),
             mu=np.asarray(max(float(penalty), PENALTY_FLOOR), float),
             omega=np.asarray(WARM_OMEGA, float),
+            max_inner=np.asarray(TANGENT_MAX_INNER, np.int32),
         )
         self.predictions += 1
         self.seconds += time.perf_counter() - t0
