@@ -256,7 +256,8 @@ class WarmStart:
         a batch) starts cold, exactly as without ``warm`` (:meth:`cold`).
       omega: () the first inner solve's stationarity tolerance.
       max_inner: () int, the LM iterations after which each of its inner solves ends (at most
-        ``Options.max_inner``; :data:`NO_INNER_CAP`, the default: ``max_inner`` itself).  A
+        ``Options.max_inner``; :data:`NO_INNER_CAP`, the default: ``max_inner`` itself; a
+        batch's warm start gives it a (B,) array as every other field, :meth:`of` does).  A
         start very near its solution sets fewer: an inner solve still running after a few dozen
         steps there is crawling, and the outer update ends it (tangent starts,
         :data:`qdz.workflows.tangent_starts.TANGENT_MAX_INNER`).  After a cold fallback the cold

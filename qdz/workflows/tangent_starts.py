@@ -38,10 +38,10 @@ DEFAULT_TANGENT_STRIDE = 4
 #: from the same predictions with 1e5, 5-6 (docs/decisions.md#tangent-penalty-floor).
 PENALTY_FLOOR = 1e5
 #: The LM iterations after which a tangent start's inner solves end (a cold start's: the
-#: solver's ``max_inner``, 100; :attr:`qdz.solver.WarmStart.max_inner`).  So near its solution
-#: an inner solve that has not met its tolerance in a few dozen steps is crawling on the
-#: penalty's ill-conditioning (a violation just above tolerance while the flat cost falls), and
-#: the outer update's multipliers end it: on the 32 x 32 map's 960 tangent-started points, 25
+#: solver's ``max_inner``, 100; :attr:`qdz.solver.WarmStart.max_inner`).  A tangent start lies
+#: so near its solution that an inner solve still short of its tolerance after a few dozen steps
+#: is crawling on the penalty's ill-conditioning (a violation just above tolerance while the flat
+#: cost falls), and the outer update's multipliers end it: on the 32 x 32 map's 960 points, 25
 #: turns the 16 that ran to exactly 101 iterations into 26-27 and takes the 960 from 11,661 to
 #: 10,230 iterations (p95 36 -> 27, max 121 -> 97), none failing.  Learned starts, further from
 #: their solutions, keep ``max_inner``: capped at 25 they took 4,031 iterations on 49 held-out
