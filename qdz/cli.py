@@ -127,7 +127,11 @@ def cmd_solve(args) -> int:
         raise InputError(out, None, None, "already exists; pass --force to replace it")
     if args.formulation:
         spec = spec.replace(formulation=args.formulation)
-    z0, warm = (None, None) if not args.init_from else _start_from(args.init_from, spec)
+    if args.predict and not args.init_from:
+        raise InputError(None, "--predict", True, "needs --init-from GAIT_DIR (the solved gait)")
+    z0, warm = (None, None)
+    if args.init_from:
+        z0, warm = _start_from(args.init_from, spec, args.predict)
     print(
         f"solving {spec.name} ({spec.formulation}) with {args.solver}; the first solve in a "
         "process compiles (minutes without the compilation cache) ...",
@@ -151,17 +155,23 @@ def cmd_solve(args) -> int:
     return 0 if sol.converged else 1
 
 
-def _start_from(source, spec):
+def _start_from(source, spec, predict: bool = False):
     """(z0, warm start or None) of ``qdz solve --init-from SOURCE``: a solved gait directory's
     trajectory, or a learned model directory's prediction for ``spec`` (``qdz learn``), with its
     multipliers and penalty when the model predicts them (as ``warm_start: learned`` gives a
-    sweep's points)."""
+    sweep's points).  With ``--predict``: the gait's tangent prediction for ``spec``, with its
+    multipliers and penalty (as ``warm_start: tangent`` starts a sweep's point from its seed,
+    :func:`qdz.workflows.tangent_starts.start_from_gait`)."""
     import jax
 
     from qdz.learn import is_model_dir, learned_warm_starts
     from qdz.workflows.pipeline import nlp_for
 
     nlp = nlp_for(spec)
+    if predict:
+        from qdz.workflows.tangent_starts import start_from_gait
+
+        return start_from_gait(source, spec, nlp)
     if is_model_dir(source):
         z, warm = learned_warm_starts(source, [spec], nlp)
         return z[0], None if warm is None else jax.tree.map(lambda a: a[0], warm)
@@ -602,6 +612,12 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="DIR",
         help="start from this gait directory (e.g. the decomposed solution for a full-body "
         "solve) or from a learned model directory (qdz learn) instead of qdz's guess",
+    )
+    p.add_argument(
+        "--predict",
+        action="store_true",
+        help="with --init-from GAIT_DIR (a library's gait): start from its tangent prediction "
+        "for this spec, with its multipliers and penalty (as warm_start: tangent does)",
     )
     p.add_argument("--force", action="store_true", help="replace an existing gait directory")
     p.add_argument("--json", action="store_true", help="print the solver statistics as JSON")

@@ -250,3 +250,84 @@ def test_the_seed_is_solved_cold_and_the_others_start_from_its_tangent(tangent_l
     from_guess = int(np.sum(corners.iterations))
     tangent = points[0]["iterations"] + points[8]["iterations"]
     assert tangent < from_guess, (tangent, from_guess)
+
+
+def test_qdz_solve_predict_starts_from_a_library_gaits_tangent(tangent_library, tmp_path, capsys):
+    """``qdz solve SPEC --init-from LIB/gaits/p0004 --predict`` (the seed's gait) starts the spec
+    from the seed's tangent with the multipliers of its KKT analysis and its library's penalty:
+    :func:`start_from_gait` is, to the bit, the start the sweep gave the grid point
+    (:meth:`TangentStarts.start` from the manifest's seed), and the solve from it converges in
+    fewer iterations than the same spec from qdz's guess (the sweep's own program, cold).  (The
+    gait is not the library's to the bit: the single solve's program rounds otherwise than the
+    batch's mapped lanes, and the flat cost carries that to ~1e-3 in q.)  --predict without
+    --init-from, from a gait without its z.npy, or from a gait of other nodes: exit 2 with one
+    message naming the option, nothing written."""
+    import json
+    import shutil
+
+    import jax
+    import jax.numpy as jnp
+
+    from qdz.cli import main
+    from qdz.gait.files import JSON
+    from qdz.gait.guess import initial_guess
+    from qdz.gait.spec import load_spec
+    from qdz.workflows.pipeline import batch_program, nlp_for
+    from qdz.workflows.runtime import blas_threads
+    from qdz.workflows.tangent_starts import start_from_gait
+
+    cfg, lib, _, _ = tangent_library
+    points = read_manifest(lib)["points"]
+    assert points[0]["params"] == {"frequency": 2.5, "clearance": 0.12}
+    text = Path(cfg.base.file).read_text()
+    assert "frequency: 2.6 " in text and "clearance: 0.13 " in text
+    spec_file = tmp_path / "p0.yaml"
+    spec_file.write_text(
+        text.replace("frequency: 2.6 ", "frequency: 2.5 ").replace(
+            "clearance: 0.13 ", "clearance: 0.12 "
+        )
+    )
+    spec = load_spec(spec_file)
+    nlp = nlp_for(spec)
+    seed_dir = lib / points[4]["path"]
+    z0, warm = start_from_gait(seed_dir, spec, nlp)
+    z_seed = np.load(seed_dir / Z_FILE, allow_pickle=False)
+    p_seed = cfg.spec_at(points[4]["params"]).params()
+    z_sweep, warm_sweep = TangentStarts(nlp).start(
+        4, z_seed, p_seed, points[4]["penalty"], cfg.spec_at(points[0]["params"]).params()
+    )
+    np.testing.assert_array_equal(z0, z_sweep)
+    for a, b in zip(jax.tree.leaves(warm), jax.tree.leaves(warm_sweep)):
+        np.testing.assert_array_equal(a, b)
+
+    out = tmp_path / "out"
+    args = ["solve", str(spec_file), "--init-from", str(seed_dir), "--predict", "--out", str(out)]
+    assert main(args) == 0
+    predicted = json.loads((out / JSON).read_text())["solver"]["iterations"]
+    params = jax.tree.map(lambda *a: jnp.stack(a), *[spec.params()] * 2)
+    guess = nlp.layout.ravel(initial_guess(nlp, spec.params(), spec.standing_height))
+    z_guess = jnp.stack([jnp.asarray(guess)] * 2)
+    cold = jax.tree.map(lambda a: jnp.stack([a] * 2), nlp.cold_warm_start())
+    options = cfg.base.options()
+    program, compile_s = batch_program(nlp, z_guess, params, options, lanes="map", warm=cold)
+    assert compile_s == 0.0  # the sweep's own program
+    with blas_threads():
+        from_guess = int(jax.device_get(program(z_guess, params, options, warm=cold)).iterations[0])
+    assert predicted < from_guess, (predicted, from_guess)
+
+    bare = tmp_path / "bare"  # the seed's gait without its solver variables
+    shutil.copytree(seed_dir, bare)
+    (bare / Z_FILE).unlink()
+    k7 = tmp_path / "k7.yaml"
+    k7.write_text(spec_file.read_text().replace("nodes: 5", "nodes: 7"))
+    for refused, key in (
+        (["solve", str(spec_file), "--predict"], "--predict"),
+        (["solve", str(spec_file), "--init-from", str(bare), "--predict"], "--init-from"),
+        (["solve", str(k7), "--init-from", str(seed_dir), "--predict"], "--init-from"),
+    ):
+        target = tmp_path / "refused"
+        capsys.readouterr()
+        assert main([*refused, "--out", str(target)]) == 2, refused
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and f"key '{key}'" in err[0], (refused, err)
+        assert not target.exists()

@@ -165,3 +165,70 @@ class TangentStarts:
         self.predictions += 1
         self.seconds += time.perf_counter() - t0
         return z0, warm
+
+
+def start_from_gait(gait_dir, spec, nlp) -> tuple[np.ndarray, Any]:
+    """(z0, :class:`qdz.solver.WarmStart`) of ``qdz solve SPEC --init-from GAIT_DIR --predict``:
+    ``spec``'s tangent start from the solved gait in ``gait_dir``, as a tangent sweep starts a
+    point from its seed (:meth:`TangentStarts.start`): the gait's z moved along its tangent to
+    the spec's parameters, with the least-squares multipliers of its KKT analysis and its final
+    penalty (its library's manifest's, at least :data:`PENALTY_FLOOR`; the floor for a gait
+    outside a library).  The gait must carry its solver variables (``z.npy``, as a library's
+    gaits do) and have been solved for the same robot and NLP (formulation, nodes, Bezier
+    degree): anything else is one :class:`InputError` naming ``--init-from``."""
+    from pathlib import Path
+
+    from qdz.errors import InputError
+    from qdz.gait.files import load_gait
+    from qdz.workflows.library import Z_FILE
+    from qdz.workflows.pipeline import robot_for
+    from qdz.workflows.sensitivity import spec_of_gait
+
+    gait_dir = Path(gait_dir)
+    gait = load_gait(gait_dir)
+    if not (gait_dir / Z_FILE).is_file():
+        raise InputError(
+            None,
+            "--init-from",
+            str(gait_dir),
+            f"--predict needs the gait's solver variables ({Z_FILE}, as a qdz sweep library's"
+            " gaits carry)",
+        )
+    source = spec_of_gait(gait, gait_dir)
+    static = ("formulation", "nodes", "bezier_degree")
+    asset = gait.metadata["robot"]["asset_sha256"]
+    if asset != robot_for(spec).asset_hash or any(
+        getattr(source, k) != getattr(spec, k) for k in static
+    ):
+        raise InputError(
+            None,
+            "--init-from",
+            str(gait_dir),
+            "--predict needs a gait of the spec's robot, formulation, nodes and Bezier degree",
+        )
+    z = np.load(gait_dir / Z_FILE, allow_pickle=False)
+    if z.shape != (nlp.layout.size,) or not np.all(np.isfinite(z)):
+        raise InputError(
+            gait_dir / Z_FILE, None, None, f"must hold {nlp.layout.size} finite numbers"
+        )
+    starts = TangentStarts(nlp)
+    return starts.start(
+        str(gait_dir), z, source.params(), _library_penalty(gait_dir), spec.params()
+    )
+
+
+def _library_penalty(gait_dir) -> float:
+    """The final penalty its library's manifest records for the gait in ``gait_dir`` (LIB/gaits/
+    pNNNN), or 0 (then :data:`PENALTY_FLOOR`) for a gait outside a library."""
+    import json
+
+    manifest = gait_dir.parent.parent / "manifest.json"
+    try:
+        points = json.loads(manifest.read_text())["points"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return 0.0
+    rel = f"{gait_dir.parent.name}/{gait_dir.name}"
+    for p in points if isinstance(points, list) else ():
+        if isinstance(p, dict) and p.get("path") == rel and isinstance(p.get("penalty"), float):
+            return p["penalty"]
+    return 0.0
