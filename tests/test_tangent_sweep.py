@@ -261,7 +261,8 @@ def test_qdz_solve_predict_starts_from_a_library_gaits_tangent(tangent_library, 
     gait is not the library's to the bit: the single solve's program rounds otherwise than the
     batch's mapped lanes, and the flat cost carries that to ~1e-3 in q.)  --predict without
     --init-from, from a gait without its z.npy, or from a gait of other nodes: exit 2 with one
-    message naming the option, nothing written."""
+    message naming the option; an unreadable or wrongly sized z.npy: one message naming the
+    file; nothing written."""
     import json
     import shutil
 
@@ -331,3 +332,14 @@ def test_qdz_solve_predict_starts_from_a_library_gaits_tangent(tangent_library, 
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and f"key '{key}'" in err[0], (refused, err)
         assert not target.exists()
+    for damaged in (b"not an array", None):  # z.npy unreadable, then of the wrong size
+        if damaged is None:
+            np.save(bare / Z_FILE, np.zeros(3))
+        else:
+            (bare / Z_FILE).write_bytes(damaged)
+        capsys.readouterr()
+        refused = ["solve", str(spec_file), "--init-from", str(bare), "--predict"]
+        assert main([*refused, "--out", str(tmp_path / "refused")]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and str(bare / Z_FILE) in err[0], err
+        assert not (tmp_path / "refused").exists()

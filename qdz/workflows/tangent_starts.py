@@ -206,11 +206,13 @@ def start_from_gait(gait_dir, spec, nlp) -> tuple[np.ndarray, Any]:
             str(gait_dir),
             "--predict needs a gait of the spec's robot, formulation, nodes and Bezier degree",
         )
-    z = np.load(gait_dir / Z_FILE, allow_pickle=False)
+    problem = f"must hold the NLP's {nlp.layout.size} variables, finite"
+    try:
+        z = np.load(gait_dir / Z_FILE, allow_pickle=False)
+    except (OSError, ValueError) as exc:  # not an .npy, or an object array (a pickle)
+        raise InputError(gait_dir / Z_FILE, None, None, f"{problem} ({exc})") from None
     if z.shape != (nlp.layout.size,) or not np.all(np.isfinite(z)):
-        raise InputError(
-            gait_dir / Z_FILE, None, None, f"must hold {nlp.layout.size} finite numbers"
-        )
+        raise InputError(gait_dir / Z_FILE, None, None, problem)
     starts = TangentStarts(nlp)
     return starts.start(
         str(gait_dir), z, source.params(), _library_penalty(gait_dir), spec.params()
