@@ -275,7 +275,8 @@ def test_qdz_solve_predict_starts_from_a_library_gaits_tangent(tangent_library, 
     from qdz.gait.spec import load_spec
     from qdz.workflows.pipeline import batch_program, nlp_for
     from qdz.workflows.runtime import blas_threads
-    from qdz.workflows.tangent_starts import start_from_gait
+    from qdz.workflows.sweep import MANIFEST
+    from qdz.workflows.tangent_starts import PENALTY_FLOOR, start_from_gait
 
     cfg, lib, _, _ = tangent_library
     points = read_manifest(lib)["points"]
@@ -300,6 +301,16 @@ def test_qdz_solve_predict_starts_from_a_library_gaits_tangent(tangent_library, 
     np.testing.assert_array_equal(z0, z_sweep)
     for a, b in zip(jax.tree.leaves(warm), jax.tree.leaves(warm_sweep)):
         np.testing.assert_array_equal(a, b)
+    # The seed ended below PENALTY_FLOOR, so both starts hold the floor: a library recording a
+    # penalty above it shows that the start reads the gait's own from its manifest.
+    assert points[4]["penalty"] < PENALTY_FLOOR
+    fake = tmp_path / "fake"
+    shutil.copytree(seed_dir, fake / points[4]["path"])
+    man = json.loads((lib / MANIFEST).read_text())
+    man["points"][4]["penalty"] = 1e3 * PENALTY_FLOOR
+    (fake / MANIFEST).write_text(json.dumps(man))
+    _, warm_recorded = start_from_gait(fake / points[4]["path"], spec, nlp)
+    assert float(warm_recorded.mu) == 1e3 * PENALTY_FLOOR
 
     out = tmp_path / "out"
     args = ["solve", str(spec_file), "--init-from", str(seed_dir), "--predict", "--out", str(out)]
