@@ -164,7 +164,7 @@ def init(problem: _Problem, z0, options: Options, warm: WarmStart | None = None)
         status=jnp.asarray(Status.RUNNING, jnp.int32),
         phase=phase,
         tries=zero,
-        inner_cap=inner_cap.astype(jnp.int32),
+        inner_cap=inner_cap,
     )
 
 

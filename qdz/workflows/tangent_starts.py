@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import collections
 import time
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -176,8 +177,6 @@ def start_from_gait(gait_dir, spec, nlp) -> tuple[np.ndarray, Any]:
     outside a library).  The gait must carry its solver variables (``z.npy``, as a library's
     gaits do) and have been solved for the same robot and NLP (formulation, nodes, Bezier
     degree): anything else is one :class:`InputError` naming ``--init-from``."""
-    from pathlib import Path
-
     from qdz.errors import InputError
     from qdz.gait.files import load_gait
     from qdz.workflows.library import Z_FILE
@@ -219,17 +218,18 @@ def start_from_gait(gait_dir, spec, nlp) -> tuple[np.ndarray, Any]:
     )
 
 
-def _library_penalty(gait_dir) -> float:
+def _library_penalty(gait_dir: Path) -> float:
     """The final penalty its library's manifest records for the gait in ``gait_dir`` (LIB/gaits/
-    pNNNN), or 0 (then :data:`PENALTY_FLOOR`) for a gait outside a library."""
-    import json
+    pNNNN), or 0 (then :data:`PENALTY_FLOOR`) for a gait outside a readable library."""
+    from qdz.errors import InputError
+    from qdz.workflows.library import read_manifest
 
-    manifest = gait_dir.parent.parent / "manifest.json"
+    lib = gait_dir.parent.parent
     try:
-        points = json.loads(manifest.read_text())["points"]
-    except (OSError, ValueError, KeyError, TypeError):
+        points = read_manifest(lib)["points"]
+    except InputError:  # no library around this gait, or not one qdz wrote
         return 0.0
-    rel = f"{gait_dir.parent.name}/{gait_dir.name}"
+    rel = gait_dir.relative_to(lib).as_posix()
     for p in points if isinstance(points, list) else ():
         if isinstance(p, dict) and p.get("path") == rel and isinstance(p.get("penalty"), float):
             return p["penalty"]
